@@ -1,0 +1,138 @@
+"""Recipes: TOML tables map onto component constructors; every problem is reported at once."""
+
+import pytest
+
+from tunekit.errors import RecipeError
+from tunekit.recipe import load_recipe
+
+BASE = """
+name = "toy"
+seed = 7
+
+[filter]
+kind = "toy-filter"
+num_screws = 4
+
+[reward.goal]
+kind = "toy-goal"
+weight = 1
+
+[reward.direction]
+kind = "toy-shaping"
+weight = 10
+scale = 2.0
+
+[agent]
+kind = "toy-agent"
+
+[env]
+max_steps = 50
+"""
+
+
+def problems(excinfo) -> list[str]:
+    return excinfo.value.problems
+
+
+def test_a_valid_recipe_maps_tables_onto_components(toy_plugins, write):
+    recipe = load_recipe(write("toy.toml", BASE))
+    assert (recipe.name, recipe.seed, recipe.device) == ("toy", 7, "cpu")
+    toy = recipe.build("filter", device="cpu")
+    assert (toy.num_screws, toy.q_unloaded) == (4, 3000.0)
+    assert list(recipe.rewards) == ["goal", "direction"]
+    assert recipe.rewards["direction"].weight == 10.0
+    assert recipe.rewards["direction"].build().scale == 2.0
+    assert recipe.env.max_steps == 50 and recipe.env.step_size == 0.25
+
+
+def test_resolved_recipe_round_trips_with_defaults_filled(toy_plugins, write, tmp_path):
+    recipe = load_recipe(write("toy.toml", BASE))
+    resolved = write("resolved.toml", recipe.to_toml())
+    again = load_recipe(resolved)
+    assert again.resolved() == recipe.resolved()
+    assert again.resolved()["filter"]["q_unloaded"] == 3000.0
+
+
+def test_every_error_is_reported_at_once_with_path_and_line(toy_plugins, write):
+    text = BASE.replace('kind = "toy-agent"', 'kind = "toy-agnet"').replace("num_screws = 4", 'num_screws = "four"')
+    text += "\n[filtre]\nkind = 'x'\n\n[eval]\nepisodes = 0\nepisdes = 3\n"
+    with pytest.raises(RecipeError) as info:
+        load_recipe(write("bad.toml", text))
+    found = problems(info)
+    assert len(found) == 5, found
+    joined = "\n".join(found)
+    assert "filtre (bad.toml line" in joined and "did you mean 'filter'?" in joined
+    assert "agent.kind (bad.toml line 19)" in joined and "did you mean 'toy-agent'?" in joined
+    assert "filter.num_screws (bad.toml line 7)" in joined
+    assert "eval.episodes" in joined and "greater than or equal to 1" in joined
+    assert "eval.episdes" in joined and "did you mean 'episodes'?" in joined
+
+
+def test_missing_file_and_toml_syntax_errors(toy_plugins, write, tmp_path):
+    with pytest.raises(RecipeError, match="does not exist"):
+        load_recipe(tmp_path / "nope.toml")
+    with pytest.raises(RecipeError, match=r"line 3, column \d+"):
+        load_recipe(write("syntax.toml", "seed = 1\n[filter]\nkind = \n"))
+
+
+def test_unknown_kind_suggests_the_closest_installed(toy_plugins, write):
+    with pytest.raises(RecipeError) as info:
+        load_recipe(write("k.toml", '[filter]\nkind = "toy-filtr"\n'))
+    assert "did you mean 'toy-filter'?" in problems(info)[0]
+    assert "Installed: toy-filter" in problems(info)[0]
+
+
+def test_missing_kind_and_wrong_top_level_types(toy_plugins, write):
+    with pytest.raises(RecipeError) as info:
+        load_recipe(write("k.toml", 'seed = "one"\ndevice = "gpu"\n[filter]\nnum_screws = 2\n'))
+    joined = "\n".join(problems(info))
+    assert "seed" in joined and "integer" in joined
+    assert "device" in joined and "'cuda'" in joined
+    assert "filter.kind" in joined and "missing" in joined
+
+
+def test_out_of_range_values_are_errors(toy_plugins, write):
+    with pytest.raises(RecipeError, match=r"filter.q_unloaded .*greater than 0"):
+        load_recipe(write("q.toml", BASE.replace("num_screws = 4", "q_unloaded = -1.0")))
+    with pytest.raises(RecipeError, match=r"filter.shape .*'chebyshev' or 'butterworth'"):
+        load_recipe(write("s.toml", BASE.replace("num_screws = 4", 'shape = "elliptic"')))
+
+
+def test_overrides_go_through_the_same_validation(toy_plugins, write):
+    path = write("toy.toml", BASE)
+    recipe = load_recipe(path, ["seed=3", "reward.direction.weight=2.5", "filter.shape=butterworth", "env.max_steps=9"])
+    assert recipe.seed == 3 and recipe.rewards["direction"].weight == 2.5
+    assert recipe.build("filter").shape == "butterworth" and recipe.env.max_steps == 9
+    with pytest.raises(RecipeError) as info:
+        load_recipe(path, ["agent.lr_actr=1e-3", "nosuch.key=1", "seed"])
+    joined = "\n".join(problems(info))
+    assert "agent.lr_actr (override 'agent.lr_actr=1e-3')" in joined and "did you mean 'lr_actor'?" in joined
+    assert "nosuch" in joined and "unknown table" in joined
+    assert "'seed' is not of the form dotted.key=value" in joined
+
+
+def test_extends_merges_tables_and_can_drop_a_reward_term(toy_plugins, write):
+    write("base.toml", BASE)
+    child = write("child.toml", 'extends = "base.toml"\nname = "child"\n[reward]\ndirection = false\n[env]\nmax_steps = 20\n')
+    recipe = load_recipe(child)
+    assert recipe.name == "child" and list(recipe.rewards) == ["goal"]
+    assert recipe.env.max_steps == 20 and recipe.build("filter").num_screws == 4
+
+
+def test_extends_reports_the_child_line_of_an_error(toy_plugins, write):
+    write("base.toml", BASE)
+    child = write("child.toml", 'extends = "base.toml"\n\n[filter]\nq_unloaded = 0\n')
+    with pytest.raises(RecipeError, match=r"filter.q_unloaded \(child.toml line 4\)"):
+        load_recipe(child)
+
+
+def test_an_extends_cycle_is_an_error(toy_plugins, write):
+    write("a.toml", 'extends = "b.toml"\n')
+    write("b.toml", 'extends = "a.toml"\n')
+    with pytest.raises(RecipeError, match="cycle"):
+        load_recipe(write("c.toml", 'extends = "a.toml"\n'))
+
+
+def test_a_recipe_cannot_name_code(toy_plugins, write):
+    with pytest.raises(RecipeError, match="unknown filter model kind 'os.system'"):
+        load_recipe(write("evil.toml", '[filter]\nkind = "os.system"\n'))

@@ -1,0 +1,1 @@
+"""Agents: learners and classical tuners that move screws."""

@@ -1,0 +1,224 @@
+"""The ``tunekit`` command line: a thin layer over the Python API.
+
+Exit codes: 0 success, 2 invalid input (recipe, arguments, plugins), 1 failure during a run,
+130 interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.table import Table
+
+from tunekit.errors import TunekitError
+from tunekit.registry import KINDS
+
+console = Console()
+err_console = Console(stderr=True)
+
+KIND_ALIASES = {**{k: k for k in KINDS}, "filters": "filter", "observations": "observation", "rewards": "reward",
+                "agents": "agent", "transfers": "transfer", "backends": "hardware", "filter-model": "filter",
+                "reward-term": "reward"}
+
+
+def _plugins():
+    from tunekit.plugins import get_plugins
+
+    plugins = get_plugins()
+    plugins.registries  # noqa: B018  (record hook failures)
+    for failure in plugins.failures:
+        err_console.print(f"[yellow]warning:[/] {failure.message()}", highlight=False)
+    return plugins
+
+
+class TunekitGroup(click.Group):
+    """Adds plugin commands lazily, and turns TunekitError into a one-paragraph message."""
+
+    _plugin_commands_added = False
+
+    def _add_plugin_commands(self) -> None:
+        if not self._plugin_commands_added:
+            self._plugin_commands_added = True
+            from tunekit.plugins import get_plugins
+
+            get_plugins().add_commands(self)
+
+    def list_commands(self, ctx):
+        self._add_plugin_commands()
+        return super().list_commands(ctx)
+
+    def get_command(self, ctx, name):
+        self._add_plugin_commands()
+        return super().get_command(ctx, name)
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except TunekitError as exc:
+            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            ctx.exit(exc.exit_code)
+        except KeyboardInterrupt:
+            err_console.print("[bold yellow]interrupted.[/]")
+            ctx.exit(130)
+
+
+@click.group(cls=TunekitGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="tunekit")
+def cli():
+    """tunekit: train agents that tune microwave cavity filters."""
+
+
+def _load(recipe: str, overrides: tuple[str, ...]):
+    from tunekit.recipe import load_recipe
+
+    return load_recipe(recipe, list(overrides), plugins=_plugins())
+
+
+@cli.command()
+@click.argument("recipe", type=click.Path(dir_okay=False))
+@click.argument("overrides", nargs=-1)
+def validate(recipe, overrides):
+    """Check RECIPE (and dotted key=value OVERRIDES) without building anything."""
+    loaded = _load(recipe, overrides)
+    table = Table(title=f"recipe {loaded.name!r} is valid", show_header=True)
+    table.add_column("table")
+    table.add_column("kind")
+    table.add_column("from")
+    for path, spec in loaded.components.items():
+        weight = f" (weight {spec.weight:g})" if spec.weight is not None else ""
+        table.add_row(path, spec.component.name + weight, spec.component.owner)
+    console.print(table)
+    console.print(f"seed {loaded.seed}, device {loaded.device}")
+
+
+@cli.command()
+@click.argument("recipe", required=False, type=click.Path(dir_okay=False))
+@click.argument("overrides", nargs=-1)
+@click.option("--out", type=click.Path(file_okay=False), help="run folder (default runs/<name>-<timestamp>)")
+@click.option("--runs", "runs_root", default="runs", show_default=True, type=click.Path(file_okay=False),
+              help="where new run folders go")
+@click.option("--resume", "resume_dir", type=click.Path(file_okay=False), help="continue this interrupted run")
+@click.option("--device", help="torch device (cpu, cuda, cuda:1); overrides the recipe's")
+def run(recipe, overrides, out, runs_root, resume_dir, device):
+    """Train and evaluate RECIPE, writing a run folder."""
+    from tunekit.experiment import runner
+
+    if resume_dir:
+        if recipe or overrides:
+            raise click.UsageError("--resume continues a run with its own recipe; give no RECIPE or overrides")
+        _plugins()
+        result = runner.resume(resume_dir, device=device, console=err_console)
+    else:
+        if not recipe:
+            raise click.UsageError("give a RECIPE file, or --resume RUN_DIR")
+        loaded = _load(recipe, overrides)
+        result = runner.run(loaded, out=out, runs_root=runs_root, device=device, console=err_console)
+    _print_summary(result.summary, result.folder.path)
+
+
+def _print_summary(summary: dict, path: Path) -> None:
+    flat = _flatten(summary)
+    table = Table(title="result", show_header=False)
+    for key, value in flat.items():
+        if isinstance(value, float):
+            value = f"{value:.4g}"
+        table.add_row(key, str(value))
+    console.print(table)
+    console.print(f"run folder: {path}")
+
+
+def _flatten(data: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        elif not isinstance(value, list):
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+@cli.command()
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output")
+def plugins(as_json):
+    """Installed plugins, their distributions, versions and components."""
+    loaded = _plugins()
+    infos = loaded.info()
+    if as_json:
+        data = {
+            "plugins": [
+                {"name": i.name, "distribution": i.distribution, "version": i.version, "builtin": i.builtin,
+                 "components": i.components}
+                for i in infos
+            ],
+            "failures": [{"plugin": f.plugin, "distribution": f.distribution, "stage": f.where, "error": f.error}
+                         for f in loaded.failures],
+        }
+        click.echo(json.dumps(data, indent=2))
+        return
+    table = Table(title="tunekit plugins")
+    for column in ("plugin", "distribution", "version", "components"):
+        table.add_column(column)
+    for info in infos:
+        parts = [f"{kind}: {', '.join(names)}" for kind, names in sorted(info.components.items())]
+        table.add_row(info.name, info.distribution or "-", info.version or "-", "\n".join(parts) or "-")
+    for failure in loaded.failures:
+        table.add_row(failure.plugin, failure.distribution or "-", "-", f"[red]failed ({failure.where}): {failure.error}")
+    console.print(table)
+
+
+@cli.command(name="list")
+@click.argument("kind")
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output")
+def list_components(kind, as_json):
+    """Components of KIND (filter, observation, reward, agent, transfer, hardware) and their parameters."""
+    from tunekit.errors import unknown_name_message
+
+    if kind not in KIND_ALIASES:
+        raise TunekitError(unknown_name_message("component kind", kind, KINDS))
+    registry = _plugins().registry(KIND_ALIASES[kind])
+    rows = []
+    for component in registry:
+        params = []
+        for name, field in component.params.model_fields.items():
+            default = None if field.is_required() else field.default
+            params.append({"name": name, "type": _type_name(field.annotation), "required": field.is_required(),
+                           "default": default, "description": field.description or ""})
+        rows.append({"name": component.name, "owner": component.owner, "description": component.description,
+                     "parameters": params})
+    if as_json:
+        click.echo(json.dumps(rows, indent=2, default=str))
+        return
+    if not rows:
+        console.print(f"no {registry.label} installed")
+    for row in rows:
+        table = Table(title=f"{registry.label} [bold]{row['name']}[/] ({row['owner']})", caption=row["description"],
+                      title_justify="left", caption_justify="left")
+        for column in ("parameter", "type", "default", "description"):
+            table.add_column(column, overflow="fold")
+        for p in row["parameters"]:
+            table.add_row(p["name"], p["type"], "(required)" if p["required"] else repr(p["default"]), p["description"])
+        console.print(table)
+
+
+def _type_name(annotation) -> str:
+    text = getattr(annotation, "__name__", None) if not getattr(annotation, "__args__", None) else None
+    text = text or str(annotation)
+    return text.replace("typing.", "").replace("NoneType", "None")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console-script entry point; returns the exit code."""
+    try:
+        cli.main(args=argv, prog_name="tunekit", standalone_mode=True)
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

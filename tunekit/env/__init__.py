@@ -1,0 +1,1 @@
+"""The tuning environment: filter model + observation + reward, batched over units."""

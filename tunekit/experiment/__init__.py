@@ -1,0 +1,1 @@
+"""Experiments: run folders, the runner, evaluation, progress."""

@@ -1,0 +1,1 @@
+"""Observations: what the agent sees of a sweep."""

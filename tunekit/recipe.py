@@ -1,0 +1,425 @@
+"""Recipes: TOML files that compose components into an experiment.
+
+A recipe has top-level scalars (``seed``, ``name``, ``device``, ``description``, ``extends``) and
+tables. Component tables carry ``kind`` (a registered name) and that component's parameters::
+
+    seed = 1
+    [filter]
+    kind = "coupling-matrix"
+    preset = "paper-4"
+    [reward.direction]          # named reward terms; kind defaults to the table name
+    kind = "direction"
+    weight = 10
+
+``extends = "base.toml"`` starts from another recipe (tables merge key by key; a table whose
+``kind`` changes is replaced whole; ``reward.<name> = false`` drops an inherited reward term).
+Dotted ``key=value`` overrides (values in TOML syntax, bare words taken as strings) are applied
+last and validated like the file. Validation collects every problem with its dotted path and
+line before anything is built. A recipe never names code: components come only from plugins.
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pydantic
+from pydantic import BaseModel
+
+from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
+from tunekit.experiment.settings import EnvSettings, EvalSettings, TrainSettings
+from tunekit.registry import Component
+
+COMPONENT_TABLES = ("filter", "observation", "agent", "transfer", "hardware")
+SETTINGS_TABLES: dict[str, type[BaseModel]] = {"env": EnvSettings, "train": TrainSettings, "eval": EvalSettings}
+SCALARS: dict[str, type] = {"seed": int, "name": str, "device": str, "description": str, "extends": str}
+TABLES = (*COMPONENT_TABLES, "reward", *SETTINGS_TABLES)
+DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
+
+
+@dataclass
+class ComponentSpec:
+    """A validated component table: which class, with which parameters.
+
+    Attributes:
+        path: dotted table path (``filter``, ``reward.direction``).
+        component: the registered component.
+        params: its validated parameter model.
+        weight: the reward weight (reward terms only).
+    """
+
+    path: str
+    component: Component
+    params: BaseModel
+    weight: float | None = None
+
+    def build(self, **runtime: Any):
+        """Instantiate the component; runtime arguments (``device``) go where the class takes them."""
+        return self.component.build(self.params, **runtime)
+
+    def resolved(self) -> dict[str, Any]:
+        table: dict[str, Any] = {"kind": self.component.name}
+        if self.weight is not None:
+            table["weight"] = self.weight
+        table.update(self.params.model_dump(mode="json"))
+        return table
+
+
+@dataclass
+class Recipe:
+    """A validated recipe.
+
+    Attributes:
+        name: recipe name (``name`` key, or the file stem).
+        path: the file it came from (None when built from a dict).
+        seed: master seed of the experiment.
+        device: torch device string.
+        components: validated component tables by dotted path (``filter``, ``reward.goal``, ...).
+        settings: validated ``[env]``, ``[train]``, ``[eval]`` tables.
+        overrides: the command-line overrides applied.
+        data: the merged raw tables (after ``extends`` and overrides), before defaults.
+    """
+
+    name: str
+    path: Path | None
+    seed: int
+    device: str
+    components: dict[str, ComponentSpec]
+    settings: dict[str, BaseModel]
+    overrides: list[str] = field(default_factory=list)
+    data: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+    @property
+    def rewards(self) -> dict[str, ComponentSpec]:
+        """Reward terms by name, in recipe order."""
+        return {p.split(".", 1)[1]: c for p, c in self.components.items() if p.startswith("reward.")}
+
+    def has(self, table: str) -> bool:
+        return table in self.components
+
+    def component(self, table: str) -> ComponentSpec:
+        try:
+            return self.components[table]
+        except KeyError:
+            where = f" {self.path}" if self.path else ""
+            raise TunekitError(f"recipe{where} has no [{table}] table, which this command needs") from None
+
+    def build(self, table: str, **runtime: Any):
+        return self.component(table).build(**runtime)
+
+    @property
+    def env(self) -> EnvSettings:
+        return self.settings["env"]  # type: ignore[return-value]
+
+    @property
+    def train(self) -> TrainSettings:
+        return self.settings["train"]  # type: ignore[return-value]
+
+    @property
+    def eval(self) -> EvalSettings:
+        return self.settings["eval"]  # type: ignore[return-value]
+
+    def resolved(self) -> dict[str, Any]:
+        """The fully resolved recipe (defaults filled in), as plain data ready for TOML."""
+        out: dict[str, Any] = {"name": self.name, "seed": self.seed, "device": self.device}
+        if self.description:
+            out["description"] = self.description
+        rewards: dict[str, Any] = {}
+        for path, spec in self.components.items():
+            if path.startswith("reward."):
+                rewards[path.split(".", 1)[1]] = spec.resolved()
+            else:
+                out[path] = spec.resolved()
+        if rewards:
+            out["reward"] = rewards
+        for table, settings in self.settings.items():
+            out[table] = settings.model_dump(mode="json")
+        return _drop_none(out)
+
+    def to_toml(self) -> str:
+        import tomli_w
+
+        header = f"# resolved recipe {self.name!r}; run it again with: tunekit run recipe.toml\n"
+        return header + tomli_w.dumps(self.resolved())
+
+
+# ---------------------------------------------------------------------------------------------
+# loading
+# ---------------------------------------------------------------------------------------------
+
+
+class _Source:
+    """Where each dotted key was last set: ``file line N`` or ``override 'k=v'``."""
+
+    def __init__(self):
+        self.where: dict[str, str] = {}
+
+    def locate(self, path: str) -> str:
+        parts = path.split(".")
+        while parts:
+            hit = self.where.get(".".join(parts))
+            if hit:
+                return hit
+            parts.pop()
+        return ""
+
+
+def load_recipe(path: str | Path, overrides: list[str] | tuple[str, ...] = (), plugins=None) -> Recipe:
+    """Read, merge (``extends``), override and validate a recipe file.
+
+    Raises:
+        RecipeError: with every problem found, each naming its dotted path and line.
+    """
+    path = Path(path)
+    source = _Source()
+    data = _read_chain(path, source, [])
+    problems: list[str] = []
+    data = apply_overrides(data, overrides, source, problems)
+    return validate(data, path=path, source=source, overrides=list(overrides), plugins=plugins, problems=problems)
+
+
+def recipe_from_dict(data: dict[str, Any], overrides: list[str] | tuple[str, ...] = (), plugins=None) -> Recipe:
+    """Validate a recipe given as a dict (e.g. built in Python)."""
+    source = _Source()
+    problems: list[str] = []
+    data = apply_overrides(copy.deepcopy(data), overrides, source, problems)
+    return validate(data, path=None, source=source, overrides=list(overrides), plugins=plugins, problems=problems)
+
+
+def _read_chain(path: Path, source: _Source, chain: list[Path]) -> dict[str, Any]:
+    resolved = path.resolve()
+    if resolved in chain:
+        cycle = " -> ".join(str(p) for p in [*chain, resolved])
+        raise RecipeError([f"'extends' forms a cycle: {cycle}; a recipe cannot extend itself"], str(chain[0]))
+    if not path.is_file():
+        if chain:
+            raise RecipeError([f"'extends' names {str(path)!r}, which does not exist (paths are relative to the extending file)"], str(chain[-1]))
+        raise RecipeError([f"file {str(path)!r} does not exist" + (" (it is a folder)" if path.is_dir() else "")])
+    text = path.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RecipeError([f"TOML syntax error: {exc}; fix the line and column named"], str(path)) from None
+    own = _Source()
+    _locate_lines(text, path.name, own)
+    extends = data.pop("extends", None)
+    if extends is not None:
+        if not isinstance(extends, str):
+            raise RecipeError([f"'extends' must be a file name (a string), got {extends!r}"], str(path))
+        base = _read_chain(path.parent / extends, source, [*chain, resolved])
+        data = _merge(base, data, source, own)
+    else:
+        source.where.update(own.where)
+    return data
+
+
+def _merge(base: dict[str, Any], child: dict[str, Any], source: _Source, own: _Source) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in child.items():
+        if key == "reward" and isinstance(value, dict) and isinstance(out.get("reward"), dict):
+            rewards = out["reward"]
+            for term, table in value.items():
+                if table is False:
+                    rewards.pop(term, None)
+                elif isinstance(table, dict) and isinstance(rewards.get(term), dict) and table.get("kind", rewards[term].get("kind")) == rewards[term].get("kind"):
+                    rewards[term].update(table)
+                else:
+                    rewards[term] = table
+        elif isinstance(value, dict) and isinstance(out.get(key), dict) and value.get("kind", out[key].get("kind")) == out[key].get("kind"):
+            out[key].update(value)
+        else:
+            out[key] = value
+    for key, where in own.where.items():
+        source.where[key] = where
+    return out
+
+
+_HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
+_KEY = re.compile(r"^\s*([A-Za-z0-9_\-\"'. ]+?)\s*=")
+
+
+def _locate_lines(text: str, filename: str, source: _Source) -> None:
+    table = ""
+    for number, line in enumerate(text.splitlines(), start=1):
+        header = _HEADER.match(line)
+        if header:
+            table = _dotted(header.group(1))
+            source.where.setdefault(table, f"{filename} line {number}")
+            continue
+        key = _KEY.match(line)
+        if key:
+            dotted = _dotted(key.group(1))
+            full = f"{table}.{dotted}" if table else dotted
+            source.where[full] = f"{filename} line {number}"
+
+
+def _dotted(raw: str) -> str:
+    return ".".join(part.strip().strip("\"'") for part in raw.split("."))
+
+
+def apply_overrides(data: dict[str, Any], overrides, source: _Source, problems: list[str]) -> dict[str, Any]:
+    """Apply ``a.b.c=value`` overrides in place (values parsed as TOML, else taken as strings)."""
+    for override in overrides:
+        key, sep, raw = override.partition("=")
+        key = key.strip()
+        if not sep or not key or not re.fullmatch(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*", key):
+            problems.append(f"override {override!r} is not of the form dotted.key=value (e.g. agent.lr_actor=1e-4)")
+            continue
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        parts = key.split(".")
+        node = data
+        for i, part in enumerate(parts[:-1]):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                problems.append(f"override {override!r}: {'.'.join(parts[: i + 1])} is a value, not a table")
+                break
+            node = child
+        else:
+            node[parts[-1]] = value
+            source.where[key] = f"override {override!r}"
+    return data
+
+
+# ---------------------------------------------------------------------------------------------
+# validation
+# ---------------------------------------------------------------------------------------------
+
+
+def validate(
+    data: dict[str, Any],
+    path: Path | None = None,
+    source: _Source | None = None,
+    overrides: list[str] | None = None,
+    plugins=None,
+    problems: list[str] | None = None,
+) -> Recipe:
+    """Validate merged recipe data; every problem is reported at once in one RecipeError."""
+    from tunekit.plugins import get_plugins
+
+    plugins = plugins or get_plugins()
+    source = source or _Source()
+    problems = list(problems or [])
+
+    def problem(dotted: str, message: str) -> None:
+        where = source.locate(dotted)
+        problems.append(f"{dotted}{f' ({where})' if where else ''}: {message}")
+
+    data = dict(data)
+    data.pop("extends", None)
+    for key, value in data.items():
+        if key in SCALARS:
+            expected = SCALARS[key]
+            if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
+                problem(key, f"must be {'an integer' if expected is int else 'a string'}, got {value!r}")
+        elif key not in TABLES:
+            kind = "table" if isinstance(value, dict) else "key"
+            suggestion = closest(key, [*TABLES, *SCALARS])
+            hint = f"; did you mean {suggestion!r}?" if suggestion else ""
+            problem(key, f"unknown {kind} {key!r}{hint} Valid tables: {', '.join(TABLES)}; valid top-level keys: {', '.join(SCALARS)}")
+        elif not isinstance(value, dict):
+            problem(key, f"must be a table ([{key}]), got {value!r}")
+
+    device = data.get("device", "cpu")
+    if isinstance(device, str) and not DEVICE_PATTERN.match(device):
+        problem("device", f"{device!r} is not a torch device; use 'cpu', 'cuda', 'cuda:N' or 'mps'")
+
+    components: dict[str, ComponentSpec] = {}
+    for table in COMPONENT_TABLES:
+        if isinstance(data.get(table), dict):
+            spec = _validate_component(table, table, dict(data[table]), plugins, problem)
+            if spec:
+                components[table] = spec
+    rewards = data.get("reward")
+    if isinstance(rewards, dict):
+        for term, table in rewards.items():
+            dotted = f"reward.{term}"
+            if not isinstance(table, dict):
+                problem(dotted, f"must be a table ([reward.{term}] with kind and weight), got {table!r}")
+                continue
+            table = dict(table)
+            weight = table.pop("weight", 1.0)
+            if isinstance(weight, bool) or not isinstance(weight, int | float):
+                problem(f"{dotted}.weight", f"must be a number, got {weight!r}")
+                weight = 1.0
+            table.setdefault("kind", term)
+            spec = _validate_component("reward", dotted, table, plugins, problem)
+            if spec:
+                spec.weight = float(weight)
+                components[dotted] = spec
+
+    settings: dict[str, BaseModel] = {}
+    for table, model in SETTINGS_TABLES.items():
+        raw = data.get(table, {})
+        if isinstance(raw, dict):
+            parsed = _validate_model(model, raw, table, problem)
+            settings[table] = parsed if parsed is not None else model()
+
+    if problems:
+        raise RecipeError(problems, str(path) if path else None)
+    name = data.get("name") or (path.stem if path else "recipe")
+    return Recipe(
+        name=name,
+        path=path,
+        seed=data.get("seed", 0),
+        device=device,
+        components=components,
+        settings=settings,
+        overrides=list(overrides or []),
+        data=data,
+        description=data.get("description", ""),
+    )
+
+
+def _validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem) -> ComponentSpec | None:
+    registry = plugins.registry(kind)
+    name = table.pop("kind", None)
+    if name is None:
+        problem(f"{dotted}.kind", f"missing; name the {registry.label} to use. Installed: {', '.join(registry.names()) or 'none'}")
+        return None
+    if not isinstance(name, str) or name not in registry:
+        message = unknown_name_message(f"{registry.label} kind", str(name), registry.names())
+        message += "".join(f" Note: {n}" for n in registry.notes)
+        problem(f"{dotted}.kind", message)
+        return None
+    component = registry.get(name)
+    params = _validate_model(component.params, table, dotted, problem)
+    return ComponentSpec(dotted, component, params) if params is not None else None
+
+
+def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, problem) -> BaseModel | None:
+    try:
+        return model(**table)
+    except pydantic.ValidationError as exc:
+        fields = list(model.model_fields)
+        for error in exc.errors():
+            loc = ".".join(str(p) for p in error["loc"])
+            key = f"{dotted}.{loc}" if loc else dotted
+            if error["type"] == "extra_forbidden":
+                bad = str(error["loc"][0])
+                suggestion = closest(bad, fields)
+                hint = f"; did you mean {suggestion!r}?" if suggestion else ""
+                problem(key, f"unknown key{hint} Valid keys: {', '.join(fields) or 'none'}")
+            elif error["type"] == "missing":
+                problem(key, "required key is missing")
+            else:
+                problem(key, f"{error['msg']}, got {error.get('input')!r}")
+        return None
+    except TunekitError as exc:
+        problem(dotted, str(exc))
+        return None
+
+
+def _drop_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _drop_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_drop_none(v) for v in value]
+    return value

@@ -1,0 +1,1 @@
+"""Reward terms: how an expert judges a screw move."""
