@@ -1,0 +1,76 @@
+"""What every agent is: observations in, screw moves out, batched over environments.
+
+Three families share this interface and the same evaluation protocol:
+
+- learners driven step by step by the training loop (DDPG, TD3, DQN): ``observe`` stores a
+  batch of transitions and runs the updates its update-to-data ratio asks for;
+- learners with their own loop (PPO through rsl-rl): ``train_with`` drives the environment;
+- tuners that do not learn (random search, coordinate search): ``learns = False``; they read the
+  measured curve (``observations["s11_db"]``, ``observations["margin_db"]``) and keep per-env state,
+  reset by ``reset(env_ids)`` at episode starts.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+
+
+@dataclass
+class EnvSpec:
+    """What an agent needs to know of the environment to build its networks.
+
+    Attributes:
+        num_envs: environments stepped together.
+        num_screws: action dimension m.
+        observation_dim: length of ``observations["policy"]``.
+        num_points: length of the measured curve ``observations["s11_db"]``.
+        max_steps: steps per episode before a time-out.
+        step_size: screw move at action 1.0, normalised screw units.
+        action_low: ``(m,)`` lower action bound (-1 unless narrowed per screw).
+        action_high: ``(m,)`` upper action bound.
+        device: torch device of every tensor exchanged.
+    """
+
+    num_envs: int
+    num_screws: int
+    observation_dim: int
+    num_points: int
+    max_steps: int
+    step_size: float
+    action_low: torch.Tensor
+    action_high: torch.Tensor
+    device: torch.device
+
+
+class Agent(ABC):
+    """An agent component. Constructor parameters are its recipe parameters (see registry)."""
+
+    learns: bool = True
+    """False for tuners that only search (no training phase)."""
+
+    discrete: bool = False
+    """True when the agent drives a discretised action set (it still emits continuous moves)."""
+
+    def setup(self, spec: EnvSpec, seed: int) -> None:
+        """Build networks and buffers for this environment; called once before training."""
+        self.spec = spec
+        self.seed = seed
+
+    @abstractmethod
+    def act(self, observations: TensorDict, explore: bool = False) -> torch.Tensor:
+        """``(n, m)`` actions in [action_low, action_high] for a batch of observations."""
+
+    def reset(self, env_ids: torch.Tensor) -> None:
+        """Episodes start anew for ``env_ids`` (stateful tuners forget their search there)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue bit for bit: networks, optimisers, buffers, RNG states."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned."""
