@@ -68,6 +68,51 @@ class Agent(ABC):
     def reset(self, env_ids: torch.Tensor) -> None:
         """Episodes start anew for ``env_ids`` (stateful tuners forget their search there)."""
 
+    def observe(
+        self,
+        observations: TensorDict,
+        actions: torch.Tensor,
+        rewards: torch.Tensor,
+        next_observations: TensorDict,
+        terminated: torch.Tensor,
+        dones: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        """Store one vector step of ``n`` transitions and run the updates it pays for.
+
+        Called by the training loop after every ``env.step`` for agents driven step by step
+        (``learns`` true and no ``train_with``).
+
+        Args:
+            observations: what ``act`` saw.
+            actions: ``(n, m)`` what ``act`` returned (exploration included).
+            rewards: ``(n,)`` weighted reward sum.
+            next_observations: the state each action led to; for an env that ended its episode and
+                auto-reset, its *terminal* observation, not the new episode's first one.
+            terminated: ``(n,)`` bool, the episode ended in a terminal state (spec met): do not
+                bootstrap. A time-out is not terminal.
+            dones: ``(n,)`` bool, the episode ended (terminal or time-out) and the env has reset.
+
+        Returns:
+            Scalars to log (``loss/critic``, ...), as 0-d tensors so nothing syncs a GPU; empty when
+            no update ran.
+        """
+        return {}
+
+    def q_values(self, observations: TensorDict) -> torch.Tensor | None:
+        """``(n,)`` the critic's value of the greedy action, for the fixed-state Q curve
+        (the paper's Fig. 10b); None for agents without a critic."""
+        return None
+
+    # Agents with their own loop (PPO through rsl-rl) define
+    #
+    #     def train_with(self, env, loop) -> None
+    #
+    # and drive ``env`` (the training env, rsl-rl VecEnv contract) themselves until ``loop.done``.
+    # Every ``env.step`` they make is counted and logged by the loop (episode rows, periodic tests,
+    # checkpoints); a step past the budget raises ``tunekit.experiment.training.StopTraining``, which
+    # the loop catches, so an external runner cannot overrun. ``loop.log({...})`` adds the agent's own
+    # scalars to metrics.jsonl and TensorBoard. See ``tunekit.experiment.training.TrainingLoop``.
+
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue bit for bit: networks, optimisers, buffers, RNG states."""
         return {}

@@ -1,0 +1,63 @@
+"""Network builders shared by the agents."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from tunekit.errors import TunekitError, unknown_name_message
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "relu": nn.ReLU,
+    "tanh": nn.Tanh,
+    "elu": nn.ELU,
+    "gelu": nn.GELU,
+    "silu": nn.SiLU,
+    "leaky_relu": nn.LeakyReLU,
+    "sigmoid": nn.Sigmoid,
+    "identity": nn.Identity,
+}
+
+
+def make_activation(name: str | type[nn.Module] | None) -> nn.Module:
+    """An activation module by name (``relu``, ``tanh``, ...), class, or None for identity."""
+    if name is None:
+        return nn.Identity()
+    if isinstance(name, type) and issubclass(name, nn.Module):
+        return name()
+    if name not in ACTIVATIONS:
+        raise TunekitError(unknown_name_message("activation", str(name), ACTIVATIONS))
+    return ACTIVATIONS[name]()
+
+
+def mlp(
+    in_dim: int,
+    hidden: list[int] | tuple[int, ...],
+    out_dim: int,
+    activation: str | type[nn.Module] = "relu",
+    output_activation: str | type[nn.Module] | None = None,
+) -> nn.Sequential:
+    """A feed-forward network ``in_dim -> hidden[0] -> ... -> out_dim``.
+
+    Args:
+        in_dim: input features.
+        hidden: widths of the hidden layers (the paper: ``[300, 600]``).
+        out_dim: outputs.
+        activation: activation after every hidden layer.
+        output_activation: activation after the last layer (``tanh`` for a bounded actor), None for linear.
+    """
+    layers: list[nn.Module] = []
+    width = in_dim
+    for size in hidden:
+        layers += [nn.Linear(width, size), make_activation(activation)]
+        width = size
+    layers.append(nn.Linear(width, out_dim))
+    if output_activation is not None:
+        layers.append(make_activation(output_activation))
+    return nn.Sequential(*layers)
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Polyak averaging ``target <- tau * source + (1 - tau) * target``, in place."""
+    with torch.no_grad():
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)

@@ -1,0 +1,96 @@
+"""A circular replay buffer of named tensor fields, kept on the agent's device.
+
+Every field is a preallocated ``(capacity, *shape)`` tensor; ``add`` writes a batch of ``n``
+transitions (one per environment) at the write position and wraps around, so storing a vector step
+is one indexed copy per field, with no Python loop over environments. ``state_dict`` holds the filled
+rows and the write position, so a resumed run samples exactly what an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from tunekit.errors import TunekitError
+
+FieldSpec = tuple[tuple[int, ...], torch.dtype]
+
+
+class ReplayBuffer:
+    """Transitions in a ring of ``capacity`` rows.
+
+    Args:
+        capacity: rows kept; the oldest are overwritten once full.
+        fields: ``{name: (shape, dtype)}`` of one transition, e.g.
+            ``{"observations": ((20,), torch.float32), "terminated": ((), torch.bool)}``.
+        device: where the rows live and where ``sample`` returns them.
+    """
+
+    def __init__(self, capacity: int, fields: dict[str, FieldSpec], device: torch.device | str = "cpu"):
+        if capacity < 1:
+            raise TunekitError(f"replay buffer capacity must be at least 1, got {capacity}")
+        self.capacity = int(capacity)
+        self.device = torch.device(device)
+        self.fields = {name: (tuple(shape), dtype) for name, (shape, dtype) in fields.items()}
+        self.storage = {
+            name: torch.zeros((self.capacity, *shape), dtype=dtype, device=self.device)
+            for name, (shape, dtype) in self.fields.items()
+        }
+        self.position = 0  # next row to write
+        self.size = 0  # rows filled
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, **batch: torch.Tensor) -> None:
+        """Store ``n`` transitions; every field given as an ``(n, *shape)`` tensor."""
+        if set(batch) != set(self.fields):
+            raise KeyError(f"replay add() needs exactly the fields {sorted(self.fields)}, got {sorted(batch)}")
+        n = next(iter(batch.values())).shape[0]
+        if n > self.capacity:  # only the newest rows can survive anyway
+            batch = {k: v[-self.capacity :] for k, v in batch.items()}
+            n = self.capacity
+        rows = (self.position + torch.arange(n, device=self.device)) % self.capacity
+        for name, value in batch.items():
+            self.storage[name][rows] = value.detach().to(self.device, self.fields[name][1])
+        self.position = (self.position + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """``batch_size`` rows drawn uniformly with replacement (``generator`` on the buffer's device)."""
+        if self.size == 0:
+            raise TunekitError("cannot sample from an empty replay buffer")
+        index = torch.randint(0, self.size, (batch_size,), device=self.device, generator=generator)
+        return {name: tensor[index] for name, tensor in self.storage.items()}
+
+    def state_dict(self) -> dict[str, Any]:
+        """Filled rows (on the CPU), write position and size."""
+        return {
+            "capacity": self.capacity,
+            "position": self.position,
+            "size": self.size,
+            "storage": {name: tensor[: self.size].cpu().clone() for name, tensor in self.storage.items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if int(state["capacity"]) != self.capacity:
+            raise TunekitError(
+                f"replay buffer: the checkpoint holds a buffer of capacity {state['capacity']}, this agent has {self.capacity}"
+            )
+        if set(state["storage"]) != set(self.fields):
+            raise TunekitError(
+                f"replay buffer: the checkpoint stores fields {sorted(state['storage'])}, this agent {sorted(self.fields)}"
+            )
+        size = int(state["size"])
+        for name, tensor in state["storage"].items():
+            shape, dtype = self.fields[name]
+            if tuple(tensor.shape[1:]) != shape:
+                raise TunekitError(
+                    f"replay buffer field {name!r}: the checkpoint's rows have shape {tuple(tensor.shape[1:])}, "
+                    f"this agent expects {shape} (another filter or observation?)"
+                )
+            self.storage[name].zero_()
+            self.storage[name][:size] = tensor.to(self.device, dtype)
+        self.size = size
+        self.position = int(state["position"])
