@@ -141,6 +141,67 @@ def _flatten(data: dict, prefix: str = "") -> dict:
     return out
 
 
+@cli.command(context_settings={"ignore_unknown_options": False})
+@click.argument("recipe")
+@click.argument("rest", nargs=-1)
+@click.option("--trials", type=click.IntRange(min=1), help="trials in the study (default [tune].trials)")
+@click.option("--storage", help="optuna RDB URL (default: SQLite file in the study folder)")
+@click.option("--study", "study_name", help="study name (default [tune].study or the recipe name)")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="worker processes")
+@click.option("--dir", "study_dir", type=click.Path(file_okay=False), help="study folder (default studies/<study>)")
+@click.option("--device", help="torch device for every trial")
+def tune(recipe, rest, trials, storage, study_name, workers, study_dir, device):
+    """Search RECIPE's [tune] space with optuna; `tunekit tune show STUDY` prints the results.
+
+    RECIPE may be followed by dotted key=value overrides applied to every trial.
+    """
+    from tunekit.experiment import tune as tuning
+
+    if recipe == "show":
+        if len(rest) != 1:
+            raise click.UsageError("usage: tunekit tune show STUDY_FOLDER_OR_NAME [--storage URL]")
+        _show_study(rest[0], storage)
+        return
+    _plugins()
+    study, folder = tuning.tune(recipe, list(rest), trials=trials, storage=storage, study=study_name,
+                                workers=workers, study_dir=study_dir, device=device)
+    _show_study(str(folder), storage if storage else None, study=study)
+
+
+def _show_study(target: str, storage: str | None, study=None) -> None:
+    import optuna
+
+    from tunekit.experiment import tune as tuning
+
+    loaded, folder, info = tuning.load_for_show(target, storage)
+    study = study or loaded
+    names = [o["metric"] for o in info.get("objectives", [])] or [f"objective {i}" for i in range(len(study.directions))]
+    states = {}
+    for trial in study.trials:
+        states[trial.state.name.lower()] = states.get(trial.state.name.lower(), 0) + 1
+    best = tuning.best_trials(study)[:10]
+    table = Table(title=f"study {study.study_name!r}: " + ", ".join(f"{n} {s}" for s, n in states.items()))
+    table.add_column("trial")
+    for name in names:
+        table.add_column(name)
+    params = list(best[0].params) if best else []
+    for key in params:
+        table.add_column(key, overflow="fold")
+    for trial in best:
+        values = [f"{v:.4g}" for v in trial.values]
+        table.add_row(str(trial.number), *values, *[f"{trial.params[k]:.4g}" if isinstance(trial.params[k], float)
+                                                    else str(trial.params[k]) for k in params])
+    console.print(table)
+    failed = [t for t in study.trials if t.state == optuna.trial.TrialState.FAIL and t.user_attrs.get("error")]
+    for trial in failed[:5]:
+        console.print(f"[red]trial {trial.number} failed:[/] {trial.user_attrs['error']}", highlight=False)
+    written = tuning.write_results(study, folder, info)
+    for path in written["plots"]:
+        console.print(f"plot: {path}")
+    if "best_recipe" in written:
+        console.print(f"best recipe: {written['best_recipe']}  (run it: tunekit run {written['best_recipe']})")
+
+
 @cli.command()
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
 def plugins(as_json):

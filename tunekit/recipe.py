@@ -31,11 +31,14 @@ import pydantic
 from pydantic import BaseModel
 
 from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
-from tunekit.experiment.settings import EnvSettings, EvalSettings, TrainSettings
+from tunekit.experiment.settings import EnvSettings, EvalSettings, TrainSettings, TuneSettings
 from tunekit.registry import Component
 
 COMPONENT_TABLES = ("filter", "observation", "agent", "transfer", "hardware")
-SETTINGS_TABLES: dict[str, type[BaseModel]] = {"env": EnvSettings, "train": TrainSettings, "eval": EvalSettings}
+SETTINGS_TABLES: dict[str, type[BaseModel]] = {
+    "env": EnvSettings, "train": TrainSettings, "eval": EvalSettings, "tune": TuneSettings,
+}
+OPTIONAL_TABLES = ("tune",)  # absent unless the recipe has them
 SCALARS: dict[str, type] = {"seed": int, "name": str, "device": str, "description": str, "extends": str}
 TABLES = (*COMPONENT_TABLES, "reward", *SETTINGS_TABLES)
 DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
@@ -357,10 +360,22 @@ def validate(
 
     settings: dict[str, BaseModel] = {}
     for table, model in SETTINGS_TABLES.items():
+        if table in OPTIONAL_TABLES and table not in data:
+            continue
         raw = data.get(table, {})
         if isinstance(raw, dict):
             parsed = _validate_model(model, raw, table, problem)
-            settings[table] = parsed if parsed is not None else model()
+            if parsed is not None:
+                settings[table] = parsed
+            elif table not in OPTIONAL_TABLES:
+                settings[table] = model()
+
+    tune = settings.get("tune")
+    if isinstance(tune, TuneSettings):
+        for key in tune.space:
+            message = field_problem(key, components, settings, data)
+            if message:
+                problem(f"tune.space.{key}", message)
 
     if problems:
         raise RecipeError(problems, str(path) if path else None)
@@ -400,7 +415,7 @@ def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, 
     except pydantic.ValidationError as exc:
         fields = list(model.model_fields)
         for error in exc.errors():
-            loc = ".".join(str(p) for p in error["loc"])
+            loc = ".".join(f'"{p}"' if "." in str(p) else str(p) for p in error["loc"])
             key = f"{dotted}.{loc}" if loc else dotted
             if error["type"] == "extra_forbidden":
                 bad = str(error["loc"][0])
@@ -415,6 +430,36 @@ def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, 
     except TunekitError as exc:
         problem(dotted, str(exc))
         return None
+
+
+def field_problem(key: str, components: dict[str, ComponentSpec], settings: dict[str, BaseModel],
+                  data: dict[str, Any]) -> str | None:
+    """Why the dotted recipe path ``key`` names no field that an override could set (None if it does)."""
+    parts = key.split(".")
+    if len(parts) == 1:
+        return None if key in ("seed",) else f"{key!r} is not a recipe field that can be searched (try seed or a table field)"
+    table, rest = parts[0], parts[1:]
+    if table == "reward":
+        if len(rest) != 2:
+            return "reward paths look like reward.<term>.<parameter> (e.g. reward.direction.weight)"
+        name = rest[0]
+        spec = components.get(f"reward.{name}")
+        if spec is None:
+            return unknown_name_message("reward term", name, [p.split(".", 1)[1] for p in components if p.startswith("reward.")])
+        fields = ["weight", *spec.component.params.model_fields]
+        field = rest[1]
+    elif table in COMPONENT_TABLES:
+        spec = components.get(table)
+        if spec is None:
+            return f"the recipe has no [{table}] table"
+        fields, field = list(spec.component.params.model_fields), ".".join(rest)
+    elif table in SETTINGS_TABLES and table != "tune":
+        fields, field = list(SETTINGS_TABLES[table].model_fields), ".".join(rest)
+    else:
+        return f"{table!r} is not a table whose fields can be searched; tables: {', '.join(t for t in TABLES if t != 'tune')}"
+    if field not in fields:
+        return unknown_name_message(f"field of [{'.'.join(parts[:-1])}]", field, fields)
+    return None
 
 
 def _drop_none(value: Any) -> Any:

@@ -31,7 +31,7 @@ from typing import Any
 from tunekit.errors import RunError, TunekitError
 
 STATUS_RUNNING, STATUS_COMPLETED = "running", "completed"
-STATUS_INTERRUPTED, STATUS_FAILED = "interrupted", "failed"
+STATUS_INTERRUPTED, STATUS_FAILED, STATUS_STOPPED = "interrupted", "failed", "stopped"
 
 
 def now_iso() -> str:
@@ -235,7 +235,9 @@ class RunFolder:
 
     @contextmanager
     def recording(self):
-        """Mark the run completed, interrupted (Ctrl-C, SIGTERM) or failed when the block ends."""
+        """Mark the run completed, interrupted (Ctrl-C, SIGTERM), stopped (``StopRun``) or failed."""
+        from tunekit.experiment.events import StopRun
+
         previous = signal.getsignal(signal.SIGTERM)
 
         def _terminate(signum, frame):
@@ -247,6 +249,10 @@ class RunFolder:
         started = time.time()
         try:
             yield self
+        except StopRun as exc:
+            self.close()
+            self.update_info(status=STATUS_STOPPED, ended=now_iso(), reason=str(exc))
+            raise
         except KeyboardInterrupt:
             self.close()
             self.update_info(status=STATUS_INTERRUPTED, ended=now_iso(), seconds=round(time.time() - started, 3))
