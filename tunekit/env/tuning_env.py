@@ -1,0 +1,391 @@
+"""The batched tuning environment: ``num_envs`` units of one filter model, stepped together.
+
+Implements rsl-rl-lib's ``VecEnv`` contract, so ``OnPolicyRunner`` trains on it as is; the
+gymnasium wrappers in ``tunekit.env.gym`` and the evaluation protocol run on the same core.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from tunekit.env import seeding
+from tunekit.errors import TunekitError
+from tunekit.experiment.settings import EnvSettings
+from tunekit.filters.base import FilterModel, Sweep
+from tunekit.observations.base import Observation
+from tunekit.rewards.base import RewardTerm, Transition, passband_index, worst_return_loss_db
+
+OBS_DTYPE = torch.float32  # what policies read, whatever the filter model computes in
+
+
+class _MeasuredSweep(Sweep):
+    """A sweep whose dB curve is computed once: observation, reward terms and spec all read it."""
+
+    def s11_db(self) -> torch.Tensor:
+        cached = self.__dict__.get("_s11_db")
+        if cached is None:
+            cached = self.__dict__["_s11_db"] = super().s11_db()
+        return cached
+
+    @classmethod
+    def of(cls, sweep: Sweep) -> "_MeasuredSweep":
+        return sweep if isinstance(sweep, cls) else cls(sweep.frequencies_mhz, sweep.s11, sweep.s21, sweep.s22)
+
+    def __getitem__(self, index) -> "_MeasuredSweep":
+        pick = lambda t: None if t is None else t[index]
+        out = _MeasuredSweep(self.frequencies_mhz, self.s11[index], pick(self.s21), pick(self.s22))
+        out.__dict__["_s11_db"] = self.s11_db()[index]
+        return out
+
+    def with_rows(self, index: torch.Tensor, rows: "_MeasuredSweep") -> "_MeasuredSweep":
+        """A copy with the rows at ``index`` replaced (out of place: the caller may hold this sweep)."""
+        put = lambda a, b: None if a is None else a.index_copy(0, index, b)
+        out = _MeasuredSweep(self.frequencies_mhz, put(self.s11, rows.s11), put(self.s21, rows.s21), put(self.s22, rows.s22))
+        out.__dict__["_s11_db"] = self.s11_db().index_copy(0, index, rows.s11_db())
+        return out
+
+
+class TuningEnv(VecEnv):
+    """``num_envs`` units of one filter model, tuned by screw moves, batched on one device.
+
+    Each step: ``z <- z + a * step_size`` for actions ``a`` in [-1, 1]^m; a screw whose move would
+    leave its range stays put (a limit hit). One ``measure`` call sweeps all envs; the observation
+    and every reward term are computed on the batch. An episode ends on success (the spec holds:
+    ``terminated``) or after ``max_steps`` moves (a time-out, reported in ``extras["time_outs"]``,
+    not a failure state). Finished envs are reset in the same step (``auto_reset``) and the step
+    returns their first observation; the observation that ended the episode is in
+    ``extras["final_observation"]``.
+
+    Random starts are uniform over each screw's range and depend only on ``(seed, env id,
+    episode number)`` (``tunekit.env.seeding``): env ``i`` of a batch and a single env with
+    ``first_env_id = i`` see the same starts, and so does every agent evaluated on the same seed.
+    Each env tunes the unit ``unit_seed``, or, with ``randomize_units``, a new unit per episode
+    drawn from the same counters, or the units of ``unit_seeds``.
+
+    Observation groups (TensorDict, batch ``(num_envs,)``, float32):
+        ``policy``: ``(n, observation.dim)`` the features; ``s11_db``: ``(n, P)`` the measured
+        curve; ``s21_db``: ``(n, P)`` when the model gives S21; ``margin_db``: ``(n,)`` how far the
+        unit is inside its spec (>= 0 passes); ``screw_moves``: ``(n, m)`` screws relative to the
+        episode start (all a robot knows of its screws). Classical tuners use the measured groups.
+
+    Extras of ``step``:
+        ``time_outs``, ``terminated``: ``(n,)`` bool, why an episode ended;
+        ``final_observation``: the observation before any reset (equal to the returned one for envs
+        that did not finish);
+        ``log``: ``{"/reward/<name>": weighted mean of the term, "/env/...": rates}``, 0-d tensors;
+        ``episode``: per-env ``(n,)`` tensors ``done, steps, success, return, limit_hits,
+        invalid_actions, worst_return_loss_db, margin_db`` and ``reward/<name>`` (episode sums), valid
+        where ``done``; it also repeats the ``log`` entries, because rsl-rl's logger reads
+        ``extras["episode"]`` in place of ``extras["log"]`` when both are present.
+
+    Invalid actions (NaN, inf, or outside [-1, 1]) follow ``invalid_actions``: ``clip`` replaces
+    NaN by 0 and clips to [-1, 1], counting each such entry (``invalid_actions`` in the episode
+    info, ``/env/invalid_actions`` in the log); ``reject`` raises ``TunekitError``.
+
+    Args:
+        filter_model: the filter type; its device and dtype are the env's.
+        observation: what the policy sees; set up (fitted) here unless it was loaded.
+        rewards: ``{name: (weight, term)}``; the reward is the weighted sum of the terms.
+        settings: the ``[env]`` settings (an ``EnvSettings`` or a dict of its fields).
+        seed: seed of the random starts (and of random units).
+        device: must match the filter model's device when given.
+        auto_reset: reset finished envs inside ``step``; when false a finished env stays frozen
+            (actions ignored, reward 0) until ``reset`` (gymnasium single env, evaluation).
+        first_env_id: id of the first env for seeding (env ``i`` has id ``first_env_id + i``).
+        unit_seeds: ``(num_envs,)`` fixed unit seed per env, instead of ``unit_seed``.
+    """
+
+    def __init__(
+        self,
+        filter_model: FilterModel,
+        observation: Observation,
+        rewards: Mapping[str, tuple[float, RewardTerm]],
+        settings: EnvSettings | Mapping[str, Any] | None = None,
+        *,
+        seed: int = 0,
+        device: str | torch.device | None = None,
+        auto_reset: bool = True,
+        first_env_id: int = 0,
+        unit_seeds: torch.Tensor | list[int] | None = None,
+    ):
+        if settings is None:
+            settings = EnvSettings()
+        elif not isinstance(settings, EnvSettings):
+            settings = EnvSettings(**dict(settings))
+        self.settings = settings
+        self.filter = filter_model
+        self.device = torch.device(filter_model.device)
+        if device is not None and torch.device(device) != self.device:
+            raise TunekitError(
+                f"env device {str(device)!r} differs from the filter model's device {str(self.device)!r}; "
+                "build the filter model on the device the env should run on"
+            )
+        self.dtype = filter_model.dtype
+        self.spec = filter_model.spec
+        self.num_envs = settings.num_envs
+        self.num_actions = filter_model.num_screws
+        self.max_episode_length = settings.max_steps
+        self.step_size = settings.step_size
+        self.invalid_actions = settings.invalid_actions
+        self.auto_reset = auto_reset
+        self.seed = int(seed)
+        self.first_env_id = int(first_env_id)
+        self.observation = observation
+        self.rewards = dict(rewards)
+        self.cfg = {"env": settings.model_dump(), "seed": self.seed, "filter": type(filter_model).__name__,
+                    "observation": type(observation).__name__,
+                    "rewards": {name: {"weight": w, "term": type(t).__name__} for name, (w, t) in self.rewards.items()}}
+
+        n, m, dev, dtype = self.num_envs, self.num_actions, self.device, self.dtype
+        self.screw_low = filter_model.screw_low.to(dev, dtype)
+        self.screw_high = filter_model.screw_high.to(dev, dtype)
+        self.env_ids = self.first_env_id + torch.arange(n, device=dev, dtype=torch.int64)
+        self.episode_count = torch.zeros(n, device=dev, dtype=torch.int64)
+        self._passband_index = passband_index(self.spec, filter_model.frequencies_mhz.to(dev))
+        self._fast_margin = self.spec.insertion_loss_db is None and not self.spec.rejection
+
+        if unit_seeds is not None:
+            if settings.randomize_units:
+                raise TunekitError("env: unit_seeds fixes each env's unit, so it cannot be combined with env.randomize_units")
+            self.unit_seeds = torch.as_tensor(unit_seeds, dtype=torch.int64, device=dev).reshape(-1)
+            if self.unit_seeds.numel() != n:
+                raise TunekitError(f"env: unit_seeds has {self.unit_seeds.numel()} seeds for {n} envs")
+        else:
+            self.unit_seeds = torch.full((n,), settings.unit_seed, device=dev, dtype=torch.int64)
+        if settings.randomize_units:
+            self.unit_seeds = self._draw_unit_seeds(self.env_ids, self.episode_count)
+        self.units = filter_model.units(self.unit_seeds)
+
+        for name, (weight, term) in self.rewards.items():
+            if not isinstance(term, RewardTerm):
+                raise TunekitError(f"reward.{name}: {type(term).__name__} is not a tunekit.rewards.RewardTerm")
+            if not isinstance(weight, int | float) or isinstance(weight, bool) or not math.isfinite(weight):
+                raise TunekitError(f"reward.{name}.weight = {weight!r}: must be a finite number")
+            term.key = f"reward.{name}"
+            term.setup(filter_model)
+        generator = torch.Generator(device=dev).manual_seed(self.seed)
+        fit_units = self.units
+        if settings.randomize_units:  # fit on many units, not only the first batch
+            ids = torch.arange(256, device=dev, dtype=torch.int64) - 1_000_000
+            fit_units = filter_model.units(self._draw_unit_seeds(ids, torch.zeros_like(ids)))
+        observation.setup(filter_model, fit_units, generator)
+
+        self.screws = torch.zeros(n, m, device=dev, dtype=dtype)
+        self.start_screws = torch.zeros_like(self.screws)
+        self.episode_length_buf = torch.zeros(n, device=dev, dtype=torch.long)
+        self.finished = torch.zeros(n, device=dev, dtype=torch.bool)
+        self.succeeded = torch.zeros(n, device=dev, dtype=torch.bool)
+        self.episode_return = torch.zeros(n, device=dev, dtype=dtype)
+        self.episode_terms = torch.zeros(n, len(self.rewards), device=dev, dtype=dtype)
+        self.episode_limit_hits = torch.zeros(n, device=dev, dtype=torch.long)
+        self.episode_invalid_actions = torch.zeros(n, device=dev, dtype=torch.long)
+        self._sweep: _MeasuredSweep | None = None
+        self.reset()
+
+    # -- starts and units ------------------------------------------------------------------------
+    def _draw_unit_seeds(self, env_ids: torch.Tensor, episodes: torch.Tensor) -> torch.Tensor:
+        return seeding.unit_seeds(seeding.episode_keys(self.seed, env_ids, episodes, seeding.STREAM_UNIT))
+
+    def _draw_starts(self, env_ids: torch.Tensor, episodes: torch.Tensor) -> torch.Tensor:
+        keys = seeding.episode_keys(self.seed, env_ids, episodes, seeding.STREAM_START)
+        u = seeding.uniform(keys, self.num_actions, self.dtype)
+        return self.screw_low + (self.screw_high - self.screw_low) * u
+
+    def _measure(self, screws: torch.Tensor, units: TensorDict) -> tuple[_MeasuredSweep, torch.Tensor, torch.Tensor]:
+        """Sweep, ``(n,)`` worst in-band return loss and ``(n,)`` spec margin, one ``measure`` call."""
+        sweep = _MeasuredSweep.of(self.filter.measure(screws, units))
+        worst = worst_return_loss_db(sweep.s11_db(), self._passband_index)
+        margin = worst - self.spec.return_loss_db if self._fast_margin else self.spec.margin_db(sweep)
+        return sweep, worst, margin
+
+    def _reset_rows(self, index: torch.Tensor) -> None:
+        ids, episodes = self.env_ids[index], self.episode_count[index]
+        starts = self._draw_starts(ids, episodes)
+        if self.settings.randomize_units:
+            seeds = self._draw_unit_seeds(ids, episodes)
+            self.unit_seeds = self.unit_seeds.index_copy(0, index, seeds)
+            self.units[index] = self.filter.units(seeds)
+        self.episode_count = self.episode_count.index_add(0, index, torch.ones_like(index))
+        self.screws = self.screws.index_copy(0, index, starts)
+        self.start_screws = self.start_screws.index_copy(0, index, starts)
+        sweep, worst, margin = self._measure(starts, self.units[index])
+        if self._sweep is None or index.numel() == self.num_envs:
+            self._sweep, self._worst, self._margin = sweep, worst, margin
+        else:
+            self._sweep = self._sweep.with_rows(index, sweep)
+            self._worst = self._worst.index_copy(0, index, worst)
+            self._margin = self._margin.index_copy(0, index, margin)
+        for buf in ("episode_length_buf", "episode_limit_hits", "episode_invalid_actions", "episode_return", "episode_terms"):
+            setattr(self, buf, getattr(self, buf).index_fill(0, index, 0))
+        self.finished = self.finished.index_fill(0, index, False)
+        self.succeeded = self.succeeded.index_fill(0, index, False)
+
+    # -- observations ---------------------------------------------------------------------------
+    def _observe(self, sweep: Sweep, worst_db: torch.Tensor, margin: torch.Tensor, moves: torch.Tensor) -> TensorDict:
+        groups = {
+            "policy": self.observation(sweep, moves).to(OBS_DTYPE),
+            "s11_db": sweep.s11_db().to(OBS_DTYPE),
+            "margin_db": margin.to(OBS_DTYPE),
+            "screw_moves": moves.to(OBS_DTYPE),
+        }
+        if sweep.s21 is not None:
+            groups["s21_db"] = sweep.s21_db().to(OBS_DTYPE)
+        return TensorDict(groups, batch_size=[sweep.num_units], device=self.device)
+
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    # -- VecEnv ---------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> tuple[TensorDict, dict]:
+        """Start a new episode in every env; ``seed`` restarts the episode counters under a new seed."""
+        if seed is not None:
+            self.seed = int(seed)
+            self.episode_count = torch.zeros_like(self.episode_count)
+        self._reset_rows(torch.arange(self.num_envs, device=self.device))
+        self._obs = self._observe(self._sweep, self._worst, self._margin, self.screws - self.start_screws)
+        return self._obs, {}
+
+    def _valid_actions(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        actions = torch.as_tensor(actions)
+        if tuple(actions.shape) != (self.num_envs, self.num_actions):
+            raise TunekitError(
+                f"actions have shape {tuple(actions.shape)}; this env takes ({self.num_envs}, {self.num_actions}) "
+                "(num_envs, num_screws), each in [-1, 1]"
+            )
+        a = actions.to(self.device, self.dtype)
+        bad = ~((a >= -1.0) & (a <= 1.0))  # NaN compares false
+        if self.invalid_actions == "reject":
+            if bool(bad.any()):
+                env, screw = (int(v) for v in bad.nonzero()[0])
+                raise TunekitError(
+                    f"env.invalid_actions = 'reject': action of env {env}, screw {screw} is {float(a[env, screw])}; "
+                    "actions must be finite and in [-1, 1] (set env.invalid_actions = 'clip' to clip them instead)"
+                )
+            return a, torch.zeros(self.num_envs, device=self.device, dtype=torch.long)
+        a = torch.nan_to_num(a, nan=0.0).clamp(-1.0, 1.0)
+        return a, bad.sum(dim=1)
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Move the screws of every env by ``actions * step_size``.
+
+        Args:
+            actions: ``(num_envs, num_screws)`` in [-1, 1].
+
+        Returns:
+            observations (TensorDict), rewards ``(n,)``, dones ``(n,)`` bool, extras (see the class).
+        """
+        a, invalid = self._valid_actions(actions)
+        active = ~self.finished
+        if not self.auto_reset:
+            a = a * active[:, None]
+            invalid = invalid * active
+        z = self.screws
+        proposed = z + a * self.step_size
+        hits = (proposed < self.screw_low) | (proposed > self.screw_high)
+        z_new = torch.where(hits, z, proposed)
+        sweep, worst, margin = self._measure(z_new, self.units)
+        success = margin >= 0
+        transition = Transition(
+            before=self._sweep, after=sweep, spec=self.spec, screws_before=z, screws_after=z_new,
+            limit_hits=hits, success=success, actions=a, passband_index=self._passband_index,
+            worst_return_loss_before_db=self._worst, worst_return_loss_after_db=worst,
+        )
+        reward = torch.zeros(self.num_envs, device=self.device, dtype=self.dtype)
+        log: dict[str, torch.Tensor] = {}
+        terms = []
+        for name, (weight, term) in self.rewards.items():
+            r = weight * term(transition)
+            if not self.auto_reset:
+                r = r * active
+            terms.append(r)
+            reward = reward + r
+            log[f"/reward/{name}"] = r.mean()
+        if not self.auto_reset:
+            success = success & active
+            hits = hits & active[:, None]
+            reward = reward * active
+        self.episode_length_buf = self.episode_length_buf + active
+        time_out = (self.episode_length_buf >= self.max_episode_length) & ~success & active
+        done = success | time_out
+        hit_count = hits.sum(dim=1)
+        self.episode_return = self.episode_return + reward
+        if terms:
+            self.episode_terms = self.episode_terms + torch.stack(terms, dim=1)
+        self.episode_limit_hits = self.episode_limit_hits + hit_count
+        self.episode_invalid_actions = self.episode_invalid_actions + invalid
+        self.succeeded = self.succeeded | success
+        self.screws, self._sweep, self._worst, self._margin = z_new, sweep, worst, margin
+
+        obs = self._observe(sweep, worst, margin, z_new - self.start_screws)
+        log["/env/success"] = success.to(OBS_DTYPE).mean()
+        log["/env/limit_hits"] = hit_count.to(OBS_DTYPE).mean()
+        log["/env/invalid_actions"] = invalid.to(OBS_DTYPE).mean()
+        log["/env/worst_return_loss_db"] = worst.to(OBS_DTYPE).mean()
+        episode = {**self.episode_stats(), "done": done, **log}
+        extras = {"time_outs": time_out, "terminated": success, "final_observation": obs, "log": log, "episode": episode}
+
+        if self.auto_reset:
+            index = done.nonzero().squeeze(1)
+            if index.numel() > 0:
+                self._reset_rows(index)
+                obs = obs.clone()
+                obs[index] = self._observe(
+                    self._sweep[index], self._worst[index], self._margin[index], torch.zeros_like(z_new[index])
+                )
+        else:
+            self.finished = self.finished | done
+        self._obs = obs
+        return obs, reward.to(OBS_DTYPE), done, extras
+
+    def episode_stats(self) -> dict[str, torch.Tensor]:
+        """Per-env ``(n,)`` statistics of the current (or just finished) episode."""
+        stats = {
+            "steps": self.episode_length_buf.clone(),
+            "success": self.succeeded.clone(),
+            "return": self.episode_return.clone(),
+            "limit_hits": self.episode_limit_hits.clone(),
+            "invalid_actions": self.episode_invalid_actions.clone(),
+            "worst_return_loss_db": self._worst.clone(),
+            "margin_db": self._margin.clone(),
+        }
+        for k, name in enumerate(self.rewards):
+            stats[f"reward/{name}"] = self.episode_terms[:, k].clone()
+        return stats
+
+    # -- references -----------------------------------------------------------------------------
+    def tuned_screws(self) -> torch.Tensor | None:
+        """``(n, m)`` each env's unit's tuned screw positions, or None when the model does not know them."""
+        return self.filter.tuned_screws(self.units)
+
+    def oracle_steps(self) -> torch.Tensor | None:
+        """``(n,)`` int64 moves a tuner that knows the tuned screws needs from the current starts at full
+        step: ``ceil(max_k |z_k - z*_k| / step_size)``; None when the model does not know ``z*``."""
+        tuned = self.tuned_screws()
+        if tuned is None:
+            return None
+        distance = (self.start_screws - tuned.to(self.start_screws)).abs().amax(dim=1) / self.step_size
+        return torch.ceil(distance - 1e-6).clamp_min(0).to(torch.int64)
+
+    def spawn(self, **changes: Any) -> "TuningEnv":
+        """A new env on the same filter model, observation (keeping its fit) and reward terms.
+
+        ``changes`` are ``EnvSettings`` fields and constructor keywords (``seed``, ``auto_reset``,
+        ``first_env_id``, ``unit_seeds``); the rest is copied from this env.
+        """
+        fields = set(EnvSettings.model_fields)
+        settings = self.settings.model_copy(update={k: v for k, v in changes.items() if k in fields})
+        kwargs = {"seed": self.seed, "auto_reset": self.auto_reset, "first_env_id": 0, "unit_seeds": None}
+        unknown = set(changes) - fields - set(kwargs)
+        if unknown:
+            raise TypeError(f"spawn() got unknown changes {sorted(unknown)}")
+        kwargs.update({k: v for k, v in changes.items() if k not in fields})
+        return TuningEnv(self.filter, self.observation, self.rewards, EnvSettings(**settings.model_dump()), **kwargs)
+
+    def close(self) -> None:
+        """Nothing to release (kept for gymnasium-style callers)."""

@@ -1,0 +1,106 @@
+"""The paper's goal, limit and Euclidean-distance terms, plus potential-based return-loss shaping."""
+
+from __future__ import annotations
+
+import torch
+
+from tunekit.errors import TunekitError
+from tunekit.rewards.base import RewardTerm, Transition
+
+
+class Goal(RewardTerm):
+    """``target`` on the move that meets the spec, ``penalty`` on every other move (the paper's r_goal).
+
+    Args:
+        target: reward for reaching the spec (the paper: +10).
+        penalty: reward for every move that does not (the paper: -0.01, a cost per step).
+    """
+
+    def __init__(self, target: float = 10.0, penalty: float = -0.01):
+        self.target = target
+        self.penalty = penalty
+
+    def __call__(self, transition: Transition) -> torch.Tensor:
+        s = transition.success
+        return torch.where(s, self.target, self.penalty).to(transition.screws_after.dtype)
+
+
+class Limit(RewardTerm):
+    """``penalty / m`` for each of the m screws whose move was refused at its range limit (the paper's r_limit).
+
+    With all screws at a limit the term gives ``penalty`` in total.
+
+    Args:
+        penalty: total reward when every screw hits a limit (the paper: -0.1).
+    """
+
+    def __init__(self, penalty: float = -0.1):
+        self.penalty = penalty
+
+    def __call__(self, transition: Transition) -> torch.Tensor:
+        hits = transition.limit_hits
+        return hits.to(transition.screws_after.dtype).mean(dim=1) * self.penalty
+
+
+class Distance(RewardTerm):
+    """The paper's Euclidean baseline: ``improved`` when the distance to the spec line shrank, else ``otherwise``.
+
+    ``delta = sqrt(sum over passband points with S11 above the line of (S11_dB + RL)^2)``, with RL
+    the spec's return loss; a tuned curve has delta 0, and a move that keeps it at 0 is not an
+    improvement.
+
+    Args:
+        improved: reward when delta decreased (the paper: 1).
+        otherwise: reward when it did not (the paper: 0).
+    """
+
+    def __init__(self, improved: float = 1.0, otherwise: float = 0.0):
+        self.improved = improved
+        self.otherwise = otherwise
+
+    @staticmethod
+    def delta(s11_db: torch.Tensor, passband_index: torch.Tensor, return_loss_db: float) -> torch.Tensor:
+        """``(n,)`` the paper's delta_t from ``(n, P)`` S11 dB."""
+        excess = (s11_db.index_select(1, passband_index) + return_loss_db).clamp_min(0.0)
+        return excess.square().sum(dim=1).sqrt()
+
+    def __call__(self, transition: Transition) -> torch.Tensor:
+        rl, index = transition.spec.return_loss_db, transition.passband_index
+        before = self.delta(transition.before.s11_db(), index, rl)
+        after = self.delta(transition.after.s11_db(), index, rl)
+        return torch.where(after < before, self.improved, self.otherwise).to(before.dtype)
+
+
+class ReturnLossShaping(RewardTerm):
+    """Potential-based shaping on the worst in-band return loss: ``gamma * phi(s') - phi(s)``.
+
+    ``phi(s) = -max(0, RL - worst_return_loss_db(s)) / scale_db``: how many dB the worst in-band
+    point still misses the spec, negative, 0 once the return loss is met. Shaping of this form
+    (Ng, Harada & Russell 1999) leaves the optimal policy unchanged when ``gamma`` is the agent's
+    discount; the potential of the terminal (spec met) state is 0, which the form gives by itself.
+    A time-out is no terminal state: there ``phi(s')`` is the real next state's potential.
+
+    Args:
+        gamma: the agent's discount factor (the paper's DDPG: 0.9).
+        scale_db: dB per unit of potential; default the spec's return loss, so phi lies in [-1, 0]
+            for passive filters.
+    """
+
+    def __init__(self, gamma: float = 0.9, scale_db: float | None = None):
+        if not 0.0 <= gamma <= 1.0:
+            raise TunekitError(f"{self.key}.gamma = {gamma}: must lie in [0, 1]")
+        if scale_db is not None and scale_db <= 0:
+            raise TunekitError(f"{self.key}.scale_db = {scale_db}: must be > 0 dB")
+        self.gamma = gamma
+        self.scale_db = scale_db
+
+    def potential(self, worst_return_loss_db: torch.Tensor, return_loss_db: float) -> torch.Tensor:
+        scale = self.scale_db if self.scale_db is not None else return_loss_db
+        return -(return_loss_db - worst_return_loss_db).clamp_min(0.0) / scale
+
+    def __call__(self, transition: Transition) -> torch.Tensor:
+        rl = transition.spec.return_loss_db
+        phi_before = self.potential(transition.worst_return_loss_before_db, rl)
+        phi_after = self.potential(transition.worst_return_loss_after_db, rl)
+        phi_after = torch.where(transition.success, torch.zeros_like(phi_after), phi_after)
+        return self.gamma * phi_after - phi_before
