@@ -24,6 +24,7 @@ import math
 import multiprocessing
 import os
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,8 @@ from tunekit.experiment.settings import ParameterRange, TuneSettings
 from tunekit.recipe import Recipe, load_recipe
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
+# heartbeats and stale-trial retries are marked experimental in optuna; they are what we rely on
+warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
 logger = logging.getLogger(__name__)
 
 
@@ -125,13 +128,15 @@ def _pruner(settings: TuneSettings) -> optuna.pruners.BasePruner:
 def open_storage(url: str, settings: TuneSettings) -> optuna.storages.RDBStorage:
     """An RDB storage with heartbeats; an unreachable URL is a clear error."""
     try:
-        return optuna.storages.RDBStorage(
-            url,
-            engine_kwargs={"pool_pre_ping": True} if not url.startswith("sqlite") else {"connect_args": {"timeout": 30}},
-            heartbeat_interval=settings.heartbeat_s,
-            grace_period=settings.grace_s,
-            failed_trial_callback=optuna.storages.RetryFailedTrialCallback(max_retry=settings.max_retry),
-        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return optuna.storages.RDBStorage(
+                url,
+                engine_kwargs={"pool_pre_ping": True} if not url.startswith("sqlite") else {"connect_args": {"timeout": 30}},
+                heartbeat_interval=settings.heartbeat_s,
+                grace_period=settings.grace_s,
+                heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=settings.max_retry),
+            )
     except Exception as exc:  # sqlalchemy raises many kinds; all mean the same to the user
         raise TunekitError(
             f"cannot open the study storage {hide_password(url)!r}: {type(exc).__name__}: {str(exc).splitlines()[0]}. "

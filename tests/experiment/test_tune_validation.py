@@ -1,0 +1,91 @@
+"""[tune] tables are checked before any trial runs: every searched key names a recipe field."""
+
+import optuna
+import pytest
+
+from tunekit.errors import RecipeError, TunekitError
+from tunekit.experiment import tune as tuning
+from tunekit.experiment.settings import TuneSettings
+from tunekit.recipe import load_recipe
+
+RECIPE = """
+seed = 1
+[filter]
+kind = "coupling-matrix"
+preset = "easy-2"
+
+[reward.goal]
+kind = "goal"
+
+[reward.direction]
+kind = "direction"
+weight = 10
+
+[tune]
+trials = 2
+[[tune.objectives]]
+metric = "eval.success_rate"
+direction = "maximize"
+[tune.space]
+"reward.direction.weight" = { low = 0.1, high = 100, log = true }
+"env.step_size" = { low = 0.1, high = 0.5 }
+"train.eval_every_episodes" = { low = 2, high = 8 }
+"""
+
+
+def test_a_valid_space_resolves_every_key(fresh_plugins, write):
+    recipe = load_recipe(write("t.toml", RECIPE))
+    space = recipe.settings["tune"].space
+    assert space["reward.direction.weight"].log and space["train.eval_every_episodes"].type == "int"
+
+
+@pytest.mark.parametrize(
+    "line, expected",
+    [
+        ('"reward.direction.wieght" = { low = 1, high = 2 }', "did you mean 'weight'?"),
+        ('"reward.shaping.weight" = { low = 1, high = 2 }', "unknown reward term 'shaping'"),
+        ('"agent.lr_actor" = { low = 1e-5, high = 1e-3 }', "no [agent] table"),
+        ('"env.step_sise" = { low = 0.1, high = 0.2 }', "did you mean 'step_size'?"),
+        ('"reward.goal.weight" = { low = 5, high = 1 }', "low (5) is greater than high (1)"),
+        ('"reward.goal.weight" = { low = 0, high = 1, log = true }', "log range needs low > 0"),
+        ('"filter.q_unloaded" = { choices = [] }', "choices must not be empty"),
+    ],
+)
+def test_bad_search_spaces_are_reported_with_their_key(fresh_plugins, write, line, expected):
+    with pytest.raises(RecipeError) as info:
+        load_recipe(write("t.toml", RECIPE + line + "\n"))
+    assert expected in str(info.value)
+
+
+def test_an_unreachable_storage_is_a_clear_error(fresh_plugins, write):
+    settings = load_recipe(write("t.toml", RECIPE)).settings["tune"]
+    setup = tuning.StudySetup("t.toml", [], "studies/x", "postgresql+psycopg2://u:secret@127.0.0.1:1/db", "x", 2)
+    with pytest.raises(TunekitError) as info:
+        tuning.open_study(setup, settings)
+    assert "cannot open the study storage" in str(info.value) and "secret" not in str(info.value)
+
+
+def test_a_study_that_exists_with_other_directions_is_refused(fresh_plugins, write, tmp_path):
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    optuna.create_study(storage=url, study_name="weights", direction="minimize")
+    settings = load_recipe(write("t.toml", RECIPE)).settings["tune"]
+    setup = tuning.StudySetup("t.toml", [], str(tmp_path), url, "weights", 2)
+    with pytest.raises(TunekitError, match=r"already exists .* directions \['minimize'\].*\['maximize'\]"):
+        tuning.open_study(setup, settings)
+
+
+def test_summary_values_are_found_in_nested_and_flat_summaries():
+    assert tuning.summary_value({"eval": {"success_rate": 0.5}}, "eval.success_rate") == 0.5
+    assert tuning.summary_value({"eval.success_rate": 0.25}, "eval.success_rate") == 0.25
+    with pytest.raises(KeyError):
+        tuning.summary_value({"eval": {}}, "eval.success_rate")
+
+
+def test_overrides_are_toml_values_the_recipe_parses_back():
+    assert tuning.trial_overrides({"a.b": 0.1, "c": 3, "d": "tpe", "e": True}) == ["a.b=0.1", "c=3", 'd="tpe"', "e=true"]
+
+
+def test_multi_objective_studies_do_not_prune():
+    settings = TuneSettings(objectives=[{"metric": "a"}, {"metric": "b", "direction": "minimize"}],
+                            space={"seed": {"low": 0, "high": 3}})
+    assert isinstance(tuning._pruner(settings), optuna.pruners.NopPruner)
