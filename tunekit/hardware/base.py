@@ -1,0 +1,160 @@
+"""What a bench is made of, as the rest of tunekit sees it.
+
+- ``Vna``: sets up a sweep once, then ``measure()`` takes one synchronised single sweep and returns
+  complex S11 and S21 on its frequency grid.
+- ``Robot``: moves screws by *relative* amounts (``move(deltas)`` returns once motion is complete),
+  reports positions and limits, homes, stops.
+- ``HardwareBackend`` (``tunekit.hardware.bench.Bench``): a VNA plus a robot behind the safety layer
+  (soft limits, a maximum move per step, dry runs, a journal of every move and measurement). Its
+  ``filter_model()`` is a ``FilterModel`` with one unit, so environments, policies, transfer
+  mappings and classical tuners run on hardware unchanged.
+
+Screw positions everywhere in this package are *normalised* screw units (the simulator's
+[-3, +3] scale, DOMAIN.md section 1); each robot converts to its own machine units.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class VnaSweep:
+    """One measurement.
+
+    Attributes:
+        frequencies_mhz: ``(P,)`` ascending.
+        s11: ``(P,)`` complex reflection at port 1.
+        s21: ``(P,)`` complex transmission, or None when the VNA measures S11 only.
+        timings_s: where the time went: ``sweep`` (trigger until ``*OPC?`` answered), ``transfer``
+            (trace reads), ``errors`` (``SYST:ERR?``), ``total``.
+        attempts: 1 when the first try succeeded; more after reconnects.
+    """
+
+    frequencies_mhz: np.ndarray
+    s11: np.ndarray
+    s21: np.ndarray | None = None
+    timings_s: dict[str, float] = field(default_factory=dict)
+    attempts: int = 1
+
+
+class Vna(ABC):
+    """A vector network analyzer component (``[hardware.vna]``)."""
+
+    role = "vna"
+
+    @abstractmethod
+    def connect(self) -> None:
+        """Open the connection and set the sweep up; safe to call again after a failure."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Close the connection (idempotent)."""
+
+    @abstractmethod
+    def measure(self) -> VnaSweep:
+        """One synchronised single sweep: complex S11 (and S21) on ``frequencies_mhz``."""
+
+    @property
+    @abstractmethod
+    def frequencies_mhz(self) -> np.ndarray:
+        """``(P,)`` the sweep grid (known after ``connect()``)."""
+
+    def describe(self) -> dict:
+        """What to record about the instrument in the journal (identity, resource, settings)."""
+        return {}
+
+
+@dataclass
+class RobotMove:
+    """A completed relative move.
+
+    Attributes:
+        deltas: ``(m,)`` the move sent, normalised screw units.
+        positions: ``(m,)`` positions read back after the move.
+        duration_s: from sending the move until motion complete was seen.
+    """
+
+    deltas: np.ndarray
+    positions: np.ndarray
+    duration_s: float
+
+
+class Robot(ABC):
+    """A screw robot component (``[hardware.robot]``): one axis per screw."""
+
+    role = "robot"
+    num_screws: int
+    screw_names: list[str]
+
+    @abstractmethod
+    def connect(self) -> None:
+        """Open the connection and check the robot is ready (not in alarm)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Close the connection (idempotent); does not move anything."""
+
+    @abstractmethod
+    def positions(self) -> np.ndarray:
+        """``(m,)`` screw positions now, normalised units."""
+
+    @abstractmethod
+    def move(self, deltas: np.ndarray) -> RobotMove:
+        """Move every screw by ``deltas`` (``(m,)``, normalised units); returns when motion is complete."""
+
+    @abstractmethod
+    def home(self) -> np.ndarray:
+        """Run the homing cycle; returns the positions after it."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Stop motion now (feed hold, then flush what was planned); must never raise on a dead link."""
+
+    def limits(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(low, high)`` travel of each screw the robot itself enforces, normalised units, if known."""
+        return None
+
+    def describe(self) -> dict:
+        return {}
+
+
+class HardwareBackend(ABC):
+    """A whole bench: measure a sweep, move screws by relative amounts, positions, limits, home, stop."""
+
+    num_screws: int
+    screw_names: list[str]
+
+    @abstractmethod
+    def connect(self) -> None: ...
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+    @abstractmethod
+    def measure(self) -> VnaSweep: ...
+
+    @abstractmethod
+    def move(self, deltas: np.ndarray): ...
+
+    @abstractmethod
+    def positions(self) -> np.ndarray: ...
+
+    @abstractmethod
+    def limits(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @abstractmethod
+    def home(self) -> np.ndarray: ...
+
+    @abstractmethod
+    def stop(self) -> None: ...
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

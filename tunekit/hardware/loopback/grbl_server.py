@@ -1,0 +1,349 @@
+"""A fake GRBL 1.1 screw robot on a loopback socket (``socket://127.0.0.1:PORT`` for pyserial).
+
+It behaves like a GRBL controller as far as ``serial-robot`` relies on it:
+
+- a ``Grbl 1.1h ['$' for help]`` banner on connect and after a soft reset (Ctrl-X, 0x18);
+- G-code lines answered ``ok`` once accepted into the planner (not when motion ends):
+  ``G90``/``G91``, ``G0``/``G1`` with axis words (``G91 G0 X1.5 Y-2``), ``F``, ``G4 P0``;
+- real-time bytes handled at once, outside the line stream: ``?`` status report
+  (``<Idle|MPos:0.000,0.000,0.000,0.000|FS:0,0>``, states Idle, Run, Hold:0, Alarm, Home),
+  ``!`` feed hold, ``~`` cycle start/resume, 0x18 soft reset;
+- ``$H`` homing (moves every axis to 0, then ``ok``), ``$X`` alarm unlock, ``$$`` settings, ``$I``;
+- soft limits: a target outside ``travel`` raises ``ALARM:2`` before anything moves; in the Alarm
+  state every G-code line gets ``error:9`` until ``$X`` or ``$H``; a reset during motion raises
+  ``ALARM:3``.
+
+Motion is simulated in time: all axes of a move arrive together, at ``rate`` machine units per
+second along the largest axis move. ``faults`` injects alarms, refusals, stalls and drops.
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tunekit.hardware.loopback.tcp import TcpServer
+
+BANNER = b"\r\nGrbl 1.1h ['$' for help]\r\n"
+_WORD = re.compile(r"([A-Z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")
+
+
+@dataclass
+class RobotFaults:
+    """Fault-injection switches; each counter fires that many times.
+
+    Attributes:
+        alarm_during_move: the next move stops half way with ``ALARM:1`` (a hard limit switch).
+        refuse_move: the next motion line is answered ``error:<refuse_code>`` and nothing moves.
+        stall_move: the next move never finishes (state stays Run) until a feed hold or reset.
+        drop_on_move: close the connection when the next motion line arrives (nothing moves).
+        silent_move: accept the next motion line without answering ``ok`` (a lost reply).
+    """
+
+    alarm_during_move: int = 0
+    refuse_move: int = 0
+    refuse_code: int = 20
+    stall_move: int = 0
+    drop_on_move: int = 0
+    silent_move: int = 0
+    fired: list[str] = field(default_factory=list)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def arm(self, name: str, times: int = 1) -> None:
+        if not hasattr(self, name) or name.startswith("_") or name in ("fired", "refuse_code"):
+            raise ValueError(f"unknown robot fault {name!r}")
+        with self._lock:
+            setattr(self, name, int(times))
+
+    def take(self, name: str) -> bool:
+        with self._lock:
+            left = getattr(self, name)
+            if left > 0:
+                setattr(self, name, left - 1)
+                self.fired.append(name)
+                return True
+            return False
+
+    def clear(self) -> None:
+        with self._lock:
+            for name in ("alarm_during_move", "refuse_move", "stall_move", "drop_on_move", "silent_move"):
+                setattr(self, name, 0)
+
+
+@dataclass
+class _Segment:
+    start: np.ndarray
+    target: np.ndarray
+    duration_s: float
+    began: float | None = None
+    stall: bool = False
+    alarm_at: float | None = None  # fraction of the way at which ALARM:1 trips
+
+
+class GrblServer(TcpServer):
+    """The fake robot.
+
+    Args:
+        axes: axis letters, one per screw (``"XYZA"``).
+        start: ``(m,)`` machine position at power-up, machine units.
+        travel: ``(low, high)`` machine travel of every axis (soft limits), machine units.
+        rate: axis speed, machine units per second.
+        host: loopback address.
+        port: TCP port (0: ephemeral).
+        lifetime_s: stop by itself after this long.
+    """
+
+    name = "robot"
+
+    def __init__(self, axes: str = "XYZA", start=None, travel: tuple[float, float] = (-600.0, 600.0),
+                 rate: float = 7200.0, host: str = "127.0.0.1", port: int = 0, lifetime_s: float | None = None):
+        super().__init__(host, port, lifetime_s)
+        self.axes = axes.upper()
+        m = len(self.axes)
+        self.travel = (float(travel[0]), float(travel[1]))
+        self.rate = float(rate)
+        self.faults = RobotFaults()
+        self.lines: deque[str] = deque(maxlen=200)
+        self.stats = {"moves": 0, "status_reports": 0}
+        self._motion_lock = threading.RLock()
+        self._position = np.zeros(m) if start is None else np.asarray(start, dtype=np.float64).copy()
+        if self._position.shape != (m,):
+            raise ValueError(f"start must have {m} values, one per axis {self.axes}")
+        self._queue: deque[_Segment] = deque()
+        self._hold_since: float | None = None
+        self.state = "Idle"
+        self.alarm: int | None = None
+        self.relative = False
+        self._pending_alarm: list[int] = []
+
+    # -- motion simulation ----------------------------------------------------------------------
+    def _advance(self, now: float) -> None:
+        """Bring the position up to ``now``: finish segments, start the next, trip alarms."""
+        with self._motion_lock:
+            if self._hold_since is not None:
+                return
+            while self._queue:
+                seg = self._queue[0]
+                if seg.began is None:
+                    seg.began = now
+                if seg.stall:
+                    return
+                fraction = 1.0 if seg.duration_s <= 0 else (now - seg.began) / seg.duration_s
+                if seg.alarm_at is not None and fraction >= seg.alarm_at:
+                    self._position = seg.start + (seg.target - seg.start) * seg.alarm_at
+                    self._queue.clear()
+                    self._raise_alarm(1)
+                    return
+                if fraction < 1.0:
+                    self._position = seg.start + (seg.target - seg.start) * fraction
+                    return
+                self._position = seg.target.copy()
+                self._queue.popleft()
+                if self._queue:
+                    self._queue[0].began = seg.began + seg.duration_s
+            if self.state in ("Run", "Home"):
+                self.state = "Idle"
+
+    def _raise_alarm(self, code: int) -> None:
+        self.state = "Alarm"
+        self.alarm = code
+        self._pending_alarm.append(code)
+
+    def machine_position(self) -> np.ndarray:
+        """``(m,)`` machine position now, machine units."""
+        with self._motion_lock:
+            self._advance(time.monotonic())
+            return self._position.copy()
+
+    def _planned_end(self) -> np.ndarray:
+        return self._queue[-1].target.copy() if self._queue else self._position.copy()
+
+    def _queue_move(self, target: np.ndarray, stall: bool = False, alarm_at: float | None = None) -> None:
+        start = self._planned_end()
+        distance = float(np.max(np.abs(target - start))) if target.size else 0.0
+        self._queue.append(_Segment(start, target, distance / self.rate, stall=stall, alarm_at=alarm_at))
+        self.state = "Run"
+        self.stats["moves"] += 1
+
+    # -- real-time commands ---------------------------------------------------------------------
+    def status_report(self) -> bytes:
+        with self._motion_lock:
+            position = self.machine_position()
+            state = self.state
+            if self._hold_since is not None:
+                state = "Hold:0"
+            feed = int(self.rate * 60) if state == "Run" else 0
+            self.stats["status_reports"] += 1
+        mpos = ",".join(f"{v:.3f}" for v in position)
+        return f"<{state}|MPos:{mpos}|FS:{feed},0>\r\n".encode()
+
+    def feed_hold(self) -> None:
+        with self._motion_lock:
+            self._advance(time.monotonic())
+            if self._queue and self._hold_since is None:
+                self._hold_since = time.monotonic()
+
+    def cycle_start(self) -> None:
+        with self._motion_lock:
+            if self._hold_since is not None:
+                held = time.monotonic() - self._hold_since
+                self._hold_since = None
+                if self._queue and self._queue[0].began is not None:
+                    self._queue[0].began += held
+
+    def soft_reset(self) -> bool:
+        """Flush motion; a reset while moving (not held) loses position: ALARM:3."""
+        with self._motion_lock:
+            self._advance(time.monotonic())
+            moving = bool(self._queue) and self._hold_since is None
+            self._queue.clear()
+            self._hold_since = None
+            self.relative = False
+            if moving:
+                self._raise_alarm(3)
+            elif self.state != "Alarm":
+                self.state = "Idle"
+            return moving
+
+    # -- connection -----------------------------------------------------------------------------
+    def handle(self, conn: socket.socket) -> None:
+        conn.sendall(BANNER)
+        line = bytearray()
+        while not self.stopping:
+            data = self.recv(conn)
+            if data is None:
+                return
+            out = bytearray()
+            for byte in data:
+                ch = bytes([byte])
+                if ch == b"?":
+                    out += self.status_report()
+                elif ch == b"!":
+                    self.feed_hold()
+                elif ch == b"~":
+                    self.cycle_start()
+                elif ch == b"\x18":
+                    self.soft_reset()
+                    line.clear()
+                    out += self._alarms() + BANNER
+                elif ch == b"\n":
+                    text = line.decode("ascii", "replace").strip()
+                    line.clear()
+                    if text:
+                        reply = self.execute(text)
+                        if reply is None:
+                            return  # fault: drop the connection
+                        out += reply
+                elif ch != b"\r":
+                    line += ch
+            with self._motion_lock:
+                self._advance(time.monotonic())
+                out += self._alarms()
+            if out:
+                conn.sendall(bytes(out))
+
+    def _alarms(self) -> bytes:
+        with self._motion_lock:
+            pending, self._pending_alarm = self._pending_alarm, []
+        return b"".join(f"ALARM:{code}\r\n".encode() for code in pending)
+
+    def execute(self, text: str) -> bytes | None:
+        """Reply to one line; None closes the connection (fault injection)."""
+        self.lines.append(text)
+        upper = text.upper().replace(" ", "")
+        with self._motion_lock:
+            self._advance(time.monotonic())
+            if upper.startswith("$"):
+                return self._system(upper)
+            if self.state == "Alarm":
+                return b"error:9\r\n"
+            try:
+                words = _WORD.findall(text.upper())
+            except Exception:
+                return b"error:1\r\n"
+            if not words or "".join(f"{a}{b}" for a, b in words).replace("+", "") != upper.replace("+", ""):
+                return b"error:1\r\n"
+            g_codes = [float(v) for letter, v in words if letter == "G"]
+            targets = {letter: float(v) for letter, v in words if letter in self.axes}
+            unknown_axes = [letter for letter, _ in words if letter not in self.axes and letter not in "GFPNM"]
+            if unknown_axes:
+                return b"error:20\r\n"
+            for g in g_codes:
+                if g == 90:
+                    self.relative = False
+                elif g == 91:
+                    self.relative = True
+                elif g not in (0, 1, 4):
+                    return b"error:20\r\n"
+            if 4 in g_codes:
+                return self._dwell()
+            if not targets:
+                return b"ok\r\n"
+            return self._motion(targets)
+
+    def _dwell(self) -> bytes:
+        # G4 synchronises with the planner: its ok comes once motion has ended (bounded wait).
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end and not self.stopping:
+            with self._motion_lock:
+                self._advance(time.monotonic())
+                if not self._queue:
+                    return b"ok\r\n"
+            time.sleep(0.002)
+        return b"ok\r\n"
+
+    def _motion(self, targets: dict[str, float]) -> bytes | None:
+        if self.faults.take("drop_on_move"):
+            return None
+        if self.faults.take("refuse_move"):
+            return f"error:{self.faults.refuse_code}\r\n".encode()
+        target = self._planned_end()
+        for letter, value in targets.items():
+            i = self.axes.index(letter)
+            target[i] = target[i] + value if self.relative else value
+        low, high = self.travel
+        if np.any(target < low - 1e-9) or np.any(target > high + 1e-9):
+            self._queue.clear()
+            self._raise_alarm(2)
+            return self._alarms() + b"ok\r\n"
+        stall = self.faults.take("stall_move")
+        alarm_at = 0.5 if self.faults.take("alarm_during_move") else None
+        self._queue_move(target, stall=stall, alarm_at=alarm_at)
+        if self.faults.take("silent_move"):
+            return b""
+        return b"ok\r\n"
+
+    def _system(self, upper: str) -> bytes:
+        if upper == "$X":
+            self.state, self.alarm = "Idle", None
+            return b"[MSG:Caution: Unlocked]\r\nok\r\n"
+        if upper == "$H":
+            self._queue.clear()
+            self._hold_since = None
+            self.alarm = None
+            self.state = "Home"
+            start = self._position.copy()
+            duration = float(np.max(np.abs(start))) / self.rate if start.size else 0.0
+            end = time.monotonic() + min(duration, 30.0)
+            while time.monotonic() < end and not self.stopping:
+                time.sleep(0.002)
+            self._position = np.zeros_like(start)
+            self.state = "Idle"
+            return b"ok\r\n"
+        if self.state == "Alarm":
+            return b"error:9\r\n"
+        if upper == "$$":
+            low, high = self.travel
+            lines = ["$20=1", "$22=1"]
+            lines += [f"${110 + i}={self.rate * 60:.3f}" for i in range(len(self.axes))]
+            lines += [f"${130 + i}={high - low:.3f}" for i in range(len(self.axes))]
+            return ("\r\n".join(lines) + "\r\nok\r\n").encode()
+        if upper == "$I":
+            return b"[VER:1.1h.20190825:tunekit loopback]\r\n[OPT:V,15,128]\r\nok\r\n"
+        return b"error:3\r\n"
