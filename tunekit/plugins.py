@@ -31,6 +31,7 @@ BUILTIN_PLUGINS = (
     "tunekit.observations",
     "tunekit.rewards",
     "tunekit.agents",
+    "tunekit.hardware",
 )
 
 # hook name -> registry kind

@@ -72,7 +72,7 @@ class SerialRobot(Robot):
         units_per_screw: machine units (degrees of screw rotation, mm of lead) per normalised screw
             unit; 180 maps the simulator's +-3 to +-540 degrees, as in the paper.
         origin: machine position of screw position 0, per axis or one value for all, machine units.
-        travel: ``[low, high]`` machine travel the controller enforces, machine units (for reports;
+        travel: (low, high) machine travel the controller enforces, machine units (for reports;
             the bench's soft limits are the ones that guard).
         feed_rate: none moves with G0 (rapid); a number moves with G1 at this feed, machine units/min.
         baudrate: serial speed (ignored by socket:// URLs).

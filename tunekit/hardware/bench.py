@@ -1,0 +1,488 @@
+"""``bench``: a VNA and a screw robot behind a safety layer and a journal; a filter model with one unit.
+
+Recipe / bench file::
+
+    [hardware]
+    kind = "bench"
+    max_move = 0.25              # normalised screw units per screw per step
+    screw_low = -3.0             # soft limits (one value, or one per screw)
+    screw_high = 3.0
+    [hardware.vna]
+    kind = "scpi-vna"
+    resource = "TCPIP::127.0.0.1::5025::SOCKET"
+    dialect = "rohde-schwarz"
+    [hardware.robot]
+    kind = "serial-robot"
+    url = "socket://127.0.0.1:5026"
+    axes = ["X", "Y"]
+
+Safety is enforced here, whatever the agent (or a transfer mapping) asks: each screw moves at most
+``max_move`` per step and never leaves ``[screw_low, screw_high]`` (``on_limit = "clip"`` cuts the
+move at the limit and records which screws were cut; ``"stop"`` refuses the move with
+``SoftLimitError``). NaN or infinite moves are refused. ``dry_run`` records and prints the moves but
+sends none. Ctrl-C during a move sends a feed hold and flushes the robot's plan before re-raising.
+Every move, measurement and fault goes to the journal (``tunekit.hardware.journal``) as it happens.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import torch
+from pydantic import AfterValidator, Field
+from tensordict import TensorDict
+
+from tunekit.errors import TunekitError
+from tunekit.filters.base import FilterModel, RejectionMask, Spec, Sweep
+from tunekit.hardware.base import HardwareBackend, Robot, Vna, VnaSweep
+from tunekit.hardware.errors import (
+    BenchConfigError,
+    HardwareError,
+    MotionStoppedError,
+    RobotError,
+    SoftLimitError,
+)
+from tunekit.hardware.journal import Journal
+
+TOLERANCE = 1e-9
+
+
+def _check_table(role: str):
+    """A ``[hardware.<role>]`` table: its kind must be a registered component of that role."""
+
+    def check(table: dict[str, Any]) -> dict[str, Any]:
+        from tunekit.plugins import registry
+        from tunekit.recipe import _validate_component
+
+        problems: list[str] = []
+        hardware = registry("hardware")
+        kind = table.get("kind")
+        if isinstance(kind, str) and kind in hardware and getattr(hardware.get(kind).cls, "role", None) != role:
+            fitting = [c.name for c in hardware if getattr(c.cls, "role", None) == role]
+            raise ValueError(f"kind {kind!r} is not a {role}; {role}s installed: {', '.join(fitting) or 'none'}")
+        spec = _validate_component("hardware", role, dict(table), _Plugins(), lambda path, msg: problems.append(f"{path}: {msg}"))
+        if problems:
+            raise ValueError("; ".join(problems))
+        return {"kind": spec.component.name, **spec.params.model_dump()}
+
+    return check
+
+
+class _Plugins:
+    def registry(self, kind: str):
+        from tunekit.plugins import registry
+
+        return registry(kind)
+
+
+VnaTable = Annotated[dict[str, Any], AfterValidator(_check_table("vna"))]
+RobotTable = Annotated[dict[str, Any], AfterValidator(_check_table("robot"))]
+
+
+def build_part(table: dict[str, Any], role: str):
+    from tunekit.plugins import registry
+
+    table = dict(table)
+    component = registry("hardware").get(table.pop("kind"))
+    return component.build(table)
+
+
+class Bench(HardwareBackend):
+    """A VNA and a screw robot behind soft limits, a maximum move per step and a journal.
+
+    Args:
+        vna: the hardware.vna table: kind = "scpi-vna" and its parameters.
+        robot: the hardware.robot table: kind = "serial-robot" and its parameters.
+        screw_low: soft lower limit, one value or one per screw, normalised screw units.
+        screw_high: soft upper limit, one value or one per screw, normalised screw units.
+        max_move: largest move of one screw in one step, normalised units (the paper's step is 0.25).
+        on_limit: a move past a soft limit: clip (cut it at the limit, record the screws cut) or stop
+            (refuse the whole move with SoftLimitError).
+        passband_mhz: spec passband (f1, f2), MHz (none: the trained filter's).
+        return_loss_db: spec return loss, dB (none: the trained filter's).
+        insertion_loss_db: spec insertion loss, dB (none: none, or the trained filter's).
+        dry_run: record and print the moves, send none to the robot.
+        journal: journal folder (none: no journal; ``tunekit apply`` puts one in its output folder).
+        fsync: fsync every journal record (survives a power cut; costs a disk sync per record).
+        touchstone: write a Touchstone snapshot of every measurement into the journal.
+    """
+
+    def __init__(
+        self,
+        vna: VnaTable,
+        robot: RobotTable,
+        screw_low: float | list[float] = -3.0,
+        screw_high: float | list[float] = 3.0,
+        max_move: Annotated[float, Field(gt=0)] | list[float] = 0.25,
+        on_limit: Literal["clip", "stop"] = "clip",
+        passband_mhz: tuple[float, float] | None = None,
+        return_loss_db: Annotated[float, Field(gt=0)] | None = None,
+        insertion_loss_db: Annotated[float, Field(gt=0)] | None = None,
+        dry_run: bool = False,
+        journal: str | None = None,
+        fsync: bool = True,
+        touchstone: bool = True,
+    ):
+        self.vna: Vna = vna if isinstance(vna, Vna) else build_part(vna, "vna")
+        self.robot: Robot = robot if isinstance(robot, Robot) else build_part(robot, "robot")
+        m = self.robot.num_screws
+        self.num_screws = m
+        self.screw_names = list(self.robot.screw_names)
+        self.screw_low = _per_screw(screw_low, m, "screw_low")
+        self.screw_high = _per_screw(screw_high, m, "screw_high")
+        self.max_move = _per_screw(max_move, m, "max_move")
+        if np.any(self.screw_high <= self.screw_low):
+            raise BenchConfigError(f"bench: screw_high {self.screw_high.tolist()} must exceed screw_low {self.screw_low.tolist()}")
+        if np.any(self.max_move <= 0):
+            raise BenchConfigError(f"bench: max_move {self.max_move.tolist()} must be > 0")
+        self.on_limit = on_limit
+        self.spec_values = {"passband_mhz": passband_mhz, "return_loss_db": return_loss_db,
+                            "insertion_loss_db": insertion_loss_db}
+        self.dry_run = dry_run
+        self.journal_folder = journal
+        self.fsync = fsync
+        self.write_touchstone = touchstone
+        self.journal: Journal | None = None
+        self.spec: Spec | None = None
+        self.on_move: Callable[[dict], None] | None = None  # e.g. print dry-run moves
+        self._positions: np.ndarray | None = None
+        self._dry_positions: np.ndarray | None = None
+        self.connected = False
+        self.timings_s: dict[str, float] = {}
+
+    # -- life -----------------------------------------------------------------------------------
+    def resolve_spec(self, fallback: Spec | None = None) -> Spec | None:
+        """The bench's spec: its own values, else ``fallback``'s (the trained filter's)."""
+        v = self.spec_values
+        if v["passband_mhz"] is None and fallback is None:
+            self.spec = None
+        elif v["passband_mhz"] is None:
+            self.spec = Spec(fallback.passband_mhz, v["return_loss_db"] or fallback.return_loss_db,
+                             v["insertion_loss_db"] if v["insertion_loss_db"] is not None else fallback.insertion_loss_db,
+                             fallback.rejection)
+        else:
+            self.spec = Spec(tuple(v["passband_mhz"]), v["return_loss_db"] or 20.0, v["insertion_loss_db"])
+        return self.spec
+
+    def connect(self, journal: str | Path | None = None) -> None:
+        """Connect both instruments, open the journal and record the session."""
+        if journal is not None:
+            self.journal_folder = str(journal)
+        if self.journal is None and self.journal_folder:
+            self.journal = Journal(self.journal_folder, fsync=self.fsync, screw_names=self.screw_names)
+        try:
+            self.robot.connect()
+            self._positions = self.robot.positions()
+            self.vna.connect()
+        except HardwareError as exc:
+            self._fault(exc, "connect")
+            raise
+        self._dry_positions = self._positions.copy()
+        self.connected = True
+        if self.journal is not None:
+            from tunekit.data.dataset import spec_to_dict
+
+            self.journal.record(
+                "session", format="tunekit-bench-journal", format_version=1, resumed=self.journal.resumed,
+                screw_names=self.screw_names, screw_low=self.screw_low, screw_high=self.screw_high,
+                max_move=self.max_move, on_limit=self.on_limit, dry_run=self.dry_run,
+                spec=spec_to_dict(self.spec), vna=self.vna.describe(), robot=self.robot.describe(),
+                positions=self._positions,
+            )
+
+    def reconnect(self) -> None:
+        """Reconnect both instruments after a fault (resume); the journal goes on."""
+        for part in (self.vna, self.robot):
+            try:
+                part.close()
+            except Exception:
+                pass
+        self.connected = False
+        self.connect()
+
+    def close(self) -> None:
+        for part in (self.vna, self.robot):
+            try:
+                part.close()
+            except Exception:
+                pass
+        if self.journal is not None:
+            self.journal.close()
+            self.journal = None
+        self.connected = False
+
+    # -- HardwareBackend ------------------------------------------------------------------------
+    def limits(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.screw_low.copy(), self.screw_high.copy()
+
+    def positions(self) -> np.ndarray:
+        """``(m,)`` the robot's positions (in a dry run: where the moves would have taken it)."""
+        if self.dry_run:
+            return self._dry_positions.copy()
+        try:
+            self._positions = self.robot.positions()
+        except HardwareError as exc:
+            self._fault(exc, "positions")
+            raise
+        return self._positions.copy()
+
+    def last_positions(self) -> np.ndarray:
+        """The positions last read, without asking the robot."""
+        return (self._dry_positions if self.dry_run else self._positions).copy()
+
+    def safe_move(self, requested: np.ndarray, before: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The move the safety layer allows: ``(applied, limited)``, both ``(m,)``.
+
+        Raises:
+            SoftLimitError: a NaN/inf move, or (``on_limit = "stop"``) a move past a soft limit.
+        """
+        requested = np.asarray(requested, dtype=np.float64).reshape(-1)
+        if requested.shape != (self.num_screws,):
+            raise SoftLimitError(f"bench: a move needs {self.num_screws} values ({', '.join(self.screw_names)}), got {requested.shape[0]}")
+        if not np.all(np.isfinite(requested)):
+            bad = [n for n, v in zip(self.screw_names, requested) if not np.isfinite(v)]
+            raise SoftLimitError(f"bench: refused a move with non-finite values for screw(s) {', '.join(bad)}: "
+                                 f"{requested.tolist()}; nothing moved")
+        applied = np.clip(requested, -self.max_move, self.max_move)
+        limited = np.abs(applied - requested) > TOLERANCE
+        target = before + applied
+        # a screw already outside its range (placed by hand) may only move back towards it
+        low = np.minimum(self.screw_low, before)
+        high = np.maximum(self.screw_high, before)
+        outside = (target < low - TOLERANCE) | (target > high + TOLERANCE)
+        if outside.any() and self.on_limit == "stop":
+            listed = ", ".join(f"{n} to {t:+.3f} (limits [{lo:g}, {hi:g}])" for n, t, lo, hi, o in
+                               zip(self.screw_names, target, self.screw_low, self.screw_high, outside) if o)
+            raise SoftLimitError(f"bench: refused a move past the soft limits ({listed}); on_limit = 'stop', so "
+                                 "nothing moved")
+        target = np.clip(target, low, high)
+        applied = target - before
+        return applied, limited | outside
+
+    def move(self, deltas: np.ndarray) -> dict[str, Any]:
+        """Move by ``deltas`` (``(m,)`` normalised) within the safety limits; the journal record."""
+        start = time.perf_counter()
+        requested = np.asarray(deltas, dtype=np.float64).reshape(-1)
+        before = self.last_positions() if self.dry_run else self.positions()
+        try:
+            applied, limited = self.safe_move(requested, before)
+        except SoftLimitError as exc:
+            self._fault(exc, "move", positions=before)
+            raise
+        command = self.robot.move_command(applied) if hasattr(self.robot, "move_command") else None
+        if self.dry_run:
+            self._dry_positions = before + applied
+            after, moved_s = self._dry_positions.copy(), 0.0
+        elif np.all(np.abs(applied) < TOLERANCE):
+            after, moved_s = before, 0.0
+        else:
+            try:
+                result = self.robot.move(applied)
+            except KeyboardInterrupt:
+                self.stop(reason="interrupt")
+                raise
+            except HardwareError as exc:
+                self._stop_quietly()
+                self._fault(exc, "move", positions=self._read_quietly(before), requested=requested, applied=applied)
+                raise
+            after, moved_s = result.positions, result.duration_s
+            self._positions = after
+        record = {"requested": requested, "applied": applied, "before": before, "after": after,
+                  "limited": limited, "dry_run": self.dry_run, "duration_s": moved_s, "command": command}
+        if self.journal is not None:
+            record = self.journal.record("move", **record)
+        if self.on_move is not None:
+            self.on_move(record)
+        self.timings_s["move"] = time.perf_counter() - start
+        self.timings_s["robot"] = moved_s
+        return record
+
+    def measure(self) -> VnaSweep:
+        """One sweep at the current positions, journaled (with a Touchstone snapshot)."""
+        start = time.perf_counter()
+        positions = self.last_positions()
+        try:
+            sweep = self.vna.measure()
+        except KeyboardInterrupt:
+            raise
+        except HardwareError as exc:
+            self._fault(exc, "measure", positions=positions)
+            raise
+        if self.journal is not None:
+            fields: dict[str, Any] = {"positions": positions, "points": int(sweep.frequencies_mhz.shape[0]),
+                                      "start_mhz": float(sweep.frequencies_mhz[0]), "stop_mhz": float(sweep.frequencies_mhz[-1]),
+                                      "timings_s": sweep.timings_s, "attempts": sweep.attempts}
+            if self.spec is not None:
+                torch_sweep = self.as_sweep(sweep)
+                fields["worst_return_loss_db"] = float(self.spec.worst_return_loss_db(torch_sweep)[0])
+                fields["margin_db"] = float(self.spec.margin_db(torch_sweep)[0])
+            if self.write_touchstone:
+                fields["touchstone"] = self.journal.touchstone(sweep.frequencies_mhz, sweep.s11, sweep.s21, positions)
+            self.journal.record("measure", **fields)
+        self.timings_s["measure"] = time.perf_counter() - start
+        self.timings_s["vna"] = sweep.timings_s.get("total", 0.0)
+        return sweep
+
+    def home(self) -> np.ndarray:
+        if self.dry_run:
+            self._dry_positions = np.zeros(self.num_screws)
+            return self._dry_positions.copy()
+        try:
+            self._positions = self.robot.home()
+        except HardwareError as exc:
+            self._stop_quietly()
+            self._fault(exc, "home")
+            raise
+        if self.journal is not None:
+            self.journal.record("note", text="homed", positions=self._positions)
+        return self._positions.copy()
+
+    def stop(self, reason: str = "request") -> None:
+        """Stop motion now (feed hold, flush); never raises."""
+        self._stop_quietly()
+        if self.journal is not None:
+            try:
+                self.journal.record("stop", reason=reason, positions=self._read_quietly(self._positions))
+            except Exception:
+                pass
+
+    # -- helpers --------------------------------------------------------------------------------
+    def as_sweep(self, sweep: VnaSweep, dtype: torch.dtype = torch.float64) -> Sweep:
+        """A batch-1 ``tunekit.filters.Sweep`` of a VNA sweep."""
+        complex_dtype = torch.complex128 if dtype == torch.float64 else torch.complex64
+        f = torch.as_tensor(sweep.frequencies_mhz, dtype=dtype)
+        s11 = torch.as_tensor(sweep.s11, dtype=complex_dtype)[None]
+        s21 = None if sweep.s21 is None else torch.as_tensor(sweep.s21, dtype=complex_dtype)[None]
+        return Sweep(f, s11, s21)
+
+    def _stop_quietly(self) -> None:
+        if not self.dry_run:
+            try:
+                self.robot.stop()
+            except Exception:
+                pass
+
+    def _read_quietly(self, fallback):
+        try:
+            return self.robot.positions()
+        except Exception:
+            return fallback
+
+    def _fault(self, exc: Exception, during: str, positions=None, **fields) -> None:
+        if self.journal is None:
+            return
+        try:
+            self.journal.record("fault", error=type(exc).__name__, message=str(exc), during=during,
+                                positions=positions if positions is not None else self._positions,
+                                resumable=bool(getattr(exc, "resumable", True)), **fields)
+        except Exception:
+            pass
+
+    def filter_model(self, spec: Spec | None = None, dtype: torch.dtype = torch.float32, reset_to: str = "current",
+                     device: str | torch.device = "cpu") -> "BenchFilterModel":
+        """This bench as a ``FilterModel`` with one unit (see ``BenchFilterModel``)."""
+        return BenchFilterModel(self, spec=spec, dtype=dtype, reset_to=reset_to, device=device)
+
+
+def _per_screw(value, m: int, name: str) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.ndim == 0:
+        return np.full(m, float(array))
+    if array.shape != (m,):
+        raise BenchConfigError(f"bench: {name} needs one value or {m} (one per screw), got {array.tolist()}")
+    return array.copy()
+
+
+class BenchFilterModel(FilterModel):
+    """A bench seen as a filter model: one unit; ``measure`` moves the screws there, then sweeps.
+
+    ``measure(screws)`` takes *absolute* positions in the env's frame and moves the robot by the
+    difference from where it is, through the bench's safety layer. An environment reset asks for a
+    random start far from the current position; ``reset_to`` decides what happens then:
+
+    - ``"current"`` (tunekit apply): the unit is tuned from where it stands. A jump larger than
+      ``max_move`` re-anchors the env's frame on the robot (an offset) instead of moving, so the
+      policy sees the unit as it is; observations carry only the sweep and the moves since the
+      episode start, which the offset does not change.
+    - ``"target"``: drive to the asked position in safe steps of at most ``max_move``, each one
+      journaled (the paper's test protocol of random starts).
+
+    Args:
+        bench: a connected ``Bench``.
+        spec: the spec (default: the bench's resolved spec).
+        dtype: float dtype of the sweeps returned (complex of the same precision).
+        reset_to: ``current`` or ``target`` (above).
+        device: torch device of the tensors returned.
+    """
+
+    def __init__(self, bench: Bench, spec: Spec | None = None, dtype: torch.dtype = torch.float32,
+                 reset_to: str = "current", device: str | torch.device = "cpu"):
+        if reset_to not in ("current", "target"):
+            raise BenchConfigError(f"bench filter model: reset_to must be 'current' or 'target', got {reset_to!r}")
+        if not bench.connected:
+            raise BenchConfigError("bench filter model: connect the bench first (bench.connect())")
+        self.bench = bench
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.reset_to = reset_to
+        self.spec = spec or bench.spec
+        if self.spec is None:
+            raise BenchConfigError("bench: no spec; give passband_mhz and return_loss_db in [hardware], or apply a run "
+                                   "whose filter has one")
+        self.num_screws = bench.num_screws
+        self.screw_names = list(bench.screw_names)
+        self.screw_low = torch.as_tensor(bench.screw_low, dtype=dtype, device=self.device)
+        self.screw_high = torch.as_tensor(bench.screw_high, dtype=dtype, device=self.device)
+        self.frequencies_mhz = torch.as_tensor(bench.vna.frequencies_mhz, dtype=dtype, device=self.device)
+        self.offset = np.zeros(self.num_screws)  # robot position = env screws + offset
+        self.last_sweep: VnaSweep | None = None
+        self.measurements = 0
+
+    def units(self, seeds) -> TensorDict:
+        seeds = torch.as_tensor(seeds, dtype=torch.int64).reshape(-1)
+        if seeds.numel() != 1:
+            raise TunekitError(f"a bench holds one unit; it was asked for {seeds.numel()} (set env.num_envs = 1 and "
+                               "eval.num_envs = 1 for hardware)")
+        return TensorDict({"seed": seeds.to(self.device)}, batch_size=[1], device=self.device)
+
+    def env_positions(self) -> np.ndarray:
+        return self.bench.last_positions() - self.offset
+
+    def measure(self, screws: torch.Tensor, units: TensorDict) -> Sweep:
+        screws = torch.as_tensor(screws)
+        if screws.ndim != 2 or tuple(screws.shape) != (1, self.num_screws):
+            raise TunekitError(f"bench: screw positions must be (1, {self.num_screws}) (one unit), got {tuple(screws.shape)}")
+        target = screws[0].detach().cpu().double().numpy() + self.offset
+        here = self.bench.last_positions()
+        delta = target - here
+        if np.any(np.abs(delta) > self.bench.max_move + TOLERANCE):
+            if self.reset_to == "current":
+                self.offset = here - screws[0].detach().cpu().double().numpy()
+                if self.bench.journal is not None:
+                    self.bench.journal.record("note", text="episode starts at the current positions",
+                                              positions=here, env_positions=screws[0], offset=self.offset)
+            else:
+                self._drive(target)
+        elif np.any(np.abs(delta) > TOLERANCE):
+            self.bench.move(delta)
+        sweep = self.bench.measure()
+        self.last_sweep = sweep
+        self.measurements += 1
+        out = self.bench.as_sweep(sweep, torch.float64)
+        complex_dtype = torch.complex128 if self.dtype == torch.float64 else torch.complex64
+        return Sweep(self.frequencies_mhz, out.s11.to(complex_dtype).to(self.device),
+                     None if out.s21 is None else out.s21.to(complex_dtype).to(self.device))
+
+    def _drive(self, target: np.ndarray, max_steps: int = 1000) -> None:
+        for _ in range(max_steps):
+            delta = target - self.bench.last_positions()
+            if np.all(np.abs(delta) <= TOLERANCE * 10):
+                return
+            record = self.bench.move(np.clip(delta, -self.bench.max_move, self.bench.max_move))
+            if np.all(np.abs(record["applied"]) < TOLERANCE):
+                return  # held at a soft limit
+        raise HardwareError(f"bench: could not reach {target.tolist()} within {max_steps} moves")

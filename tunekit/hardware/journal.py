@@ -1,0 +1,233 @@
+"""The bench journal: every move and measurement, appended and flushed as it happens.
+
+Format ``tunekit-bench-journal`` version 1, a folder::
+
+    journal.jsonl            one JSON object per line, written, flushed and fsync'ed one by one
+    touchstone/000012.s2p    the sweep of measurement seq 12 (.s1p when only S11 was read)
+
+Every record has ``seq`` (increasing, also across resumed sessions), ``type``, ``time_utc``
+(ISO 8601) and ``t_s`` (seconds since the session began). Types and their fields:
+
+- ``session``: a bench connected: ``format``, ``format_version``, ``screw_names``, ``screw_low``,
+  ``screw_high``, ``max_move``, ``on_limit``, ``dry_run``, ``vna`` and ``robot`` (identities and
+  settings), ``positions`` at connect, ``resumed`` (True when the journal already had records).
+- ``move``: ``requested`` / ``applied`` ``(m,)`` relative moves (normalised screw units), ``before``
+  and ``after`` positions read from the robot, ``limited`` ``(m,)`` which screws the safety layer
+  cut (soft limit or maximum move), ``dry_run``, ``duration_s``.
+- ``measure``: ``positions`` ``(m,)``, ``touchstone`` (path relative to the folder), ``points``,
+  ``start_mhz``/``stop_mhz``, ``worst_return_loss_db`` and ``margin_db`` when a spec is known,
+  ``timings_s`` (sweep, transfer, errors, total), ``attempts``.
+- ``fault``: ``error`` (the ``TunekitError`` class), ``message``, ``during`` (connect, move,
+  measure, stop), ``positions`` (last known), ``resumable``.
+- ``stop``: motion stopped on request (``reason``: interrupt, fault, ...).
+- ``note``: anything a caller adds (``tunekit apply`` writes one per step: step, action, margin).
+
+Each Touchstone file starts with ``! Parameters = {R1=0.25; R2=-1.5}`` (the screw positions of that
+measurement) so ``tunekit dataset import`` reads the folder as it reads CST exports;
+``journal_dataset()`` turns a journal into a ``tunekit-dataset`` directly (repeated positions are
+measured again on a bench; it keeps the latest sweep of each position).
+
+A crash can cut the last line short; ``read_journal`` skips such a line and says so.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tunekit.errors import TunekitError
+
+FORMAT = "tunekit-bench-journal"
+FORMAT_VERSION = 1
+JOURNAL_FILE = "journal.jsonl"
+TOUCHSTONE_DIR = "touchstone"
+
+
+class JournalError(TunekitError):
+    """A journal folder that cannot be read or written."""
+
+    exit_code = 1
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if hasattr(value, "tolist"):  # torch tensors
+        return value.tolist()
+    return value
+
+
+class Journal:
+    """Appends records to ``folder/journal.jsonl`` and sweeps to ``folder/touchstone/``.
+
+    Args:
+        folder: the journal folder (created; an existing journal is continued).
+        fsync: also fsync each record (survives a power cut; costs a disk sync per record).
+        screw_names: names for the ``! Parameters`` comments of the Touchstone files.
+    """
+
+    def __init__(self, folder: str | Path, fsync: bool = True, screw_names: list[str] | None = None):
+        self.folder = Path(folder)
+        try:
+            (self.folder / TOUCHSTONE_DIR).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise JournalError(f"journal folder {str(self.folder)!r} cannot be created: {exc}") from None
+        self.path = self.folder / JOURNAL_FILE
+        existing = read_journal(self.folder, missing_ok=True)
+        self.resumed = bool(existing)
+        self.seq = max((r.get("seq", 0) for r in existing), default=0)
+        self.fsync = fsync
+        self.screw_names = screw_names
+        self._t0 = time.monotonic()
+        self._file = self.path.open("a", encoding="utf-8")
+        self.timings_s: dict[str, float] = {"record": 0.0, "touchstone": 0.0}
+
+    def record(self, type: str, **fields: Any) -> dict[str, Any]:
+        """Append one record (flushed before this returns); the record written."""
+        start = time.perf_counter()
+        self.seq += 1
+        record = {"seq": self.seq, "type": type, "time_utc": _now(), "t_s": round(time.monotonic() - self._t0, 6)}
+        record.update(_plain(fields))
+        line = json.dumps(record, allow_nan=True)
+        if self._file.closed:
+            raise JournalError(f"journal {str(self.path)!r} is closed")
+        self._file.write(line + "\n")
+        self._file.flush()
+        if self.fsync:
+            os.fsync(self._file.fileno())
+        self.timings_s["record"] = time.perf_counter() - start
+        return record
+
+    def touchstone(self, frequencies_mhz: np.ndarray, s11: np.ndarray, s21: np.ndarray | None,
+                   positions: np.ndarray) -> str:
+        """Write the sweep of the *next* record as Touchstone; its path relative to the folder."""
+        start = time.perf_counter()
+        name = f"{self.seq + 1:06d}"
+        relative = write_touchstone(self.folder / TOUCHSTONE_DIR / name, frequencies_mhz, s11, s21,
+                                    positions, self.screw_names, comment=f"tunekit journal seq {self.seq + 1}")
+        self.timings_s["touchstone"] = time.perf_counter() - start
+        return f"{TOUCHSTONE_DIR}/{relative.name}"
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+
+
+def write_touchstone(stem: str | Path, frequencies_mhz, s11, s21=None, positions=None, screw_names=None,
+                     comment: str = "") -> Path:
+    """Write a 1-port (S11) or 2-port (reciprocal: S12 = S21, S22 unknown = S11) Touchstone file.
+
+    Returns the path written (``stem`` + ``.s1p`` or ``.s2p``).
+    """
+    import skrf
+
+    stem = Path(stem)
+    f_hz = np.asarray(frequencies_mhz, dtype=np.float64) * 1e6
+    s11 = np.asarray(s11, dtype=np.complex128).reshape(-1)
+    if s21 is None:
+        s = s11[:, None, None]
+    else:
+        s21 = np.asarray(s21, dtype=np.complex128).reshape(-1)
+        s = np.zeros((s11.shape[0], 2, 2), dtype=np.complex128)
+        s[:, 0, 0], s[:, 1, 0], s[:, 0, 1], s[:, 1, 1] = s11, s21, s21, s11
+    network = skrf.Network(frequency=skrf.Frequency.from_f(f_hz, unit="hz"), s=s, z0=50, name=stem.name)
+    lines = []
+    if positions is not None:
+        names = screw_names or [f"screw{i}" for i in range(len(positions))]
+        lines.append("Parameters = {" + "; ".join(f"{n}={float(p):.6f}" for n, p in zip(names, positions)) + "}")
+    if comment:
+        lines.append(comment)
+    if s21 is not None:
+        lines.append("S22 was not measured: it is written as S11, S12 as S21 (reciprocal)")
+    network.comments = "\n".join(lines)
+    network.write_touchstone(filename=stem.name, dir=str(stem.parent))
+    return stem.with_suffix(".s2p" if s21 is not None else ".s1p")
+
+
+def read_journal(folder: str | Path, missing_ok: bool = False) -> list[dict[str, Any]]:
+    """Every complete record of a journal folder (or of a ``journal.jsonl`` path), in order.
+
+    A last line cut short by a crash is skipped; a damaged line elsewhere is an error naming it.
+    """
+    path = Path(folder)
+    if path.is_dir() or not path.suffix:
+        path = path / JOURNAL_FILE
+    if not path.exists():
+        if missing_ok:
+            return []
+        raise JournalError(f"journal {str(path)!r} does not exist")
+    records = []
+    lines = path.read_text(encoding="utf-8").splitlines()
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            if number == len(lines):
+                continue  # a write interrupted by a crash: everything before it is intact
+            raise JournalError(f"journal {str(path)!r} line {number} is not valid JSON; the file was edited or damaged") from None
+    return records
+
+
+def journal_dataset(folder: str | Path, out: str | Path | None = None):
+    """The journal's measurements as a ``tunekit.data.Dataset`` (written to ``out`` when given).
+
+    Positions are the robot's read-back positions of each measurement; when one position was
+    measured several times the latest sweep is kept.
+    """
+    import skrf
+
+    from tunekit.data.dataset import Dataset, spec_from_dict, write_dataset
+
+    folder = Path(folder)
+    records = read_journal(folder)
+    sessions = [r for r in records if r["type"] == "session"]
+    measures = [r for r in records if r["type"] == "measure" and r.get("touchstone")]
+    if not sessions or not measures:
+        raise JournalError(f"journal {str(folder)!r} has no measurements to turn into a data set")
+    session = sessions[-1]
+    latest: dict[tuple, dict] = {}
+    for record in measures:
+        latest[tuple(np.round(record["positions"], 9))] = record
+    screws, s11, s21, grid = [], [], [], None
+    for record in latest.values():
+        network = skrf.Network(str(folder / record["touchstone"]))
+        f = network.f / 1e6
+        if grid is None:
+            grid = f
+        elif f.shape != grid.shape or not np.allclose(f, grid, rtol=1e-9, atol=0):
+            raise JournalError(f"journal {str(folder)!r}: {record['touchstone']} is on another frequency grid; "
+                               "a data set holds one grid")
+        screws.append(record["positions"])
+        s11.append(network.s[:, 0, 0])
+        if network.nports == 2:
+            s21.append(network.s[:, 1, 0])
+    data = Dataset(
+        frequencies_mhz=grid, screws=np.asarray(screws), s11=np.stack(s11),
+        s21=np.stack(s21) if len(s21) == len(s11) else None, screw_names=session["screw_names"],
+        screw_low=session["screw_low"], screw_high=session["screw_high"],
+        spec=spec_from_dict(session.get("spec")), screw_unit="normalised", source="bench-journal",
+        source_path=str(folder), extra={"journal_records": len(records), "measurements": len(measures),
+                                        "vna": session.get("vna"), "robot": session.get("robot")},
+    )
+    if out is not None:
+        write_dataset(out, data)
+        data.path = Path(out)
+    return data
