@@ -11,7 +11,7 @@ from tunekit.filters.base import FilterModel
 from tunekit.observations.window import Window, WindowName, resolve_window
 from tunekit.rewards.base import RewardTerm, Transition
 
-Variant = Literal["weighted", "cosine", "projection"]
+Variant = Literal["weighted", "share", "cosine", "projection"]
 Core = Literal["dip", "window"]
 
 
@@ -38,14 +38,18 @@ class Direction(RewardTerm):
     v_j . t_j / |t_j|^2`` is the share of point j's remaining distance to the target covered in
     the right direction; with ``clip`` each share is clipped to [-1, 1] (overshooting the line counts
     as reaching it, which keeps the term in [-1, 1] and removes the reward for jumping back and
-    forth across the line). ``variant = "cosine"`` is the paper's first form, ``(1/n) sum_j cos
+    forth across the line). ``variant = "share"`` computes that share exactly,
+    ``(|t_j| - |t'_j|) / |t_j|`` with ``t'_j`` from the next point to the same target point (equal
+    to ``weighted`` for small moves), clipped to [-1, 1]: a move and its reverse then never sum to
+    a positive reward, while ``weighted`` with the dip core pays for some sideways wiggles (second
+    order: 2-D ``t_j`` bends). ``variant = "cosine"`` is the paper's first form, ``(1/n) sum_j cos
     a_j``; ``variant = "projection"`` multiplies the cosine by the moving amount, ``|v_j| cos a_j``,
     another reading of "the moving amount of that point in the target direction" (in scaled dB).
     All variants divide by n, the number of points, so the term fades as the curve is tuned.
 
     **Points already under the line** (inside the passband and at or below -RL): ``t_j`` has no
     direction. Such a point scores 0 while its next point stays under the line, and counts as
-    moving straight away from the target if it leaves (cosine and weighted: -1; projection:
+    moving straight away from the target if it leaves (weighted, share, cosine: -1; projection:
     ``-|v_j|``), so dropping a point below the line and lifting it out again earns nothing.
     A point that does not move scores 0.
 
@@ -54,7 +58,8 @@ class Direction(RewardTerm):
     negative. This is the case the paper's Figure 9 shows the Euclidean distance getting wrong.
 
     Args:
-        variant: ``weighted`` (share of the remaining distance, our reading), ``cosine`` or ``projection``.
+        variant: ``weighted`` (the paper's formula as we read it), ``share`` (its exact form, no
+            reward for going back and forth), ``cosine`` or ``projection``.
         num_points: points each curve is resampled to (the paper's n).
         core: ``dip`` (the core follows the curve's dip) or ``window`` (a fixed frequency window).
         core_depth: for the dip core, the level that bounds it as a fraction of the curve's depth
@@ -109,6 +114,9 @@ class Direction(RewardTerm):
             )
             self._frequencies = frequencies_mhz
             self._fw = frequencies_mhz[self._window.index]
+            steps = self._fw.diff()
+            # A uniform grid (every VNA sweep we know) locates points by arithmetic, not searchsorted.
+            self._uniform = bool(steps.numel() > 0 and (steps - steps.mean()).abs().max() <= 1e-6 * steps.mean().abs())
             u = torch.linspace(0.0, 1.0, self.num_points, device=frequencies_mhz.device, dtype=frequencies_mhz.dtype)
             self._u = u
         return self._window
@@ -121,7 +129,7 @@ class Direction(RewardTerm):
         W = fw.numel()
         if self.core == "window":
             q = (fw[0] + (fw[-1] - fw[0]) * u).expand(y.shape[0], -1)
-            return q, _interp(fw, y, q)
+            return q, _interp(fw, y, q, self._uniform)
         y_max, y_min = y.amax(dim=1, keepdim=True), y.amin(dim=1, keepdim=True)
         level = y_max - self.core_depth * (y_max - y_min)
         below = y <= level
@@ -130,7 +138,7 @@ class Direction(RewardTerm):
         c1 = _crossing(fw, y, level, first - 1, first)
         c2 = _crossing(fw, y, level, last + 1, last)
         q = c1 + (c2 - c1) * u
-        return q, _interp(fw, y, q)
+        return q, _interp(fw, y, q, self._uniform)
 
     def __call__(self, transition: Transition) -> torch.Tensor:
         spec = transition.spec
@@ -146,26 +154,30 @@ class Direction(RewardTerm):
             target_f = f_a
         vx, vy = (f_b - f_a) * k, y_b - y_a
         tx, ty = (target_f - f_a) * k, line - y_a
-        done = (y_a <= line) & (f_a >= f1) & (f_a <= f2)
+        done = (y_a <= line) & (f_a >= f1) & (f_a <= f2)  # already under the line: t_j has no direction
         stays = (y_b <= line) & (f_b >= f1) & (f_b <= f2)
-        dot = vx * tx + vy * ty
         v_len = torch.sqrt(vx * vx + vy * vy)
-        t2 = tx * tx + ty * ty
-        moved = v_len > 0
+        t_len = torch.sqrt(tx * tx + ty * ty)
         tiny = torch.finfo(y_a.dtype).tiny
-        if self.variant == "weighted":
-            score = dot / t2.clamp_min(tiny)
-            if self.clip:
-                score = score.clamp(-1.0, 1.0)
-            leave = torch.full_like(score, -1.0)
-        elif self.variant == "cosine":
-            score = dot / (v_len * t2.sqrt()).clamp_min(tiny)
-            leave = torch.full_like(score, -1.0)
+        leave = torch.full_like(v_len, -1.0)
+        if self.variant == "share":
+            t_next = torch.sqrt(((target_f - f_b) * k).square() + (line - y_b).square())
+            t_next = torch.where(stays, torch.zeros_like(t_next), t_next)
+            score = ((t_len - t_next) / t_len.clamp_min(tiny)).clamp(-1.0, 1.0)
         else:
-            score = dot / t2.sqrt().clamp_min(tiny)
-            leave = -v_len
-        score = torch.where(moved, score, torch.zeros_like(score))
-        score = torch.where(done, torch.where(stays, torch.zeros_like(score), leave), score)
+            dot = vx * tx + vy * ty
+            if self.variant == "weighted":
+                score = dot / (t_len * t_len).clamp_min(tiny)
+                if self.clip:
+                    score = score.clamp(-1.0, 1.0)
+            elif self.variant == "cosine":
+                score = dot / (v_len * t_len).clamp_min(tiny)
+            else:  # projection
+                score = dot / t_len.clamp_min(tiny)
+                leave = -v_len
+        zero = torch.zeros_like(score)
+        score = torch.where(v_len > 0, score, zero)
+        score = torch.where(done, torch.where(stays, zero, leave), score)
         return score.mean(dim=1)
 
 
@@ -182,9 +194,15 @@ def _crossing(fw: torch.Tensor, y: torch.Tensor, level: torch.Tensor, outside: t
     return torch.where(off, f_i, f_o + frac.clamp(0.0, 1.0) * (f_i - f_o))
 
 
-def _interp(fw: torch.Tensor, y: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+def _interp(fw: torch.Tensor, y: torch.Tensor, q: torch.Tensor, uniform: bool = False) -> torch.Tensor:
     """Linear interpolation of ``(n, W)`` curves on the ascending grid ``fw`` at ``(n, N)`` frequencies."""
     W = fw.numel()
+    if uniform:
+        x = (q - fw[0]) * ((W - 1) / (fw[-1] - fw[0]))
+        lo = x.floor().clamp(0, W - 2).long()
+        w = (x - lo).clamp(0.0, 1.0)
+        y_lo, y_hi = y.gather(1, lo), y.gather(1, lo + 1)
+        return y_lo + w * (y_hi - y_lo)
     hi = torch.searchsorted(fw, q.contiguous()).clamp(1, W - 1)
     lo = hi - 1
     f_lo, f_hi = fw[lo], fw[hi]
