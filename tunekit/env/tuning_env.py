@@ -30,7 +30,9 @@ class _MeasuredSweep(Sweep):
     def s11_db(self) -> torch.Tensor:
         cached = self.__dict__.get("_s11_db")
         if cached is None:
-            cached = self.__dict__["_s11_db"] = super().s11_db()
+            # 10 log10 |s|^2 equals base.db's 20 log10 |s| (same -300 dB floor) without the square root.
+            power = self.s11.real.square() + self.s11.imag.square()
+            cached = self.__dict__["_s11_db"] = 10.0 * torch.log10(power.clamp_min(1e-30))
         return cached
 
     @classmethod
@@ -49,6 +51,16 @@ class _MeasuredSweep(Sweep):
         out = _MeasuredSweep(self.frequencies_mhz, put(self.s11, rows.s11), put(self.s21, rows.s21), put(self.s22, rows.s22))
         out.__dict__["_s11_db"] = self.s11_db().index_copy(0, index, rows.s11_db())
         return out
+
+
+def _same_device(a: torch.device, b: torch.device) -> bool:
+    """``cuda`` names the current GPU, so it matches ``cuda:0`` there."""
+    if a.type != b.type:
+        return False
+    if a.type == "cuda" and (a.index is None or b.index is None):
+        current = torch.cuda.current_device()
+        return (a.index if a.index is not None else current) == (b.index if b.index is not None else current)
+    return a.index == b.index or a.index is None or b.index is None
 
 
 class TuningEnv(VecEnv):
@@ -70,19 +82,22 @@ class TuningEnv(VecEnv):
 
     Observation groups (TensorDict, batch ``(num_envs,)``, float32):
         ``policy``: ``(n, observation.dim)`` the features; ``s11_db``: ``(n, P)`` the measured
-        curve; ``s21_db``: ``(n, P)`` when the model gives S21; ``margin_db``: ``(n,)`` how far the
+        curve; ``margin_db``: ``(n,)`` how far the
         unit is inside its spec (>= 0 passes); ``screw_moves``: ``(n, m)`` screws relative to the
         episode start (all a robot knows of its screws). Classical tuners use the measured groups.
 
     Extras of ``step``:
         ``time_outs``, ``terminated``: ``(n,)`` bool, why an episode ended;
+        ``limit_hits``: ``(n, m)`` bool, the screws whose move was refused this step;
         ``final_observation``: the observation before any reset (equal to the returned one for envs
         that did not finish);
         ``log``: ``{"/reward/<name>": weighted mean of the term, "/env/...": rates}``, 0-d tensors;
-        ``episode``: per-env ``(n,)`` tensors ``done, steps, success, return, limit_hits,
-        invalid_actions, worst_return_loss_db, margin_db`` and ``reward/<name>`` (episode sums), valid
-        where ``done``; it also repeats the ``log`` entries, because rsl-rl's logger reads
-        ``extras["episode"]`` in place of ``extras["log"]`` when both are present.
+        ``episode``: one entry per episode that ended this step, ``(k,)`` tensors ``steps, success,
+        return, limit_hits, invalid_actions, worst_return_loss_db, margin_db`` and ``reward/<name>``
+        (the term's episode sum), for the envs ``extras["episode_env_ids"]`` ``(k,)``; empty of them
+        when no episode ended. It also repeats the ``log`` entries: rsl-rl's logger reads
+        ``extras["episode"]`` in place of ``extras["log"]``, averaging each key over the step's
+        finished episodes (shown as ``Episode/<key>``).
 
     Invalid actions (NaN, inf, or outside [-1, 1]) follow ``invalid_actions``: ``clip`` replaces
     NaN by 0 and clips to [-1, 1], counting each such entry (``invalid_actions`` in the episode
@@ -121,7 +136,7 @@ class TuningEnv(VecEnv):
         self.settings = settings
         self.filter = filter_model
         self.device = torch.device(filter_model.device)
-        if device is not None and torch.device(device) != self.device:
+        if device is not None and not _same_device(torch.device(device), self.device):
             raise TunekitError(
                 f"env device {str(device)!r} differs from the filter model's device {str(self.device)!r}; "
                 "build the filter model on the device the env should run on"
@@ -234,8 +249,6 @@ class TuningEnv(VecEnv):
             "margin_db": margin.to(OBS_DTYPE),
             "screw_moves": moves.to(OBS_DTYPE),
         }
-        if sweep.s21 is not None:
-            groups["s21_db"] = sweep.s21_db().to(OBS_DTYPE)
         return TensorDict(groups, batch_size=[sweep.num_units], device=self.device)
 
     def get_observations(self) -> TensorDict:
@@ -327,11 +340,16 @@ class TuningEnv(VecEnv):
         log["/env/limit_hits"] = hit_count.to(OBS_DTYPE).mean()
         log["/env/invalid_actions"] = invalid.to(OBS_DTYPE).mean()
         log["/env/worst_return_loss_db"] = worst.to(OBS_DTYPE).mean()
-        episode = {**self.episode_stats(), "done": done, **log}
-        extras = {"time_outs": time_out, "terminated": success, "final_observation": obs, "log": log, "episode": episode}
+        index = done.nonzero().squeeze(1)  # the step's one host sync
+        episode: dict[str, torch.Tensor] = {}
+        if index.numel() > 0:
+            episode = {key: value.index_select(0, index) for key, value in self.episode_stats().items()}
+        extras = {
+            "time_outs": time_out, "terminated": success, "limit_hits": hits,
+            "final_observation": obs, "log": log, "episode": {**episode, **log}, "episode_env_ids": index,
+        }
 
         if self.auto_reset:
-            index = done.nonzero().squeeze(1)
             if index.numel() > 0:
                 self._reset_rows(index)
                 obs = obs.clone()

@@ -1,0 +1,190 @@
+"""Gymnasium faces of the tuning env: a single ``gymnasium.Env`` and a ``gymnasium.vector.VectorEnv``.
+
+Both run on ``TuningEnv`` (numpy float32 at the boundary), so a gymnasium-speaking library
+(stable-baselines3, CleanRL scripts, ...) trains on tunekit filters. Importing ``tunekit.env``
+registers the ids::
+
+    import gymnasium as gym
+    import tunekit.env  # noqa: F401  (registers tunekit/* ids)
+
+    env = gym.make("tunekit/CouplingMatrix-v0", preset="easy-2")
+    vec = gym.make_vec("tunekit/CouplingMatrix-v0", num_envs=64, vectorization_mode="vector_entry_point")
+
+Observation: the ``policy`` features (``Box(-inf, inf, (dim,), float32)``); action:
+``Box(-1, 1, (m,), float32)``. The measured curve and spec margin are in ``info``
+(``s11_db``, ``margin_db``), with ``limit_hits`` and ``invalid_actions`` of the step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from tunekit.env.tuning_env import TuningEnv
+
+ENV_IDS = {
+    # The paper's MDP on the coupling-matrix simulator: 20 PCA features, goal + limit + 10 * direction.
+    "tunekit/CouplingMatrix-v0": {"filter": "coupling-matrix", "preset": "paper-4"},
+}
+
+
+def _numpy(t: torch.Tensor) -> np.ndarray:
+    return t.detach().to("cpu", torch.float32).numpy()
+
+
+def _core(env: TuningEnv | None, num_envs: int, auto_reset: bool, kwargs: dict[str, Any]) -> TuningEnv:
+    if env is not None:
+        if kwargs:
+            raise TypeError(f"give either env or build arguments, not both (got {sorted(kwargs)})")
+        if env.num_envs != num_envs or env.auto_reset != auto_reset:
+            raise ValueError(f"env has num_envs={env.num_envs}, auto_reset={env.auto_reset}; need {num_envs}, {auto_reset}")
+        return env
+    from tunekit.env.build import build_env
+
+    return build_env(num_envs=num_envs, auto_reset=auto_reset, **kwargs)
+
+
+class TuningGymEnv(gymnasium.Env):
+    """One filter unit as a ``gymnasium.Env``.
+
+    ``reset(seed=s)`` restarts the episode counter under seed ``s``: episode k of this env starts
+    where episode k of env ``first_env_id`` of a batched ``TuningEnv`` with seed ``s`` does.
+    ``terminated`` is True when the spec is met, ``truncated`` at ``max_steps``.
+
+    Args:
+        env: a ``TuningEnv`` with ``num_envs = 1`` and ``auto_reset = False`` to wrap; or None to
+            build one from ``build_kwargs`` (``tunekit.env.build.build_env``: ``preset``,
+            ``observation``, ``rewards``, ``max_steps``, ``seed``, ...).
+        render_mode: only None (there is nothing to render).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, env: TuningEnv | None = None, render_mode: str | None = None, **build_kwargs: Any):
+        self.core = _core(env, 1, False, build_kwargs)
+        self.render_mode = render_mode
+        m, dim = self.core.num_actions, self.core.observation.dim
+        self.action_space = spaces.Box(-1.0, 1.0, (m,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        self._started = False
+
+    def _info(self, obs) -> dict[str, Any]:
+        return {"s11_db": _numpy(obs["s11_db"][0]), "margin_db": float(obs["margin_db"][0])}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is None and not self._started:
+            seed = self.core.seed  # the first episode is episode 0, as in the batched env
+        self._started = True
+        obs, _ = self.core.reset(seed=seed)
+        return _numpy(obs["policy"][0]), self._info(obs)
+
+    def step(self, action):
+        a = torch.as_tensor(np.asarray(action, dtype=np.float32).reshape(1, -1))
+        obs, reward, done, extras = self.core.step(a)
+        info = self._info(obs)
+        info["limit_hits"] = int(extras["limit_hits"][0].sum())
+        info["invalid_actions"] = int(self.core.episode_invalid_actions[0])
+        info["episode_steps"] = int(self.core.episode_length_buf[0])
+        return (
+            _numpy(obs["policy"][0]),
+            float(reward[0]),
+            bool(extras["terminated"][0]),
+            bool(extras["time_outs"][0]),
+            info,
+        )
+
+    def oracle_steps(self) -> int | None:
+        """Moves a tuner that knows the tuned screws needs from this episode's start (None if unknown)."""
+        steps = self.core.oracle_steps()
+        return None if steps is None else int(steps[0])
+
+
+class TuningVectorEnv(VectorEnv):
+    """``num_envs`` filter units as a ``gymnasium.vector.VectorEnv``, same-step autoreset.
+
+    A finished env is reset inside ``step``; its last observation is in ``infos["final_obs"]``
+    (object array, None for envs that did not finish, mask ``infos["_final_obs"]``) and its episode
+    statistics in ``infos["final_info"]`` (``steps``, ``success``, ``return``, ``limit_hits``,
+    ``worst_return_loss_db``; mask ``infos["_final_info"]``).
+
+    Args:
+        num_envs: units stepped together.
+        env: a ``TuningEnv`` (``auto_reset = True``) to wrap instead of building one.
+        render_mode: only None.
+        build_kwargs: as for ``TuningGymEnv``.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, env: TuningEnv | None = None, render_mode: str | None = None, **build_kwargs: Any):
+        self.core = _core(env, num_envs if env is None else env.num_envs, True, build_kwargs)
+        self.num_envs = self.core.num_envs
+        self.render_mode = render_mode
+        m, dim = self.core.num_actions, self.core.observation.dim
+        self.single_action_space = spaces.Box(-1.0, 1.0, (m,), np.float32)
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self._started = False
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is None and not self._started:
+            seed = self.core.seed
+        self._started = True
+        obs, _ = self.core.reset(seed=seed)
+        return _numpy(obs["policy"]), {"margin_db": _numpy(obs["margin_db"])}
+
+    def step(self, actions):
+        a = torch.as_tensor(np.asarray(actions, dtype=np.float32))
+        obs, reward, done, extras = self.core.step(a)
+        done_np = done.cpu().numpy()
+        infos: dict[str, Any] = {"margin_db": _numpy(obs["margin_db"]), "_margin_db": np.ones(self.num_envs, bool)}
+        if done_np.any():
+            final = _numpy(extras["final_observation"]["policy"])
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(done_np):  # the boundary format is one array per env
+                final_obs[i] = final[i]
+            episode, ids = extras["episode"], extras["episode_env_ids"].cpu().numpy()
+            infos["final_obs"] = final_obs
+            infos["_final_obs"] = done_np
+            final_info: dict[str, Any] = {}
+            for key in ("steps", "success", "return", "limit_hits", "invalid_actions", "worst_return_loss_db"):
+                values = episode[key].cpu().numpy()
+                column = np.zeros(self.num_envs, dtype=values.dtype)
+                column[ids] = values
+                final_info[key] = column
+                final_info[f"_{key}"] = done_np
+            infos["final_info"] = final_info
+            infos["_final_info"] = done_np
+        return (
+            _numpy(obs["policy"]),
+            reward.detach().cpu().numpy().astype(np.float64),
+            extras["terminated"].cpu().numpy(),
+            extras["time_outs"].cpu().numpy(),
+            infos,
+        )
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.core.close()
+
+
+def register_envs() -> None:
+    """Register the ``tunekit/*`` ids with gymnasium (idempotent)."""
+    for env_id, kwargs in ENV_IDS.items():
+        if env_id in gymnasium.registry:
+            continue
+        gymnasium.register(
+            id=env_id,
+            entry_point="tunekit.env.gym:TuningGymEnv",
+            vector_entry_point="tunekit.env.gym:TuningVectorEnv",
+            kwargs=dict(kwargs),
+            disable_env_checker=False,
+        )
