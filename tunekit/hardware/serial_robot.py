@@ -120,6 +120,7 @@ class SerialRobot(Robot):
         self.timeout_s, self.motion_timeout_s = timeout_s, motion_timeout_s
         self.poll_interval_s, self.startup_s, self.home_timeout_s = poll_interval_s, startup_s, home_timeout_s
         self.banner: str | None = None
+        self.alarm_code: int | None = None
         self.last_state: str | None = None
         self.messages: list[str] = []
         self._port = None
@@ -169,11 +170,23 @@ class SerialRobot(Robot):
 
     def close(self) -> None:
         if self._port is not None:
+            port, self._port = self._port, None
+            sock = getattr(port, "_socket", None)
             try:
-                self._port.close()
+                if isinstance(sock, socket.socket):
+                    # pyserial's socket:// close() sleeps 0.3 s "for quick reconnects"; a GRBL
+                    # bridge needs no such pause, and a bench reconnects on every resume
+                    try:
+                        sock.shutdown(socket.SHUT_RDWR)
+                    except OSError:
+                        pass
+                    sock.close()
+                    port._socket = None
+                    port.is_open = False
+                else:
+                    port.close()
             except Exception:
                 pass
-            self._port = None
 
     def reconnect(self) -> None:
         self.close()
@@ -247,9 +260,10 @@ class SerialRobot(Robot):
             self._scan_unsolicited(stale.decode("ascii", "replace"))
 
     def _scan_unsolicited(self, text: str) -> None:
-        alarm = _ALARM.search(text)
-        if alarm:
-            raise RobotAlarmError(f"robot {self.url}: {grbl_alarm_text(int(alarm.group(1)))}", int(alarm.group(1)))
+        # an alarm pushed between replies: remember it; the Alarm state (seen by the next status
+        # poll) or error:9 (the next command) is what stops the caller, naming this code
+        for alarm in _ALARM.finditer(text):
+            self.alarm_code = int(alarm.group(1))
 
     def command(self, line: str, timeout_s: float | None = None) -> list[str]:
         """Send one line; the lines received up to its ``ok``.
@@ -269,13 +283,15 @@ class SerialRobot(Robot):
                 return received
             alarm = _ALARM.match(reply)
             if alarm:
-                code = int(alarm.group(1))
+                code = self.alarm_code = int(alarm.group(1))
                 raise RobotAlarmError(f"robot {self.url}: {grbl_alarm_text(code)} after {line!r}; the robot has stopped "
                                       "and locks motion until it is cleared", code)
             error = _ERROR.match(reply)
             if error:
                 code = int(error.group(1))
-                raise RobotRefusedError(f"robot {self.url} refused {line!r}: {grbl_error_text(code)}; nothing moved", code, line)
+                locked = f" (the robot is locked by {grbl_alarm_text(self.alarm_code)})" if code == 9 and self.alarm_code else ""
+                raise RobotRefusedError(f"robot {self.url} refused {line!r}: {grbl_error_text(code)}{locked}; nothing moved",
+                                        code, line)
             if reply.startswith("[MSG:"):
                 self.messages.append(reply)
             if reply.startswith("<"):
@@ -292,8 +308,8 @@ class SerialRobot(Robot):
             if line is None:
                 raise RobotTimeoutError(f"robot {self.url}: no status report to '?' within {timeout_s or self.timeout_s:g} s")
             if line.startswith("ALARM:"):
-                code = int(_ALARM.match(line).group(1))
-                raise RobotAlarmError(f"robot {self.url}: {grbl_alarm_text(code)}", code)
+                self._scan_unsolicited(line)
+                continue
             parsed = parse_status(line)
             if parsed is None:
                 continue
@@ -348,8 +364,11 @@ class SerialRobot(Robot):
             if state == "Idle":
                 return positions
             if state.startswith("Alarm"):
-                raise RobotAlarmError(f"robot {self.url}: went into the Alarm state during {what!r}; the robot has "
-                                      "stopped; check the unit and home it ($H) before going on", None)
+                line = self._readline(0.02)  # GRBL pushes ALARM:n right after it stops
+                if line:
+                    self._scan_unsolicited(line)
+                raise RobotAlarmError(f"robot {self.url}: {grbl_alarm_text(self.alarm_code)} during {what!r}; the robot "
+                                      "has stopped; check the unit and home it ($H) before going on", self.alarm_code)
             if state.startswith("Hold"):
                 raise MotionStoppedError(f"robot {self.url}: motion is held (feed hold) during {what!r}; the robot is still")
             if time.monotonic() >= end:
@@ -360,11 +379,13 @@ class SerialRobot(Robot):
 
     def home(self) -> np.ndarray:
         self.command("$H", timeout_s=self.home_timeout_s)
+        self.alarm_code = None
         return self.wait_idle(self.motion_timeout_s, what="$H")
 
     def unlock(self) -> None:
         """``$X``: clear an alarm lock (a person must have checked the unit first)."""
         self.command("$X")
+        self.alarm_code = None
 
     def stop(self) -> None:
         """Feed hold, wait for the hold to complete, then soft reset to flush the plan. Never raises."""
