@@ -119,3 +119,27 @@ class Agent(ABC):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` returned."""
+
+
+def check_checkpoint(algorithm: str, state: dict[str, Any], spec: EnvSpec) -> None:
+    """Refuse an agent checkpoint saved by another algorithm, or for another observation or screw count.
+
+    Agents store ``{"algorithm": ..., "spec": {"observation_dim": ..., "num_screws": ...}}`` in their
+    ``state_dict`` and call this first in ``load_state_dict``.
+    """
+    from tunekit.errors import TunekitError
+
+    if state.get("algorithm") != algorithm:
+        raise TunekitError(f"{algorithm}: the checkpoint was saved by {state.get('algorithm')!r}, not by {algorithm!r}")
+    saved = state.get("spec", {})
+    for key, now in (("observation_dim", spec.observation_dim), ("num_screws", spec.num_screws)):
+        if saved.get(key) != now:
+            raise TunekitError(
+                f"{algorithm}: the checkpoint was trained with {key} = {saved.get(key)}, this environment has {now}; "
+                "it belongs to another filter or observation"
+            )
+
+
+def spec_summary(spec: EnvSpec) -> dict[str, int]:
+    """What ``check_checkpoint`` compares, for an agent's ``state_dict``."""
+    return {"observation_dim": spec.observation_dim, "num_screws": spec.num_screws, "num_envs": spec.num_envs}

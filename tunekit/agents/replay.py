@@ -94,3 +94,57 @@ class ReplayBuffer:
             self.storage[name][:size] = tensor.to(self.device, dtype)
         self.size = size
         self.position = int(state["position"])
+
+
+def transition_fields(observation_dim: int, num_actions: int, action_dtype: torch.dtype = torch.float32,
+                      action_shape: tuple[int, ...] | None = None) -> dict[str, FieldSpec]:
+    """The fields of an off-policy transition ``(s, a, r, s', terminated)``.
+
+    Args:
+        observation_dim: length of the policy features.
+        num_actions: action dimension (continuous agents) or 1 for an action index.
+        action_dtype: ``float32`` for continuous actions, ``int64`` for discrete indices.
+        action_shape: override of the action shape (``()`` for a scalar index).
+    """
+    return {
+        "observations": ((observation_dim,), torch.float32),
+        "actions": (action_shape if action_shape is not None else (num_actions,), action_dtype),
+        "rewards": ((), torch.float32),
+        "next_observations": ((observation_dim,), torch.float32),
+        "terminated": ((), torch.float32),
+    }
+
+
+class UpdateRatio:
+    """How many gradient updates each batch of new transitions pays for (the update-to-data ratio).
+
+    ``updates_per_step`` updates per stored transition; fractions carry over, so 0.25 with one env
+    updates every fourth step and with 64 envs 16 times per vector step. Nothing is owed before the
+    buffer holds ``learning_starts`` transitions.
+
+    Args:
+        updates_per_step: updates per stored transition, >= 0.
+        learning_starts: transitions stored before the first update.
+    """
+
+    def __init__(self, updates_per_step: float, learning_starts: int):
+        if updates_per_step < 0:
+            raise TunekitError(f"agent.updates_per_step = {updates_per_step}: must be >= 0")
+        self.updates_per_step = float(updates_per_step)
+        self.learning_starts = max(int(learning_starts), 1)
+        self.credit = 0.0
+
+    def due(self, new_transitions: int, stored: int) -> int:
+        """Updates to run now, after ``new_transitions`` were added to a buffer holding ``stored``."""
+        if stored < self.learning_starts:
+            return 0
+        self.credit += self.updates_per_step * new_transitions
+        count = int(self.credit)
+        self.credit -= count
+        return count
+
+    def state_dict(self) -> dict[str, float]:
+        return {"credit": self.credit}
+
+    def load_state_dict(self, state: dict[str, float]) -> None:
+        self.credit = float(state["credit"])

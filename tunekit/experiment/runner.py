@@ -69,6 +69,10 @@ def resume(run_dir: str | Path, device: str | None = None, console=None) -> RunR
         raise TunekitError(f"run {str(folder.path)!r} has no recipe.toml, so it cannot be resumed")
     recipe = load_recipe(folder.recipe_path)
     device = resolve_device(device or info.get("device") or recipe.device)
+    if recipe.has("agent"):  # refuse before run.json or metrics are touched
+        from tunekit.experiment.training import check_resumable
+
+        check_resumable(recipe, folder)
     folder.start(recipe, get_plugins().versions(), device, resumed=True)
     with folder.recording():
         summary = _execute(recipe, folder, device, console, resume=True)

@@ -36,6 +36,11 @@ class TrainSettings(Settings):
     stop_at_success_rate: Annotated[
         float | None, Field(ge=0, le=1, description="stop early once a periodic test reaches this success rate")
     ] = None
+    torch_threads: Annotated[
+        int | None,
+        Field(ge=1, description="CPU threads torch may use while training (1 avoids oversubscription on a "
+                                "shared machine; none keeps torch's default)"),
+    ] = 1
 
 
 class EvalSettings(Settings):
