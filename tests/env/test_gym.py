@@ -1,0 +1,92 @@
+"""Gymnasium faces: both env checkers pass, and single, vector and batched envs agree step by step."""
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+import tunekit.env  # noqa: F401  (registers the ids)
+from tunekit.env import TuningEnv, TuningGymEnv, TuningVectorEnv
+from tunekit.filters.coupling_matrix import CouplingMatrixFilter
+from tunekit.observations import PCA
+from tunekit.rewards import Direction, Goal, Limit
+
+SMALL = {"preset": "easy-2", "observation_params": {"n_components": 6, "num_samples": 200}}
+
+
+@pytest.fixture(scope="module")
+def parts():
+    """One filter model, a fitted observation and the paper's rewards, shared by the envs compared."""
+    model = CouplingMatrixFilter(preset="easy-2")
+    obs = PCA(n_components=6, num_samples=200)
+    rewards = {"goal": (1.0, Goal()), "limit": (1.0, Limit()), "direction": (10.0, Direction())}
+    TuningEnv(model, obs, rewards, {"num_envs": 1}, seed=5)  # fits the basis once
+    return model, obs, rewards
+
+
+def test_gymnasium_env_checker_passes():
+    from gymnasium.utils.env_checker import check_env
+
+    env = TuningGymEnv(**SMALL)
+    check_env(env, skip_render_check=True)
+
+
+def test_stable_baselines3_env_checker_passes():
+    from stable_baselines3.common.env_checker import check_env
+
+    check_env(TuningGymEnv(**SMALL), warn=False)
+
+
+def test_registered_ids_make_single_and_vector_envs():
+    env = gymnasium.make("tunekit/CouplingMatrix-v0", **SMALL)
+    obs, info = env.reset(seed=1)
+    assert obs.shape == (6,) and obs.dtype == np.float32 and "s11_db" in info
+    vec = gymnasium.make_vec("tunekit/CouplingMatrix-v0", num_envs=3, vectorization_mode="vector_entry_point", **SMALL)
+    obs, _ = vec.reset(seed=1)
+    assert obs.shape == (3, 6)
+    obs, reward, terminated, truncated, _ = vec.step(vec.action_space.sample())
+    assert reward.shape == terminated.shape == truncated.shape == (3,)
+
+
+def test_batched_and_single_envs_agree_step_by_step(parts):
+    """Env i of a batch and a single env with first_env_id = i: same starts, observations, rewards,
+    ends, also across episodes (the batch auto-resets, the single env is reset by its user)."""
+    model, obs, rewards = parts
+    n, settings = 3, {"max_steps": 4}
+    batched = TuningEnv(model, obs, rewards, {"num_envs": n, **settings}, seed=11)
+    singles = [
+        TuningGymEnv(TuningEnv(model, obs, rewards, {"num_envs": 1, **settings}, seed=11, first_env_id=i, auto_reset=False))
+        for i in range(n)
+    ]
+    first = [env.reset()[0] for env in singles]
+    assert np.allclose(np.stack(first), batched.get_observations()["policy"].numpy(), atol=1e-5)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        actions = rng.uniform(-1.2, 1.2, size=(n, model.num_screws)).astype(np.float32)
+        b_obs, b_reward, _, extras = batched.step(torch.as_tensor(actions))
+        for i, env in enumerate(singles):
+            s_obs, s_reward, terminated, truncated, _ = env.step(actions[i])
+            assert terminated == bool(extras["terminated"][i]) and truncated == bool(extras["time_outs"][i])
+            assert s_reward == pytest.approx(float(b_reward[i]), abs=1e-4)
+            assert np.allclose(s_obs, extras["final_observation"]["policy"][i].numpy(), atol=1e-4)
+            if terminated or truncated:
+                s_obs, _ = env.reset()
+            assert np.allclose(s_obs, b_obs["policy"][i].numpy(), atol=1e-4)
+
+
+def test_vector_env_is_the_batched_env_with_final_observations_in_infos(parts):
+    model, obs, rewards = parts
+    settings = {"num_envs": 4, "max_steps": 3}
+    core = TuningEnv(model, obs, rewards, settings, seed=2)
+    vec = TuningVectorEnv(env=TuningEnv(model, obs, rewards, settings, seed=2))
+    v_obs, _ = vec.reset()
+    assert np.allclose(v_obs, core.get_observations()["policy"].numpy())
+    actions = np.full((4, model.num_screws), 0.5, np.float32)
+    for step in range(3):
+        v_obs, v_reward, v_term, v_trunc, infos = vec.step(actions)
+        c_obs, c_reward, _, extras = core.step(torch.as_tensor(actions))
+        assert np.allclose(v_obs, c_obs["policy"].numpy()) and np.allclose(v_reward, c_reward.numpy())
+    assert v_trunc.all() and infos["_final_obs"].all()
+    final = np.stack(list(infos["final_obs"]))
+    assert np.allclose(final, extras["final_observation"]["policy"].numpy())
+    assert infos["final_info"]["steps"].tolist() == [3] * 4
