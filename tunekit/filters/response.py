@@ -115,36 +115,92 @@ def response(
 
 
 def _fast(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
-    """``(n, K, K)`` real matrices, ``(P,)`` lam, ``(n,)`` loss -> three ``(n, P)`` complex tensors."""
-    inner = matrix[:, 1:-1, 1:-1]
-    mu, vectors = torch.linalg.eigh(inner)  # (n, N), (n, N, N)
-    ports_to_inner = matrix[:, [0, -1], 1:-1]  # (n, 2, N): couplings of S and L to the resonators
-    u = ports_to_inner @ vectors  # (n, 2, N): port couplings to each eigenmode
-    u_s, u_l = u[:, 0], u[:, 1]
-    weights = torch.stack((u_s * u_s, u_s * u_l, u_l * u_l), dim=-1)  # (n, N, 3)
+    """``(n, K, K)`` real matrices, ``(P,)`` lam, ``(n,)`` loss -> three ``(n, P)`` complex tensors.
 
-    # 1 / (x - jg) = (x + jg) / (x^2 + g^2) with x = lam + mu: both parts are real sums over the
-    # modes, so one real batched product (n, 2P, N) @ (n, N, 3) gives every port term at once.
-    x = lam[None, :, None] + mu[:, None, :]  # (n, P, N)
+    With ``d_k = 1 / (lam + mu_k - jg)`` and ``s_k``, ``l_k`` the couplings of S and L to eigenmode
+    k, the port block is ``Z = [[M_SS - j, M_SL], [M_SL, M_LL - j]] - sum_k d_k [s_k; l_k][s_k, l_k]``.
+    Every entry of Z is linear in the ``d_k``; so is ``det Z`` once its quadratic part is rewritten:
+    ``(sum d s^2)(sum d l^2) - (sum d s l)^2 = sum_{k<m} c_km d_k d_m`` with
+    ``c_km = (s_k l_m - s_m l_k)^2`` (Cauchy-Binet: the k = m terms cancel exactly, where summed
+    naively they cancel in floating point and ruin ``det Z`` next to a lossless pole), and
+    ``d_k d_m = (d_k - d_m) / (mu_m - mu_k)``. Hence five real rows of per-mode weights and one
+    batched product give Z and ``det Z`` at every point. The partial fractions need distinct
+    eigenvalues; states with a (nearly) repeated one take the direct path.
+    """
+    dtype, device = matrix.dtype, matrix.device
+    eps = torch.finfo(dtype).eps
+    mu, vectors = torch.linalg.eigh(matrix[:, 1:-1, 1:-1])  # (n, N), (n, N, N)
+    u = matrix[:, [0, -1], 1:-1] @ vectors  # (n, 2, N): couplings of S and L to each eigenmode
+    s, l = u[:, 0], u[:, 1]
+    a, b, c = matrix[:, 0, 0, None], matrix[:, -1, -1, None], matrix[:, 0, -1, None]
+
+    gap = mu[:, None, :] - mu[:, :, None]  # (n, N, N): mu_m - mu_k
+    scale = mu.abs().amax(dim=1, keepdim=True).clamp_min(1.0)  # (n, 1)
+    order = mu.shape[1]
+    off = ~torch.eye(order, dtype=torch.bool, device=device)
+    # An error of eps/gap in det Z: below eps^(1/3) (6e-6 in float64) the direct solve is safer.
+    repeated = ((gap.abs() < eps ** (1 / 3) * scale[:, :, None]) & off).any(dim=(1, 2))
+    safe_gap = torch.where(off, gap, torch.ones((), dtype=dtype, device=device))
+    if order > 1:
+        safe_gap = torch.where(repeated[:, None, None], torch.ones((), dtype=dtype, device=device), safe_gap)
+    cross = (s[:, :, None] * l[:, None, :] - l[:, :, None] * s[:, None, :]) ** 2  # (n, N, N), zero diagonal
+    rho = (cross / safe_gap).sum(dim=2)  # (n, N): sum_{m != k} c_km / (mu_m - mu_k)
+    w = 2 * c * s * l - a * l * l - b * s * s + rho
+    v = s * s + l * l
+    # Two constant "modes" after the N eigenmodes carry the per-state constants of each row into
+    # the product: mode N is 1 in the real half, mode N+1 is 1 in the imaginary half.
+    zero, one = torch.zeros_like(a), torch.ones_like(a)
+    rows = torch.stack(
+        (
+            torch.cat((-s * s, a, -one), dim=1),  # Z_SS
+            torch.cat((-s * l, c, zero), dim=1),  # Z_SL
+            torch.cat((-l * l, b, -one), dim=1),  # Z_LL
+            torch.cat((w, a * b - 1.0 - c * c, zero), dim=1),  # det Z = R3 + j R4
+            torch.cat((v, -(a + b), zero), dim=1),
+        ),
+        dim=1,
+    )  # (n, 5, N + 2)
+
+    # d = x/(x^2 + g^2) + j g/(x^2 + g^2) with x = lam + mu: real and imaginary parts of every row's
+    # sum over the modes come out of one real product (n, 5, N+2) @ (n, N+2, 2P).
+    n, num_points = mu.shape[0], lam.shape[0]
+    x = mu[:, :, None] + lam[None, None, :]  # (n, N, P)
+    if not bool((loss > 0).all()):  # an exact pole of a lossless state: d = 1/x must stay finite
+        x = torch.where(x == 0, torch.full((), eps * eps, dtype=dtype, device=device), x)
     g = loss[:, None, None]
-    tiny = torch.finfo(matrix.dtype).eps ** 2  # keeps an exact lossless resonance finite
-    inv = torch.reciprocal((x * x + g * g).clamp_min(tiny))
-    num_points = lam.shape[0]
-    sums = torch.cat((x * inv, inv), dim=1) @ weights  # (n, 2P, 3)
-    c_re = sums[:, :num_points]
-    c_im = sums[:, num_points:] * loss[:, None, None]
+    inv = torch.addcmul(g * g, x, x).reciprocal()
+    if torch.is_grad_enabled() and (matrix.requires_grad or loss.requires_grad):  # out= has no autograd
+        ones, zeros = torch.ones_like(x[:, :1]), torch.zeros_like(x[:, :1])
+        terms = torch.cat(
+            (torch.cat((x * inv, g * inv), dim=-1), torch.cat((ones, zeros), -1), torch.cat((zeros, ones), -1)), dim=1
+        )
+    else:
+        terms = torch.empty(n, order + 2, 2 * num_points, dtype=dtype, device=device)
+        torch.mul(x, inv, out=terms[:, :order, :num_points])
+        torch.mul(inv, g, out=terms[:, :order, num_points:])
+        terms[:, order:].zero_()
+        terms[:, order, :num_points] = 1.0
+        terms[:, order + 1, num_points:] = 1.0
+    sums = rows @ terms  # (n, 5, 2P)
+    re, im = sums[:, :, :num_points], sums[:, :, num_points:]
+    dr = re[:, 3] - im[:, 4]
+    di = re[:, 4] + im[:, 3]
+    # 2j z / det = j z conj(det) k with k = 2 / |det|^2
+    k = 2.0 / torch.addcmul(dr * dr, di, di)
+    kr, ki = dr * k, di * k
 
-    # Z = M_ports - j I - C, symmetric 2 x 2 per point; its inverse is the port block of A^-1.
-    m_ss = matrix[:, 0, 0, None]
-    m_sl = matrix[:, 0, -1, None]
-    m_ll = matrix[:, -1, -1, None]
-    z_ss = torch.complex(m_ss - c_re[..., 0], -1.0 - c_im[..., 0])
-    z_sl = torch.complex(m_sl - c_re[..., 1], -c_im[..., 1])
-    z_ll = torch.complex(m_ll - c_re[..., 2], -1.0 - c_im[..., 2])
-    two_j_over_det = 2j / (z_ss * z_ll - z_sl * z_sl)
-    s11 = 1.0 + z_ll * two_j_over_det
-    s21 = z_sl * two_j_over_det
-    s22 = 1.0 + z_ss * two_j_over_det
+    def two_j_over_det(row: int, plus_one: bool) -> torch.Tensor:
+        zr, zi = re[:, row], im[:, row]
+        real = torch.addcmul(zr * ki, zi, kr, value=-1.0)
+        if plus_one:
+            real.add_(1.0)
+        return torch.complex(real, torch.addcmul(zr * kr, zi, ki))
+
+    s11, s21, s22 = two_j_over_det(2, True), two_j_over_det(1, False), two_j_over_det(0, True)
+    if order > 1 and bool(repeated.any()):
+        idx = repeated.nonzero().flatten()
+        d11, d21, d22 = _direct(matrix[idx], lam, loss[idx])
+        s11, s21, s22 = (t.index_put((idx,), d) for t, d in ((s11, d11), (s21, d21), (s22, d22)))
     return s11, s21, s22
 
 

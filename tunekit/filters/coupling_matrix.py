@@ -1,0 +1,440 @@
+"""``coupling-matrix``: a cavity filter simulated by its coupling matrix and a screw model."""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import pydantic
+import torch
+from pydantic import AfterValidator, Field
+from tensordict import TensorDict
+
+from tunekit.errors import TunekitError, unknown_name_message
+from tunekit.filters.base import FilterModel, Sweep
+from tunekit.filters.frequency import FrequencyPlan
+from tunekit.filters.presets import PRESETS, preset_values
+from tunekit.filters.response import resonator_loss, response
+from tunekit.filters.screws import build_screw_model, inner_couplings, manufacture, screw_basis, screw_matrix
+from tunekit.filters.synthesis import generalised_chebyshev_matrix, matrix_problems
+
+
+class FilterParameterError(TunekitError):
+    """Parameters of a filter model that do not fit together; holds every problem found."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        if len(self.problems) == 1:
+            text = f"filter (coupling-matrix): {self.problems[0]}"
+        else:
+            text = f"filter (coupling-matrix): {len(self.problems)} problems\n" + "\n".join(f"  - {p}" for p in self.problems)
+        super().__init__(text)
+
+
+class NonFiniteResponseError(TunekitError):
+    """A filter state whose response came out NaN or Inf."""
+
+    exit_code = 1
+
+
+# -- field-level checks: these run in recipe validation, before anything is built -------------
+
+
+def _check_preset(name: str | None) -> str | None:
+    if name is not None and name not in PRESETS:
+        raise ValueError(unknown_name_message("preset", name, PRESETS))
+    return name
+
+
+def _check_matrix(matrix: list[list[float]] | None) -> list[list[float]] | None:
+    if matrix is not None:
+        problems = matrix_problems(matrix)
+        if problems:
+            raise ValueError("; ".join(problems))
+    return matrix
+
+
+def _check_band(band: tuple[float, float] | None) -> tuple[float, float] | None:
+    if band is not None and not band[1] > band[0]:
+        raise ValueError(f"the upper edge must exceed the lower one, got [{band[0]}, {band[1]}] MHz")
+    return band
+
+
+def _check_masks(masks: list[tuple[float, float, float]] | None):
+    for i, (start, stop, level) in enumerate(masks or ()):
+        if not stop > start:
+            raise ValueError(f"mask {i}: stop {stop} MHz must exceed start {start} MHz ([start_mhz, stop_mhz, rejection_db])")
+        if not level > 0:
+            raise ValueError(f"mask {i}: rejection {level} dB must be > 0 ([start_mhz, stop_mhz, rejection_db])")
+    return masks
+
+
+def _check_limits(limits: list[tuple[float, float]] | None):
+    for i, (low, high) in enumerate(limits or ()):
+        if not high > low:
+            raise ValueError(f"screw {i}: the upper limit {high} must exceed the lower {low} ([low, high] per screw)")
+    return limits
+
+
+PositiveMHz = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Band = Annotated[tuple[PositiveMHz, PositiveMHz], AfterValidator(_check_band)]
+
+
+class CouplingMatrixFilter(FilterModel):
+    """A cavity filter simulated by its N+2 coupling matrix, tuned by resonator and coupling screws.
+
+    The design comes from a preset, from synthesis (Chebyshev, or generalised Chebyshev with
+    transmission zeros, folded), or from an explicit matrix. Screw positions map to the matrix by
+    ``M(z) = M_ideal + dM + sum d_k D_k + 0.5 sum d_k^2 Q_k`` with ``d_k = s_k (z_k - z*_k)``
+    (``tunekit.filters.screws``); each unit (seed) has its own tuned positions ``z*``, sensitivity
+    scales ``s`` and coupling errors ``dM``. Every parameter left unset takes the preset's value.
+
+    Args:
+        preset: named design: paper-4, easy-2, chebyshev-6, folded-4-2, folded-6-2 or chebyshev-8
+            (see ``tunekit.filters.presets``); none builds from the parameters given alone.
+        order: number of resonators N.
+        design_return_loss_db: return loss the matrix is synthesised for, dB (above the spec's, so a
+            tuned unit has margin).
+        return_loss_db: spec: S11 <= -return_loss_db over the passband, dB.
+        insertion_loss_db: spec: |S21| >= -insertion_loss_db over the passband, dB; none for no mask.
+        rejection_masks: spec: stop bands ``[start_mhz, stop_mhz, rejection_db]`` where |S21| must stay
+            at or below -rejection_db.
+        centre_mhz: geometric centre frequency f0 = sqrt(f1 f2) of the passband, MHz.
+        bandwidth_mhz: passband width f2 - f1, MHz.
+        passband_mhz: passband edges ``[f1, f2]``, MHz (instead of centre_mhz and bandwidth_mhz).
+        span_mhz: width of the VNA sweep, centred on the passband, MHz (default twice the bandwidth).
+        num_points: points of the sweep.
+        q_unloaded: unloaded quality factor of every resonator (inf: lossless).
+        transmission_zeros_mhz: finite transmission zeros, MHz, outside the passband, at most order - 1.
+        matrix: explicit (N+2) x (N+2) symmetric coupling matrix, rows S, 1..N, L, normalised to the
+            passband (replaces the synthesis).
+        coupling_screws: also put a screw on every coupling between two resonators.
+        num_screws: expected number of screws; a check against the design, none to skip it.
+        screw_limit: every screw moves within [-screw_limit, +screw_limit], normalised screw units.
+        screw_limits: per-screw ``[low, high]`` limits, normalised units (replaces screw_limit).
+        sensitivity: resonator screw: change of M[k,k] per screw unit (normalised frequency; the
+            passband is 2 wide).
+        leakage: resonator screw: change of each adjacent coupling, as a fraction of its M[k,k] change.
+        coupling_sensitivity: coupling screw: change of its coupling per screw unit.
+        loading: coupling screw: change of M[i,i] and M[j,j], as a fraction of its coupling change.
+        nonlinearity: quadratic term Q = nonlinearity * D of every screw, per screw unit.
+        offset_spread: manufacturing: standard deviation of the tuned positions z*, screw units.
+        sensitivity_spread: manufacturing: log-normal spread of each screw's sensitivity (0.1 = 10 %).
+        coupling_error: manufacturing: relative standard deviation of every coupling of the design.
+        tuned_margin: tuned positions z* stay at least this far inside the screw limits, screw units.
+        dtype: torch dtype of every tensor the model returns.
+        device: torch device (supplied by the runner).
+    """
+
+    def __init__(
+        self,
+        preset: Annotated[str | None, AfterValidator(_check_preset)] = "paper-4",
+        order: Annotated[int, Field(ge=1, le=32)] | None = None,
+        design_return_loss_db: Annotated[float, Field(gt=0, lt=100)] | None = None,
+        return_loss_db: Annotated[float, Field(gt=0, lt=100)] | None = None,
+        insertion_loss_db: Annotated[float, Field(gt=0)] | None = None,
+        rejection_masks: Annotated[list[tuple[PositiveMHz, PositiveMHz, float]], AfterValidator(_check_masks)] | None = None,
+        centre_mhz: PositiveMHz | None = None,
+        bandwidth_mhz: PositiveMHz | None = None,
+        passband_mhz: Band | None = None,
+        span_mhz: PositiveMHz | None = None,
+        num_points: Annotated[int, Field(ge=2, le=100_000)] | None = None,
+        q_unloaded: Annotated[float, Field(gt=0)] | None = None,
+        transmission_zeros_mhz: list[PositiveMHz] | None = None,
+        matrix: Annotated[list[list[float]], AfterValidator(_check_matrix)] | None = None,
+        coupling_screws: bool | None = None,
+        num_screws: Annotated[int, Field(ge=1)] | None = None,
+        screw_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None,
+        screw_limits: Annotated[list[tuple[float, float]], AfterValidator(_check_limits)] | None = None,
+        sensitivity: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None,
+        leakage: Annotated[float, Field(ge=0, le=1)] | None = None,
+        coupling_sensitivity: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None,
+        loading: Annotated[float, Field(ge=0, le=2)] | None = None,
+        nonlinearity: Annotated[float, Field(ge=-1, le=1)] | None = None,
+        offset_spread: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None,
+        sensitivity_spread: Annotated[float, Field(ge=0, le=2)] | None = None,
+        coupling_error: Annotated[float, Field(ge=0, le=1)] | None = None,
+        tuned_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None,
+        dtype: Literal["float32", "float64"] = "float32",
+        device: str | torch.device = "cpu",
+    ):
+        given = {k: v for k, v in locals().items() if k not in ("self", "device", "__class__") and v is not None}
+        _validate_fields(type(self), given)
+        self.preset = preset
+        values = preset_values(preset)
+        values.update({k: v for k, v in given.items() if k not in ("preset", "dtype")})
+        self.device = torch.device(device)
+        self.dtype = torch.float64 if dtype == "float64" else torch.float32
+        problems: list[str] = []
+
+        plan = _frequency_plan(values, given, preset, problems)
+        design = _design(values, given, plan, problems) if plan else None
+        if problems:
+            raise FilterParameterError(problems)
+        self.plan: FrequencyPlan = plan
+        self.design: np.ndarray = design
+        order = design.shape[0] - 2
+        screw_model = _screws(values, given, design, problems)
+        spec = _spec(values, plan, problems)
+        if problems:
+            raise FilterParameterError(problems)
+
+        self.order = order
+        self.screw_model = screw_model
+        self.spec = spec
+        self.values = values
+        self.num_screws = screw_model.num_screws
+        self.screw_names = list(screw_model.names)
+        self.screw_low = torch.as_tensor(screw_model.low, dtype=self.dtype, device=self.device)
+        self.screw_high = torch.as_tensor(screw_model.high, dtype=self.dtype, device=self.device)
+        self.frequencies_mhz = plan.frequencies_mhz(self.dtype, self.device)
+        self.lam = plan.lam(plan.frequencies_mhz()).to(self.dtype).to(self.device)
+        self.loss = resonator_loss(float(values["q_unloaded"]), plan.fractional_bandwidth)
+        self.ideal_matrix = torch.as_tensor(design, dtype=self.dtype, device=self.device)
+        self._basis = screw_basis(screw_model, self.dtype, self.device)
+        self._check_nominal_unit()
+
+    # -- FilterModel ---------------------------------------------------------------------------
+
+    def units(self, seeds: torch.Tensor | list[int] | int) -> TensorDict:
+        """Units with these ``(n,)`` int64 seeds, batch ``(n,)``: ``seed``, ``tuned_screws`` ``(n, m)``,
+        ``sensitivity`` ``(n, m)``, ``coupling_error`` ``(n, N+2, N+2)``. Deterministic per seed."""
+        v = self.values
+        return manufacture(
+            torch.as_tensor(seeds, dtype=torch.int64).reshape(-1),
+            self.design,
+            self.screw_model,
+            offset_spread=float(v["offset_spread"]),
+            sensitivity_spread=float(v["sensitivity_spread"]),
+            coupling_error=float(v["coupling_error"]),
+            tuned_margin=float(v["tuned_margin"]),
+            dtype=self.dtype,
+            device=self.device,
+        )
+
+    def measure(self, screws: torch.Tensor, units: TensorDict) -> Sweep:
+        """Sweep of each unit at ``(n, m)`` screw positions (a batch-1 ``units`` serves every row).
+
+        Raises:
+            NonFiniteResponseError: a state gave NaN or Inf, named by its screw positions.
+        """
+        screws = torch.as_tensor(screws, dtype=self.dtype, device=self.device)
+        s = response(self.matrix(screws, units), self.lam, self.loss)
+        # |S| <= 1 for a passive network, so these sums are finite exactly when every entry is.
+        if not bool(torch.isfinite(s.s11.sum() + s.s21.sum() + s.s22.sum())):
+            self._report_non_finite(screws, units, s)
+        return Sweep(self.frequencies_mhz, s.s11, s.s21, s.s22)
+
+    def tuned_screws(self, units: TensorDict) -> torch.Tensor:
+        """``(n, m)`` the positions z* at which each unit's matrix is the design plus its coupling error."""
+        return units["tuned_screws"].clone()
+
+    # -- beyond the interface ------------------------------------------------------------------
+
+    def matrix(self, screws: torch.Tensor, units: TensorDict) -> torch.Tensor:
+        """``(n, N+2, N+2)`` coupling matrices of units at ``(n, m)`` screw positions."""
+        screws = torch.as_tensor(screws, dtype=self.dtype, device=self.device)
+        if screws.ndim != 2 or screws.shape[-1] != self.num_screws:
+            raise TunekitError(
+                f"filter (coupling-matrix): screw positions must be (n, {self.num_screws}) for screws "
+                f"{', '.join(self.screw_names)}; got {tuple(screws.shape)}"
+            )
+        return screw_matrix(screws, units, self.ideal_matrix, self._basis)
+
+    def sweep(self, matrix: torch.Tensor) -> Sweep:
+        """Sweep of explicit ``(n, N+2, N+2)`` matrices (the design itself: ``model.ideal_matrix[None]``)."""
+        s = response(torch.as_tensor(matrix, dtype=self.dtype, device=self.device), self.lam, self.loss)
+        return Sweep(self.frequencies_mhz, s.s11, s.s21, s.s22)
+
+    def sample_screws(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``(n, m)`` positions uniform within each screw's limits (the paper's random starts)."""
+        u = torch.rand(n, self.num_screws, generator=generator, dtype=torch.float64)
+        low, high = self.screw_low.double().cpu(), self.screw_high.double().cpu()
+        return (low + u * (high - low)).to(self.dtype).to(self.device)
+
+    def _check_nominal_unit(self) -> None:
+        """A design whose perfectly tuned unit fails its own spec makes an unsolvable task."""
+        nominal = self.sweep(self.ideal_matrix[None].double())
+        margin = float(self.spec.margin_db(nominal)[0])
+        if margin < 0:
+            worst = float(self.spec.worst_return_loss_db(nominal)[0])
+            raise FilterParameterError(
+                [
+                    f"filter.return_loss_db: even the perfectly tuned design misses the spec by {-margin:.2f} dB "
+                    f"(its worst in-band return loss is {worst:.2f} dB against filter.return_loss_db = "
+                    f"{self.spec.return_loss_db} dB; rejection/insertion-loss masks count too). Loosen the "
+                    "spec, raise filter.design_return_loss_db or filter.q_unloaded, or move the masks"
+                ]
+            )
+
+    def _report_non_finite(self, screws, units, s) -> None:
+        bad = ~torch.isfinite(torch.view_as_real(s.s11 + s.s21 + s.s22)).all(dim=-1).all(dim=-1)
+        rows = bad.nonzero().flatten().tolist()
+        first = rows[0]
+        positions = ", ".join(f"{name}={value:.6g}" for name, value in zip(self.screw_names, screws[first].tolist()))
+        seed = units["seed"][first if units.batch_size[0] > 1 else 0].item() if "seed" in units.keys() else "?"
+        raise NonFiniteResponseError(
+            f"filter (coupling-matrix): the response of {len(rows)} of {screws.shape[0]} states is NaN or Inf; "
+            f"the first is row {first} (unit seed {seed}) at screws {positions}. Screw positions must be finite; "
+            "a finite state giving this is a bug in the filter model"
+        )
+
+
+@cache
+def _params_model(cls: type):
+    from tunekit.registry import params_model
+
+    return params_model(cls)
+
+
+def _validate_fields(cls: type, given: dict[str, Any]) -> None:
+    """The recipe validator's checks, for a filter built directly in Python."""
+    try:
+        _params_model(cls)(**given)
+    except pydantic.ValidationError as exc:
+        problems = []
+        for error in exc.errors():
+            loc = ".".join(str(p) for p in error["loc"])
+            problems.append(f"filter.{loc}: {error['msg']}, got {error.get('input')!r}")
+        raise FilterParameterError(problems) from None
+
+
+def _frequency_plan(values, given, preset, problems) -> FrequencyPlan | None:
+    span, points = values["span_mhz"], int(values["num_points"])
+    if "passband_mhz" in given:
+        if "centre_mhz" in given or "bandwidth_mhz" in given:
+            problems.append("filter.passband_mhz: give either passband_mhz or centre_mhz and bandwidth_mhz, not both")
+            return None
+        f1, f2 = (float(x) for x in given["passband_mhz"])
+        centre, bandwidth = math.sqrt(f1 * f2), f2 - f1
+    else:
+        base = preset_values(preset)
+        if base["passband_mhz"] is not None:
+            f1, f2 = base["passband_mhz"]
+            centre, bandwidth = math.sqrt(f1 * f2), f2 - f1
+        else:
+            centre, bandwidth = base["centre_mhz"], base["bandwidth_mhz"]
+        centre = given.get("centre_mhz", centre)
+        bandwidth = given.get("bandwidth_mhz", bandwidth)
+        missing = [k for k, v in (("centre_mhz", centre), ("bandwidth_mhz", bandwidth)) if v is None]
+        if missing:
+            problems.append(
+                f"filter.{missing[0]}: required without a preset; give passband_mhz = [f1, f2] or both "
+                "centre_mhz and bandwidth_mhz (MHz)"
+            )
+            return None
+    span = 2.0 * bandwidth if span is None else float(span)
+    plan = FrequencyPlan.from_centre(float(centre), float(bandwidth), span, points)
+    if span < bandwidth:
+        problems.append(
+            f"filter.span_mhz: a {span:g} MHz sweep does not cover the {bandwidth:g} MHz passband; "
+            f"give span_mhz >= {bandwidth:g} (twice the bandwidth shows the skirts)"
+        )
+        return None
+    inband = ((plan.frequencies_mhz() >= plan.f1_mhz) & (plan.frequencies_mhz() <= plan.f2_mhz)).sum()
+    if int(inband) < 2:
+        problems.append(f"filter.num_points: {points} points leave fewer than 2 inside the passband; give more")
+        return None
+    return plan
+
+
+def _design(values, given, plan: FrequencyPlan, problems) -> np.ndarray | None:
+    if values["matrix"] is not None:
+        design = np.asarray(values["matrix"], dtype=float)
+        if "order" in given and design.shape[0] != given["order"] + 2:
+            problems.append(
+                f"filter.matrix: {design.shape[0]} x {design.shape[0]} does not fit filter.order = {given['order']}; "
+                f"an order-{given['order']} matrix is {given['order'] + 2} x {given['order'] + 2} (rows S, 1..N, L)"
+            )
+            return None
+        if "transmission_zeros_mhz" in given:
+            problems.append("filter.transmission_zeros_mhz: not used with filter.matrix (the matrix fixes the zeros); drop one")
+            return None
+        return design
+    order = values["order"]
+    if order is None:
+        problems.append("filter.order: required without a preset (number of resonators), or give filter.matrix")
+        return None
+    zeros_mhz = [float(z) for z in values["transmission_zeros_mhz"] or ()]
+    ok = True
+    for z in zeros_mhz:
+        if plan.f1_mhz <= z <= plan.f2_mhz:
+            problems.append(
+                f"filter.transmission_zeros_mhz: {z:g} MHz lies inside the passband {plan.f1_mhz:g}-{plan.f2_mhz:g} MHz; "
+                "transmission zeros must lie outside it"
+            )
+            ok = False
+    if len(zeros_mhz) > order - 1:
+        problems.append(
+            f"filter.transmission_zeros_mhz: {len(zeros_mhz)} zeros for order {order}; an order-{order} filter "
+            f"takes at most {order - 1}"
+        )
+        ok = False
+    if len(set(zeros_mhz)) != len(zeros_mhz):
+        problems.append("filter.transmission_zeros_mhz: the zeros must be distinct")
+        ok = False
+    rl_design, rl_spec = float(values["design_return_loss_db"]), float(values["return_loss_db"])
+    if rl_spec > rl_design:
+        problems.append(
+            f"filter.return_loss_db: the spec asks {rl_spec:g} dB but the design is synthesised for "
+            f"filter.design_return_loss_db = {rl_design:g} dB; a tuned unit could never pass. Give "
+            "design_return_loss_db >= return_loss_db (a few dB more leaves a tuning basin)"
+        )
+        ok = False
+    if not ok:
+        return None
+    try:
+        return generalised_chebyshev_matrix(int(order), rl_design, [plan.lam(z) for z in zeros_mhz])
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        problems.append(f"filter.transmission_zeros_mhz: synthesis failed for zeros {zeros_mhz} MHz ({exc})")
+        return None
+
+
+def _screws(values, given, design: np.ndarray, problems):
+    order = design.shape[0] - 2
+    coupling = bool(values["coupling_screws"])
+    couplings = len(inner_couplings(design)) if coupling else 0
+    count = order + couplings
+    what = f"order {order} gives {order} resonator screws" + (
+        f" plus {couplings} coupling screws (coupling_screws = true)" if coupling else ""
+    )
+    if values["num_screws"] is not None and int(values["num_screws"]) != count:
+        problems.append(f"filter.num_screws: {values['num_screws']} does not match the design: {what}; valid: {count}")
+    limits = values["screw_limits"]
+    if limits is None:
+        limits = [(-float(values["screw_limit"]), float(values["screw_limit"]))] * count
+    elif len(limits) != count:
+        problems.append(f"filter.screw_limits: {len(limits)} [low, high] pairs, but {what}; give {count}")
+        return None
+    if problems:
+        return None
+    return build_screw_model(
+        design,
+        coupling_screws=coupling,
+        sensitivity=float(values["sensitivity"]),
+        leakage=float(values["leakage"]),
+        coupling_sensitivity=float(values["coupling_sensitivity"]),
+        loading=float(values["loading"]),
+        nonlinearity=float(values["nonlinearity"]),
+        limits=[(float(lo), float(hi)) for lo, hi in limits],
+    )
+
+
+def _spec(values, plan: FrequencyPlan, problems):
+    masks = [tuple(float(x) for x in mask) for mask in values["rejection_masks"] or ()]
+    for i, (start, stop, _) in enumerate(masks):
+        if stop <= plan.start_mhz or start >= plan.stop_mhz:
+            problems.append(
+                f"filter.rejection_masks[{i}]: {start:g}-{stop:g} MHz lies outside the sweep "
+                f"{plan.start_mhz:g}-{plan.stop_mhz:g} MHz; widen filter.span_mhz or move the mask"
+            )
+        elif start < plan.f2_mhz and stop > plan.f1_mhz:
+            problems.append(
+                f"filter.rejection_masks[{i}]: {start:g}-{stop:g} MHz overlaps the passband "
+                f"{plan.f1_mhz:g}-{plan.f2_mhz:g} MHz; a rejection mask belongs in a stop band"
+            )
+    if problems:
+        return None
+    return plan.spec(float(values["return_loss_db"]), values["insertion_loss_db"], masks)

@@ -1,0 +1,90 @@
+"""Writing a simulated sweep where an RF engineer can open it: Touchstone files and plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tunekit.filters.base import Spec, Sweep, db
+
+
+def _one(sweep: Sweep, index: int) -> Sweep:
+    if sweep.s11.ndim == 1:
+        return sweep
+    return sweep[index : index + 1]
+
+
+def write_touchstone(sweep: Sweep, path: str | Path, index: int = 0, name: str | None = None) -> Path:
+    """Write one unit of ``sweep`` as Touchstone through scikit-rf (50 ohm reference, MHz, RI).
+
+    A sweep with S21 and S22 gives a reciprocal two-port ``.s2p`` (S12 = S21); one with S11 only a
+    ``.s1p``. The suffix of ``path`` is replaced by the right one.
+
+    Args:
+        sweep: ``(n, P)`` sweep (or unbatched ``(P,)``).
+        path: file to write.
+        index: which of the n units.
+        name: network name written in the file (default: the file stem).
+
+    Returns:
+        The path written.
+    """
+    import skrf
+
+    one = _one(sweep, index)
+    f_mhz = one.frequencies_mhz.detach().cpu().double().numpy()
+    s11 = one.s11.detach().cpu().reshape(-1).numpy().astype(complex)
+    if one.s21 is None:
+        s = s11[:, None, None]
+    else:
+        s21 = one.s21.detach().cpu().reshape(-1).numpy().astype(complex)
+        s22 = s11 if one.s22 is None else one.s22.detach().cpu().reshape(-1).numpy().astype(complex)
+        s = np.empty((len(f_mhz), 2, 2), dtype=complex)
+        s[:, 0, 0], s[:, 1, 0], s[:, 0, 1], s[:, 1, 1] = s11, s21, s21, s22
+    path = Path(path).with_suffix(f".s{s.shape[1]}p")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    network = skrf.Network(frequency=skrf.Frequency.from_f(f_mhz, unit="mhz"), s=s, name=name or path.stem)
+    network.write_touchstone(str(path))
+    return path
+
+
+def plot_response(sweep: Sweep, spec: Spec | None, path: str | Path, index: int = 0, title: str | None = None) -> Path:
+    """Plot |S11| and |S21| in dB of one unit with the spec mask; writes PNG/PDF/SVG by suffix.
+
+    The return-loss line spans the passband; rejection masks are drawn as ceilings on |S21| and
+    the insertion-loss floor as a line under the passband.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    one = _one(sweep, index)
+    f = one.frequencies_mhz.detach().cpu().double().numpy()
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=120)
+    ax.plot(f, db(one.s11).detach().cpu().reshape(-1).numpy(), label="S11", color="tab:blue")
+    if one.s21 is not None:
+        ax.plot(f, db(one.s21).detach().cpu().reshape(-1).numpy(), label="S21", color="tab:orange")
+    if spec is not None:
+        f1, f2 = spec.passband_mhz
+        ax.axvspan(f1, f2, color="0.92", zorder=0)
+        ax.hlines(-spec.return_loss_db, f1, f2, colors="tab:red", linestyles="--", label=f"RL {spec.return_loss_db:g} dB")
+        if spec.insertion_loss_db is not None:
+            ax.hlines(-spec.insertion_loss_db, f1, f2, colors="tab:green", linestyles="--", label=f"IL {spec.insertion_loss_db:g} dB")
+        for i, mask in enumerate(spec.rejection):
+            ax.hlines(-mask.rejection_db, mask.start_mhz, mask.stop_mhz, colors="tab:purple", linestyles="--",
+                      label="rejection" if i == 0 else None)
+    ax.set_xlabel("frequency (MHz)")
+    ax.set_ylabel("dB")
+    ax.set_ylim(bottom=max(ax.get_ylim()[0], -120.0), top=2.0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right")
+    if title:
+        ax.set_title(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
