@@ -10,3 +10,15 @@ __all__ = ["CouplingMatrixFilter", "FilterModel", "RejectionMask", "Spec", "Swee
 @hookimpl
 def register_filter_models(register):
     register(CouplingMatrixFilter, "coupling-matrix")
+    from tunekit.filters.measured import MeasuredFilter
+    from tunekit.filters.surrogate import SurrogateFilter
+
+    register(SurrogateFilter, "surrogate")
+    register(MeasuredFilter, "measured")
+
+
+@hookimpl
+def register_commands(cli):
+    from tunekit.filters.commands import add_commands
+
+    add_commands(cli)
