@@ -34,6 +34,8 @@ class EnvSpec:
         action_low: ``(m,)`` lower action bound (-1 unless narrowed per screw).
         action_high: ``(m,)`` upper action bound.
         device: torch device of every tensor exchanged.
+        passband: ``(P,)`` bool, the points of ``observations["s11_db"]`` inside the spec's
+            passband (what a technician reads off the VNA's limit lines); None when unknown.
     """
 
     num_envs: int
@@ -45,6 +47,7 @@ class EnvSpec:
     action_low: torch.Tensor
     action_high: torch.Tensor
     device: torch.device
+    passband: torch.Tensor | None = None
 
 
 class Agent(ABC):

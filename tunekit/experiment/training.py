@@ -129,6 +129,7 @@ def env_spec(env: TuningEnv) -> EnvSpec:
         action_low=-torch.ones(m, device=env.device),
         action_high=torch.ones(m, device=env.device),
         device=env.device,
+        passband=env.spec.passband_mask(env.filter.frequencies_mhz.to(env.device)),
     )
 
 

@@ -1,0 +1,301 @@
+"""PPO through rsl-rl-lib: tunekit builds the config, rsl-rl's own ``OnPolicyRunner`` trains.
+
+Nothing of PPO lives here. ``TuningEnv`` already speaks rsl-rl's ``VecEnv`` contract; the adapter
+below only clips the sampled Gaussian actions to the per-screw bounds (rsl-rl keeps the unclipped
+sample for its log-probabilities, as it should) and hands rsl-rl the per-step ``extras["log"]``
+means, not the per-env episode table it would average over unfinished episodes. The recipe's
+typed parameters become rsl-rl's train config (``rsl_rl_config``); the runner logs to TensorBoard
+in ``<run folder>/rsl_rl`` and writes its own ``model_<it>.pt`` files there.
+
+Evaluation uses the actor's mean (deterministic), clipped to the bounds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import torch
+from pydantic import Field
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from tunekit.agents.base import Agent, EnvSpec, check_checkpoint, spec_summary
+from tunekit.errors import TunekitError
+
+LOG_FOLDER = "rsl_rl"
+
+
+class RslRlEnv(VecEnv):
+    """The training env as rsl-rl sees it: actions clipped to the screw bounds, plain step logs.
+
+    Args:
+        env: a ``TuningEnv`` (or the training loop's counting wrapper around one).
+        action_low: ``(m,)`` lower action bounds.
+        action_high: ``(m,)`` upper action bounds.
+    """
+
+    def __init__(self, env, action_low: torch.Tensor, action_high: torch.Tensor):
+        self.env = env
+        self.num_envs = env.num_envs
+        self.num_actions = env.num_actions
+        self.max_episode_length = env.max_episode_length
+        self.device = env.device
+        self.cfg = getattr(env, "cfg", {})
+        self._low = action_low.to(env.device)
+        self._high = action_high.to(env.device)
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return self.env.episode_length_buf
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        self.env.episode_length_buf = value
+
+    def get_observations(self) -> TensorDict:
+        return self.env.get_observations()
+
+    def step(self, actions: torch.Tensor):
+        actions = torch.maximum(torch.minimum(actions, self._high), self._low)
+        obs, rewards, dones, extras = self.env.step(actions)
+        # rsl-rl averages extras["episode"] over all envs, finished or not; the step means are honest.
+        plain = {"time_outs": extras["time_outs"], "log": extras.get("log", {})}
+        return obs, rewards, dones, plain
+
+
+class PPO(Agent):
+    """Proximal policy optimisation, trained by rsl-rl-lib's ``OnPolicyRunner`` on many envs.
+
+    Args:
+        num_steps_per_env: rollout length per env and iteration (batch = num_envs x this).
+        learning_rate: Adam learning rate (start value with the adaptive schedule).
+        schedule: ``adaptive`` (learning rate follows the KL divergence) or ``fixed``.
+        desired_kl: target KL divergence of the adaptive schedule.
+        entropy_coef: weight of the entropy bonus.
+        clip_param: PPO ratio clip (also the value clip).
+        num_learning_epochs: passes over each rollout.
+        num_mini_batches: mini-batches per pass.
+        gamma: discount factor.
+        lam: GAE lambda.
+        value_loss_coef: weight of the value loss.
+        max_grad_norm: gradient norm clip.
+        actor_hidden_dims: widths of the actor's hidden layers.
+        critic_hidden_dims: widths of the critic's hidden layers.
+        activation: activation of both networks (rsl-rl names: elu, relu, tanh, ...).
+        init_noise_std: initial standard deviation of the Gaussian policy, action units.
+        obs_normalization: normalise observations by running statistics (rsl-rl's).
+        save_interval: iterations between rsl-rl's own model files in the log folder.
+    """
+
+    def __init__(
+        self,
+        num_steps_per_env: Annotated[int, Field(ge=1)] = 16,
+        learning_rate: Annotated[float, Field(gt=0)] = 1e-3,
+        schedule: Literal["adaptive", "fixed"] = "adaptive",
+        desired_kl: Annotated[float, Field(gt=0)] = 0.01,
+        entropy_coef: Annotated[float, Field(ge=0)] = 0.005,
+        clip_param: Annotated[float, Field(gt=0)] = 0.2,
+        num_learning_epochs: Annotated[int, Field(ge=1)] = 5,
+        num_mini_batches: Annotated[int, Field(ge=1)] = 4,
+        gamma: Annotated[float, Field(ge=0, le=1)] = 0.95,
+        lam: Annotated[float, Field(ge=0, le=1)] = 0.95,
+        value_loss_coef: Annotated[float, Field(ge=0)] = 1.0,
+        max_grad_norm: Annotated[float, Field(gt=0)] = 1.0,
+        actor_hidden_dims: list[Annotated[int, Field(ge=1)]] = [128, 128],  # noqa: B006 (pydantic copies it)
+        critic_hidden_dims: list[Annotated[int, Field(ge=1)]] = [128, 128],  # noqa: B006
+        activation: str = "elu",
+        init_noise_std: Annotated[float, Field(gt=0)] = 0.5,
+        obs_normalization: bool = True,
+        save_interval: Annotated[int, Field(ge=1)] = 100,
+        device: str = "cpu",
+    ):
+        self.params = {
+            "num_steps_per_env": num_steps_per_env,
+            "learning_rate": learning_rate,
+            "schedule": schedule,
+            "desired_kl": desired_kl,
+            "entropy_coef": entropy_coef,
+            "clip_param": clip_param,
+            "num_learning_epochs": num_learning_epochs,
+            "num_mini_batches": num_mini_batches,
+            "gamma": gamma,
+            "lam": lam,
+            "value_loss_coef": value_loss_coef,
+            "max_grad_norm": max_grad_norm,
+            "actor_hidden_dims": list(actor_hidden_dims),
+            "critic_hidden_dims": list(critic_hidden_dims),
+            "activation": activation,
+            "init_noise_std": init_noise_std,
+            "obs_normalization": obs_normalization,
+            "save_interval": save_interval,
+        }
+        self.device = torch.device(device)
+        self.runner = None
+        self._pending_state: dict[str, Any] | None = None
+
+    @staticmethod
+    def check_num_envs(num_envs: int) -> None:
+        """PPO learns from batches of whole rollouts; one env gives a batch too thin to learn from."""
+        if num_envs < 2:
+            raise TunekitError(
+                f"agent.kind = 'ppo' needs a batched env, but env.num_envs = {num_envs}: rsl-rl's PPO learns from "
+                "rollouts of many envs stepped together (set env.num_envs to 64 or more, e.g. env.num_envs=256), "
+                "or use a step-by-step agent (ddpg, td3, dqn) for a single env"
+            )
+
+    def rsl_rl_config(self) -> dict[str, Any]:
+        """rsl-rl-lib 5.x train config (``OnPolicyRunner(env, cfg, ...)``) from the recipe parameters."""
+        p = self.params
+        return {
+            "num_steps_per_env": p["num_steps_per_env"],
+            "save_interval": p["save_interval"],
+            "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+            "logger": "tensorboard",
+            "check_for_nan": True,
+            "algorithm": {
+                "class_name": "PPO",
+                "learning_rate": p["learning_rate"],
+                "schedule": p["schedule"],
+                "desired_kl": p["desired_kl"],
+                "entropy_coef": p["entropy_coef"],
+                "clip_param": p["clip_param"],
+                "num_learning_epochs": p["num_learning_epochs"],
+                "num_mini_batches": p["num_mini_batches"],
+                "gamma": p["gamma"],
+                "lam": p["lam"],
+                "value_loss_coef": p["value_loss_coef"],
+                "max_grad_norm": p["max_grad_norm"],
+                "use_clipped_value_loss": True,
+            },
+            "actor": {
+                "class_name": "MLPModel",
+                "hidden_dims": p["actor_hidden_dims"],
+                "activation": p["activation"],
+                "obs_normalization": p["obs_normalization"],
+                "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": p["init_noise_std"], "std_type": "scalar"},
+            },
+            "critic": {
+                "class_name": "MLPModel",
+                "hidden_dims": p["critic_hidden_dims"],
+                "activation": p["activation"],
+                "obs_normalization": p["obs_normalization"],
+            },
+        }
+
+    def setup(self, spec: EnvSpec, seed: int) -> None:
+        # One env is fine here (re-evaluating a trained policy); training checks the batch.
+        super().setup(spec, seed)
+        self.device = torch.device(spec.device)
+        self._low = spec.action_low.to(self.device, torch.float32)
+        self._high = spec.action_high.to(self.device, torch.float32)
+        # A stand-alone actor of the same shape, for evaluating a loaded checkpoint without training.
+        from rsl_rl.utils import resolve_class
+
+        cfg = self.rsl_rl_config()
+        actor_class, actor_cfg = resolve_class(cfg["actor"])
+        sample = TensorDict({"policy": torch.zeros(1, spec.observation_dim)}, batch_size=[1])
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self._actor = actor_class(sample, cfg["obs_groups"], "actor", spec.num_screws, **actor_cfg).to(self.device)
+        self._actor.eval()
+
+    # -- training: rsl-rl's runner drives the env ----------------------------------------------------
+    def train_with(self, env, loop) -> None:
+        from rsl_rl.runners import OnPolicyRunner
+
+        self.check_num_envs(env.num_envs)
+        log_dir = self._log_dir(loop)
+        torch.manual_seed(self.seed)  # rsl-rl samples actions from the global generator
+        vec_env = RslRlEnv(env, self._low, self._high)
+        self.runner = OnPolicyRunner(vec_env, copy.deepcopy(self.rsl_rl_config()), log_dir=log_dir, device=str(self.device))
+        if self._pending_state is not None:
+            self._load_into_runner(self._pending_state)
+            self._pending_state = None
+        iterations = self._iterations(env, loop)
+        # rsl-rl prints a report per iteration; it goes to a file next to its event files, so the
+        # progress display of tunekit run stays readable.
+        console = open(Path(log_dir) / "console.log", "a", encoding="utf-8") if log_dir else None
+        try:
+            with contextlib.redirect_stdout(console) if console else contextlib.nullcontext():
+                self.runner.learn(num_learning_iterations=iterations, init_at_random_ep_len=False)
+        finally:
+            self._close_writer()
+            if console:
+                console.close()
+
+    def _iterations(self, env, loop) -> int:
+        """Iterations that cover the loop's remaining budget; the loop itself stops the runner there
+        (``StopTraining``), this only sizes rsl-rl's schedule and its ETA."""
+        per_iteration = env.num_envs * self.params["num_steps_per_env"]
+        steps = getattr(loop, "remaining_env_steps", None)
+        episodes = getattr(loop, "remaining_episodes", None)
+        bounds = []
+        if steps is not None:
+            bounds.append(-(-int(steps) // per_iteration))
+        if episodes is not None:  # an episode lasts at most max_steps, so this many iterations suffice
+            bounds.append(-(-int(episodes) * int(env.max_episode_length) // per_iteration) + 1)
+        return max(1, min(bounds)) if bounds else 1_000_000
+
+    @staticmethod
+    def _log_dir(loop) -> str | None:
+        folder = getattr(loop, "folder", None)
+        path = getattr(folder, "path", folder)
+        if path is None:
+            return None
+        out = Path(path) / LOG_FOLDER
+        out.mkdir(parents=True, exist_ok=True)
+        return str(out)
+
+    def _close_writer(self) -> None:
+        writer = getattr(self.runner.logger, "writer", None)
+        if writer is not None and hasattr(writer, "close"):
+            writer.close()
+
+    # -- acting ---------------------------------------------------------------------------------
+    def _policy(self):
+        return self.runner.alg.get_policy() if self.runner is not None else self._actor
+
+    def act(self, observations: TensorDict, explore: bool = False) -> torch.Tensor:
+        policy = self._policy()
+        with torch.no_grad():
+            if explore:
+                actions = policy(observations.to(self.device), stochastic_output=True)
+            else:
+                actions = policy(observations.to(self.device))
+        return torch.maximum(torch.minimum(actions, self._high), self._low)
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """rsl-rl's own save dict (actor, critic, optimiser) plus the iteration.
+
+        The rollout under way when a checkpoint is taken is not stored, so a resumed PPO run
+        continues from the same weights and optimiser with a fresh rollout: close to, but not bit
+        for bit, the uninterrupted run.
+        """
+        if self.runner is not None:
+            saved = self.runner.alg.save()
+            saved["iteration"] = self.runner.current_learning_iteration
+            saved["learning_rate"] = self.runner.alg.learning_rate
+        else:
+            saved = {"actor_state_dict": self._actor.state_dict(), "iteration": 0}
+        return {"algorithm": "ppo", "spec": spec_summary(self.spec), **saved}
+
+    def load_state_dict(self, state: dict[str, Any], weights_only: bool = False) -> None:
+        check_checkpoint("ppo", state, self.spec)
+        self._actor.load_state_dict(state["actor_state_dict"])
+        if weights_only:
+            return
+        if self.runner is not None:
+            self._load_into_runner(state)
+        else:
+            self._pending_state = state
+
+    def _load_into_runner(self, state: dict[str, Any]) -> None:
+        load = {"actor": True, "critic": "critic_state_dict" in state, "optimizer": "optimizer_state_dict" in state}
+        self.runner.alg.load(state, load, strict=True)
+        if "learning_rate" in state:  # the adaptive schedule's current value
+            self.runner.alg.learning_rate = float(state["learning_rate"])
+        self.runner.current_learning_iteration = int(state.get("iteration", 0))
