@@ -149,6 +149,7 @@ class Bench(HardwareBackend):
         self.journal: Journal | None = None
         self.spec: Spec | None = None
         self.on_move: Callable[[dict], None] | None = None  # e.g. print dry-run moves
+        self.last_move: dict[str, Any] | None = None
         self._positions: np.ndarray | None = None
         self._dry_positions: np.ndarray | None = None
         self.connected = False
@@ -295,6 +296,7 @@ class Bench(HardwareBackend):
                   "limited": limited, "dry_run": self.dry_run, "duration_s": moved_s, "command": command}
         if self.journal is not None:
             record = self.journal.record("move", **record)
+        self.last_move = record
         if self.on_move is not None:
             self.on_move(record)
         self.timings_s["move"] = time.perf_counter() - start
@@ -404,8 +406,9 @@ class BenchFilterModel(FilterModel):
     difference from where it is, through the bench's safety layer. An environment reset asks for a
     random start far from the current position; ``reset_to`` decides what happens then:
 
-    - ``"current"`` (tunekit apply): the unit is tuned from where it stands. A jump larger than
-      ``max_move`` re-anchors the env's frame on the robot (an offset) instead of moving, so the
+    - ``"current"`` (tunekit apply): the unit is tuned from where it stands. The first call (and the
+      first after ``anchor_next()``), and any jump larger than ``max_move``, re-anchor the env's
+      frame on the robot (an offset) instead of moving, so the
       policy sees the unit as it is; observations carry only the sweep and the moves since the
       episode start, which the offset does not change.
     - ``"target"``: drive to the asked position in safe steps of at most ``max_move``, each one
@@ -441,6 +444,11 @@ class BenchFilterModel(FilterModel):
         self.offset = np.zeros(self.num_screws)  # robot position = env screws + offset
         self.last_sweep: VnaSweep | None = None
         self.measurements = 0
+        self._anchor_pending = reset_to == "current"
+
+    def anchor_next(self) -> None:
+        """Take the next ``measure`` call's positions as where the robot stands (an episode start)."""
+        self._anchor_pending = True
 
     def units(self, seeds) -> TensorDict:
         seeds = torch.as_tensor(seeds, dtype=torch.int64).reshape(-1)
@@ -459,7 +467,9 @@ class BenchFilterModel(FilterModel):
         target = screws[0].detach().cpu().double().numpy() + self.offset
         here = self.bench.last_positions()
         delta = target - here
-        if np.any(np.abs(delta) > self.bench.max_move + TOLERANCE):
+        jump = bool(np.any(np.abs(delta) > self.bench.max_move + TOLERANCE))
+        if self._anchor_pending or jump:
+            self._anchor_pending = False
             if self.reset_to == "current":
                 self.offset = here - screws[0].detach().cpu().double().numpy()
                 if self.bench.journal is not None:

@@ -1,0 +1,127 @@
+"""tunekit apply: a run's policy tunes the loopback unit; faults leave a resumable output folder."""
+
+import json
+import types
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from tunekit.hardware.errors import VnaInstrumentError
+from tunekit.hardware.journal import read_journal
+
+from .conftest import FAST_ROBOT, FAST_VNA
+
+
+@pytest.fixture
+def loop(easy2):
+    """A detuned unit: S11 is 7 dB short of the spec at power-up."""
+    from tunekit.hardware.loopback import LoopbackBench
+
+    with LoopbackBench(filter_model=easy2, unit_seed=3, start=[-1.5, 1.8], lifetime_s=60) as loopback:
+        yield loopback
+
+
+@pytest.fixture
+def plugins(fresh_plugins):
+    """The built-ins, plus coordinate-search when the agents package does not register it yet."""
+    if "coordinate-search" not in fresh_plugins.registry("agent"):
+        from tunekit.agents.classical import CoordinateSearch
+        from tunekit.hookspecs import hookimpl
+
+        plugin = types.SimpleNamespace(register_agents=hookimpl(lambda register: register(CoordinateSearch, "coordinate-search")))
+        fresh_plugins.register(plugin, name="test-classical")
+    return fresh_plugins
+
+
+@pytest.fixture
+def run_dir(plugins, tmp_path):
+    """A run folder whose agent is a classical tuner (no checkpoint needed) on easy-2."""
+    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.recipe import recipe_from_dict
+
+    recipe = recipe_from_dict({
+        "name": "bench-demo", "seed": 1,
+        "filter": {"kind": "coupling-matrix", "preset": "easy-2", "dtype": "float64"},
+        "observation": {"kind": "s11-db"},
+        "agent": {"kind": "coordinate-search", "objective": "worst"},
+        "env": {"max_steps": 60},
+    })
+    folder = RunFolder.create("bench-demo", root=tmp_path / "runs", out=tmp_path / "runs" / "demo")
+    folder.start(recipe, plugins.versions(), "cpu")
+    return folder.path
+
+
+@pytest.fixture
+def bench_file(loop, tmp_path):
+    path = tmp_path / "bench.toml"
+    table = loop.bench_table(vna=FAST_VNA, robot=FAST_ROBOT, fsync=False)
+    for key in ("passband_mhz", "return_loss_db"):  # the spec comes from the trained filter
+        table.pop(key)
+    import tomli_w
+
+    path.write_text("# tunekit apply RUN --bench bench.toml\n" + tomli_w.dumps({"hardware": table}))
+    return path
+
+
+def test_apply_tunes_the_unit(run_dir, bench_file, loop, tmp_path):
+    from tunekit.cli import cli
+
+    out = tmp_path / "applied"
+    result = CliRunner().invoke(cli, ["apply", str(run_dir), "--bench", str(bench_file), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "tuned" and report["margin_db"] >= 0
+    assert report["steps"] == len(report["history"]) <= 60
+    assert (out / "final.s2p").read_text().startswith("!Parameters = {R1=")
+    assert "# tunekit apply: tuned" in (out / "report.md").read_text()
+    np.testing.assert_allclose(report["final_positions"], loop.screws(), atol=1e-5)
+    journal = read_journal(out / "journal")
+    assert sum(r["type"] == "measure" for r in journal) == report["steps"] + 1
+    assert max(max(abs(a) for a in r["applied"]) for r in journal if r["type"] == "move") <= 0.25 + 1e-9
+    assert journal[-1]["type"] == "note" and journal[-1]["margin_db"] >= 0
+
+
+def test_dry_run_moves_nothing(run_dir, bench_file, loop, tmp_path):
+    from tunekit.hardware.apply import apply
+
+    before = loop.screws()
+    lines = len(loop.robot.lines)
+    result = apply(run_dir, bench_file, out=tmp_path / "dry", dry_run=True, max_steps=3)
+    assert result.status == "dry-run" and result.steps == 3
+    assert len(loop.robot.lines) == lines
+    np.testing.assert_allclose(loop.screws(), before)
+
+
+def test_a_fault_stops_the_apply_and_resume_finishes_it(run_dir, bench_file, loop, tmp_path):
+    from tunekit.hardware.apply import apply
+
+    out = tmp_path / "faulty"
+    loop.vna.faults.arm("sweep_error")
+    # the error fires at the sweep after set-up: the first measurement of the episode
+    with pytest.raises(VnaInstrumentError, match="-240"):
+        apply(run_dir, bench_file, out=out)
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "fault" and report["error"]["type"] == "VnaInstrumentError"
+    assert "--resume" in report["resume"]
+    assert read_journal(out / "journal")[-1]["type"] == "fault"
+
+    result = apply(run_dir, bench_file, out=out, resume=True)
+    assert result.status == "tuned" and result.report["sessions"] == 2
+
+
+def test_apply_refuses_a_transfer_folder_it_cannot_read(run_dir, bench_file, tmp_path):
+    from tunekit.errors import TunekitError
+    from tunekit.hardware.apply import apply
+
+    with pytest.raises(TunekitError, match="transfer"):
+        apply(run_dir, bench_file, transfer_dir=tmp_path, out=tmp_path / "t")
+
+
+def test_chart_marks_the_spec_line():
+    from tunekit.filters.base import Spec
+    from tunekit.hardware.apply import s11_chart
+
+    f = np.linspace(720, 760, 81)
+    chart = s11_chart(f, -25 * np.exp(-((f - 739) / 6) ** 2), Spec((731.0, 747.0), 20.0), width=40, height=8)
+    assert "-" in chart and "|" in chart and "MHz" in chart

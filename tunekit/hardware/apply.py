@@ -1,0 +1,390 @@
+"""``tunekit apply``: tune one unit on a bench with the policy of a trained run.
+
+1. Read the run folder: ``recipe.toml``, the newest checkpoint (``checkpoints/final.pt``, else the
+   one ``LATEST`` names: agent state, observation fit, fingerprint) or, for a classical tuner
+   (``learns = False``), no checkpoint at all; ``observation.pt`` when the checkpoint has no fit.
+2. Build the bench from the bench file's ``[hardware]`` table. Where the bench leaves them out,
+   the sweep grid and the spec are the trained filter's, so the observation sees what it was
+   fitted on. The bench becomes a ``BenchFilterModel`` (one unit, the episode starting where the
+   unit stands) inside an ordinary ``TuningEnv`` with the run's observation and ``[env]``
+   settings, and the agent acts on it greedily, exactly as in evaluation.
+3. Each step is shown live (the S11 curve against the spec line, the margin, the moves) and
+   journaled; the loop stops when the spec is met or the step budget ends.
+4. The output folder (default ``RUN_DIR/apply/<timestamp>``) receives ``journal/`` (every move and
+   sweep, see ``tunekit.hardware.journal``), ``final.s2p`` (the last sweep), ``report.json`` and
+   ``report.md``. A fault or Ctrl-C leaves the robot still, the report marked ``fault`` /
+   ``interrupted`` and the command to resume (``--resume``: the same output folder, the budget
+   less the steps already made; a stateful tuner restarts its search from the current curve).
+
+``--transfer`` (a mapping fitted for a new unit, ``tunekit.transfer``) needs a saved transfer
+folder; no command writes one yet, so apply says so instead of guessing its layout.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from tunekit.errors import TunekitError
+from tunekit.hardware.errors import BenchConfigError, HardwareError
+from tunekit.hardware.journal import write_touchstone
+
+REPORT = "report.json"
+
+
+@dataclass
+class ApplyResult:
+    """What ``apply`` did.
+
+    Attributes:
+        folder: the output folder.
+        status: ``tuned`` (spec met), ``budget`` (steps used up), ``fault``, ``interrupted``, ``dry-run``.
+        steps: moves made (over all resumed sessions).
+        margin_db: spec margin of the last sweep (>= 0 passes).
+        report: the report dict also written to ``report.json``.
+    """
+
+    folder: Path
+    status: str
+    steps: int
+    margin_db: float
+    report: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Policy:
+    """A trained run's policy, ready to act."""
+
+    recipe: Any
+    agent: Any
+    observation: Any
+    filter_model: Any
+    checkpoint: Path | None
+    fingerprint: dict[str, Any] | None
+    agent_state: dict[str, Any] | None
+
+
+def load_policy(run_dir: str | Path, device: str = "cpu") -> Policy:
+    """The recipe, agent (state not loaded yet: it needs the env), observation (fit loaded) of a run."""
+    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.experiment.training import _load_checkpoint, _stored_observation
+    from tunekit.observations import PCA
+    from tunekit.recipe import load_recipe
+
+    folder = RunFolder.open(run_dir)
+    if not folder.recipe_path.exists():
+        raise TunekitError(f"run folder {str(run_dir)!r} has no recipe.toml; is it a tunekit run folder?")
+    recipe = load_recipe(folder.recipe_path)
+    agent_spec = recipe.component("agent")
+    final = folder.checkpoints_dir / "final.pt"
+    checkpoint = final if final.exists() else folder.latest_checkpoint()
+    state = _load_checkpoint(checkpoint) if checkpoint is not None else None
+    agent = agent_spec.build(device=device)
+    if state is None and getattr(agent, "learns", True):
+        raise TunekitError(f"run {str(run_dir)!r} has no checkpoint (checkpoints/final.pt or LATEST); its "
+                           f"{agent_spec.component.name!r} agent must be trained first: tunekit run {folder.recipe_path}")
+    observation = recipe.build("observation", device=device) if recipe.has("observation") else PCA()
+    observation_state = state.get("observation") if state else _stored_observation(folder)
+    if observation_state:
+        observation.load_state_dict(dict(observation_state))
+    filter_model = recipe.build("filter", device=device)
+    return Policy(recipe, agent, observation, filter_model, checkpoint, state.get("fingerprint") if state else None,
+                  state.get("agent") if state else None)
+
+
+def load_bench(bench_path: str | Path, overrides=(), **changes):
+    """The ``Bench`` of a bench file (a recipe with a ``[hardware]`` table of kind ``bench``)."""
+    from tunekit.recipe import load_recipe
+
+    recipe = load_recipe(bench_path, list(overrides))
+    spec = recipe.component("hardware")
+    if spec.component.name != "bench":
+        raise BenchConfigError(f"{bench_path}: [hardware] kind = {spec.component.name!r} is one instrument; apply needs "
+                               "kind = \"bench\" with [hardware.vna] and [hardware.robot] tables")
+    params = spec.params.model_copy(update=changes)
+    return spec.component.build(params)
+
+
+def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Path | None = None,
+          out: str | Path | None = None, max_steps: int | None = None, dry_run: bool = False, resume: bool = False,
+          overrides=(), console=None, live: bool | None = None) -> ApplyResult:
+    """Tune one unit (module docstring). Raises the bench's ``HardwareError`` after writing the report."""
+    from rich.console import Console
+
+    from tunekit.env.tuning_env import TuningEnv
+    from tunekit.experiment.settings import EnvSettings
+    from tunekit.experiment.training import env_spec
+
+    console = console or Console(stderr=True)
+    if transfer_dir is not None:
+        raise TunekitError(
+            f"--transfer {str(transfer_dir)!r}: applying a transfer mapping on a bench needs a saved transfer folder "
+            "(mapping + inverse model), which no tunekit command writes yet; apply the run without --transfer, "
+            "or run the transfer phase in simulation (tunekit.transfer)")
+    policy = load_policy(run_dir)
+    recipe = policy.recipe
+    out = Path(out) if out is not None else Path(run_dir) / "apply" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    previous = _previous_report(out, resume)
+    budget = max_steps or (recipe.eval.max_steps or recipe.env.max_steps)
+    steps_done = int(previous.get("steps", 0)) if previous else 0
+    remaining = budget - steps_done
+    if remaining <= 0:
+        raise TunekitError(f"{out}: the step budget ({budget}) is already used up ({steps_done} steps); "
+                           "give a larger --steps to go on")
+
+    bench = load_bench(bench_path, overrides, **({"dry_run": True} if dry_run else {}))
+    sim = policy.filter_model
+    f = sim.frequencies_mhz.detach().cpu().double().numpy()
+    if hasattr(bench.vna, "use_grid"):
+        bench.vna.use_grid(float(f[0]), float(f[-1]), int(f.shape[0]))
+    spec = bench.resolve_spec(sim.spec)
+    display = _Display(console, spec, live)
+    if bench.dry_run:
+        bench.on_move = lambda record: display.dry_run_move(record, bench.screw_names)
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict[str, Any] = {
+        "run": str(run_dir), "bench": str(bench_path), "agent": recipe.component("agent").component.name,
+        "checkpoint": None if policy.checkpoint is None else str(policy.checkpoint),
+        "spec": {"passband_mhz": list(spec.passband_mhz), "return_loss_db": spec.return_loss_db,
+                 "insertion_loss_db": spec.insertion_loss_db},
+        "budget": budget, "dry_run": bench.dry_run, "sessions": (previous or {}).get("sessions", 0) + 1,
+        "history": list((previous or {}).get("history", [])), "status": "running", "steps": steps_done,
+    }
+    started = time.perf_counter()
+    status, error = "running", None
+    try:
+        bench.connect(journal=out / "journal")
+        model = bench.filter_model(spec=spec, dtype=sim.dtype, reset_to="current")
+        env_settings = EnvSettings(**{**recipe.env.model_dump(), "num_envs": 1, "max_steps": remaining,
+                                      "randomize_units": False})
+        env = bench_env(TuningEnv)(model, policy.observation, {}, env_settings, seed=recipe.seed, auto_reset=False)
+        agent = policy.agent
+        agent.setup(env_spec(env), recipe.seed)
+        if policy.agent_state is not None:
+            _check_fingerprint(policy, env)
+            agent.load_state_dict(policy.agent_state)
+        agent.reset(torch.zeros(1, dtype=torch.int64))
+        obs = env.get_observations()
+        margin = float(obs["margin_db"][0])
+        report["start_positions"] = bench.last_positions().tolist()
+        display.start(bench, model, margin, steps_done, budget)
+        status = "tuned" if margin >= 0 else "running"
+        with display:
+            for step in range(steps_done + 1, budget + 1):
+                if status == "tuned":
+                    break
+                actions = agent.act(obs, explore=False)
+                bench.last_move = None
+                obs, _, _, extras = env.step(actions)
+                margin = float(obs["margin_db"][0])
+                moved = bench.last_move
+                worst = float(spec.worst_return_loss_db(bench.as_sweep(model.last_sweep))[0])
+                row = {"step": step, "margin_db": margin, "worst_return_loss_db": worst,
+                       "action": actions[0].tolist(), "applied": None if not moved else moved["applied"],
+                       "limited": None if not moved else moved["limited"], "positions": bench.last_positions().tolist(),
+                       "limit_hits": extras["limit_hits"][0].tolist()}
+                report["history"].append(row)
+                report["steps"] = step
+                if bench.journal is not None:
+                    bench.journal.record("note", text="apply step", **row)
+                display.step(model, row)
+                if bool(extras["terminated"][0]):
+                    status = "tuned"
+        if status == "running":
+            status = "dry-run" if bench.dry_run else "budget"
+    except HardwareError as exc:
+        status, error = "fault", exc
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    finally:
+        report["status"] = status
+        report["seconds"] = (previous or {}).get("seconds", 0.0) + time.perf_counter() - started
+        report["final_positions"] = bench.last_positions().tolist() if bench.connected else None
+        if error is not None:
+            report["error"] = {"type": type(error).__name__, "message": str(error)}
+        if status in ("fault", "interrupted"):
+            report["resume"] = f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"
+        last = getattr(locals().get("model"), "last_sweep", None)
+        if last is not None:
+            write_touchstone(out / "final", last.frequencies_mhz, last.s11, last.s21, bench.last_positions(),
+                             bench.screw_names, comment=f"tunekit apply: {status} after {report['steps']} steps")
+            report["final_touchstone"] = "final.s2p" if last.s21 is not None else "final.s1p"
+            torch_sweep = bench.as_sweep(last)
+            report["margin_db"] = float(spec.margin_db(torch_sweep)[0])
+            report["worst_return_loss_db"] = float(spec.worst_return_loss_db(torch_sweep)[0])
+        _write_report(out, report)
+        bench.close()
+    if error is not None:
+        console.print(f"[yellow]resume with:[/] {report['resume']}", highlight=False)
+        raise error
+    display.finish(report)
+    return ApplyResult(out, status, int(report["steps"]), float(report.get("margin_db", math.nan)), report)
+
+
+def bench_env(base):
+    """``base`` (``TuningEnv``) whose episodes start where the bench's unit stands, not at a random start.
+
+    The env then works in the robot's own frame: its limit rule (a screw whose move would leave
+    the range stays put) sees the real positions, and the bench's safety layer agrees with it.
+    """
+
+    class BenchEnv(base):
+        def _draw_starts(self, env_ids, episodes):
+            here = torch.as_tensor(self.filter.bench.last_positions(), dtype=self.dtype, device=self.device)
+            return here.expand(env_ids.shape[0], -1).clone()
+
+    return BenchEnv
+
+
+def _check_fingerprint(policy: Policy, env) -> None:
+    saved = policy.fingerprint or {}
+    now = {"num_screws": env.num_actions, "observation_dim": int(env.observation.dim),
+           "num_points": int(env.filter.frequencies_mhz.numel())}
+    for key, label in (("num_screws", "screws"), ("observation_dim", "observation features"), ("num_points", "sweep points")):
+        if key in saved and saved[key] != now[key]:
+            raise BenchConfigError(f"checkpoint {policy.checkpoint}: the policy was trained with {saved[key]} {label}, "
+                                   f"the bench gives {now[key]}; check the bench's axes and sweep set-up")
+
+
+def _previous_report(out: Path, resume: bool) -> dict[str, Any] | None:
+    path = out / REPORT
+    if resume:
+        if not path.exists():
+            raise TunekitError(f"--resume: {out} has no {REPORT} to resume from")
+        previous = json.loads(path.read_text(encoding="utf-8"))
+        if previous.get("status") == "tuned":
+            raise TunekitError(f"{out}: this unit was already tuned ({previous['steps']} steps); nothing to resume")
+        return previous
+    if (out / "journal").exists():
+        raise TunekitError(f"output folder {out} already holds a journal; continue it with --resume or pick another --out")
+    return None
+
+
+def _write_report(out: Path, report: dict[str, Any]) -> None:
+    tmp = out / ".report.json.tmp"
+    tmp.write_text(json.dumps(report, indent=2, allow_nan=True), encoding="utf-8")
+    tmp.replace(out / REPORT)
+    lines = [f"# tunekit apply: {report['status']}", "",
+             f"- run: `{report['run']}` (agent {report['agent']}, checkpoint `{report['checkpoint']}`)",
+             f"- bench: `{report['bench']}`{' (dry run: no move was sent)' if report['dry_run'] else ''}",
+             f"- spec: S11 <= -{report['spec']['return_loss_db']:g} dB over {report['spec']['passband_mhz'][0]:g}-"
+             f"{report['spec']['passband_mhz'][1]:g} MHz",
+             f"- steps: {report['steps']} of {report['budget']}, in {report['seconds']:.1f} s over {report['sessions']} session(s)"]
+    if "margin_db" in report:
+        lines.append(f"- final margin: {report['margin_db']:+.2f} dB (worst in-band return loss "
+                     f"{report['worst_return_loss_db']:.2f} dB); final sweep `{report.get('final_touchstone')}`")
+    if report.get("final_positions") is not None:
+        lines.append("- final screw positions: " + ", ".join(f"{p:+.3f}" for p in report["final_positions"]))
+    if "error" in report:
+        lines += ["", f"**{report['error']['type']}**: {report['error']['message']}"]
+    if "resume" in report:
+        lines += ["", f"Resume with `{report['resume']}`."]
+    lines += ["", "| step | margin dB | moves |", "|---:|---:|---|"]
+    for row in report["history"]:
+        moves = " ".join(f"{m:+.3f}" for m in (row.get("applied") or row.get("action") or []))
+        lines.append(f"| {row['step']} | {row['margin_db']:+.2f} | {moves} |")
+    (out / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+# -- display --------------------------------------------------------------------------------------
+
+
+def s11_chart(frequencies_mhz: np.ndarray, s11_db: np.ndarray, spec, width: int = 64, height: int = 12) -> str:
+    """A text plot of S11 (dB) with the passband edges (``|``) and the spec line (``-``)."""
+    f = np.asarray(frequencies_mhz, dtype=np.float64)
+    y = np.asarray(s11_db, dtype=np.float64)
+    columns = np.interp(np.linspace(f[0], f[-1], width), f, y)
+    floor = min(-spec.return_loss_db - 10.0, float(np.floor(columns.min() / 5.0) * 5.0))
+    top = 0.0
+    rows = [[" "] * width for _ in range(height)]
+
+    def row_of(value: float) -> int:
+        return int(round((top - min(max(value, floor), top)) / (top - floor) * (height - 1)))
+
+    grid_f = np.linspace(f[0], f[-1], width)
+    inband = (grid_f >= spec.passband_mhz[0]) & (grid_f <= spec.passband_mhz[1])
+    spec_row = row_of(-spec.return_loss_db)
+    for j in range(width):
+        if inband[j]:
+            rows[spec_row][j] = "-"
+        if j > 0 and inband[j] != inband[j - 1]:
+            for r in range(height):
+                if rows[r][j] == " ":
+                    rows[r][j] = "|"
+    for j, value in enumerate(columns):
+        rows[row_of(value)][j] = "*" if not inband[j] or value <= -spec.return_loss_db else "o"
+    labels = [f"{top - i * (top - floor) / (height - 1):6.1f} " for i in range(height)]
+    body = "\n".join(label + "".join(r) for label, r in zip(labels, rows))
+    axis = f"{'':7}{f[0]:<10.1f}{'MHz':^{width - 20}}{f[-1]:>10.1f}"
+    return body + "\n" + axis
+
+
+class _Display:
+    """Live S11 and margin on a terminal (rich), one plain line per step elsewhere."""
+
+    def __init__(self, console, spec, live: bool | None):
+        self.console, self.spec = console, spec
+        self.live_enabled = console.is_terminal if live is None else live
+        self._live = None
+        self.budget = 0
+
+    def __enter__(self):
+        if self.live_enabled:
+            from rich.live import Live
+
+            self._live = Live(self._render(), console=self.console, refresh_per_second=8, transient=False)
+            self._live.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        if self._live is not None:
+            self._live.update(self._render())
+            self._live.__exit__(*exc)
+            self._live = None
+
+    def start(self, bench, model, margin: float, steps_done: int, budget: int) -> None:
+        self.model, self.budget, self.step_no, self.margin = model, budget, steps_done, margin
+        self.moves = None
+        names = ", ".join(f"{n} {p:+.3f}" for n, p in zip(bench.screw_names, bench.last_positions()))
+        self.console.print(f"bench: {bench.vna.describe().get('identity') or 'VNA'}; screws {names}", highlight=False)
+        if not self.live_enabled:
+            self.console.print(f"step {steps_done}: margin {margin:+.2f} dB", highlight=False)
+
+    def step(self, model, row: dict[str, Any]) -> None:
+        self.step_no, self.margin, self.moves = row["step"], row["margin_db"], row.get("applied") or row["action"]
+        if self._live is not None:
+            self._live.update(self._render())
+        else:
+            moves = " ".join(f"{m:+.3f}" for m in self.moves)
+            self.console.print(f"step {row['step']}/{self.budget}: margin {row['margin_db']:+.2f} dB, moves {moves}",
+                               highlight=False)
+
+    def dry_run_move(self, record: dict, names: list[str]) -> None:
+        moves = ", ".join(f"{n} {a:+.3f}" for n, a in zip(names, record["applied"]))
+        self.console.print(f"[cyan]dry run[/]: would move {moves}  ({record.get('command') or 'no command'})", highlight=False)
+
+    def _render(self):
+        from rich.panel import Panel
+
+        sweep = getattr(getattr(self, "model", None), "last_sweep", None)
+        if sweep is None:
+            return Panel("waiting for the first sweep")
+        s11_db = 20 * np.log10(np.maximum(np.abs(sweep.s11), 1e-15))
+        chart = s11_chart(sweep.frequencies_mhz, s11_db, self.spec)
+        state = "[green]meets the spec[/]" if self.margin >= 0 else "[red]outside the spec[/]"
+        moves = "" if self.moves is None else "  moves " + " ".join(f"{m:+.3f}" for m in self.moves)
+        title = f"step {self.step_no}/{self.budget}  margin {self.margin:+.2f} dB  {state}{moves}"
+        return Panel(chart, title=title, subtitle=f"S11 dB, spec -{self.spec.return_loss_db:g} dB in band")
+
+    def finish(self, report: dict[str, Any]) -> None:
+        self.console.print(f"{report['status']}: {report['steps']} steps, margin {report.get('margin_db', float('nan')):+.2f} dB",
+                           highlight=False)
