@@ -125,3 +125,26 @@ def test_chart_marks_the_spec_line():
     f = np.linspace(720, 760, 81)
     chart = s11_chart(f, -25 * np.exp(-((f - 739) / 6) ** 2), Spec((731.0, 747.0), 20.0), width=40, height=8)
     assert "-" in chart and "|" in chart and "MHz" in chart
+
+
+def test_apply_loads_a_trained_checkpoint(plugins, bench_file, tmp_path):
+    """A learner's run folder: the agent state and the PCA fit come from checkpoints/final.pt."""
+    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.experiment.training import CHECKPOINT_FORMAT, build, fingerprint
+    from tunekit.hardware.apply import apply
+    from tunekit.recipe import recipe_from_dict
+
+    recipe = recipe_from_dict({
+        "name": "ddpg-demo", "seed": 2, "filter": {"kind": "coupling-matrix", "preset": "easy-2"},
+        "observation": {"kind": "pca", "n_components": 4, "num_samples": 64}, "agent": {"kind": "ddpg"},
+        "env": {"max_steps": 4},
+    })
+    folder = RunFolder.create("ddpg-demo", root=tmp_path, out=tmp_path / "ddpg")
+    folder.start(recipe, plugins.versions(), "cpu")
+    built = build(recipe, "cpu", num_envs=1)
+    state = {"format": CHECKPOINT_FORMAT, "fingerprint": fingerprint(built), "agent": built.agent.state_dict(),
+             "observation": built.observation.state_dict()}
+    folder.save_checkpoint(state, "final")
+    result = apply(folder.path, bench_file, out=tmp_path / "out")
+    assert result.status in ("tuned", "budget") and result.steps <= 4
+    assert result.report["checkpoint"].endswith("final.pt") and result.report["agent"] == "ddpg"
