@@ -236,3 +236,18 @@ def test_rsl_rl_on_policy_runner_trains_on_the_env(tmp_path):
     runner = OnPolicyRunner(env, cfg, log_dir=str(tmp_path), device="cpu")
     runner.learn(2, init_at_random_ep_len=True)
     assert runner.current_learning_iteration == 1
+
+
+def test_state_dict_resumes_bit_for_bit(tmp_path):
+    env = toy_env(max_steps=5, randomize_units=True)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(7):
+        env.step(torch.rand(4, 3, generator=g) * 2 - 1)
+    torch.save(env.state_dict(), tmp_path / "env.pt")
+    resumed = toy_env(max_steps=5, randomize_units=True)
+    resumed.load_state_dict(torch.load(tmp_path / "env.pt"))
+    for _ in range(6):
+        a = torch.rand(4, 3, generator=g) * 2 - 1
+        o1, r1, d1, _ = env.step(a)
+        o2, r2, d2, _ = resumed.step(a)
+        assert torch.equal(o1["policy"], o2["policy"]) and torch.equal(r1, r2) and torch.equal(d1, d2)

@@ -50,6 +50,11 @@ class _MeasuredSweep(Sweep):
         put = lambda a, b: None if a is None else a.index_copy(0, index, b)
         out = _MeasuredSweep(self.frequencies_mhz, put(self.s11, rows.s11), put(self.s21, rows.s21), put(self.s22, rows.s22))
         out.__dict__["_s11_db"] = self.s11_db().index_copy(0, index, rows.s11_db())
+        # what reward terms cached per row stays valid outside ``index`` (tunekit.rewards.base.cached_rows)
+        out.__dict__["_row_cache"] = {
+            key: (value, index if stale is None else torch.cat([stale, index]))
+            for key, (value, stale) in self.__dict__.get("_row_cache", {}).items()
+        }
         return out
 
 
@@ -389,6 +394,38 @@ class TuningEnv(VecEnv):
             return None
         distance = (self.start_screws - tuned.to(self.start_screws)).abs().amax(dim=1) / self.step_size
         return torch.ceil(distance - 1e-6).clamp_min(0).to(torch.int64)
+
+    _STATE_TENSORS = (
+        "screws", "start_screws", "episode_length_buf", "finished", "succeeded", "episode_return",
+        "episode_terms", "episode_limit_hits", "episode_invalid_actions", "episode_count", "unit_seeds",
+        "_worst", "_margin",
+    )
+
+    def state_dict(self) -> dict[str, Any]:
+        """The mutable state (CPU tensors), so a resumed run continues bit for bit."""
+        sweep = self._sweep
+        return {
+            **{name: getattr(self, name).detach().cpu().clone() for name in self._STATE_TENSORS},
+            "sweep": {k: None if v is None else v.detach().cpu().clone()
+                      for k, v in (("s11", sweep.s11), ("s21", sweep.s21), ("s22", sweep.s22), ("s11_db", sweep.s11_db()))},
+            "obs": self._obs.cpu().clone(),
+            "seed": self.seed,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what ``state_dict`` returned, into an env built the same way (same batch and model)."""
+        for name in self._STATE_TENSORS:
+            current, saved = getattr(self, name), state[name]
+            if tuple(saved.shape) != tuple(current.shape):
+                raise TunekitError(f"env state {name!r} has shape {tuple(saved.shape)}, this env {tuple(current.shape)}")
+            setattr(self, name, saved.to(current.device, current.dtype))
+        self.units = self.filter.units(self.unit_seeds)
+        s = {k: None if v is None else v.to(self.device) for k, v in state["sweep"].items()}
+        sweep = _MeasuredSweep(self._sweep.frequencies_mhz, s["s11"], s["s21"], s["s22"])
+        sweep.__dict__["_s11_db"] = s["s11_db"]
+        self._sweep = sweep
+        self._obs = state["obs"].to(self.device)
+        self.seed = int(state["seed"])
 
     def spawn(self, **changes: Any) -> "TuningEnv":
         """A new env on the same filter model, observation (keeping its fit) and reward terms.

@@ -154,7 +154,9 @@ class PCA(Observation):
             self._projection = (self.components.T / self.scale).to(y.device, y.dtype)
             self._offset = (self.mean @ self.components.T / self.scale).to(y.device, y.dtype)
             self._index = self.window.index.to(y.device)
-        return y[:, self._index] @ self._projection - self._offset
+        if self._index.numel() != y.shape[1]:
+            y = y.index_select(1, self._index)
+        return y @ self._projection - self._offset
 
     def inverse(self, features: torch.Tensor) -> torch.Tensor:
         """``(n, W)`` S11 dB curves that the ``(n, k)`` features stand for (the PCA reconstruction)."""

@@ -83,6 +83,26 @@ def passband_index(spec: Spec, frequencies_mhz: torch.Tensor) -> torch.Tensor:
     return index
 
 
+def cached_rows(sweep: Sweep, key: str, compute) -> torch.Tensor:
+    """``compute(s11_db_rows) -> (k, ...)`` for every row of ``sweep``, computed once per sweep.
+
+    A reward term judging each sweep twice (as "after" now, as "before" next step) computes it once.
+    An env that replaces some rows of a sweep (auto-reset) hands the stale rows on
+    (``sweep._row_cache[key] = (value, stale_index)``) and only those are recomputed.
+    """
+    cache = sweep.__dict__.setdefault("_row_cache", {})
+    entry = cache.get(key)
+    if entry is None:
+        value = compute(sweep.s11_db())
+    else:
+        value, stale = entry
+        if stale is None or stale.numel() == 0:
+            return value
+        value = value.index_copy(0, stale, compute(sweep.s11_db().index_select(0, stale)))
+    cache[key] = (value, None)
+    return value
+
+
 def worst_return_loss_db(s11_db: torch.Tensor, passband_index: torch.Tensor) -> torch.Tensor:
     """``(n,)`` smallest in-band return loss, dB, from ``(n, P)`` S11 dB (index gather: no host sync)."""
     return -s11_db.index_select(1, passband_index).amax(dim=1)

@@ -9,7 +9,7 @@ import torch
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel
 from tunekit.observations.window import Window, WindowName, resolve_window
-from tunekit.rewards.base import RewardTerm, Transition
+from tunekit.rewards.base import RewardTerm, Transition, cached_rows
 
 Variant = Literal["weighted", "share", "cosine", "projection"]
 Core = Literal["dip", "window"]
@@ -107,7 +107,9 @@ class Direction(RewardTerm):
         self._resolve(filter_model.frequencies_mhz, filter_model.spec)
 
     def _resolve(self, frequencies_mhz: torch.Tensor, spec) -> Window:
-        if self._window is None or self._frequencies is None or self._frequencies.shape != frequencies_mhz.shape \
+        if frequencies_mhz is self._frequencies:
+            return self._window
+        if self._window is None or self._frequencies.shape != frequencies_mhz.shape \
                 or self._frequencies.device != frequencies_mhz.device or not torch.equal(self._frequencies, frequencies_mhz):
             self._window = resolve_window(
                 frequencies_mhz, spec, self.key, self.window_name, self.window_mhz, self.window_fraction
@@ -116,14 +118,15 @@ class Direction(RewardTerm):
             self._fw = frequencies_mhz[self._window.index]
             steps = self._fw.diff()
             # A uniform grid (every VNA sweep we know) locates points by arithmetic, not searchsorted.
-            self._uniform = bool(steps.numel() > 0 and (steps - steps.mean()).abs().max() <= 1e-6 * steps.mean().abs())
+            self._uniform = bool(steps.numel() > 0 and (steps - steps.mean()).abs().max() <= 1e-3 * steps.mean().abs())
             u = torch.linspace(0.0, 1.0, self.num_points, device=frequencies_mhz.device, dtype=frequencies_mhz.dtype)
             self._u = u
+            self._grid = torch.arange(self._window.num_points, device=frequencies_mhz.device)
         return self._window
 
     def points(self, s11_db: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Resampled core of ``(n, P)`` S11 dB curves: ``(n, N)`` frequencies (MHz) and ``(n, N)`` dB."""
-        y = s11_db.index_select(1, self._window.index)
+        y = s11_db if self._window.num_points == s11_db.shape[1] else s11_db.index_select(1, self._window.index)
         fw = self._fw.to(y.dtype)
         u = self._u.to(y.dtype)
         W = fw.numel()
@@ -132,19 +135,27 @@ class Direction(RewardTerm):
             return q, _interp(fw, y, q, self._uniform)
         y_max, y_min = y.amax(dim=1, keepdim=True), y.amin(dim=1, keepdim=True)
         level = y_max - self.core_depth * (y_max - y_min)
-        below = y <= level
-        first = below.to(torch.int8).argmax(dim=1, keepdim=True)
-        last = (W - 1) - below.flip(1).to(torch.int8).argmax(dim=1, keepdim=True)
+        # First and last point below the level (the minimum always is): float multiply-and-max
+        # reductions, several times faster on CPU than where/argmax over the same (n, W) grid.
+        below = (y <= level).to(y.dtype)
+        grid = self._grid.to(y.device, y.dtype)
+        last = (below * grid).amax(dim=1, keepdim=True).long()
+        first = (W - 1) - (below * grid.flip(0)).amax(dim=1, keepdim=True).long()
         c1 = _crossing(fw, y, level, first - 1, first)
         c2 = _crossing(fw, y, level, last + 1, last)
         q = c1 + (c2 - c1) * u
         return q, _interp(fw, y, q, self._uniform)
 
+    def _cached_points(self, sweep) -> tuple[torch.Tensor, torch.Tensor]:
+        key = f"direction/{self.core}/{self.core_depth}/{self.num_points}/{self._window.start_mhz}/{self._window.stop_mhz}"
+        stacked = cached_rows(sweep, key, lambda s11_db: torch.stack(self.points(s11_db), dim=-1))
+        return stacked[..., 0], stacked[..., 1]
+
     def __call__(self, transition: Transition) -> torch.Tensor:
         spec = transition.spec
         self._resolve(transition.frequencies_mhz, spec)
-        f_a, y_a = self.points(transition.before.s11_db())
-        f_b, y_b = self.points(transition.after.s11_db())
+        f_a, y_a = self._cached_points(transition.before)
+        f_b, y_b = self._cached_points(transition.after)
         f1, f2 = spec.passband_mhz
         line = -spec.return_loss_db
         k = self.db_per_mhz if self.db_per_mhz is not None else spec.return_loss_db / (f2 - f1)
