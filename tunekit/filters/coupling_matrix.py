@@ -170,7 +170,7 @@ class CouplingMatrixFilter(FilterModel):
         problems: list[str] = []
 
         plan = _frequency_plan(values, given, preset, problems)
-        design = _design(values, given, plan, problems) if plan else None
+        design = _design(values, given, plan, problems)
         if problems:
             raise FilterParameterError(problems)
         self.plan: FrequencyPlan = plan
@@ -221,10 +221,17 @@ class CouplingMatrixFilter(FilterModel):
             NonFiniteResponseError: a state gave NaN or Inf, named by its screw positions.
         """
         screws = torch.as_tensor(screws, dtype=self.dtype, device=self.device)
-        s = response(self.matrix(screws, units), self.lam, self.loss)
+        matrix = self.matrix(screws, units)
+        if not bool(torch.isfinite(matrix.sum())):
+            self._report_non_finite(screws, units, torch.isfinite(matrix).all(dim=(1, 2)))
+        try:
+            s = response(matrix, self.lam, self.loss)
+        except torch.linalg.LinAlgError:
+            self._report_non_finite(screws, units, torch.zeros(screws.shape[0], dtype=torch.bool), "cannot be solved")
         # |S| <= 1 for a passive network, so these sums are finite exactly when every entry is.
         if not bool(torch.isfinite(s.s11.sum() + s.s21.sum() + s.s22.sum())):
-            self._report_non_finite(screws, units, s)
+            finite = torch.isfinite(torch.view_as_real(s.s11 + s.s21 + s.s22)).all(dim=-1).all(dim=-1)
+            self._report_non_finite(screws, units, finite)
         return Sweep(self.frequencies_mhz, s.s11, s.s21, s.s22)
 
     def tuned_screws(self, units: TensorDict) -> torch.Tensor:
@@ -269,14 +276,15 @@ class CouplingMatrixFilter(FilterModel):
                 ]
             )
 
-    def _report_non_finite(self, screws, units, s) -> None:
-        bad = ~torch.isfinite(torch.view_as_real(s.s11 + s.s21 + s.s22)).all(dim=-1).all(dim=-1)
-        rows = bad.nonzero().flatten().tolist()
+    def _report_non_finite(self, screws, units, finite: torch.Tensor, what: str = "is NaN or Inf") -> None:
+        rows = (~finite).nonzero().flatten().tolist() or list(range(screws.shape[0]))
         first = rows[0]
         positions = ", ".join(f"{name}={value:.6g}" for name, value in zip(self.screw_names, screws[first].tolist()))
-        seed = units["seed"][first if units.batch_size[0] > 1 else 0].item() if "seed" in units.keys() else "?"
+        seed = "?"
+        if "seed" in units.keys():
+            seed = units["seed"][first if units.batch_size[0] > 1 else 0].item()
         raise NonFiniteResponseError(
-            f"filter (coupling-matrix): the response of {len(rows)} of {screws.shape[0]} states is NaN or Inf; "
+            f"filter (coupling-matrix): the response of {len(rows)} of {screws.shape[0]} states {what}; "
             f"the first is row {first} (unit seed {seed}) at screws {positions}. Screw positions must be finite; "
             "a finite state giving this is a bug in the filter model"
         )
@@ -356,6 +364,8 @@ def _design(values, given, plan: FrequencyPlan, problems) -> np.ndarray | None:
     order = values["order"]
     if order is None:
         problems.append("filter.order: required without a preset (number of resonators), or give filter.matrix")
+        return None
+    if plan is None:
         return None
     zeros_mhz = [float(z) for z in values["transmission_zeros_mhz"] or ()]
     ok = True
