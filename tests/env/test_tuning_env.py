@@ -251,3 +251,10 @@ def test_state_dict_resumes_bit_for_bit(tmp_path):
         o1, r1, d1, _ = env.step(a)
         o2, r2, d2, _ = resumed.step(a)
         assert torch.equal(o1["policy"], o2["policy"]) and torch.equal(r1, r2) and torch.equal(d1, d2)
+
+
+def test_episode_steps_count_moves_even_when_rsl_rl_offsets_the_length_buffer():
+    env = toy_env(max_steps=10)
+    env.episode_length_buf = torch.tensor([0, 4, 8, 9])  # what init_at_random_ep_len does
+    _, _, done, extras = env.step(torch.zeros(4, 3))
+    assert extras["episode_env_ids"].tolist() == [3] and extras["episode"]["steps"].tolist() == [1]

@@ -91,7 +91,7 @@ class TuningGymEnv(gymnasium.Env):
         info = self._info(obs)
         info["limit_hits"] = int(extras["limit_hits"][0].sum())
         info["invalid_actions"] = int(self.core.episode_invalid_actions[0])
-        info["episode_steps"] = int(self.core.episode_length_buf[0])
+        info["episode_steps"] = int(self.core.episode_steps[0])
         return (
             _numpy(obs["policy"][0]),
             float(reward[0]),

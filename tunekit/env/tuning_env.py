@@ -199,6 +199,7 @@ class TuningEnv(VecEnv):
         self.screws = torch.zeros(n, m, device=dev, dtype=dtype)
         self.start_screws = torch.zeros_like(self.screws)
         self.episode_length_buf = torch.zeros(n, device=dev, dtype=torch.long)
+        self.episode_steps = torch.zeros(n, device=dev, dtype=torch.long)  # moves made (rsl-rl may offset the buffer)
         self.finished = torch.zeros(n, device=dev, dtype=torch.bool)
         self.succeeded = torch.zeros(n, device=dev, dtype=torch.bool)
         self.episode_return = torch.zeros(n, device=dev, dtype=dtype)
@@ -241,7 +242,7 @@ class TuningEnv(VecEnv):
             self._sweep = self._sweep.with_rows(index, sweep)
             self._worst = self._worst.index_copy(0, index, worst)
             self._margin = self._margin.index_copy(0, index, margin)
-        for buf in ("episode_length_buf", "episode_limit_hits", "episode_invalid_actions", "episode_return", "episode_terms"):
+        for buf in ("episode_length_buf", "episode_steps", "episode_limit_hits", "episode_invalid_actions", "episode_return", "episode_terms"):
             setattr(self, buf, getattr(self, buf).index_fill(0, index, 0))
         self.finished = self.finished.index_fill(0, index, False)
         self.succeeded = self.succeeded.index_fill(0, index, False)
@@ -329,6 +330,7 @@ class TuningEnv(VecEnv):
             hits = hits & active[:, None]
             reward = reward * active
         self.episode_length_buf = self.episode_length_buf + active
+        self.episode_steps = self.episode_steps + active
         time_out = (self.episode_length_buf >= self.max_episode_length) & ~success & active
         done = success | time_out
         hit_count = hits.sum(dim=1)
@@ -369,7 +371,7 @@ class TuningEnv(VecEnv):
     def episode_stats(self) -> dict[str, torch.Tensor]:
         """Per-env ``(n,)`` statistics of the current (or just finished) episode."""
         stats = {
-            "steps": self.episode_length_buf.clone(),
+            "steps": self.episode_steps.clone(),
             "success": self.succeeded.clone(),
             "return": self.episode_return.clone(),
             "limit_hits": self.episode_limit_hits.clone(),
@@ -396,7 +398,7 @@ class TuningEnv(VecEnv):
         return torch.ceil(distance - 1e-6).clamp_min(0).to(torch.int64)
 
     _STATE_TENSORS = (
-        "screws", "start_screws", "episode_length_buf", "finished", "succeeded", "episode_return",
+        "screws", "start_screws", "episode_length_buf", "episode_steps", "finished", "succeeded", "episode_return",
         "episode_terms", "episode_limit_hits", "episode_invalid_actions", "episode_count", "unit_seeds",
         "_worst", "_margin",
     )
@@ -415,7 +417,8 @@ class TuningEnv(VecEnv):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what ``state_dict`` returned, into an env built the same way (same batch and model)."""
         for name in self._STATE_TENSORS:
-            current, saved = getattr(self, name), state[name]
+            current = getattr(self, name)
+            saved = state[name] if name in state or name != "episode_steps" else state["episode_length_buf"]
             if tuple(saved.shape) != tuple(current.shape):
                 raise TunekitError(f"env state {name!r} has shape {tuple(saved.shape)}, this env {tuple(current.shape)}")
             setattr(self, name, saved.to(current.device, current.dtype))
