@@ -72,8 +72,9 @@ class TuningEnv(VecEnv):
     """``num_envs`` units of one filter model, tuned by screw moves, batched on one device.
 
     Each step: ``z <- z + a * step_size`` for actions ``a`` in [-1, 1]^m; a screw whose move would
-    leave its range stays put (a limit hit). One ``measure`` call sweeps all envs; the observation
-    and every reward term are computed on the batch. An episode ends on success (the spec holds:
+    leave its range stays put (a limit hit). One ``measure`` call sweeps all envs (plus one for the
+    envs that reset, on steps where some do); the observation and every reward term are computed on
+    the batch, and the sweep after a move is kept as the next move's sweep before. An episode ends on success (the spec holds:
     ``terminated``) or after ``max_steps`` moves (a time-out, reported in ``extras["time_outs"]``,
     not a failure state). Finished envs are reset in the same step (``auto_reset``) and the step
     returns their first observation; the observation that ended the episode is in
@@ -248,7 +249,7 @@ class TuningEnv(VecEnv):
         self.succeeded = self.succeeded.index_fill(0, index, False)
 
     # -- observations ---------------------------------------------------------------------------
-    def _observe(self, sweep: Sweep, worst_db: torch.Tensor, margin: torch.Tensor, moves: torch.Tensor) -> TensorDict:
+    def _observe(self, sweep: Sweep, margin: torch.Tensor, moves: torch.Tensor) -> TensorDict:
         groups = {
             "policy": self.observation(sweep, moves).to(OBS_DTYPE),
             "s11_db": sweep.s11_db().to(OBS_DTYPE),
@@ -267,7 +268,7 @@ class TuningEnv(VecEnv):
             self.seed = int(seed)
             self.episode_count = torch.zeros_like(self.episode_count)
         self._reset_rows(torch.arange(self.num_envs, device=self.device))
-        self._obs = self._observe(self._sweep, self._worst, self._margin, self.screws - self.start_screws)
+        self._obs = self._observe(self._sweep, self._margin, self.screws - self.start_screws)
         return self._obs, {}
 
     def _valid_actions(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -342,7 +343,7 @@ class TuningEnv(VecEnv):
         self.succeeded = self.succeeded | success
         self.screws, self._sweep, self._worst, self._margin = z_new, sweep, worst, margin
 
-        obs = self._observe(sweep, worst, margin, z_new - self.start_screws)
+        obs = self._observe(sweep, margin, z_new - self.start_screws)
         log["/env/success"] = success.to(OBS_DTYPE).mean()
         log["/env/limit_hits"] = hit_count.to(OBS_DTYPE).mean()
         log["/env/invalid_actions"] = invalid.to(OBS_DTYPE).mean()
@@ -361,7 +362,7 @@ class TuningEnv(VecEnv):
                 self._reset_rows(index)
                 obs = obs.clone()
                 obs[index] = self._observe(
-                    self._sweep[index], self._worst[index], self._margin[index], torch.zeros_like(z_new[index])
+                    self._sweep[index], self._margin[index], torch.zeros_like(z_new[index])
                 )
         else:
             self.finished = self.finished | done
