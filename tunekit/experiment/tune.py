@@ -24,6 +24,7 @@ import math
 import multiprocessing
 import os
 import re
+import socket
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +38,7 @@ from tunekit.experiment.runfolder import write_json_atomic
 from tunekit.experiment.settings import ParameterRange, TuneSettings
 from tunekit.recipe import Recipe, load_recipe
 
-optuna.logging.set_verbosity(optuna.logging.WARNING)
+optuna.logging.set_verbosity(optuna.logging.ERROR)  # failed trials are logged by us, in one line
 # heartbeats and stale-trial retries are marked experimental in optuna; they are what we rely on
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
 logger = logging.getLogger(__name__)
@@ -184,6 +185,7 @@ class Objective:
         out = Path(self.setup.study_dir) / "trials" / f"trial-{trial.number:04d}"
         trial.set_user_attr("run_dir", str(out))
         trial.set_user_attr("overrides", trial_overrides(params))
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         try:
             recipe = load_recipe(self.setup.recipe_path, overrides)
             pruning = len(self.settings.objectives) == 1
@@ -208,10 +210,10 @@ class Objective:
             try:
                 value = summary_value(result.summary, objective.metric)
             except KeyError:
-                raise TunekitError(
-                    f"tune objective {objective.metric!r} is not in the trial's summary.json ({out / 'summary.json'}); "
-                    f"numeric keys there: {', '.join(summary_keys(result.summary))}"
-                ) from None
+                message = (f"tune objective {objective.metric!r} is not in the trial's summary.json "
+                           f"({out / 'summary.json'}); numeric keys there: {', '.join(summary_keys(result.summary))}")
+                trial.set_user_attr("error", f"TunekitError: {message}")
+                raise TunekitError(message) from None
             if value is None:  # e.g. episodes_to_converge when the trial never converged
                 value = math.inf if objective.direction == "minimize" else -math.inf
             values.append(float(value))
