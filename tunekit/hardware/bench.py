@@ -269,6 +269,7 @@ class Bench(HardwareBackend):
         start = time.perf_counter()
         requested = np.asarray(deltas, dtype=np.float64).reshape(-1)
         before = self.last_positions() if self.dry_run else self.positions()
+        self.timings_s["positions"] = time.perf_counter() - start
         try:
             applied, limited = self.safe_move(requested, before)
         except SoftLimitError as exc:
@@ -301,6 +302,7 @@ class Bench(HardwareBackend):
             self.on_move(record)
         self.timings_s["move"] = time.perf_counter() - start
         self.timings_s["robot"] = moved_s
+        self.timings_s["move_record"] = self.journal.timings_s["record"] if self.journal is not None else 0.0
         return record
 
     def measure(self) -> VnaSweep:
