@@ -32,6 +32,7 @@ BUILTIN_PLUGINS = (
     "tunekit.rewards",
     "tunekit.agents",
     "tunekit.hardware",
+    "tunekit.data",
 )
 
 # hook name -> registry kind

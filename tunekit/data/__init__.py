@@ -1,0 +1,22 @@
+"""Data sets of (screw positions -> S-parameter sweep) pairs: format, importers, sampling, fitting.
+
+- ``tunekit.data.dataset``: the HDF5 format (``Dataset``, ``DatasetWriter``, ``read_dataset``);
+- ``tunekit.data.importers``: wide CSV files and Touchstone folders;
+- ``tunekit.data.sampling``: random pairs from any filter model (the robot's procedure);
+- ``tunekit.data.fitting``: neural surrogates (``tunekit.filters.surrogate``) fitted to a set.
+
+Commands: ``tunekit dataset sample|import|info`` and ``tunekit surrogate fit|info``.
+"""
+
+from tunekit.data.dataset import Dataset, DatasetError, DatasetWriter, read_dataset, write_dataset
+from tunekit.hookspecs import hookimpl
+
+__all__ = ["Dataset", "DatasetError", "DatasetWriter", "read_dataset", "write_dataset"]
+
+
+@hookimpl
+def register_commands(cli):
+    from tunekit.data.cli import dataset, surrogate
+
+    cli.add_command(dataset)
+    cli.add_command(surrogate)
