@@ -5,8 +5,10 @@
 
 Columns: ``physics`` is ``filter.measure`` alone on the same screws (the floor the env cannot beat);
 ``env`` is ``TuningEnv.step`` with the paper's MDP (20 PCA features; goal + limit + 10 * direction),
-random actions, auto-reset included; ``gym loop`` is the same preset stepped through the gymnasium
-single env in a Python loop, the way a stable-baselines3 user drives it (one env per step).
+random actions, auto-reset included; the last row is the same preset stepped through the gymnasium
+single env in a Python loop, the way a stable-baselines3 user drives it (one env per step). Each rate
+is given by the wall clock and by the process's CPU time (on a shared machine, run with
+``--threads 1`` and read the CPU-time rate as what an idle core does).
 """
 
 from __future__ import annotations
@@ -23,19 +25,25 @@ from tunekit.env import build_env
 from tunekit.env.gym import TuningGymEnv
 
 
-def _rate(fn, steps_per_call: int, seconds: float, warmup: int = 3) -> float:
+def _rate(fn, steps_per_call: int, seconds: float, warmup: int = 3) -> tuple[float, float]:
+    """Steps per second by the wall clock and by this process's CPU time.
+
+    On a machine other jobs share, the wall clock counts the time the scheduler gave to them; with
+    one torch thread the CPU-time rate is what an idle core would do.
+    """
     for _ in range(warmup):
         fn()
-    calls, start = 0, time.perf_counter()
+    calls, start, cpu_start = 0, time.perf_counter(), time.process_time()
     while True:
         fn()
         calls += 1
         elapsed = time.perf_counter() - start
         if elapsed >= seconds and calls >= 3:
-            return calls * steps_per_call / elapsed
+            cpu = max(time.process_time() - cpu_start, 1e-9)
+            return calls * steps_per_call / elapsed, calls * steps_per_call / cpu
 
 
-def bench_batched(preset: str, num_envs: int, seconds: float, device: str) -> tuple[float, float]:
+def bench_batched(preset: str, num_envs: int, seconds: float, device: str) -> tuple[tuple[float, float], tuple[float, float]]:
     env = build_env(preset=preset, num_envs=num_envs, device=device, seed=0)
     gen = torch.Generator().manual_seed(0)
     actions = [(torch.rand(num_envs, env.num_actions, generator=gen) * 2 - 1).to(device) for _ in range(16)]
@@ -56,7 +64,7 @@ def bench_batched(preset: str, num_envs: int, seconds: float, device: str) -> tu
     return physics_rate, env_rate
 
 
-def bench_gym(preset: str, seconds: float) -> float:
+def bench_gym(preset: str, seconds: float) -> tuple[float, float]:
     env = TuningGymEnv(preset=preset, seed=0)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -89,13 +97,13 @@ def main() -> None:
         f"load average {os.getloadavg()[0]:.1f}"
     )
     print()
-    print("| num_envs | physics steps/s | env steps/s | env ms/step |")
+    print("| num_envs | physics steps/s (wall / CPU time) | env steps/s (wall / CPU time) | env ms/step (wall) |")
     print("|---:|---:|---:|---:|")
     for n in args.num_envs:
-        physics, env = bench_batched(args.preset, n, args.seconds, args.device)
-        print(f"| {n} | {physics:,.0f} | {env:,.0f} | {1000 * n / env:.2f} |", flush=True)
-    gym = bench_gym(args.preset, args.seconds)
-    print(f"| 1 (gymnasium single env, Python loop) | | {gym:,.0f} | {1000 / gym:.2f} |")
+        (p_wall, p_cpu), (e_wall, e_cpu) = bench_batched(args.preset, n, args.seconds, args.device)
+        print(f"| {n} | {p_wall:,.0f} / {p_cpu:,.0f} | {e_wall:,.0f} / {e_cpu:,.0f} | {1000 * n / e_wall:.2f} |", flush=True)
+    g_wall, g_cpu = bench_gym(args.preset, args.seconds)
+    print(f"| 1, gymnasium single env in a Python loop | | {g_wall:,.0f} / {g_cpu:,.0f} | {1000 / g_wall:.2f} |")
 
 
 if __name__ == "__main__":
