@@ -110,12 +110,20 @@ def test_a_fault_stops_the_apply_and_resume_finishes_it(run_dir, bench_file, loo
     assert result.status == "tuned" and result.report["sessions"] == 2
 
 
-def test_apply_refuses_a_transfer_folder_it_cannot_read(run_dir, bench_file, tmp_path):
+def test_apply_through_a_transfer_run(run_dir, bench_file, plugins, tmp_path):
+    """--transfer: the old policy acts through the transfer run's mapping (here: none, the identity)."""
     from tunekit.errors import TunekitError
+    from tunekit.experiment.runfolder import RunFolder
     from tunekit.hardware.apply import apply
+    from tunekit.recipe import recipe_from_dict
 
-    with pytest.raises(TunekitError, match="transfer"):
-        apply(run_dir, bench_file, transfer_dir=tmp_path, out=tmp_path / "t")
+    with pytest.raises(TunekitError, match=r"no \[transfer\] table"):
+        apply(run_dir, bench_file, transfer_dir=run_dir, out=tmp_path / "t")
+    recipe = recipe_from_dict({"name": "to-bench", "transfer": {"kind": "none", "source": str(run_dir)}})
+    folder = RunFolder.create("to-bench", root=tmp_path, out=tmp_path / "transfer")
+    folder.start(recipe, plugins.versions(), "cpu")
+    result = apply(run_dir, bench_file, transfer_dir=folder.path, out=tmp_path / "through")
+    assert result.status == "tuned" and result.report["transfer"]["mapping"] == "none"
 
 
 def test_chart_marks_the_spec_line():

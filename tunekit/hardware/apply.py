@@ -16,12 +16,17 @@
    ``interrupted`` and the command to resume (``--resume``: the same output folder, the budget
    less the steps already made; a stateful tuner restarts its search from the current curve).
 
-``--transfer`` (a mapping fitted for a new unit, ``tunekit.transfer``) needs a saved transfer
-folder; no command writes one yet, so apply says so instead of guessing its layout.
+``--transfer TRANSFER_DIR`` (a ``tunekit transfer`` run folder whose ``[transfer].source`` is
+RUN_DIR) puts the paper's transferring phase on the bench: the old policy proposes a move from the
+measured curve, the inverse model (``inverse_model.pt``) gives the old-equivalent positions and the
+fitted mapping (``mappings.pt``; ``--mapping linear-1000``, default the one fitted on the most
+pairs) turns the move into new-unit screw moves (``tunekit.transfer.policy``). The bench's safety
+layer still cuts every move to ``max_move``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 import math
@@ -113,7 +118,54 @@ def load_bench(bench_path: str | Path, overrides=(), **changes):
     return spec.component.build(params)
 
 
-def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Path | None = None,
+@dataclass
+class Transfer:
+    """A fitted transfer mapping (and inverse model) from a ``tunekit transfer`` run folder."""
+
+    folder: Path
+    label: str
+    strategy: Any
+    inverse: Any
+    settings: Any
+
+
+def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | None = None) -> Transfer:
+    """The mapping ``mapping`` (default: the one fitted on the most pairs) of a transfer run."""
+    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.recipe import load_recipe
+    from tunekit.transfer.inverse import InverseModel
+
+    folder = RunFolder.open(transfer_dir)
+    recipe = load_recipe(folder.recipe_path)
+    if "transfer" not in recipe.settings or not recipe.has("transfer"):
+        raise TunekitError(f"--transfer {str(transfer_dir)!r}: its recipe has no [transfer] table; is it a tunekit transfer run?")
+    settings = recipe.settings["transfer"]
+    source, run = Path(settings.source), Path(run_dir)
+    if source.exists() and run.exists() and source.resolve() != run.resolve():
+        raise TunekitError(f"--transfer {str(transfer_dir)!r} transfers the policy of {settings.source!r}, not of "
+                           f"{str(run_dir)!r}; apply that run, or a transfer made from this one")
+    spec = recipe.component("transfer")
+    strategy = spec.build()
+    kind = spec.component.name
+    if not strategy.needs_pairs:
+        return Transfer(folder.path, kind, strategy, None, settings)
+    mappings_path, inverse_path = folder.path / "mappings.pt", folder.path / "inverse_model.pt"
+    for path in (mappings_path, inverse_path):
+        if not path.exists():
+            raise TunekitError(f"--transfer {str(transfer_dir)!r} has no {path.name}; did the transfer run finish?")
+    mappings = torch.load(mappings_path, map_location="cpu", weights_only=False)
+    label = mapping or f"{kind}-{max(settings.pairs)}"
+    if label not in mappings:
+        from tunekit.errors import unknown_name_message
+
+        raise TunekitError(f"--transfer {str(transfer_dir)!r}: " + unknown_name_message("mapping", label, mappings))
+    strategy.load_state_dict(mappings[label])
+    inverse = InverseModel.from_state_dict(torch.load(inverse_path, map_location="cpu", weights_only=False),
+                                           where=f"{inverse_path}")
+    return Transfer(folder.path, label, strategy, inverse, settings)
+
+
+def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Path | None = None, mapping: str | None = None,
           out: str | Path | None = None, max_steps: int | None = None, dry_run: bool = False, resume: bool = False,
           overrides=(), console=None, live: bool | None = None) -> ApplyResult:
     """Tune one unit (module docstring). Raises the bench's ``HardwareError`` after writing the report."""
@@ -124,12 +176,8 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     from tunekit.experiment.training import env_spec
 
     console = console or Console(stderr=True)
-    if transfer_dir is not None:
-        raise TunekitError(
-            f"--transfer {str(transfer_dir)!r}: applying a transfer mapping on a bench needs a saved transfer folder "
-            "(mapping + inverse model), which no tunekit command writes yet; apply the run without --transfer, "
-            "or run the transfer phase in simulation (tunekit.transfer)")
     policy = load_policy(run_dir)
+    transfer = load_transfer(transfer_dir, run_dir, mapping) if transfer_dir is not None else None
     recipe = policy.recipe
     out = Path(out) if out is not None else Path(run_dir) / "apply" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     previous = _previous_report(out, resume)
@@ -163,14 +211,31 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     try:
         bench.connect(journal=out / "journal")
         model = bench.filter_model(spec=spec, dtype=sim.dtype, reset_to="current")
-        env_settings = EnvSettings(**{**recipe.env.model_dump(), "num_envs": 1, "max_steps": remaining,
-                                      "randomize_units": False})
-        env = bench_env(TuningEnv)(model, policy.observation, {}, env_settings, seed=recipe.seed, auto_reset=False)
+        env_settings = {**recipe.env.model_dump(), "num_envs": 1, "max_steps": remaining, "randomize_units": False}
+        observation = policy.observation
+        if transfer is not None:
+            from tunekit.transfer.policy import TransferObservation
+
+            observation = TransferObservation(policy.observation, transfer.inverse)
+            move_scale = transfer.settings.max_move or float(np.max(bench.max_move))
+            env_settings["step_size"] = move_scale
+            report["transfer"] = {"folder": str(transfer.folder), "mapping": transfer.label, "move_scale": move_scale}
+        env = bench_env(TuningEnv)(model, observation, {}, EnvSettings(**env_settings), seed=recipe.seed, auto_reset=False)
         agent = policy.agent
-        agent.setup(env_spec(env), recipe.seed)
+        spec_for_agent = env_spec(env)
+        if transfer is not None:  # the old agent sees the old observation and moves at the old step
+            spec_for_agent = dataclasses.replace(spec_for_agent, observation_dim=int(observation.source_dim),
+                                                 step_size=float(recipe.env.step_size))
+        agent.setup(spec_for_agent, recipe.seed)
         if policy.agent_state is not None:
-            _check_fingerprint(policy, env)
+            _check_fingerprint(policy, spec_for_agent)
             agent.load_state_dict(policy.agent_state)
+        if transfer is not None:
+            from tunekit.transfer.policy import TransferredPolicy
+
+            agent = TransferredPolicy(agent, transfer.strategy, observation, step_size=float(recipe.env.step_size),
+                                      old_low=sim.screw_low.float(), old_high=sim.screw_high.float(),
+                                      move_scale=env_settings["step_size"])
         agent.reset(torch.zeros(1, dtype=torch.int64))
         obs = env.get_observations()
         margin = float(obs["margin_db"][0])
@@ -245,10 +310,9 @@ def bench_env(base):
     return BenchEnv
 
 
-def _check_fingerprint(policy: Policy, env) -> None:
+def _check_fingerprint(policy: Policy, spec) -> None:
     saved = policy.fingerprint or {}
-    now = {"num_screws": env.num_actions, "observation_dim": int(env.observation.dim),
-           "num_points": int(env.filter.frequencies_mhz.numel())}
+    now = {"num_screws": spec.num_screws, "observation_dim": spec.observation_dim, "num_points": spec.num_points}
     for key, label in (("num_screws", "screws"), ("observation_dim", "observation features"), ("num_points", "sweep points")):
         if key in saved and saved[key] != now[key]:
             raise BenchConfigError(f"checkpoint {policy.checkpoint}: the policy was trained with {saved[key]} {label}, "

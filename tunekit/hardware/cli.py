@@ -71,12 +71,14 @@ def journal_to_dataset(journal, out):
 @click.argument("overrides", nargs=-1)
 @click.option("--bench", "bench_path", required=True, type=click.Path(dir_okay=False),
               help="bench file: a TOML with a [hardware] table of kind 'bench' (see tunekit bench serve)")
-@click.option("--transfer", "transfer_dir", type=click.Path(file_okay=False), help="transfer mapping folder (not yet supported)")
+@click.option("--transfer", "transfer_dir", type=click.Path(file_okay=False, exists=True),
+              help="a tunekit transfer run folder made from RUN_DIR: act through its inverse model and mapping")
+@click.option("--mapping", help="which mapping of --transfer (e.g. linear-1000; default the one fitted on the most pairs)")
 @click.option("--out", type=click.Path(file_okay=False), help="output folder (default RUN_DIR/apply/<timestamp>)")
 @click.option("--steps", "max_steps", type=click.IntRange(min=1), help="step budget (default [eval].max_steps or [env].max_steps)")
 @click.option("--dry-run", is_flag=True, help="print and journal the moves, send none to the robot")
 @click.option("--resume", is_flag=True, help="continue the interrupted or failed apply in --out")
-def apply_command(run_dir, overrides, bench_path, transfer_dir, out, max_steps, dry_run, resume):
+def apply_command(run_dir, overrides, bench_path, transfer_dir, mapping, out, max_steps, dry_run, resume):
     """Tune one unit on a bench with the policy trained in RUN_DIR.
 
     OVERRIDES are dotted key=value changes to the bench file (hardware.max_move=0.1).
@@ -88,7 +90,7 @@ def apply_command(run_dir, overrides, bench_path, transfer_dir, out, max_steps, 
 
     if resume and not out:
         raise click.UsageError("--resume continues an output folder: give it with --out")
-    result = apply(run_dir, bench_path, transfer_dir=transfer_dir, out=out, max_steps=max_steps, dry_run=dry_run,
+    result = apply(run_dir, bench_path, transfer_dir=transfer_dir, mapping=mapping, out=out, max_steps=max_steps, dry_run=dry_run,
                    resume=resume, overrides=overrides, console=err_console)
     console.print(f"{result.status} after {result.steps} steps, margin {result.margin_db:+.2f} dB; "
                   f"report: {result.folder / 'report.md'}", highlight=False)
