@@ -37,6 +37,8 @@ Method = Literal["auto", "fast", "direct"]
 # The direct path solves chunks of (states x points) systems no bigger than this many complex
 # entries, so a 4096-state, order-8 sweep does not allocate gigabytes at once.
 _DIRECT_CHUNK_ENTRIES = 1 << 22
+# The fast path's CPU blocks: states x (N+2) x points, about 1 MB per float64 temporary.
+_FAST_BLOCK_ENTRIES = 1 << 17
 
 
 class SParameters(NamedTuple):
@@ -116,6 +118,25 @@ def response(
 
 def _fast(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
     """``(n, K, K)`` real matrices, ``(P,)`` lam, ``(n,)`` loss -> three ``(n, P)`` complex tensors.
+
+    On the CPU the batch is done in blocks whose temporaries stay in cache (fresh allocations of
+    tens of MB cost page faults that outweigh the arithmetic); a GPU takes the batch at once.
+    """
+    n, size, _ = matrix.shape
+    block = n if matrix.device.type != "cpu" else max(1, _FAST_BLOCK_ENTRIES // (size * lam.shape[0]))
+    if n <= block:
+        return _fast_block(matrix, lam, loss)
+    complex_dtype = torch.complex128 if matrix.dtype == torch.float64 else torch.complex64
+    out = torch.empty(3, n, lam.shape[0], dtype=complex_dtype, device=matrix.device)
+    for start in range(0, n, block):
+        stop = min(n, start + block)
+        for target, part in zip(out, _fast_block(matrix[start:stop], lam, loss[start:stop])):
+            target[start:stop] = part
+    return out[0], out[1], out[2]
+
+
+def _fast_block(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
+    """The fast path on one block of states.
 
     With ``d_k = 1 / (lam + mu_k - jg)`` and ``s_k``, ``l_k`` the couplings of S and L to eigenmode
     k, the port block is ``Z = [[M_SS - j, M_SL], [M_SL, M_LL - j]] - sum_k d_k [s_k; l_k][s_k, l_k]``.

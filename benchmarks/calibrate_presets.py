@@ -1,0 +1,143 @@
+"""Calibration numbers of the coupling-matrix presets (quoted in ``tunekit/filters/presets.py``).
+
+    python benchmarks/calibrate_presets.py [--presets paper-4 easy-2] [--starts 2000] [--units 200]
+
+For each preset, in float64:
+  units pass at z*   share of seeded units whose tuned positions meet the spec, and the worst margin
+  basin              half-width h of the cube z* +- h where 95 % of sampled points pass (nominal unit)
+  axis basin         smallest over screws of how far one screw alone may move and still pass
+  start passes       share of random starts (uniform in the limits) that already pass
+  oracle steps       ceil(max_k |z_k - z*_k| / 0.25) from random starts: p10 / median / p90 / max
+  to spec            moves of a tuner walking straight to z* (<= 0.25 per screw) until the spec holds
+  greedy             a coordinate tuner that sees only S11: success within 200 moves, median moves
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import torch
+
+from tunekit.filters import CouplingMatrixFilter
+from tunekit.filters.presets import PRESETS
+
+STEP = 0.25
+
+
+def passes(model, screws, units):
+    return model.spec.passes(model.measure(screws, units))
+
+
+def cube_basin(model, units, tuned, samples=2000, share=0.95, generator=None):
+    """Largest h (bisection) such that ``share`` of points in z* +- h pass (nominal unit)."""
+    lo, hi = 0.0, 3.0
+    noise = torch.rand(samples, model.num_screws, generator=generator, dtype=torch.float64) * 2 - 1
+    for _ in range(20):
+        h = 0.5 * (lo + hi)
+        ok = passes(model, tuned + h * noise, units).double().mean().item()
+        lo, hi = (h, hi) if ok >= share else (lo, h)
+    return lo
+
+
+def axis_basin(model, units, tuned):
+    deltas = torch.linspace(0, 3, 601, dtype=torch.float64)
+    worst = math.inf
+    for k in range(model.num_screws):
+        for sign in (1.0, -1.0):
+            z = tuned.repeat(len(deltas), 1)
+            z[:, k] += sign * deltas
+            ok = passes(model, z, units)
+            first_fail = (~ok).nonzero()
+            reach = deltas[first_fail[0, 0] - 1].item() if len(first_fail) else 3.0
+            worst = min(worst, reach)
+    return worst
+
+
+def distance(model, sweep):
+    """The paper's delta: root sum of squares of S11 above the spec line over the passband."""
+    inband = model.spec.passband_mask(sweep.frequencies_mhz)
+    excess = (sweep.s11_db()[:, inband] + model.spec.return_loss_db).clamp_min(0)
+    return excess.pow(2).sum(dim=1).sqrt()
+
+
+def greedy(model, start, units, max_moves=200):
+    """Coordinate search on the S11 distance; each accepted move is one move of one screw."""
+    n, m = start.shape
+    z = start.clone()
+    step = torch.full((n,), STEP, dtype=z.dtype)
+    moves = torch.zeros(n, dtype=torch.int64)
+    done = passes(model, z, units)
+    eye = torch.eye(m, dtype=z.dtype)
+    directions = torch.cat((eye, -eye))  # (2m, m)
+    repeat_units = units[torch.arange(n).repeat_interleave(2 * m)]
+    current = distance(model, model.measure(z, units))
+    for _ in range(max_moves * 2):
+        if bool(done.all()):
+            break
+        candidates = z[:, None, :] + step[:, None, None] * directions[None]
+        candidates = torch.maximum(torch.minimum(candidates, model.screw_high), model.screw_low)
+        d = distance(model, model.measure(candidates.reshape(-1, m), repeat_units)).reshape(n, 2 * m)
+        best, which = d.min(dim=1)
+        better = (best < current - 1e-9) & ~done & (moves < max_moves)
+        z = torch.where(better[:, None], candidates[torch.arange(n), which], z)
+        current = torch.where(better, best, current)
+        moves += better.long()
+        step = torch.where(~better & ~done, (step / 2).clamp_min(STEP / 16), step)
+        done = done | passes(model, z, units)
+    return done, moves
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--presets", nargs="*", default=list(PRESETS))
+    parser.add_argument("--starts", type=int, default=2000)
+    parser.add_argument("--units", type=int, default=200)
+    parser.add_argument("--greedy-starts", type=int, default=200)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    g = torch.Generator().manual_seed(0)
+    for name in args.presets:
+        t0 = time.perf_counter()
+        model = CouplingMatrixFilter(preset=name, dtype="float64")
+        units = model.units(torch.arange(args.units))
+        tuned = model.tuned_screws(units)
+        ok = model.spec.margin_db(model.measure(tuned, units))
+        nominal = CouplingMatrixFilter(preset=name, dtype="float64", offset_spread=0, sensitivity_spread=0, coupling_error=0)
+        nominal_unit = nominal.units([0])
+        nominal_tuned = nominal.tuned_screws(nominal_unit)
+        basin = cube_basin(nominal, nominal_unit, nominal_tuned, generator=g)
+        axis = axis_basin(nominal, nominal_unit, nominal_tuned)
+
+        pick = torch.randint(0, args.units, (args.starts,), generator=g)
+        start_units = units[pick]
+        start = model.sample_screws(args.starts, generator=g)
+        target = tuned[pick]
+        start_pass = passes(model, start, start_units).double().mean().item()
+        oracle = torch.ceil((start - target).abs().max(dim=1).values / STEP)
+        z, to_spec = start.clone(), torch.zeros(args.starts)
+        done = passes(model, z, start_units)
+        for _ in range(100):
+            z = z + (target - z).clamp(-STEP, STEP)
+            to_spec += (~done).float()
+            done = done | passes(model, z, start_units)
+        q = lambda t: [int(t.quantile(p).item()) for p in (0.1, 0.5, 0.9)] + [int(t.max().item())]
+        gs = args.greedy_starts
+        success, moves = greedy(model, start[:gs], start_units[:gs])
+        print(f"== {name}: {model.num_screws} screws ({', '.join(model.screw_names)}), "
+              f"{model.plan.f1_mhz:g}-{model.plan.f2_mhz:g} MHz, spec RL {model.spec.return_loss_db:g} dB")
+        print(f"  units pass at z*   {ok.ge(0).double().mean().item():.3f} (worst margin {ok.min().item():+.2f} dB, "
+              f"nominal {float(nominal.spec.margin_db(nominal.measure(nominal_tuned, nominal_unit))[0]):+.2f} dB)")
+        print(f"  basin (cube, 95%)  +-{basin:.3f} screw units; axis basin +-{axis:.3f}")
+        print(f"  start passes       {start_pass:.4f}")
+        print(f"  oracle steps       p10/median/p90/max {q(oracle)}  (mean {oracle.mean().item():.1f})")
+        print(f"  to spec (oracle)   p10/median/p90/max {q(to_spec)}  never {int((~done).sum())}")
+        print(f"  greedy (S11 only)  success {success.double().mean().item():.3f} within 200 moves, "
+              f"median moves {int(moves[success].median().item()) if success.any() else -1}")
+        print(f"  ({time.perf_counter() - t0:.1f} s)")
+
+
+if __name__ == "__main__":
+    main()
