@@ -83,7 +83,7 @@ def main() -> None:
 
     import torch
 
-    from tunekit.hardware.loopback import LoopbackBench  # noqa: F401  (import cost outside the timings)
+    import tunekit.hardware.loopback  # noqa: F401  (its import cost stays outside the timings)
     from tunekit.plugins import registry
 
     torch.set_num_threads(1)

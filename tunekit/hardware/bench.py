@@ -37,15 +37,9 @@ from pydantic import AfterValidator, Field
 from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
-from tunekit.filters.base import FilterModel, RejectionMask, Spec, Sweep
+from tunekit.filters.base import FilterModel, Spec, Sweep
 from tunekit.hardware.base import HardwareBackend, Robot, Vna, VnaSweep
-from tunekit.hardware.errors import (
-    BenchConfigError,
-    HardwareError,
-    MotionStoppedError,
-    RobotError,
-    SoftLimitError,
-)
+from tunekit.hardware.errors import BenchConfigError, HardwareError, SoftLimitError
 from tunekit.hardware.journal import Journal
 
 TOLERANCE = 1e-9

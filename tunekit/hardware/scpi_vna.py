@@ -405,7 +405,6 @@ class ScpiVna(Vna):
 
     def _read_block(self, command: str) -> np.ndarray:
         """Send a query whose reply is a definite-length block; its values (float64)."""
-        got = 0
         expected = None
         try:
             self._res.write(command)
@@ -414,7 +413,6 @@ class ScpiVna(Vna):
             head += bytes(self._res.read_bytes(header_length - 2))
             _, expected = scpi.block_header_length(head, self._where(command))
             payload = bytes(self._res.read_bytes(expected)) if expected else b""
-            got = len(payload)
             end = bytes(self._res.read_bytes(1))
         except VnaError:
             raise

@@ -219,7 +219,7 @@ class SerialRobot(Robot):
 
     def _readline(self, timeout_s: float) -> str | None:
         """One reply line (without CR/LF), or None at the timeout."""
-        port = self._require()
+        self._require()
         end = time.monotonic() + timeout_s
         while True:
             newline = self._buffer.find(b"\n")

@@ -17,7 +17,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import torch
 
 from tunekit.filters.base import FilterModel
 from tunekit.hardware.loopback.grbl_server import GrblServer, RobotFaults
