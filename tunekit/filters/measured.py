@@ -4,7 +4,7 @@ Method: **k-nearest-neighbour inverse-distance weighting** on complex S11 (and S
 positions are scaled by each screw's range (``(z - low) / (high - low)``, so every screw counts the
 same), the ``k`` nearest measured states are found (``torch.cdist`` + ``topk``, batched), and the
 sweep is ``sum_i w_i S_i / sum_i w_i`` with ``w_i = 1 / d_i^power``. A state within ``1e-9`` of a
-measured one returns that measurement exactly. Interpolating the complex values (not dB) keeps
+measured one returns that measurement exactly (bit for bit). Interpolating the complex values (not dB) keeps
 the result a passive, physically shaped sweep between two measurements that differ in phase.
 
 Beyond the sampled hull the model does not guess silently. The hull is the bounding box of the
@@ -128,7 +128,7 @@ class MeasuredFilter(FilterModel):
             return 1.0
         largest = 0.0
         for start in range(0, self._scaled.shape[0], block):
-            d = torch.cdist(self._scaled[start : start + block], self._scaled)
+            d = torch.cdist(self._scaled[start : start + block], self._scaled, compute_mode="donot_use_mm_for_euclid_dist")
             rows = torch.arange(d.shape[0], device=d.device)
             d[rows, rows + start] = float("inf")
             largest = max(largest, float(d.min(dim=1).values.max()))
@@ -151,7 +151,9 @@ class MeasuredFilter(FilterModel):
                 self._refuse(screws, outside.any(dim=1), "outside the box the measurements span")
             self._warn("outside the measured box; they were clamped onto it")
             screws = torch.minimum(torch.maximum(screws, self.screw_low), self.screw_high)
-        distance = torch.cdist((screws - self._range_low) / self._range, self._scaled)
+        # the direct difference form, not the matrix-product one, so a measured state is at distance 0 exactly
+        distance = torch.cdist((screws - self._range_low) / self._range, self._scaled,
+                               compute_mode="donot_use_mm_for_euclid_dist")
         nearest, index = torch.topk(distance, self.neighbours, dim=1, largest=False)
         too_far = nearest[:, 0] > self.max_distance
         if bool(too_far.any()):
