@@ -189,10 +189,14 @@ class Objective:
         try:
             recipe = load_recipe(self.setup.recipe_path, overrides)
             pruning = len(self.settings.objectives) == 1
+            # intermediate values must improve in the study's direction: test success for a
+            # maximised objective, test failure rate (1 - success) for a minimised one
+            maximize = self.settings.objectives[0].direction == "maximize"
 
             def report(progress: int, metrics: dict[str, Any]) -> None:
                 if pruning and metrics.get("success_rate") is not None:
-                    trial.report(float(metrics["success_rate"]), step=int(progress))
+                    success = float(metrics["success_rate"])
+                    trial.report(success if maximize else 1.0 - success, step=int(progress))
                     if trial.should_prune():
                         raise events.StopRun(f"pruned by optuna at {progress} with test success {metrics['success_rate']:.2f}")
 
