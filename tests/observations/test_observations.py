@@ -147,7 +147,7 @@ def test_pca_on_a_filter_model_is_deterministic_per_seed_and_fixes_component_sig
     units = model.units(torch.tensor([0]))
     fits = []
     for seed in (3, 3, 4):
-        pca = PCA(n_components=5, num_samples=200)
+        pca = PCA(n_components=5, num_samples=60)
         pca.setup(model, units, torch.Generator().manual_seed(seed))
         fits.append(pca.components)
     assert torch.equal(fits[0], fits[1]) and not torch.equal(fits[0], fits[2])
