@@ -79,7 +79,7 @@ def test_unknown_kind_suggests_the_closest_installed(toy_plugins, write):
     with pytest.raises(RecipeError) as info:
         load_recipe(write("k.toml", '[filter]\nkind = "toy-filtr"\n'))
     assert "did you mean 'toy-filter'?" in problems(info)[0]
-    assert "Installed: toy-filter" in problems(info)[0]
+    assert "Installed: " in problems(info)[0] and "toy-filter." in problems(info)[0]
 
 
 def test_missing_kind_and_wrong_top_level_types(toy_plugins, write):
