@@ -54,7 +54,8 @@ def sample(recipe, overrides, pairs, out, chunk_pairs, seed, device):
     loaded = _load(recipe, overrides)
     result = sample_dataset(loaded, pairs, out, device=resolve_device(device or loaded.device), seed=seed,
                             chunk_pairs=chunk_pairs, console=err_console)
-    console.print(f"{result['path']}: {result['num_pairs']} pairs ({result['added']} added in {result['seconds']:.1f} s)")
+    console.print(f"{result['path']}: {result['num_pairs']} pairs ({result['added']} added in {result['seconds']:.1f} s)",
+                  soft_wrap=True, highlight=False)
 
 
 @dataset.command(name="import")
@@ -88,7 +89,7 @@ def import_(source, out, table, screws, low, high, normalise, screw_unit, passba
     else:
         raise DatasetError(f"import source {source!r} does not exist (give a CSV file or a folder of Touchstone files)")
     console.print(f"{out}: {data.num_pairs} pairs, {data.num_screws} screws, {data.num_points} points"
-                  f"{', with S21' if data.s21 is not None else ''}")
+                  f"{', with S21' if data.s21 is not None else ''}", soft_wrap=True, highlight=False)
 
 
 @dataset.command()
