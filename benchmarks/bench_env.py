@@ -1,14 +1,14 @@
 """Environment throughput: env steps per second (physics + observation + reward), batched and gymnasium.
 
     python benchmarks/bench_env.py                       # paper-4 at 1, 64, 1024, 4096 envs
-    python benchmarks/bench_env.py --num-envs 1024 --seconds 5 --threads 1
+    python benchmarks/bench_env.py --num-envs 1024 --seconds 5 --threads 0   # torch's own thread count
 
 Columns: ``physics`` is ``filter.measure`` alone on the same screws (the floor the env cannot beat);
 ``env`` is ``TuningEnv.step`` with the paper's MDP (20 PCA features; goal + limit + 10 * direction),
 random actions, auto-reset included; the last row is the same preset stepped through the gymnasium
 single env in a Python loop, the way a stable-baselines3 user drives it (one env per step). Each rate
-is given by the wall clock and by the process's CPU time (on a shared machine, run with
-``--threads 1`` and read the CPU-time rate as what an idle core does).
+is given by the wall clock and by the process's CPU time (on a shared machine, read the one-thread
+CPU-time rate as what an idle core does).
 """
 
 from __future__ import annotations
@@ -86,7 +86,10 @@ def main() -> None:
     parser.add_argument("--preset", default="paper-4")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 64, 1024, 4096])
     parser.add_argument("--seconds", type=float, default=2.0, help="timed seconds per row")
-    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    parser.add_argument(
+        "--threads", type=int, default=1,
+        help="torch intra-op threads; 1 (the default, as [train] torch_threads) avoids oversubscription, 0 keeps torch's",
+    )
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     if args.threads:
