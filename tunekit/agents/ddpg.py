@@ -28,7 +28,7 @@ from tensordict import TensorDict
 
 from tunekit.agents.actions import ActionBounds
 from tunekit.agents.base import Agent, EnvSpec, check_checkpoint, spec_summary
-from tunekit.agents.networks import mlp, soft_update
+from tunekit.agents.networks import adam_options, mlp, soft_update
 from tunekit.agents.noise import LinearSchedule, NoiseKind, make_noise
 from tunekit.agents.normalization import RunningNormalizer
 from tunekit.agents.replay import ReplayBuffer, UpdateRatio, transition_fields
@@ -114,8 +114,8 @@ class DDPG(Agent):
             self.critic = mlp(obs_dim + m, self.hidden, 1, self.activation).to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.lr_actor)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=self.lr_critic)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.lr_actor, **adam_options(self.device))
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=self.lr_critic, **adam_options(self.device))
         self.normalizer = RunningNormalizer(obs_dim).to(self.device) if self.normalize_observations else None
         # Actions are stored in the actor's [-1, 1] units.
         self.replay = ReplayBuffer(self.buffer_size, transition_fields(obs_dim, m), self.device)
@@ -208,7 +208,8 @@ class DDPG(Agent):
 
     # -- checkpoints ----------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {
+        # Copies, not views of the live tensors: a state taken now must not change as training goes on.
+        return copy.deepcopy({
             "algorithm": "ddpg",
             "spec": spec_summary(self.spec),
             "actor": self.actor.state_dict(),
@@ -224,7 +225,7 @@ class DDPG(Agent):
             "frames": self.frames,
             "updates": self.updates,
             "update_ratio": self.update_ratio.state_dict(),
-        }
+        })
 
     def load_state_dict(self, state: dict[str, Any], weights_only: bool = False) -> None:
         """Restore a checkpoint; ``weights_only`` takes the networks (evaluation), not replay and optimisers."""

@@ -61,3 +61,9 @@ def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """Polyak averaging ``target <- tau * source + (1 - tau) * target``, in place."""
     with torch.no_grad():
         torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+
+
+def adam_options(device: torch.device) -> dict[str, bool]:
+    """Adam's fused implementation (one kernel over all parameters instead of a loop over tensors),
+    on the CPU as on a GPU; the same update rule."""
+    return {"fused": True} if torch.device(device).type in ("cpu", "cuda") else {}

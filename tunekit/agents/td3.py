@@ -24,7 +24,7 @@ from tensordict import TensorDict
 
 from tunekit.agents.actions import ActionBounds
 from tunekit.agents.base import Agent, EnvSpec, check_checkpoint, spec_summary
-from tunekit.agents.networks import mlp, soft_update
+from tunekit.agents.networks import adam_options, mlp, soft_update
 from tunekit.agents.noise import LinearSchedule, NoiseKind, make_noise
 from tunekit.agents.normalization import RunningNormalizer
 from tunekit.agents.replay import ReplayBuffer, UpdateRatio, transition_fields
@@ -122,9 +122,9 @@ class TD3(Agent):
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic1_target = copy.deepcopy(self.critic1).requires_grad_(False)
         self.critic2_target = copy.deepcopy(self.critic2).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.lr_actor)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.lr_actor, **adam_options(self.device))
         self.critic_optimizer = torch.optim.Adam(
-            [*self.critic1.parameters(), *self.critic2.parameters()], lr=self.lr_critic
+            [*self.critic1.parameters(), *self.critic2.parameters()], lr=self.lr_critic, **adam_options(self.device)
         )
         self.normalizer = RunningNormalizer(obs_dim).to(self.device) if self.normalize_observations else None
         # Actions are stored in the actor's [-1, 1] units.
@@ -229,7 +229,8 @@ class TD3(Agent):
     NETWORKS = ("actor", "critic1", "critic2", "actor_target", "critic1_target", "critic2_target")
 
     def state_dict(self) -> dict[str, Any]:
-        return {
+        # Copies, not views of the live tensors: a state taken now must not change as training goes on.
+        return copy.deepcopy({
             "algorithm": "td3",
             "spec": spec_summary(self.spec),
             **{name: getattr(self, name).state_dict() for name in self.NETWORKS},
@@ -243,7 +244,7 @@ class TD3(Agent):
             "updates": self.updates,
             "update_ratio": self.update_ratio.state_dict(),
             "last_actor_loss": self._last_actor_loss.cpu(),
-        }
+        })
 
     def load_state_dict(self, state: dict[str, Any], weights_only: bool = False) -> None:
         """Restore a checkpoint; ``weights_only`` takes the networks (evaluation), not replay and optimisers."""

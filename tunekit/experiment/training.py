@@ -738,7 +738,7 @@ def train_summary(loop: TrainingLoop, learns: bool = True) -> dict[str, Any]:
         "env_steps": loop.env_steps,
         "episodes": loop.episodes,
         "seconds": round(loop.seconds, 3),
-        "updates": int(getattr(loop.built.agent, "updates", 0)),
+        "updates": int(getattr(getattr(loop.built, "agent", None), "updates", 0)),
         "tests": len(tests),
         "last_test_success_rate": tests[-1]["success_rate"] if tests else None,
         "episodes_to_converge": converge["episodes"] if converge else None,
@@ -748,3 +748,82 @@ def train_summary(loop: TrainingLoop, learns: bool = True) -> dict[str, Any]:
         "seconds_to_95": round(first_95["seconds"], 3) if first_95 else None,
         "stopped_early": loop.stopped_early,
     }
+
+
+# ---------------------------------------------------------------------------------------------
+# re-evaluating a trained run (tunekit eval)
+# ---------------------------------------------------------------------------------------------
+
+
+def load_trained(run_dir: str | Path, device: str = "cpu") -> tuple[Built, Path | None]:
+    """The components of a finished (or interrupted) run with its trained agent's weights loaded.
+
+    Returns:
+        the built components (a single env) and the checkpoint used (None for agents that do not learn).
+    """
+    from tunekit.recipe import load_recipe
+
+    folder = RunFolder.open(run_dir)
+    if not folder.recipe_path.exists():
+        raise TunekitError(f"run {str(folder.path)!r} has no recipe.toml, so its agent cannot be rebuilt")
+    recipe = load_recipe(folder.recipe_path)
+    if not recipe.has("agent"):
+        raise TunekitError(f"run {str(folder.path)!r} trained no agent (its recipe has no [agent]); there is nothing to evaluate")
+    final = folder.checkpoints_dir / "final.pt"
+    path = final if final.exists() else folder.latest_checkpoint()
+    state = _load_checkpoint(path) if path is not None else None
+    observation_state = state["observation"] if state else _stored_observation(folder)
+    built = build(recipe, device, observation_state=observation_state, num_envs=1)
+    if state is None:
+        if built.agent.learns:
+            raise TunekitError(f"run {str(folder.path)!r} has no checkpoint, so there is no trained policy to evaluate")
+        return built, None
+    check_fingerprint(path, state["fingerprint"], built)
+    import inspect
+
+    if "weights_only" in inspect.signature(built.agent.load_state_dict).parameters:
+        built.agent.load_state_dict(state["agent"], weights_only=True)
+    else:
+        built.agent.load_state_dict(state["agent"])
+    return built, path
+
+
+def evaluate_run(run_dir: str | Path, episodes: int | None = None, individual_seed: int | None = None,
+                 device: str = "cpu") -> dict[str, Any]:
+    """Evaluate a run's trained policy again with its ``[eval]`` protocol; writes ``eval-<time>.json``.
+
+    Args:
+        run_dir: the run folder.
+        episodes: test episodes instead of ``eval.episodes``.
+        individual_seed: test on this unit (individual) instead of ``eval.unit_seeds``.
+        device: torch device.
+    """
+    from datetime import datetime
+
+    from tunekit.experiment.runfolder import write_json_atomic
+
+    built, checkpoint = load_trained(run_dir, device)
+    changes: dict[str, Any] = {}
+    if episodes is not None:
+        changes["episodes"] = episodes
+    if individual_seed is not None:
+        changes["unit_seeds"] = [individual_seed]
+    settings = built.recipe.eval.model_copy(update=changes)
+    torch.manual_seed(built.recipe.seed)
+    result = evaluate(built.env, built.agent, settings)
+    out = {
+        "run": str(Path(run_dir)),
+        "checkpoint": checkpoint.name if checkpoint else None,
+        "settings": settings.model_dump(mode="json"),
+        "eval": eval_summary(result),
+        "per_episode": result["per_episode"],
+    }
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    path = Path(run_dir) / f"eval-{stamp}.json"
+    suffix = 2
+    while path.exists():
+        path = Path(run_dir) / f"eval-{stamp}-{suffix}.json"
+        suffix += 1
+    write_json_atomic(path, out)
+    out["path"] = str(path)
+    return out

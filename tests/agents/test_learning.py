@@ -1,0 +1,46 @@
+"""DDPG and TD3 each learn the easy preset (2 screws, 13 dB spec) from scratch within a small seeded budget.
+
+Four envs, small networks, one update per transition; training stops once a 20-episode test
+reaches 90 %, and the final 50-episode evaluation on other starts must reach 80 % (a random
+policy tunes about a third of these starts).
+"""
+
+import pytest
+
+from tests.experiment.conftest import tiny
+from tunekit.experiment import runner
+
+FAST = {
+    "observation.n_components": 20,
+    "observation.num_samples": 1000,
+    "env.max_steps": 50,
+    "agent.hidden": [64, 64],
+    "agent.batch_size": 64,
+    "agent.learning_starts": 64,
+    "agent.updates_per_step": 1,
+    "agent.lr_actor": 1e-3,
+    "agent.lr_critic": 1e-3,
+    "agent.tau": 0.01,
+    "train.env_steps": 5000,
+    "train.eval_every_episodes": 20,
+    "train.eval_episodes": 20,
+    "train.checkpoint_every_episodes": 1000,
+    "train.stop_at_success_rate": 0.9,
+    "eval.episodes": 50,
+    "seed": 1,
+}
+
+AGENTS = {
+    "td3": {"agent.kind": "td3"},
+    # DDPG explores with constant noise here (sigma 0.15 of the half range); the paper's annealing
+    # from epsilon = 1 over 100,000 frames is far longer than this budget.
+    "ddpg": {"agent.kind": "ddpg", "agent.explore_frames": 0, "agent.epsilon_end": 0.3, "agent.noise_sigma": 0.5},
+}
+
+
+@pytest.mark.parametrize("kind", list(AGENTS))
+def test_agent_learns_the_easy_preset(kind, tmp_path):
+    recipe = tiny(**FAST, **AGENTS[kind])
+    summary = runner.run(recipe, out=tmp_path / kind).summary
+    assert summary["train"]["env_steps"] <= 5000
+    assert summary["eval"]["success_rate"] >= 0.8, summary

@@ -1,0 +1,49 @@
+"""Small seeded training recipes on the easy preset, for the training-loop tests."""
+
+import copy
+
+import pytest
+import torch
+
+from tunekit.recipe import recipe_from_dict
+
+TINY = {
+    "name": "tiny",
+    "seed": 3,
+    "filter": {"kind": "coupling-matrix", "preset": "easy-2"},
+    "observation": {"kind": "pca", "n_components": 8, "num_samples": 200},
+    "reward": {
+        "goal": {"kind": "goal", "weight": 1.0},
+        "limit": {"kind": "limit", "weight": 1.0},
+        "direction": {"kind": "direction", "weight": 10.0},
+    },
+    "agent": {"kind": "td3", "hidden": [32, 32], "batch_size": 32, "learning_starts": 32, "updates_per_step": 0.25},
+    "env": {"num_envs": 4, "max_steps": 30},
+    "train": {"env_steps": 480, "eval_every_episodes": 4, "eval_episodes": 4, "checkpoint_every_episodes": 4},
+    "eval": {"episodes": 8},
+}
+
+
+def tiny(**changes):
+    """The tiny recipe with dotted changes: ``tiny(**{"agent.kind": "ddpg"})``."""
+    data = copy.deepcopy(TINY)
+    overrides = [f"{key}={_toml(value)}" for key, value in changes.items()]
+    return recipe_from_dict(data, overrides)
+
+
+def _toml(value):
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

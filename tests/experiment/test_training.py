@@ -1,0 +1,163 @@
+"""The training loop: metrics rows, summary keys, TensorBoard, plots, checkpoints, resume, bad input."""
+
+import json
+import shutil
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from tests.experiment.conftest import tiny
+from tunekit.cli import cli
+from tunekit.errors import TunekitError
+from tunekit.experiment import runner
+from tunekit.experiment.events import listening
+from tunekit.experiment.runfolder import RunFolder
+from tunekit.experiment.training import WALL_CLOCK_KEYS, train_summary
+
+SUMMARY_KEYS = {
+    "eval": ["success_rate", "mean_steps", "median_steps", "episodes", "oracle_ratio"],
+    "train": ["env_steps", "episodes", "seconds", "episodes_to_converge"],
+}
+
+
+def _rows(folder):
+    out = []
+    for record in RunFolder(folder).read_metrics():
+        out.append({k: v for k, v in record.items() if k not in WALL_CLOCK_KEYS})
+    return out
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """One tiny finished TD3 run, shared by the read-only tests below."""
+    out = tmp_path_factory.mktemp("runs") / "tiny"
+    result = runner.run(tiny(), out=out)
+    return out, result.summary
+
+
+def test_summary_has_the_promised_keys(finished):
+    _, summary = finished
+    for block, keys in SUMMARY_KEYS.items():
+        for key in keys:
+            assert key in summary[block], f"summary.json lacks {block}.{key}"
+    assert summary["train"]["env_steps"] >= 480 and summary["eval"]["episodes"] == 8
+
+
+def test_metrics_rows_tensorboard_and_plots_are_written(finished):
+    folder, summary = finished
+    rows = _rows(folder)
+    episodes = [r for r in rows if r["type"] == "episode"]
+    tests = [r for r in rows if r["type"] == "test"]
+    assert len(episodes) == summary["train"]["episodes"]
+    first = episodes[-1]
+    for key in ("steps", "return", "success", "reward/goal", "reward/limit", "reward/direction", "q_fixed", "loss/critic"):
+        assert key in first, key
+    # a test after every 4 training episodes: on the step the count reaches 4k (4 envs may end together)
+    assert all(4 * (k + 1) <= t["episode"] < 4 * (k + 1) + 4 for k, t in enumerate(tests)) and len(tests) >= 3
+    assert all(len(t["steps"]) == 4 and 0 <= t["success_rate"] <= 1 for t in tests)
+    assert list(folder.glob("events.out.tfevents.*")), "no TensorBoard event file in the run folder"
+    for name in ("tuning_steps.png", "reward_q.png", "s11_curves.png"):
+        assert (folder / "plots" / name).stat().st_size > 1000, name
+    assert (folder / "observation.pt").exists()
+    assert (folder / "checkpoints" / "final.pt").exists()
+
+
+def test_episodes_to_converge_is_the_test_after_which_every_test_succeeded():
+    class Loop:
+        env_steps, episodes, seconds, stopped_early, built = 0, 0, 0.0, False, None
+        tests = [{"episodes": e, "env_steps": 10 * e, "seconds": e, "success_rate": s}
+                 for e, s in ((4, 0.0), (8, 1.0), (12, 0.5), (16, 1.0), (20, 1.0))]
+
+    out = train_summary(Loop())
+    assert (out["episodes_to_converge"], out["env_steps_to_converge"], out["episodes_to_95"]) == (16, 160, 8)
+    Loop.tests[-1] = dict(Loop.tests[-1], success_rate=0.9)
+    assert train_summary(Loop())["episodes_to_converge"] is None
+
+
+def test_an_interrupted_and_resumed_run_writes_the_same_metrics(finished, tmp_path):
+    reference, summary = finished
+    out = tmp_path / "resumed"
+
+    def interrupt(progress, metrics):
+        if metrics["episodes"] >= 12:  # after the checkpoint of episode 8, before the next
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt), listening(interrupt):
+        runner.run(tiny(), out=out)
+    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
+    resumed = runner.resume(out)
+    assert _rows(out) == _rows(reference)
+    assert resumed.summary["eval"] == summary["eval"]
+    assert json.loads((out / "run.json").read_text())["status"] == "completed"
+
+
+def test_resume_of_a_finished_run_is_refused(finished):
+    folder, _ = finished
+    with pytest.raises(TunekitError, match="already completed"):
+        runner.resume(folder)
+
+
+def test_resume_of_a_folder_that_is_no_run_is_refused(tmp_path):
+    with pytest.raises(TunekitError, match="not a tunekit run folder"):
+        runner.resume(tmp_path)
+
+
+def test_resume_with_a_checkpoint_of_another_filter_is_refused_and_touches_nothing(finished, tmp_path):
+    source, _ = finished
+    out = tmp_path / "other"
+    recipe = tiny(**{"filter.preset": "paper-4"})
+
+    def interrupt(progress, metrics):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt), listening(interrupt):
+        runner.run(recipe, out=out)
+    shutil.copy(source / "checkpoints" / "final.pt", out / "checkpoints" / "final.pt")
+    (out / "checkpoints" / "LATEST").write_text("final.pt\n")
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    with pytest.raises(TunekitError, match="another filter"):
+        runner.resume(out)
+    after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert after == before
+
+
+def test_resume_without_a_checkpoint_says_so(tmp_path):
+    out = tmp_path / "early"
+
+    def interrupt(progress, metrics):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt), listening(interrupt):
+        runner.run(tiny(**{"train.checkpoint_every_episodes": 1000}), out=out)
+    with pytest.raises(TunekitError, match="no checkpoint to resume from"):
+        runner.resume(out)
+
+
+def test_eval_command_re_evaluates_the_trained_policy(finished):
+    folder, summary = finished
+    result = CliRunner().invoke(cli, ["eval", str(folder), "--episodes", "8"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    data = json.loads(_newest_eval(folder).read_text())
+    assert data["eval"]["success_rate"] == summary["eval"]["success_rate"]  # same protocol, same starts
+    other = CliRunner().invoke(cli, ["eval", str(folder), "--episodes", "4", "--individual-seed", "7"])
+    assert other.exit_code == 0, other.output
+    assert json.loads(_newest_eval(folder).read_text())["settings"]["unit_seeds"] == [7]
+
+
+def _newest_eval(folder):
+    return max(folder.glob("eval-*.json"), key=lambda p: p.stat().st_mtime_ns)
+
+
+def test_eval_command_on_a_folder_that_is_no_run_fails_cleanly(tmp_path):
+    result = CliRunner().invoke(cli, ["eval", str(tmp_path)])
+    assert result.exit_code == 2 and "not a tunekit run folder" in result.output
+
+
+def test_checkpoint_holds_agent_replay_rng_env_and_observation(finished):
+    folder, _ = finished
+    state = torch.load(folder / "checkpoints" / "final.pt", weights_only=False)
+    assert {"agent", "observation", "env", "loop", "rng", "fingerprint"} <= set(state)
+    assert state["agent"]["replay"]["size"] > 0 and "position" in state["agent"]["replay"]
+    assert "components" in state["observation"]
+    assert state["loop"]["env_steps"] >= 480
