@@ -12,7 +12,8 @@ registers the ids::
 
 Observation: the ``policy`` features (``Box(-inf, inf, (dim,), float32)``); action:
 ``Box(-1, 1, (m,), float32)``. The measured curve and spec margin are in ``info``
-(``s11_db``, ``margin_db``), with ``limit_hits`` and ``invalid_actions`` of the step.
+(``s11_db``, ``margin_db``), with the step's ``limit_hits`` and the episode's ``episode_steps`` and
+``episode_invalid_actions`` (entries clipped so far).
 """
 
 from __future__ import annotations
@@ -90,7 +91,7 @@ class TuningGymEnv(gymnasium.Env):
         obs, reward, done, extras = self.core.step(a)
         info = self._info(obs)
         info["limit_hits"] = int(extras["limit_hits"][0].sum())
-        info["invalid_actions"] = int(self.core.episode_invalid_actions[0])
+        info["episode_invalid_actions"] = int(self.core.episode_invalid_actions[0])
         info["episode_steps"] = int(self.core.episode_steps[0])
         return (
             _numpy(obs["policy"][0]),
