@@ -1,6 +1,6 @@
 """Calibration numbers of the coupling-matrix presets (quoted in ``tunekit/filters/presets.py``).
 
-    python benchmarks/calibrate_presets.py [--presets paper-4 easy-2] [--starts 2000] [--units 200]
+    python benchmarks/calibrate_presets.py [--presets paper-4 easy-2] [--starts 1000] [--units 200]
 
 For each preset, in float64:
   units pass at z*   share of seeded units whose tuned positions meet the spec, and the worst margin
@@ -92,9 +92,9 @@ def greedy(model, start, units, max_moves=200):
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", nargs="*", default=list(PRESETS))
-    parser.add_argument("--starts", type=int, default=2000)
+    parser.add_argument("--starts", type=int, default=1000)
     parser.add_argument("--units", type=int, default=200)
-    parser.add_argument("--greedy-starts", type=int, default=200)
+    parser.add_argument("--greedy-starts", type=int, default=100)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)

@@ -73,7 +73,7 @@ def test_preset_values_are_overridable_and_a_missing_value_takes_the_presets():
 
 
 def test_without_a_preset_the_parameters_alone_build_a_filter():
-    model = CouplingMatrixFilter(preset=None, order=3, passband_mhz=(1000.0, 1050.0), dtype="float64")
+    model = CouplingMatrixFilter(preset="none", order=3, passband_mhz=(1000.0, 1050.0), dtype="float64")
     assert model.order == 3 and model.plan.start_mhz == pytest.approx(975.0)  # span = 2 x bandwidth
     assert torch.allclose(model.ideal_matrix, torch.as_tensor(chebyshev_chain_matrix(3, 25.0)))
 
@@ -110,6 +110,7 @@ def test_float32_and_float64_agree():
         ({"matrix": chebyshev_chain_matrix(3, 25).tolist(), "order": 4}, ["filter.matrix", "order = 4", "6 x 6"]),
         ({"preset": "paper4"}, ["filter.preset", "did you mean 'paper-4'?"]),
         ({"preset": None}, ["filter.order", "required without a preset"]),
+        ({"preset": "none"}, ["filter.order", "filter.centre_mhz"]),
         ({"return_loss_db": 30.0}, ["filter.return_loss_db", "design_return_loss_db = 25"]),
         ({"span_mhz": 10.0}, ["filter.span_mhz", "does not cover the 16 MHz passband"]),
         ({"rejection_masks": [(600.0, 650.0, 30.0)]}, ["filter.rejection_masks[0]", "outside the sweep"]),

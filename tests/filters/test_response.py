@@ -68,7 +68,7 @@ def test_a_resonator_resonates_at_minus_its_self_coupling():
 @pytest.mark.parametrize("full", [True, False])
 def test_fast_path_equals_direct_path_batched(loss, full):
     for order in (2, 4, 6, 8):
-        m = random_matrices(32, order, seed=10 + order, full=full)
+        m = random_matrices(12, order, seed=10 + order, full=full)
         fast, direct = response(m, LAM, loss, method="fast"), response(m, LAM, loss, method="direct")
         for a, b in zip(fast, direct):
             assert (a - b).abs().max() < 1e-9

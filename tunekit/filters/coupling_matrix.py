@@ -43,8 +43,8 @@ class NonFiniteResponseError(TunekitError):
 
 
 def _check_preset(name: str | None) -> str | None:
-    if name is not None and name not in PRESETS:
-        raise ValueError(unknown_name_message("preset", name, PRESETS))
+    if name is not None and name != "none" and name not in PRESETS:
+        raise ValueError(unknown_name_message("preset", name, [*PRESETS, "none"]))
     return name
 
 
@@ -93,7 +93,7 @@ class CouplingMatrixFilter(FilterModel):
 
     Args:
         preset: named design: paper-4, easy-2, chebyshev-6, folded-4-2, folded-6-2 or chebyshev-8
-            (see ``tunekit.filters.presets``); none builds from the parameters given alone.
+            (see ``tunekit.filters.presets``); "none" builds from the parameters given alone.
         order: number of resonators N.
         design_return_loss_db: return loss the matrix is synthesised for, dB (above the spec's, so a
             tuned unit has margin).
@@ -162,6 +162,7 @@ class CouplingMatrixFilter(FilterModel):
     ):
         given = {k: v for k, v in locals().items() if k not in ("self", "device", "__class__") and v is not None}
         _validate_fields(type(self), given)
+        preset = None if preset == "none" else preset
         self.preset = preset
         values = preset_values(preset)
         values.update({k: v for k, v in given.items() if k not in ("preset", "dtype")})

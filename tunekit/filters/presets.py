@@ -2,26 +2,40 @@
 
 A preset is a set of ``CouplingMatrixFilter`` parameter values; any parameter given in the recipe
 replaces the preset's. ``GENERIC`` holds the values every preset starts from (and what
-``preset = none`` uses for what the recipe leaves out).
+``preset = "none"`` uses for what the recipe leaves out).
 
-Calibration numbers below come from ``python benchmarks/calibrate_presets.py`` (float64, the
-nominal unit plus 200 seeded units, 2000 random starts uniform over each screw's range):
+Calibration (``python benchmarks/calibrate_presets.py --threads 1``; float64, 200 seeded units,
+1000 random starts uniform over each screw's range, greedy tuner on 100 of them):
 
-- *oracle steps*: ``ceil(max_k |z_k - z*_k| / 0.25)``, the moves of a tuner that knows ``z*`` and
-  moves every screw by at most 0.25 per step;
-- *steps to spec*: the same tuner's moves until the spec first holds (it can stop early inside
-  the basin);
-- *basin*: the largest half-width ``h`` (screw units) of the cube ``z* +- h`` inside which 95 % of
-  uniformly sampled points pass the spec, for the nominal unit; *axis basin*: how far one screw
-  alone may move;
-- *greedy*: a coordinate tuner that sees only S11 (it tries +-0.25 on each screw, keeps the move
-  that most reduces the paper's distance to the spec line, halves the step when nothing helps)
-  from 200 random starts: the share that reaches the spec within 200 steps.
+- *units pass*: share of units whose tuned positions z* meet the spec, and the worst margin;
+- *basin*: half-width h (screw units) of the cube z* +- h in which 95 % of sampled points pass,
+  for the nominal unit; *axis*: how far one screw alone may move and still pass;
+- *oracle steps*: ``ceil(max_k |z_k - z*_k| / 0.25)``, the moves of a tuner that knows z* and moves
+  every screw by at most 0.25 per step (p10 / median / p90 / max);
+- *to spec*: the same tuner's moves until the spec first holds (it stops inside the basin);
+- *greedy*: a coordinate tuner that sees only S11 (tries +-0.25 on each screw, keeps the move that
+  most reduces the paper's distance to the spec line, halves the step when none helps): share that
+  reaches the spec within 200 moves, median moves when it does.
+
+  preset       screws  units pass (worst)  basin, axis  start passes  oracle steps  to spec     greedy
+  paper-4      4       100 % (+1.6 dB)     0.20, 0.24   0.2 %         7/12/16/20    5/10/14/19  87 %, 21
+  easy-2       2       100 % (+5.1 dB)     0.79, 0.83   11 %          4/9/13/17     0/5/9/13    100 %, 7
+  chebyshev-6  11      100 % (+1.6 dB)     0.16, 0.24   0 %           11/14/17/20   8/11/14/19  88 %, 52
+  folded-4-2   4       100 % (+1.0 dB)     0.21, 0.27   0.2 %         8/11/15/20    5/9/13/18   78 %, 18
+  folded-6-2   6       100 % (+1.9 dB)     0.21, 0.30   0 %           9/12/16/20    6/10/14/19  96 %, 27
+  chebyshev-8  8       100 % (+2.3 dB)     0.15, 0.22   0 %           10/13/16/20   8/11/14/19  96 %, 42
+
+How the numbers were reached: designs are synthesised at 25 dB (easy-2: 20 dB) against a 20 dB
+spec (easy-2: 13 dB); the resonator screw sensitivity (change of M[k,k] per screw unit) was chosen
+per preset so the basin is about 0.2 screw units, i.e. a bit less than one 0.25 step each way
+(paper-4: 0.15; 0.25 gave a basin of only 0.12, 0.10 made 1 % of random starts pass); tuned-position
+spread 0.75 (paper-4: 1.0, easy-2: 0.5) with z* kept 1 unit inside the +-3 range puts the oracle at 10-20 moves;
+coupling errors of 0.5 % (0.3 % for chebyshev-6 and folded-6-2, 0.2 % for chebyshev-8) are the
+largest of 0.2, 0.3, 0.5 and 1 % that kept every one of 400 tested units passing at z*.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 GENERIC: dict[str, Any] = {
@@ -143,6 +157,3 @@ def preset_values(name: str | None) -> dict[str, Any]:
         values.update(PRESETS[name])
     return values
 
-
-def geometric_centre(f1_mhz: float, f2_mhz: float) -> float:
-    return math.sqrt(f1_mhz * f2_mhz)

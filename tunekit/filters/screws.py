@@ -168,7 +168,7 @@ def hash_uniform(seeds: torch.Tensor, stream: int, count: int) -> torch.Tensor:
     index = torch.arange(count, dtype=torch.int64, device=seeds.device)[None, :]
     h = _mix32(_mul32(index, 0x9E3779B1) ^ ((stream * 0x632BE5AB + 0x5BD1E995) & _MASK32))
     h = _mix32(h ^ seed_low)
-    h = _mix32((h + 0x27D4EB2F) & _MASK32 ^ seed_high)
+    h = _mix32(((h + 0x27D4EB2F) & _MASK32) ^ seed_high)
     return (h.to(torch.float64) + 0.5) / 4294967296.0
 
 
