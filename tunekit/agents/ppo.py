@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import io
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -208,23 +209,23 @@ class PPO(Agent):
 
         self.check_num_envs(env.num_envs)
         log_dir = self._log_dir(loop)
-        torch.manual_seed(self.seed)  # rsl-rl samples actions from the global generator
-        vec_env = RslRlEnv(env, self._low, self._high)
-        self.runner = OnPolicyRunner(vec_env, copy.deepcopy(self.rsl_rl_config()), log_dir=log_dir, device=str(self.device))
-        if self._pending_state is not None:
-            self._load_into_runner(self._pending_state)
-            self._pending_state = None
-        iterations = self._iterations(env, loop)
-        # rsl-rl prints a report per iteration; it goes to a file next to its event files, so the
-        # progress display of tunekit run stays readable.
-        console = open(Path(log_dir) / "console.log", "a", encoding="utf-8") if log_dir else None
+        # rsl-rl prints its models and a report per iteration; they go to a file next to its event
+        # files, so the progress display of tunekit run stays readable.
+        console = open(Path(log_dir) / "console.log", "a", encoding="utf-8") if log_dir else io.StringIO()
         try:
-            with contextlib.redirect_stdout(console) if console else contextlib.nullcontext():
-                self.runner.learn(num_learning_iterations=iterations, init_at_random_ep_len=False)
+            with contextlib.redirect_stdout(console):
+                torch.manual_seed(self.seed)  # rsl-rl samples actions from the global generator
+                vec_env = RslRlEnv(env, self._low, self._high)
+                config = copy.deepcopy(self.rsl_rl_config())
+                self.runner = OnPolicyRunner(vec_env, config, log_dir=log_dir, device=str(self.device))
+                if self._pending_state is not None:
+                    self._load_into_runner(self._pending_state)
+                    self._pending_state = None
+                self.runner.learn(num_learning_iterations=self._iterations(env, loop), init_at_random_ep_len=False)
         finally:
-            self._close_writer()
-            if console:
-                console.close()
+            if self.runner is not None:
+                self._close_writer()
+            console.close()
 
     def _iterations(self, env, loop) -> int:
         """Iterations that cover the loop's remaining budget; the loop itself stops the runner there
