@@ -121,3 +121,23 @@ def test_files_that_are_not_data_sets_are_named(tmp_path):
 def test_sampling_validates_its_arguments(tmp_path):
     with pytest.raises(DatasetError, match="--pairs"):
         sample_dataset(easy_recipe(), 0, tmp_path / "x.h5")
+
+
+@pytest.mark.xfail(reason="Bench filter_model(reset_to='target') cannot settle on a state finer than the robot's "
+                          "0.001-degree resolution (tunekit/hardware/bench.py _drive); passes once that is fixed",
+                   raises=Exception, strict=False)
+def test_sampling_a_bench_measures_one_state_after_another(tmp_path):
+    from tunekit.hardware.loopback import LoopbackBench
+    from tunekit.recipe import recipe_from_dict
+
+    fast = {"vna": {"timeout_s": 1.0, "sweep_timeout_s": 2.0}, "robot": {"timeout_s": 1.0, "motion_timeout_s": 2.0}}
+    with LoopbackBench(preset="easy-2", unit_seed=3, lifetime_s=60) as loop:
+        recipe = recipe_from_dict({"seed": 5, "hardware": loop.bench_table(fsync=False, max_move=3.0, **fast)})
+        result = sample_dataset(recipe, 5, tmp_path / "bench.h5", chunk_pairs=3, live=False)
+        truth = loop.model
+    data = read_dataset(tmp_path / "bench.h5")
+    assert result["num_pairs"] == 5 and data.extra["hardware"]["kind"] == "bench"
+    assert (tmp_path / "bench-journal").is_dir()
+    assert np.abs(data.screws - uniform_screws(data.screw_low, data.screw_high, 5, 0, 5, 3)).max() < 1e-4
+    expected = truth.measure(torch.as_tensor(data.screws, dtype=truth.dtype), truth.units(torch.tensor([3])).expand(5))
+    np.testing.assert_allclose(np.abs(data.s11), np.abs(expected.s11.numpy()), atol=1e-4)

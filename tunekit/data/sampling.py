@@ -1,4 +1,4 @@
-"""Collecting random (screw positions -> sweep) pairs from a filter model: the robot's procedure.
+"""Collecting random (screw positions -> sweep) pairs from a filter model or a bench: the robot's procedure.
 
 The paper's robot set the screws of one unit to uniformly random positions within their range and
 recorded S11 at each; ``sample_dataset`` does the same against any filter model a recipe builds.
@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from tunekit.data.dataset import DatasetError, DatasetWriter, _open_h5
+from tunekit.filters.base import Sweep
 
 
 def uniform_screws(low: np.ndarray, high: np.ndarray, seed: int, start: int, stop: int, chunk_pairs: int) -> np.ndarray:
@@ -34,10 +35,13 @@ def uniform_screws(low: np.ndarray, high: np.ndarray, seed: int, start: int, sto
 
 def sample_dataset(recipe, pairs: int, out: str | Path, *, device: str = "cpu", seed: int | None = None,
                    chunk_pairs: int = 256, console=None, live: bool | None = None) -> dict[str, Any]:
-    """Sample ``pairs`` uniformly random screw states of the recipe's filter unit into ``out``.
+    """Sample ``pairs`` uniformly random screw states of the recipe's unit into ``out``.
 
-    Appends to ``out`` when it already holds a compatible collection (resume), up to ``pairs`` in
-    total. The unit is ``[env].unit_seed`` of the recipe; the sampling seed defaults to the recipe's.
+    The source is the recipe's ``[filter]`` (unit ``[env].unit_seed``, measured a chunk at a time,
+    batched) or, without one, its ``[hardware]`` bench (one unit, driven to each state in safe steps
+    and swept, with a journal beside ``out`` unless the bench names one). Appends to ``out`` when it
+    already holds a compatible collection (resume), up to ``pairs`` in total. The sampling seed
+    defaults to the recipe's.
 
     Returns:
         ``{"path", "num_pairs", "added", "seconds"}``.
@@ -46,46 +50,96 @@ def sample_dataset(recipe, pairs: int, out: str | Path, *, device: str = "cpu", 
         raise DatasetError(f"--pairs must be at least 1, got {pairs}")
     if chunk_pairs < 1:
         raise DatasetError(f"--chunk must be at least 1, got {chunk_pairs}")
-    model = recipe.build("filter", device=device)
-    seed = recipe.seed if seed is None else seed
-    unit_seed = recipe.env.unit_seed
-    units = model.units(torch.tensor([unit_seed], dtype=torch.int64, device=model.device))
-    low = model.screw_low.detach().cpu().double().numpy()
-    high = model.screw_high.detach().cpu().double().numpy()
-    probe = model.measure(((model.screw_low + model.screw_high) / 2).unsqueeze(0), units)
-    tuned = model.tuned_screws(units)
-    extra = {"tuned_screws": None if tuned is None else tuned[0].detach().cpu().double().tolist(),
-             "sampling_seed": seed, "unit_seed": unit_seed, "chunk_pairs": chunk_pairs,
-             "filter": recipe.component("filter").resolved()}
     out = Path(out)
-    if out.exists():
-        _check_same_stream(out, extra)
-    spec = model.spec
-    started = time.monotonic()
-    with DatasetWriter(out, frequencies_mhz=model.frequencies_mhz.detach().cpu().double().numpy(),
-                       screw_names=list(model.screw_names), screw_low=low, screw_high=high,
-                       with_s21=probe.s21 is not None, spec=spec, source="sample",
-                       source_path=str(recipe.path or recipe.name), recipe=recipe.to_toml(), extra=extra,
-                       chunk_rows=chunk_pairs) as writer:
-        already = writer.num_pairs
-        with _Progress(pairs, already, console, live) as progress:
-            while writer.num_pairs < pairs:
-                start = writer.num_pairs
-                stop = min(pairs, (start // chunk_pairs + 1) * chunk_pairs)
-                screws = uniform_screws(low, high, seed, start, stop, chunk_pairs)
-                z = torch.as_tensor(screws, dtype=model.dtype, device=model.device)
-                with torch.no_grad():
-                    sweep = model.measure(z, units.expand(z.shape[0]))
-                s21 = None if sweep.s21 is None else sweep.s21.detach().cpu().numpy()
-                writer.append(screws, sweep.s11.detach().cpu().numpy(), s21)
-                progress.update(writer.num_pairs)
-        total = writer.num_pairs
-    return {"path": str(out), "num_pairs": total, "added": max(0, total - already),
+    seed = recipe.seed if seed is None else seed
+    source = _Source(recipe, device, out)
+    try:
+        model, units = source.model, source.units
+        low = model.screw_low.detach().cpu().double().numpy()
+        high = model.screw_high.detach().cpu().double().numpy()
+        tuned = model.tuned_screws(units)
+        extra = {"tuned_screws": None if tuned is None else tuned[0].detach().cpu().double().tolist(),
+                 "sampling_seed": seed, "unit_seed": recipe.env.unit_seed, "chunk_pairs": chunk_pairs, **source.table}
+        already = _check_same_stream(out, extra) if out.exists() else 0
+        header = dict(frequencies_mhz=model.frequencies_mhz.detach().cpu().double().numpy(),
+                      screw_names=list(model.screw_names), screw_low=low, screw_high=high, spec=model.spec,
+                      source="sample", source_path=str(recipe.path or recipe.name), recipe=recipe.to_toml(),
+                      extra=extra, chunk_rows=chunk_pairs)
+        started = time.monotonic()
+        writer = None
+        done = already
+        try:
+            with _Progress(pairs, already, console, live) as progress:
+                while done < pairs:
+                    stop = min(pairs, (done // chunk_pairs + 1) * chunk_pairs)
+                    screws = uniform_screws(low, high, seed, done, stop, chunk_pairs)
+                    screws, sweep = source.measure(screws, lambda k: progress.update(done + k))
+                    if writer is None:  # created (or resumed) once the first sweep says whether S21 comes too
+                        writer = DatasetWriter(out, with_s21=sweep.s21 is not None, **header)
+                    s21 = None if sweep.s21 is None else sweep.s21.detach().cpu().numpy()
+                    done = writer.append(screws, sweep.s11.detach().cpu().numpy(), s21)
+                    progress.update(done)
+        finally:
+            if writer is not None:
+                writer.close()
+    finally:
+        source.close()
+    return {"path": str(out), "num_pairs": max(done, already), "added": done - already,
             "seconds": time.monotonic() - started}
 
 
-def _check_same_stream(path: Path, extra: dict[str, Any]) -> None:
+class _Source:
+    """What ``sample_dataset`` measures: a recipe's filter model, or its hardware bench."""
+
+    def __init__(self, recipe, device: str, out: Path):
+        self.bench = None
+        if recipe.has("filter"):
+            self.model = recipe.build("filter", device=device)
+            self.rows = None  # any batch at once
+            self.table = {"filter": recipe.component("filter").resolved()}
+        elif recipe.has("hardware"):
+            bench = recipe.build("hardware")
+            if not hasattr(bench, "filter_model"):
+                raise DatasetError(f"[hardware] kind = {recipe.component('hardware').component.name!r} is not a bench "
+                                   "(a VNA with a screw robot); sample from a [hardware] table of kind 'bench'")
+            bench.resolve_spec()
+            journal = None if getattr(bench, "journal_folder", None) else out.with_name(f"{out.stem}-journal")
+            bench.connect(journal=journal)
+            self.bench = bench
+            try:
+                self.model = bench.filter_model(dtype=torch.float64, reset_to="target")
+            except BaseException:
+                bench.close()
+                raise
+            self.rows = 1  # one unit on the bench: one state after another
+            self.table = {"hardware": recipe.component("hardware").resolved()}
+        else:
+            raise DatasetError(f"recipe {recipe.name!r} has neither a [filter] nor a [hardware] table to sample from")
+        self.units = self.model.units(torch.tensor([recipe.env.unit_seed], dtype=torch.int64, device=self.model.device))
+
+    def measure(self, screws: np.ndarray, progress) -> tuple[np.ndarray, Sweep]:
+        """The positions measured at (a bench reports where its robot got to) and their sweeps."""
+        z = torch.as_tensor(screws, dtype=self.model.dtype, device=self.model.device)
+        with torch.no_grad():
+            if self.rows is None:
+                return screws, self.model.measure(z, self.units.expand(z.shape[0]))
+            sweeps, reached = [], []
+            for k in range(z.shape[0]):
+                sweeps.append(self.model.measure(z[k : k + 1], self.units))
+                reached.append(self.model.env_positions())
+                progress(k + 1)
+        s21 = None if sweeps[0].s21 is None else torch.cat([s.s21 for s in sweeps])
+        return np.stack(reached), Sweep(sweeps[0].frequencies_mhz, torch.cat([s.s11 for s in sweeps]), s21)
+
+    def close(self) -> None:
+        if self.bench is not None:
+            self.bench.close()
+
+
+def _check_same_stream(path: Path, extra: dict[str, Any]) -> int:
+    """The pairs already committed to ``path``, after checking it was sampled the same way."""
     with _open_h5(path, "r") as f:
+        committed = int(f.attrs.get("num_pairs", 0))
         try:
             stored = json.loads(f.attrs.get("extra", "{}"))
         except ValueError:
@@ -93,10 +147,11 @@ def _check_same_stream(path: Path, extra: dict[str, Any]) -> None:
         if f.attrs.get("source") != "sample":
             raise DatasetError(f"data set {str(path)!r} holds {f.attrs.get('source')!r} pairs, not sampled ones; "
                                "sample into a new --out file")
-    for key in ("sampling_seed", "unit_seed", "chunk_pairs", "filter", "tuned_screws"):
-        if stored.get(key) != extra[key]:
+    for key in ("sampling_seed", "unit_seed", "chunk_pairs", "filter", "hardware", "tuned_screws"):
+        if stored.get(key) != extra.get(key):
             raise DatasetError(f"data set {str(path)!r} cannot be resumed: it was sampled with {key} = {stored.get(key)!r}, "
-                               f"now {extra[key]!r}; use the same settings or a new --out file")
+                               f"now {extra.get(key)!r}; use the same settings or a new --out file")
+    return committed
 
 
 class _Progress:
