@@ -228,6 +228,9 @@ def check_filter_model(model, params: dict[str, Any] | None = None, *, device: s
             worst = float((rows - sweep.s11).abs().max())
             fail(f"measure of a batch must equal measure row by row (differs by {worst:.3g}); rows must not interact")
 
+    if problems:
+        raise ContractError(what, problems)
+
     # -- tuned screws --------------------------------------------------------------------------
     try:
         tuned = model.tuned_screws(units)
