@@ -9,7 +9,7 @@ import click
 import numpy as np
 from rich.table import Table
 
-from tunekit.cli import _load, _plugins, console, err_console
+from tunekit.cli import _load, console, err_console
 from tunekit.data.dataset import DatasetError
 
 
