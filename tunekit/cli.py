@@ -12,6 +12,7 @@ from pathlib import Path
 
 import click
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from tunekit.errors import TunekitError
@@ -256,19 +257,35 @@ def list_components(kind, as_json):
     if not rows:
         console.print(f"no {registry.label} installed")
     for row in rows:
-        table = Table(title=f"{registry.label} [bold]{row['name']}[/] ({row['owner']})", caption=row["description"],
+        table = Table(title=f"{registry.label} [bold]{escape(row['name'])}[/] ({escape(row['owner'])})",
+                      caption=escape(row["description"]),
                       title_justify="left", caption_justify="left")
         for column in ("parameter", "type", "default", "description"):
             table.add_column(column, overflow="fold")
         for p in row["parameters"]:
-            table.add_row(p["name"], p["type"], "(required)" if p["required"] else repr(p["default"]), p["description"])
+            default = "(required)" if p["required"] else repr(p["default"])
+            table.add_row(*(escape(cell) for cell in (p["name"], p["type"], default, p["description"])))
         console.print(table)
 
 
 def _type_name(annotation) -> str:
-    text = getattr(annotation, "__name__", None) if not getattr(annotation, "__args__", None) else None
-    text = text or str(annotation)
-    return text.replace("typing.", "").replace("NoneType", "None")
+    """A readable type: ``float | None``, ``list[float]``, ``'a' | 'b'`` (constraints dropped)."""
+    import types
+    import typing
+
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Annotated:
+        return _type_name(args[0])
+    if origin is typing.Literal:
+        return " | ".join(repr(a) for a in args)
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in args)
+    if annotation is type(None):
+        return "None"
+    if origin is not None:
+        name = getattr(origin, "__name__", str(origin))
+        return f"{name}[{', '.join('...' if a is Ellipsis else _type_name(a) for a in args)}]"
+    return getattr(annotation, "__name__", str(annotation).replace("typing.", ""))
 
 
 def main(argv: list[str] | None = None) -> int:

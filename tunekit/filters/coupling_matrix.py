@@ -128,6 +128,16 @@ class CouplingMatrixFilter(FilterModel):
         device: torch device (supplied by the runner).
     """
 
+    @classmethod
+    def check_params(cls, params) -> list[str]:
+        """Problems between parameters (a zero in the passband, a screw-count mismatch, a spec the
+        tuned unit cannot meet), found at recipe validation by building the model on the CPU."""
+        try:
+            cls(**{name: getattr(params, name) for name in type(params).model_fields})
+        except FilterParameterError as exc:
+            return exc.problems
+        return []
+
     def __init__(
         self,
         preset: Annotated[str | None, AfterValidator(_check_preset)] = "paper-4",
