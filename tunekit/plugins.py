@@ -33,6 +33,7 @@ BUILTIN_PLUGINS = (
     "tunekit.agents",
     "tunekit.hardware",
     "tunekit.data",
+    "tunekit.transfer",
 )
 
 # hook name -> registry kind

@@ -31,7 +31,7 @@ import pydantic
 from pydantic import BaseModel
 
 from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
-from tunekit.experiment.settings import EnvSettings, EvalSettings, TrainSettings, TuneSettings
+from tunekit.experiment.settings import EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings
 from tunekit.registry import Component
 
 COMPONENT_TABLES = ("filter", "observation", "agent", "transfer", "hardware")
@@ -39,6 +39,10 @@ SETTINGS_TABLES: dict[str, type[BaseModel]] = {
     "env": EnvSettings, "train": TrainSettings, "eval": EvalSettings, "tune": TuneSettings,
 }
 OPTIONAL_TABLES = ("tune",)  # absent unless the recipe has them
+# Component tables that also hold settings of the procedure around the component, the way a reward
+# term's table holds its weight: keys that are fields of the settings model are validated by it and
+# stored in ``Recipe.settings[table]``; the other keys are the component's parameters.
+COMPONENT_SETTINGS: dict[str, type[BaseModel]] = {"transfer": TransferSettings}
 SCALARS: dict[str, type] = {"seed": int, "name": str, "device": str, "description": str, "extends": str}
 TABLES = (*COMPONENT_TABLES, "reward", *SETTINGS_TABLES)
 DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
@@ -141,7 +145,10 @@ class Recipe:
         if rewards:
             out["reward"] = rewards
         for table, settings in self.settings.items():
-            out[table] = settings.model_dump(mode="json")
+            if table in COMPONENT_SETTINGS and isinstance(out.get(table), dict):
+                out[table].update(settings.model_dump(mode="json"))
+            else:
+                out[table] = settings.model_dump(mode="json")
         return _drop_none(out)
 
     def to_toml(self) -> str:
@@ -335,9 +342,17 @@ def validate(
         problem("device", f"{device!r} is not a torch device; use 'cpu', 'cuda', 'cuda:N' or 'mps'")
 
     components: dict[str, ComponentSpec] = {}
+    settings: dict[str, BaseModel] = {}
     for table in COMPONENT_TABLES:
         if isinstance(data.get(table), dict):
-            spec = _validate_component(table, table, dict(data[table]), plugins, problem)
+            raw, also = dict(data[table]), []
+            if table in COMPONENT_SETTINGS:
+                model = COMPONENT_SETTINGS[table]
+                also = list(model.model_fields)
+                parsed = _validate_model(model, {k: raw.pop(k) for k in also if k in raw}, table, problem)
+                if parsed is not None:
+                    settings[table] = parsed
+            spec = _validate_component(table, table, raw, plugins, problem, also)
             if spec:
                 components[table] = spec
     rewards = data.get("reward")
@@ -358,7 +373,6 @@ def validate(
                 spec.weight = float(weight)
                 components[dotted] = spec
 
-    settings: dict[str, BaseModel] = {}
     for table, model in SETTINGS_TABLES.items():
         if table in OPTIONAL_TABLES and table not in data:
             continue
@@ -393,7 +407,8 @@ def validate(
     )
 
 
-def _validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem) -> ComponentSpec | None:
+def _validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem,
+                        also: list[str] = ()) -> ComponentSpec | None:
     registry = plugins.registry(kind)
     name = table.pop("kind", None)
     if name is None:
@@ -405,23 +420,25 @@ def _validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, 
         problem(f"{dotted}.kind", message)
         return None
     component = registry.get(name)
-    params = _validate_model(component.params, table, dotted, problem)
+    params = _validate_model(component.params, table, dotted, problem, also)
     return ComponentSpec(dotted, component, params) if params is not None else None
 
 
-def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, problem) -> BaseModel | None:
+def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, problem,
+                    also: list[str] = ()) -> BaseModel | None:
     try:
         return model(**table)
     except pydantic.ValidationError as exc:
-        fields = list(model.model_fields)
+        fields = [*model.model_fields, *also]  # also: settings keys valid in the same table
         for error in exc.errors():
             loc = ".".join(f'"{p}"' if "." in str(p) else str(p) for p in error["loc"])
             key = f"{dotted}.{loc}" if loc else dotted
             if error["type"] == "extra_forbidden":
-                bad = str(error["loc"][0])
-                suggestion = closest(bad, fields)
+                bad = str(error["loc"][-1])
+                valid = fields if len(error["loc"]) == 1 else _nested_fields(model, error["loc"])
+                suggestion = closest(bad, valid)
                 hint = f"; did you mean {suggestion!r}?" if suggestion else ""
-                problem(key, f"unknown key{hint} Valid keys: {', '.join(fields) or 'none'}")
+                problem(key, f"unknown key{hint} Valid keys: {', '.join(valid) or 'none'}")
             elif error["type"] == "missing":
                 problem(key, "required key is missing")
             else:
@@ -430,6 +447,17 @@ def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, 
     except TunekitError as exc:
         problem(dotted, str(exc))
         return None
+
+
+def _nested_fields(model: type[BaseModel], loc: tuple) -> list[str]:
+    """Field names of the sub-table at ``loc[:-1]`` of ``model`` (a nested settings model)."""
+    for part in loc[:-1]:
+        field = model.model_fields.get(str(part))
+        annotation = field.annotation if field is not None else None
+        if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+            return []
+        model = annotation
+    return list(model.model_fields)
 
 
 def field_problem(key: str, components: dict[str, ComponentSpec], settings: dict[str, BaseModel],

@@ -41,6 +41,11 @@ class TrainSettings(Settings):
         Field(ge=1, description="CPU threads torch may use while training (1 avoids oversubscription on a "
                                 "shared machine; none keeps torch's default)"),
     ] = 1
+    record_pairs: Annotated[
+        int,
+        Field(ge=0, description="keep a uniform sample of this many visited (screw positions -> sweep) pairs in "
+                                "pairs.h5, for the inverse model of tunekit transfer (0: none)"),
+    ] = 0
 
 
 class EvalSettings(Settings):
@@ -112,3 +117,97 @@ class TuneSettings(Settings):
     heartbeat_s: Annotated[int, Field(ge=1, description="worker heartbeat period, s")] = 30
     grace_s: Annotated[int, Field(ge=2, description="a running trial without heartbeat this long is stale, s")] = 120
     max_retry: Annotated[int, Field(ge=0, description="times a stale trial is retried")] = 2
+
+
+# -- [transfer]: policy transfer to a new unit (tunekit.transfer) ---------------------------------
+
+
+class TargetSettings(Settings):
+    """``[transfer.target]``: the new unit, built from the source's filter model.
+
+    The target at new-unit screw positions ``z`` behaves like the base unit at ``T(z)``, with
+    ``y = factors * z + shift`` and, per screw, ``T(z)_k = y_k + (+-warp) (r_k/pi) sin(pi (y_k - c_k)/r_k)``
+    (``c_k``, ``r_k``: centre and half-width of the base screw range; the sign alternates from screw
+    to screw). The warp is monotone for ``warp < 1`` and fixes the range's edges, so the new screw
+    range is the affine preimage of the base range and every base state stays reachable.
+    """
+
+    unit_seed: Annotated[int | None, Field(description="individual of the filter model (manufacturing deviations); "
+                                                       "default the source's training unit")] = None
+    factors: Annotated[list[float] | None, Field(description="per-screw scale: the target at z behaves like the base at "
+                                                             "factors * z (the paper: [0.5, 1.0, 1.5, 0.25])")] = None
+    shift: Annotated[list[float] | None, Field(description="per-screw offset added after the scaling, base screw units")] = None
+    warp: Annotated[float, Field(ge=0, lt=1, description="strength of the monotone sinusoidal warp of each screw's travel "
+                                                         "(0: affine); the largest deviation is warp * r / pi screw units")] = 0.0
+    noise_db: Annotated[float | None, Field(lt=0, description="VNA trace noise floor, dB (e.g. -50): complex Gaussian "
+                                                              "noise of that level on every measured S-parameter")] = None
+
+    @model_validator(mode="after")
+    def _nonzero_factors(self) -> "TargetSettings":
+        if self.factors is not None and any(f == 0 for f in self.factors):
+            raise ValueError(f"factors {self.factors}: a factor of 0 makes its screw do nothing; use non-zero factors")
+        return self
+
+
+class InverseSettings(Settings):
+    """``[transfer.inverse]``: the inverse model (measured curve -> old-unit screw positions)."""
+
+    inputs: Annotated[
+        Literal["s11", "s11-db", "s11-s21"],
+        Field(description="what it reads: complex S11 (re, im), |S11| in dB only, or complex S11 and S21"),
+    ] = "s11"
+    hidden: Annotated[list[int], Field(min_length=1, description="hidden layer widths of the MLP")] = [256, 256]
+    components: Annotated[int | None, Field(ge=1, description="compress the inputs to this many principal "
+                                                              "components first (none: raw inputs)")] = 64
+    epochs: Annotated[int, Field(ge=1, description="most passes over the training pairs")] = 300
+    patience: Annotated[int, Field(ge=1, description="stop after this many epochs without a better validation error")] = 30
+    batch_size: Annotated[int, Field(ge=1, description="minibatch size")] = 256
+    lr: Annotated[float, Field(gt=0, description="Adam learning rate")] = 1e-3
+    validation_fraction: Annotated[float, Field(gt=0, lt=1, description="share of the pairs held out")] = 0.15
+    max_pairs: Annotated[int | None, Field(ge=2, description="use at most this many recorded pairs (seeded subset)")] = None
+    load: Annotated[str | None, Field(description="reuse a fitted inverse model (inverse_model.pt of an earlier "
+                                                  "transfer run of the same source) instead of fitting")] = None
+
+
+class TransferSettings(Settings):
+    """``[transfer]`` settings of the procedure around the strategy (``kind`` and its parameters).
+
+    These keys sit in the ``[transfer]`` table next to ``kind``, the way ``weight`` sits in a reward
+    term's table; the other keys are the strategy's parameters.
+    """
+
+    source: Annotated[str, Field(description="run folder of the trained policy (the old unit), relative to the "
+                                             "working directory")]
+    pairs_file: Annotated[str | None, Field(description="the inverse model's training pairs (data-set file); "
+                                                        "default <source>/pairs.h5")] = None
+    pairs: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=1, description="k: random placements on the new "
+                                                              "unit per mapping, one mapping per value (the paper: 50, 100, 1000)")] = [50, 100, 1000]
+    budget: Annotated[int, Field(ge=1, description="most measurements allowed on the new unit for fitting one mapping "
+                                                   "(and for fine-tuning)")] = 1000
+    episodes: Annotated[int, Field(ge=1, description="test episodes on the new unit (the paper: 100)")] = 100
+    max_steps: Annotated[int, Field(ge=1, description="steps per test episode (the paper: 50)")] = 50
+    test_seed: Annotated[int, Field(description="seed of the test starts (the evaluation protocol's [eval].seed)")] = 12345
+    max_move: Annotated[float | None, Field(gt=0, description="robot limit per screw and step on the new unit, new-unit "
+                                                              "screw units (none: moves run as the mapping computes them)")] = None
+    baselines: Annotated[
+        list[Literal["none", "fine-tune", "randomized"]],
+        Field(description="also evaluate: the old policy as is (none), fine-tuned for k steps on the new unit "
+                          "(fine-tune), the policy of randomized_source as is (randomized)"),
+    ] = ["none"]
+    randomized_source: Annotated[str | None, Field(description="run folder of a policy trained with [env] "
+                                                               "randomize_units = true, for the randomized baseline")] = None
+    fine_tune_updates_per_step: Annotated[float | None, Field(ge=0, description="fine-tune baseline: gradient updates "
+                                                                                "per new-unit step (none: the source's)")] = None
+    target: TargetSettings = TargetSettings()
+    inverse: InverseSettings = InverseSettings()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "TransferSettings":
+        over = [k for k in self.pairs if k > self.budget]
+        if over:
+            raise ValueError(f"pairs {over} exceed budget = {self.budget} measurements on the new unit; lower pairs "
+                             f"to at most {self.budget} or raise budget")
+        if "randomized" in self.baselines and not self.randomized_source:
+            raise ValueError("baselines has 'randomized', which needs randomized_source = <run folder of a policy "
+                             "trained with [env] randomize_units = true>")
+        return self

@@ -244,6 +244,7 @@ class TrainingLoop:
         self._progress = None
         self._last_progress = 0.0
         self.fixed_states = self._fixed_states()
+        self.pairs = None  # tunekit.transfer.recorder.PairRecorder when [train] record_pairs > 0
 
     # -- what own-loop agents read --------------------------------------------------------------
     @property
@@ -294,6 +295,8 @@ class TrainingLoop:
         n = int(dones.shape[0])
         self.env_steps += n
         self.vector_steps += 1
+        if self.pairs is not None:
+            self.pairs.record(self.built.env)
         if losses:
             for key, value in losses.items():
                 self._loss_sums[key] = self._loss_sums.get(key, 0.0) + value.detach()
@@ -466,6 +469,8 @@ class TrainingLoop:
             "loop": self.state_dict(),
             "rng": rng_state(),
         }
+        if self.pairs is not None:
+            self.pairs.save()
         return self.folder.save_checkpoint(state, tag)
 
 
@@ -609,6 +614,9 @@ def train(recipe: Recipe, folder: RunFolder, device: str = "cpu", console=None, 
                 counter = iter(range(keep))
                 folder.truncate_metrics(lambda record: next(counter, None) is not None)
                 load_rng_state(state["rng"])
+            from tunekit.transfer.recorder import recorder_for
+
+            loop.pairs = recorder_for(built, folder, loop)
             agent = built.agent
             if agent.learns and not loop.done:
                 with TrainingProgress(loop.total, loop.unit, console=_progress_console(console, progress)) as bar:

@@ -1,0 +1,533 @@
+"""``tunekit transfer RECIPE``: move a trained policy to a new unit with few measurements there.
+
+The procedure (Wang & Ou 2022, section 3.4 and Fig. 5; each step is recorded in ``summary.json``):
+
+1. **Source.** Open the source run folder (``[transfer].source``): its resolved recipe, the trained
+   agent (``checkpoints/final.pt``, else the latest), the observation's stored fit, and the pairs
+   recorded during training (``pairs.h5``, data-set format).
+2. **Inverse model** g (``tunekit.transfer.inverse``): fitted on those pairs (or loaded with
+   ``[transfer.inverse].load``); its held-out error is reported.
+3. **Target.** The new unit: the source's filter type (or the recipe's own ``[filter]``, which
+   must have the same screws), unit ``[transfer.target].unit_seed``, seen through the screw
+   transform of ``[transfer.target]`` (``tunekit.transfer.targets``).
+4. **Learning phase**, for each k of ``[transfer].pairs``: place the new unit's screws at k
+   uniformly random positions (seeded by the recipe's ``seed``; the k = 50 placements are the
+   first 50 of the k = 1000 ones), measure, predict the old-equivalent positions with g and fit
+   the strategy's mapping on the k pairs.
+5. **Transferring phase**: the old policy acts on the new unit through g and the mapping
+   (``tunekit.transfer.policy``), evaluated with the shared protocol
+   (``tunekit.experiment.evaluation``): ``[transfer].episodes`` seeded starts (``test_seed``),
+   at most ``max_steps`` steps each, success when the spec holds.
+6. **Baselines** with the same budget: the old policy as is (``none``), the old agent trained
+   on for k steps of the new unit (``fine-tune``), and a policy trained with domain randomisation
+   over units, as is (``randomized``).
+7. **Output**: a run folder with ``summary.json`` (a row per mapping), ``metrics.jsonl`` (one
+   ``transfer`` row per mapping with the per-episode steps), ``inverse_model.pt``,
+   ``mappings.pt`` and ``plots/fig12_transfer.png`` (the paper's Fig. 12).
+
+Steps are also quoted against an oracle on the *base* screw scale: ``ceil(max_k |T(z0)_k - z*_k| /
+step_size)``, the moves a tuner that knows the unit needs from the same physical start at the
+old step size; the evaluation's own oracle is in new-unit units of the transfer env's step and is
+dropped.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from tunekit.errors import TunekitError
+from tunekit.experiment.runfolder import RunFolder
+from tunekit.experiment.settings import EnvSettings, EvalSettings, TransferSettings
+from tunekit.recipe import Recipe, load_recipe
+from tunekit.transfer.inverse import InverseModel, dataset_tensors, sweep_inputs
+from tunekit.transfer.policy import TransferObservation, TransferredPolicy
+from tunekit.transfer.recorder import PAIRS_FILE
+from tunekit.transfer.strategies import NoTransfer, TransferStrategy
+from tunekit.transfer.targets import TargetFilter
+
+FIGURE = "fig12_transfer.png"
+
+
+# ---------------------------------------------------------------------------------------------
+# the source run
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Source:
+    """A trained run, loaded for transfer.
+
+    Attributes:
+        folder: the run folder.
+        recipe: its resolved recipe.
+        built: filter, observation (stored fit), rewards, env (1 env) and agent with trained weights.
+        checkpoint: the checkpoint file the agent came from.
+        state: the checkpoint's content.
+    """
+
+    folder: RunFolder
+    recipe: Recipe
+    built: Any
+    checkpoint: Path
+    state: dict[str, Any]
+
+    @property
+    def step_size(self) -> float:
+        return float(self.recipe.env.step_size)
+
+    @property
+    def unit_seed(self) -> int:
+        return int(self.recipe.env.unit_seed)
+
+    def fresh_agent(self, **param_changes: Any):
+        """A new agent of the source's kind with the trained state loaded in full (optimisers, replay, RNG)."""
+        from tunekit.experiment.training import build
+
+        recipe = self.recipe
+        if param_changes:
+            spec = recipe.component("agent")
+            known = {k: v for k, v in param_changes.items() if k in spec.component.params.model_fields}
+            spec = type(spec)(spec.path, spec.component, spec.params.model_copy(update=known))
+            recipe = _with_component(recipe, "agent", spec)
+        built = build(recipe, str(self.built.device), observation_state=self.state["observation"], num_envs=1)
+        built.agent.load_state_dict(self.state["agent"])
+        return built.agent
+
+
+def _with_component(recipe: Recipe, table: str, spec) -> Recipe:
+    import copy
+
+    out = copy.copy(recipe)
+    out.components = {**recipe.components, table: spec}
+    return out
+
+
+def load_source(path: str | Path, device: str = "cpu", key: str = "transfer.source") -> Source:
+    """Open a trained run folder and load its policy.
+
+    Raises:
+        TunekitError: not a run folder, no recipe, no agent, or no saved policy.
+    """
+    from tunekit.experiment.training import _load_checkpoint, build, check_fingerprint
+
+    path = Path(path)
+    if not path.is_dir():
+        raise TunekitError(f"{key} = {str(path)!r}: no such run folder (give the folder `tunekit run` wrote, e.g. runs/<name>-<time>)")
+    folder = RunFolder.open(path)
+    if not folder.recipe_path.is_file():
+        raise TunekitError(f"{key} = {str(path)!r}: the run folder has no recipe.toml, so its policy cannot be rebuilt")
+    recipe = load_recipe(folder.recipe_path)
+    if not recipe.has("agent"):
+        raise TunekitError(f"{key} = {str(path)!r}: the run trained no policy (its recipe has no [agent]); nothing to transfer")
+    checkpoint = folder.checkpoints_dir / "final.pt"
+    if not checkpoint.is_file():
+        checkpoint = folder.latest_checkpoint()
+    if checkpoint is None:
+        status = folder.read_info().get("status", "?")
+        raise TunekitError(
+            f"{key} = {str(path)!r}: the run holds no saved policy (no checkpoints/final.pt nor a periodic checkpoint; "
+            f"run status {status!r}). Let the training finish (tunekit run --resume {path}) or train anew"
+        )
+    state = _load_checkpoint(checkpoint)
+    built = build(recipe, device, observation_state=state["observation"], num_envs=1)
+    if not built.agent.learns:
+        raise TunekitError(f"{key} = {str(path)!r}: its agent {recipe.component('agent').component.name!r} is a tuner "
+                           "that does not learn a policy; there is nothing to transfer")
+    check_fingerprint(checkpoint, state["fingerprint"], built)
+    load = built.agent.load_state_dict
+    if "weights_only" in inspect.signature(load).parameters:
+        load(state["agent"], weights_only=True)
+    else:
+        load(state["agent"])
+    return Source(folder, recipe, built, checkpoint, state)
+
+
+def load_pairs(source: Source, pairs_file: str | None):
+    """The inverse model's training pairs: ``pairs_file`` or ``<source>/pairs.h5``."""
+    from tunekit.data.dataset import read_dataset
+
+    path = Path(pairs_file) if pairs_file else source.folder.path / PAIRS_FILE
+    if not path.is_file():
+        where = f"transfer.pairs_file = {str(path)!r} does not exist" if pairs_file else (
+            f"the source run {str(source.folder.path)!r} saved no (screw positions -> sweep) pairs ({PAIRS_FILE})")
+        raise TunekitError(
+            f"{where}; the inverse model is fitted on them. Train the source with [train] record_pairs = 10000 "
+            f"(pairs of the states visited during training, as the paper), or sample its unit: "
+            f"tunekit transfer pairs {source.folder.path} --pairs 10000, then run the transfer again"
+        )
+    data = read_dataset(path)
+    model = source.built.filter_model
+    if data.num_screws != model.num_screws:
+        raise TunekitError(f"pairs file {str(path)!r} holds {data.num_screws} screws, the source policy moves "
+                           f"{model.num_screws}; it belongs to another filter")
+    if data.num_points != int(model.frequencies_mhz.numel()):
+        raise TunekitError(f"pairs file {str(path)!r} has sweeps of {data.num_points} points, the source filter "
+                           f"{int(model.frequencies_mhz.numel())}; it belongs to another filter")
+    return data
+
+
+# ---------------------------------------------------------------------------------------------
+# the target unit
+# ---------------------------------------------------------------------------------------------
+
+
+def build_target(recipe: Recipe, source: Source, settings: TransferSettings, device: str) -> tuple[TargetFilter, int]:
+    """The target filter model and its unit seed; another screw count or sweep is an error."""
+    base = recipe.build("filter", device=device) if recipe.has("filter") else source.built.filter_model
+    old = source.built.filter_model
+    if base.num_screws != old.num_screws:
+        raise TunekitError(
+            f"the target unit has {base.num_screws} screws ({', '.join(base.screw_names)}), but the source policy was "
+            f"trained on {old.num_screws} ({', '.join(old.screw_names)}): a policy moves a fixed set of screws, so the "
+            "new unit must be of the same type. Drop the recipe's [filter] table to use the source's filter"
+        )
+    f_new, f_old = base.frequencies_mhz.cpu().double(), old.frequencies_mhz.cpu().double()
+    if f_new.shape != f_old.shape or not torch.allclose(f_new, f_old, atol=1e-6, rtol=0):
+        raise TunekitError(
+            f"the target's sweep ({f_new.numel()} points, {float(f_new[0]):g}-{float(f_new[-1]):g} MHz) differs from the "
+            f"source's ({f_old.numel()} points, {float(f_old[0]):g}-{float(f_old[-1]):g} MHz); the policy and inverse "
+            "model read the source's sweep"
+        )
+    target = TargetFilter.from_settings(base, settings.target, noise_seed=recipe.seed)
+    unit_seed = source.unit_seed if settings.target.unit_seed is None else settings.target.unit_seed
+    return target, unit_seed
+
+
+def placements(target: TargetFilter, count: int, seed: int) -> torch.Tensor:
+    """``(count, m)`` uniform random screw positions on the new unit; nested in ``count``."""
+    generator = torch.Generator(device="cpu").manual_seed(seed)
+    u = torch.rand(count, target.num_screws, generator=generator, dtype=torch.float64)
+    low, high = target.screw_low.cpu().double(), target.screw_high.cpu().double()
+    return (low + (high - low) * u).to(target.device, target.dtype)
+
+
+# ---------------------------------------------------------------------------------------------
+# the procedure
+# ---------------------------------------------------------------------------------------------
+
+
+class Transfer:
+    """One transfer experiment: source, target, inverse model, then each mapping evaluated.
+
+    Args:
+        recipe: a validated recipe with a ``[transfer]`` table.
+        device: torch device.
+        console: rich console for progress lines (None: quiet).
+    """
+
+    def __init__(self, recipe: Recipe, device: str = "cpu", console=None):
+        if "transfer" not in recipe.settings:
+            raise TunekitError(f"recipe {recipe.name!r} has no [transfer] table; tunekit transfer needs one")
+        self.recipe, self.device, self.console = recipe, device, console
+        self.settings: TransferSettings = recipe.settings["transfer"]
+        self.spec = recipe.component("transfer")
+        self.source = load_source(self.settings.source, device)
+        self.target, self.unit_seed = build_target(recipe, self.source, self.settings, device)
+        self.inverse: InverseModel | None = None
+        # Read the pairs now, so that a source without them fails before a run folder exists.
+        needs_pairs = self.strategy().needs_pairs
+        self.pairs_data = load_pairs(self.source, self.settings.pairs_file) if needs_pairs and not self.settings.inverse.load else None
+        self.mappings: dict[str, dict[str, Any]] = {}
+        old = self.source.built.filter_model
+        widest = float((self.target.screw_high - self.target.screw_low).max())
+        self.move_scale = self.settings.max_move if self.settings.max_move is not None else widest
+        self.old_low, self.old_high = old.screw_low.float(), old.screw_high.float()
+        self.randomized_baseline = self.randomized() if "randomized" in self.settings.baselines else None
+
+    def _say(self, text: str) -> None:
+        if self.console is not None:
+            self.console.print(f"[tunekit transfer] {text}", highlight=False)
+
+    def strategy(self) -> TransferStrategy:
+        return self.spec.build(device=self.device)
+
+    # -- learning phase --------------------------------------------------------------------------
+    def fit_inverse(self) -> dict[str, Any]:
+        s = self.settings.inverse
+        old = self.source.built.filter_model
+        if s.load:
+            path = Path(s.load)
+            if not path.is_file():
+                raise TunekitError(f"transfer.inverse.load = {str(path)!r} does not exist")
+            state = torch.load(path, map_location="cpu", weights_only=False)
+            self.inverse = InverseModel.from_state_dict(state, self.device, where=f"transfer.inverse.load = {str(path)!r}")
+            if self.inverse.num_screws != old.num_screws or self.inverse.num_points != int(old.frequencies_mhz.numel()):
+                raise TunekitError(f"transfer.inverse.load = {str(path)!r} was fitted for {self.inverse.num_screws} screws "
+                                   f"and {self.inverse.num_points} points; this source has {old.num_screws} and "
+                                   f"{int(old.frequencies_mhz.numel())}")
+            return {**self.inverse.report, "loaded_from": str(path)}
+        data = self.pairs_data
+        x, z = dataset_tensors(data, s.inputs, self.device)
+        self._say(f"fitting the inverse model on {data.num_pairs} pairs ({s.inputs})")
+        self.inverse = InverseModel(old.num_screws, data.num_points, old.screw_low, old.screw_high, s, self.device)
+        report = self.inverse.fit(x, z, seed=self.recipe.seed)
+        report["pairs_file"] = str(data.path)
+        report["pairs_source"] = data.source
+        self._say(f"inverse model: validation RMSE {report['validation_rmse']:.4f} screw units "
+                  f"(p95 {report['validation_p95_abs']:.4f}) after {report['epochs']} epochs")
+        return report
+
+    def measure_placements(self, count: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(z_new, x_old)``: ``count`` placements on the new unit and their old-equivalent positions g(S11)."""
+        z = placements(self.target, count, self.recipe.seed)
+        units = self.target.units(torch.tensor([self.unit_seed]))
+        with torch.no_grad():
+            sweep = self.target.measure(z, units.expand(count))
+            x = self.inverse.predict(sweep_inputs(sweep, self.inverse.inputs))
+        return z, x
+
+    # -- transferring phase ----------------------------------------------------------------------
+    def target_env(self, observation, num_envs: int, step_size: float | None = None, seed: int | None = None,
+                   auto_reset: bool = False):
+        """A ``TuningEnv`` on the new unit (default: the transfer env, step ``move_scale``, test seed)."""
+        from tunekit.env.tuning_env import TuningEnv
+
+        settings = EnvSettings(num_envs=num_envs, max_steps=self.settings.max_steps,
+                               step_size=step_size or self.move_scale, unit_seed=self.unit_seed)
+        return TuningEnv(self.target, observation, self.source.built.rewards, settings,
+                         seed=self.settings.test_seed if seed is None else seed, auto_reset=auto_reset)
+
+    def evaluate(self, policy: TransferredPolicy, observation) -> dict[str, Any]:
+        """The shared evaluation protocol on the new unit, plus the base-scale oracle."""
+        from tunekit.experiment.evaluation import evaluate
+
+        s = self.settings
+        env = self.target_env(observation, s.episodes)
+        eval_settings = EvalSettings(episodes=s.episodes, max_steps=s.max_steps, seed=s.test_seed,
+                                     unit_seeds=[self.unit_seed], num_envs=s.episodes)
+        result = evaluate(env, policy, eval_settings)
+        return self._with_base_oracle(env, result)
+
+    def _with_base_oracle(self, env, result: dict[str, Any]) -> dict[str, Any]:
+        for key in [k for k in result if k.startswith(("oracle_steps", "steps_over_oracle"))]:
+            del result[key]
+        tuned = self.target.base.tuned_screws(env.units)
+        per = result["per_episode"]
+        if tuned is None:
+            per["oracle_steps"] = [None] * len(per["steps"])
+            return result
+        starts = self.target.to_base(env.start_screws).double()
+        distance = (starts - tuned.double()).abs().amax(dim=1) / self.source.step_size
+        oracle = torch.ceil(distance - 1e-6).clamp_min(0).to(torch.int64)
+        per["oracle_steps"] = oracle.tolist()
+        ok = [i for i, s in enumerate(per["success"]) if s]
+        result["oracle_steps_mean"] = float(oracle.double().mean())
+        if ok:
+            ratios = torch.tensor([per["steps"][i] / max(per["oracle_steps"][i], 1) for i in ok], dtype=torch.float64)
+            result["steps_over_oracle_mean"] = float(ratios.mean())
+            result["steps_over_oracle_median"] = float(ratios.median())
+        return result
+
+    def transferred(self, strategy: TransferStrategy, agent=None, observation=None) -> TransferredPolicy:
+        """The policy that acts on the new unit: ``agent`` (default the source's) through ``strategy``."""
+        inverse = self.inverse if strategy.needs_pairs else None
+        source_obs = observation if observation is not None else self.source.built.observation
+        return TransferredPolicy(agent if agent is not None else self.source.built.agent, strategy,
+                                 TransferObservation(source_obs, inverse), step_size=self.source.step_size,
+                                 old_low=self.old_low, old_high=self.old_high, move_scale=self.move_scale)
+
+    def run_policy(self, strategy: TransferStrategy, agent=None, observation=None) -> dict[str, Any]:
+        policy = self.transferred(strategy, agent, observation)
+        return self.evaluate(policy, policy.observation)
+
+    # -- baselines ---------------------------------------------------------------------------------
+    def fine_tune(self, steps: int) -> tuple[Any, dict[str, Any]]:
+        """The old agent trained on for ``steps`` env steps of the new unit (one env, old step size)."""
+        changes = {}
+        if self.settings.fine_tune_updates_per_step is not None:
+            changes["updates_per_step"] = self.settings.fine_tune_updates_per_step
+        agent = self.source.fresh_agent(**changes)
+        if not hasattr(agent, "observe") or hasattr(agent, "train_with"):
+            raise TunekitError("fine-tune needs an agent stepped by the loop (observe); this one drives its own loop")
+        env = self.target_env(self.source.built.observation, 1, step_size=self.source.step_size,
+                              seed=self.recipe.seed, auto_reset=True)
+        obs = env.get_observations()
+        episodes = successes = 0
+        for _ in range(steps):
+            actions = agent.act(obs, explore=True)
+            next_obs, rewards, dones, extras = env.step(actions)
+            agent.observe(obs, actions, rewards, extras["final_observation"], extras["terminated"] & dones, dones)
+            if dones.any():
+                agent.reset(dones.nonzero().squeeze(1))
+                episodes += int(dones.sum())
+                successes += int((extras["terminated"] & dones).sum())
+            obs = next_obs
+        return agent, {"steps": steps, "episodes_finished": episodes, "episodes_tuned": successes,
+                       "updates_per_step": changes.get("updates_per_step")}
+
+    def randomized(self) -> tuple[Any, Any, dict[str, Any]]:
+        """The domain-randomised policy of ``randomized_source`` and its observation, checked against the target."""
+        other = load_source(self.settings.randomized_source, self.device, key="transfer.randomized_source")
+        if not other.recipe.env.randomize_units:
+            raise TunekitError(f"transfer.randomized_source = {self.settings.randomized_source!r} was trained without "
+                               "[env] randomize_units = true; the randomized baseline needs a domain-randomised policy")
+        if other.built.filter_model.num_screws != self.target.num_screws:
+            raise TunekitError(f"transfer.randomized_source moves {other.built.filter_model.num_screws} screws, the target "
+                               f"unit has {self.target.num_screws}")
+        if abs(other.step_size - self.source.step_size) > 1e-12:
+            raise TunekitError(f"transfer.randomized_source has step_size {other.step_size}, the source {self.source.step_size}; "
+                               "compare policies of the same step size")
+        info = {"run": str(other.folder.path), "source_eval": (other.folder.read_summary() or {}).get("eval", {})}
+        return other.built.agent, other.built.observation, info
+
+    # -- everything ---------------------------------------------------------------------------------
+    def run(self, folder: RunFolder | None = None) -> dict[str, Any]:
+        started = time.monotonic()
+        s = self.settings
+        kind = self.spec.component.name
+        summary: dict[str, Any] = {
+            "strategy": kind,
+            "source": self._source_info(),
+            "target": {"unit_seed": self.unit_seed, **self.target.describe(),
+                       "filter": "recipe [filter]" if self.recipe.has("filter") else "source [filter]"},
+            "protocol": {"episodes": s.episodes, "max_steps": s.max_steps, "test_seed": s.test_seed,
+                         "move_scale": self.move_scale, "pairs": list(s.pairs), "budget": s.budget,
+                         "placement_seed": self.recipe.seed},
+        }
+        uses_pairs = self.strategy().needs_pairs
+        if uses_pairs:
+            summary["inverse_model"] = self.fit_inverse()
+            if folder is not None:
+                _save(folder.path / "inverse_model.pt", self.inverse.state_dict())
+            z_all, x_all = self.measure_placements(max(s.pairs))
+            truth = self.target.to_base(z_all)
+            exact = self.unit_seed == self.source.unit_seed
+            summary["inverse_model"]["on_target_placements"] = {
+                **self.inverse_errors(x_all, truth),
+                "exact": exact,
+                "note": "error of g(S11) against the construction's base positions T(z); exact only when the target is "
+                        "the source's own unit seen through T" if not exact else "error of g(S11) against T(z)",
+            }
+        rows = []
+        if uses_pairs:
+            for k in s.pairs:
+                label = f"{kind}-{k}"
+                strategy = self.strategy()
+                fit = strategy.fit(x_all[:k], z_all[:k], seed=self.recipe.seed)
+                self._say(f"{label}: mapping fitted; evaluating {s.episodes} episodes of at most {s.max_steps} steps")
+                result = self.run_policy(strategy)
+                self.mappings[label] = strategy.state_dict()
+                rows.append(self._row(label, kind, k, result, fit=fit))
+        else:
+            rows.append(self._row(kind, kind, 0, self.run_policy(self.strategy())))
+        for baseline in s.baselines:
+            if baseline == "none" and kind == "none":
+                continue
+            if baseline == "none":
+                rows.append(self._row("none", "none", 0, self.run_policy(NoTransfer())))
+            elif baseline == "fine-tune":
+                for k in s.pairs:
+                    self._say(f"fine-tune-{k}: training the old agent {k} steps on the new unit")
+                    try:
+                        agent, info = self.fine_tune(k)
+                        result = self.run_policy(NoTransfer(), agent=agent)
+                        rows.append(self._row(f"fine-tune-{k}", "fine-tune", k, result, fit=info))
+                    except TunekitError as exc:
+                        rows.append({"mapping": f"fine-tune-{k}", "strategy": "fine-tune", "pairs": k, "error": str(exc)})
+            elif baseline == "randomized":
+                agent, observation, info = self.randomized_baseline
+                result = self.run_policy(NoTransfer(), agent=agent, observation=observation)
+                rows.append(self._row("randomized", "randomized", 0, result, fit=info))
+        summary["results"] = {row["mapping"]: row for row in rows}
+        summary["table"] = [{k: row.get(k) for k in ("mapping", "strategy", "pairs", "success_rate", "successes",
+                                                      "mean_steps", "median_steps", "steps_over_oracle_mean")}
+                            for row in rows]
+        summary["seconds"] = round(time.monotonic() - started, 3)
+        if folder is not None:
+            if self.mappings:
+                _save(folder.path / "mappings.pt", self.mappings)
+            for row in rows:
+                folder.log({"type": "transfer", **{k: v for k, v in row.items() if k != "fit"}})
+            try:
+                from tunekit.transfer.plots import plot_fig12
+
+                summary["plots"] = [plot_fig12(rows, s.max_steps, folder.plots_dir / FIGURE).name]
+            except Exception as exc:  # a plot must never cost a finished run its summary
+                summary["plots_error"] = f"{type(exc).__name__}: {exc}"
+        for row in rows:
+            row.pop("steps", None)
+            row.pop("success", None)
+        return summary
+
+    @torch.no_grad()
+    def inverse_errors(self, predicted: torch.Tensor, truth: torch.Tensor) -> dict[str, Any]:
+        error = predicted.double() - truth.double().to(predicted.device)
+        return {"rmse": float(error.pow(2).mean().sqrt()), "rmse_per_screw": error.pow(2).mean(dim=0).sqrt().tolist(),
+                "p95_abs": float(torch.quantile(error.abs().flatten(), 0.95)), "placements": int(error.shape[0])}
+
+    def _source_info(self) -> dict[str, Any]:
+        src = self.source
+        summary = src.folder.read_summary() or {}
+        return {
+            "run": str(src.folder.path), "checkpoint": src.checkpoint.name, "recipe": src.recipe.name,
+            "agent": src.recipe.component("agent").component.name, "unit_seed": src.unit_seed,
+            "step_size": src.step_size, "randomize_units": src.recipe.env.randomize_units,
+            "eval": {k: summary.get("eval", {}).get(k) for k in ("success_rate", "mean_steps", "episodes", "max_steps")},
+        }
+
+    def _row(self, label: str, strategy: str, pairs: int, result: dict[str, Any], fit: dict | None = None) -> dict[str, Any]:
+        per = result["per_episode"]
+        row = {
+            "mapping": label, "strategy": strategy, "pairs": pairs,
+            "success_rate": result["success_rate"], "successes": int(sum(per["success"])), "episodes": result["episodes"],
+            "mean_steps": _finite(result["steps_mean"]), "median_steps": _finite(result["steps_median"]),
+            "p90_steps": _finite(result["steps_p90"]), "mean_steps_all": result["steps_all_mean"],
+            "final_return_loss_db_mean": result["final_return_loss_db_mean"],
+            "limit_hits_mean": result["limit_hits_mean"], "clipped_moves": result["invalid_actions"],
+            "oracle_steps_mean": result.get("oracle_steps_mean"),
+            "steps_over_oracle_mean": result.get("steps_over_oracle_mean"),
+            "steps_over_oracle_median": result.get("steps_over_oracle_median"),
+            "steps": per["steps"], "success": per["success"],
+        }
+        if fit is not None:
+            row["fit"] = fit
+        self._say(f"{label}: {row['successes']}/{row['episodes']} tuned, mean steps {row['mean_steps']}")
+        return row
+
+
+def _finite(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else value
+
+
+def _save(path: Path, state: Any) -> None:
+    import os
+
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# the run
+# ---------------------------------------------------------------------------------------------
+
+
+def run_transfer(recipe: Recipe, out: str | Path | None = None, runs_root: str | Path = "runs",
+                 device: str | None = None, console=None):
+    """Run the transfer procedure of ``recipe`` into a new run folder; returns a ``RunResult``."""
+    from tunekit.experiment.runner import RunResult, resolve_device
+    from tunekit.plugins import get_plugins
+
+    device = resolve_device(device or recipe.device)
+    threads = recipe.train.torch_threads if hasattr(recipe.train, "torch_threads") else None
+    previous = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        torch.manual_seed(recipe.seed)
+        experiment = Transfer(recipe, device=device, console=console)  # bad input fails before a folder exists
+        folder = RunFolder.create(recipe.name, root=runs_root, out=out)
+        folder.start(recipe, get_plugins().versions(), device)
+        with folder.recording():
+            summary = experiment.run(folder)
+            folder.write_summary(summary)
+        return RunResult(folder, summary)
+    finally:
+        torch.set_num_threads(previous)
