@@ -77,3 +77,19 @@ def test_an_old_screw_that_would_leave_its_range_is_held():
                                old_high=base.screw_high, move_scale=1.0)
     actions = policy.act(TensorDict({"policy": torch.tensor([[2.9, 0.0]])}, batch_size=[1]))
     assert actions[0, 0].abs() < 1e-5 and abs(float(actions[0, 1]) - 0.25) < 1e-5
+
+
+def test_a_screw_beyond_the_old_range_may_come_back_in():
+    """A new unit can map beyond the old range; a move back towards it must not be held."""
+    base = CouplingMatrixFilter(preset="easy-2")
+    target = TargetFilter(base)
+    observation = TransferObservation(source=None, inverse=OracleInverse(target))
+    observation.source_dim = 0
+    mapping = LinearMapping()
+    z = torch.rand(20, 2, generator=torch.Generator().manual_seed(1)) * 6 - 3
+    mapping.fit(z, z)
+    policy = TransferredPolicy(FixedAgent(torch.tensor([[1.0, -1.0]])), mapping, observation, step_size=0.25,
+                               old_low=base.screw_low, old_high=base.screw_high, move_scale=1.0)
+    actions = policy.act(TensorDict({"policy": torch.tensor([[-4.0, -4.0]])}, batch_size=[1]))
+    assert abs(float(actions[0, 0]) - 0.25) < 1e-5  # back towards the range: moves
+    assert actions[0, 1].abs() < 1e-5  # further out: held

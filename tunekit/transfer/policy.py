@@ -6,7 +6,8 @@ One step on the new unit (paper Fig. 5b), for every env of a batch at once:
 2. the old policy reads its usual features of ``S`` and proposes actions ``a`` in [-1, 1]^m, i.e.
    the old-unit move ``dx = a * step_size_old``;
 3. the inverse model gives the old-equivalent position ``x = g(S)``; a screw whose old move would
-   leave the old unit's range is held (``dx_k = 0``), as the old environment would have held it;
+   leave the old unit's range (or go further out, for a new unit whose range maps beyond it) is
+   held (``dx_k = 0``), as the old environment would have held it;
 4. the mapping turns the target old position into new-unit positions and the difference is
    executed: ``dz = h(x + dx) - h(x)`` (for the linear map exactly ``A^-1 dx``);
 5. the new unit's environment moves ``z <- z + dz`` (a screw that would leave the new range stays
@@ -105,7 +106,10 @@ class TransferredPolicy:
             old = self.inverse.predict(x[:, split:]).to(old_move.device)
             low, high = self.old_low.to(old.device, old.dtype), self.old_high.to(old.device, old.dtype)
             target = old + old_move
-            old_move = torch.where((target < low) | (target > high), torch.zeros_like(old_move), old_move)
+            # Hold only a move that leaves the range or goes further out: a new unit can sit where
+            # the old one never was (its range maps beyond the old one), and must be let back in.
+            leaving = ((target < low) & (old_move < 0)) | ((target > high) & (old_move > 0))
+            old_move = torch.where(leaving, torch.zeros_like(old_move), old_move)
             new_move = self.strategy.move(old, old_move)
             self.last_old_positions = old
         return new_move / self.move_scale

@@ -488,7 +488,8 @@ class Transfer:
         }
         if fit is not None:
             row["fit"] = fit
-        self._say(f"{label}: {row['successes']}/{row['episodes']} tuned, mean steps {row['mean_steps']}")
+        steps = "-" if row["mean_steps"] is None else f"{row['mean_steps']:.1f}"
+        self._say(f"{label}: {row['successes']}/{row['episodes']} tuned, mean steps {steps}")
         return row
 
 
