@@ -136,3 +136,27 @@ def test_an_extends_cycle_is_an_error(toy_plugins, write):
 def test_a_recipe_cannot_name_code(toy_plugins, write):
     with pytest.raises(RecipeError, match="unknown filter model kind 'os.system'"):
         load_recipe(write("evil.toml", '[filter]\nkind = "os.system"\n'))
+
+
+def test_a_component_can_check_how_its_parameters_fit_together(toy_plugins, write, monkeypatch):
+    from tests.example_plugin import ToyFilter
+
+    def check_params(params):
+        if params.shape == "butterworth" and params.num_screws > 2:
+            return ["filter.num_screws: a butterworth toy has at most 2 screws", "the toy cannot be built"]
+        return []
+
+    monkeypatch.setattr(ToyFilter, "check_params", staticmethod(check_params), raising=False)
+    assert load_recipe(write("ok.toml", BASE)).build("filter").num_screws == 4
+    with pytest.raises(RecipeError) as info:
+        load_recipe(write("bad.toml", BASE), ["filter.shape=butterworth"])
+    assert problems(info) == [
+        "filter.num_screws (bad.toml line 7): a butterworth toy has at most 2 screws",
+        "filter (bad.toml line 5): the toy cannot be built",
+    ]
+
+
+def test_coupling_matrix_cross_parameter_problems_are_found_at_validation(fresh_plugins, write):
+    text = '[filter]\nkind = "coupling-matrix"\npreset = "paper-4"\nreturn_loss_db = 40\n'
+    with pytest.raises(RecipeError, match=r"filter.return_loss_db \(spec.toml line 4\): the spec asks 40 dB"):
+        load_recipe(write("spec.toml", text))

@@ -421,7 +421,23 @@ def _validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, 
         return None
     component = registry.get(name)
     params = _validate_model(component.params, table, dotted, problem, also)
-    return ComponentSpec(dotted, component, params) if params is not None else None
+    if params is None:
+        return None
+    # a component may check how its parameters fit together: check_params(params) -> problems,
+    # each "kind.key: message" or a plain message about the whole table
+    check = getattr(component.cls, "check_params", None)
+    if callable(check):
+        try:
+            found = check(params) or []
+        except TunekitError as exc:
+            found = [str(exc)]
+        for message in found:
+            head, sep, rest = str(message).partition(": ")
+            if sep and head.startswith(f"{kind}.") and " " not in head:
+                problem(dotted + head[len(kind):], rest)
+            else:
+                problem(dotted, str(message))
+    return ComponentSpec(dotted, component, params)
 
 
 def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, problem,
