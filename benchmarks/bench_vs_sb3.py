@@ -18,7 +18,8 @@ Usage::
     python benchmarks/bench_vs_sb3.py                     # easy-2, seed 0
     python benchmarks/bench_vs_sb3.py --preset paper-4 --sb3-budget-s 1800
 
-Prints both times and the ratio (target: tunekit >= 10x faster). Not a timed test.
+Prints both times and the ratio (target: tunekit >= 10x faster), and the CPU times (robust to other
+load on a shared machine: tunekit's whole run against SB3's time to the target). Not a timed test.
 """
 
 from __future__ import annotations
@@ -64,8 +65,10 @@ def tunekit_time(preset: str, seed: int, agent: str, max_steps: int, budget_step
                   "checkpoint_every_episodes": 10**9, "stop_at_success_rate": TARGET, "torch_threads": 1},
         "eval": EVAL,
     })
+    cpu = time.process_time()
     with tempfile.TemporaryDirectory() as tmp:
         result = run(recipe, out=Path(tmp) / "run")
+        cpu = time.process_time() - cpu
         rows = [json.loads(line) for line in (result.folder.path / "metrics.jsonl").open()]
     tests = [r for r in rows if r["type"] == "test"]
     hit = next((t for t in tests if t["success_rate"] >= TARGET), None)
@@ -76,6 +79,9 @@ def tunekit_time(preset: str, seed: int, agent: str, max_steps: int, budget_step
         "tests": len(tests),
         "best_success": max((t["success_rate"] for t in tests), default=None),
         "final_success": result.summary["eval"]["success_rate"],
+        # CPU time of the whole run (building, PCA fit, training, tests, final evaluation, plots):
+        # an upper bound on the CPU time to the target, robust to other load on the machine.
+        "cpu_seconds_run": round(cpu, 1),
     }
 
 
@@ -100,6 +106,7 @@ def sb3_time(preset: str, seed: int, max_steps: int, budget_s: float, test_every
         def __init__(self):
             super().__init__()
             self.start = time.perf_counter()
+            self.cpu_start = time.process_time()
             self.tests: list[tuple[int, float, float]] = []  # env steps, seconds, success
             self.hit: tuple[int, float, float] | None = None
 
@@ -108,7 +115,7 @@ def sb3_time(preset: str, seed: int, max_steps: int, budget_s: float, test_every
             if self.num_timesteps % test_every == 0:
                 success = evaluate(env.core, policy, EVAL)["success_rate"]
                 elapsed = time.perf_counter() - self.start
-                self.tests.append((self.num_timesteps, elapsed, success))
+                self.tests.append((self.num_timesteps, elapsed, success, time.process_time() - self.cpu_start))
                 print(f"  sb3 td3: {self.num_timesteps} steps, {elapsed:.0f} s, test success {success:.2f}", flush=True)
                 if success >= TARGET:
                     self.hit = self.tests[-1]
@@ -124,6 +131,7 @@ def sb3_time(preset: str, seed: int, max_steps: int, budget_s: float, test_every
         "tests": len(test.tests),
         "best_success": max((t[2] for t in test.tests), default=None),
         "capped_at_s": None if test.hit else round(time.perf_counter() - test.start, 1),
+        "cpu_seconds": round(test.hit[3], 1) if test.hit else round(time.process_time() - test.cpu_start, 1),
     }
 
 
@@ -153,6 +161,8 @@ def main() -> None:
     else:
         print(f"ratio: {theirs['seconds'] / ours['seconds']:.1f}x faster (tunekit {ours['seconds']:.1f} s, "
               f"SB3 {theirs['seconds']:.1f} s)")
+    print(f"CPU time: SB3 {theirs['cpu_seconds']} s to the target against tunekit's whole run "
+          f"{ours['cpu_seconds_run']} s: at least {theirs['cpu_seconds'] / ours['cpu_seconds_run']:.1f}x")
 
 
 if __name__ == "__main__":

@@ -91,3 +91,30 @@ def test_re_evaluating_the_run_from_its_checkpoint_gives_the_same_result(tmp_pat
     assert again["checkpoint"] == "final.pt"
     assert again["eval"]["success_rate"] == result.summary["eval"]["success_rate"]
     assert again["eval"]["mean_steps_all"] == result.summary["eval"]["mean_steps_all"]
+
+
+def test_an_interrupted_run_resumes_from_its_checkpoint_and_completes(tmp_path, fresh_plugins):
+    # rsl-rl's rollout under way is not checkpointed, so this is a resume, not a bit-for-bit replay.
+    import json
+
+    from tunekit.experiment.events import listening
+    from tunekit.experiment.runner import resume
+
+    recipe = easy_recipe(env={"num_envs": 64}, train={"env_steps": 64 * 16 * 6, "eval_every_episodes": 100,
+                                                      "eval_episodes": 10, "stop_at_success_rate": None,
+                                                      "checkpoint_every_episodes": 50}, eval={"episodes": 10})
+    out = tmp_path / "run"
+
+    tests = []
+
+    def interrupt(progress, metrics):
+        tests.append(metrics)
+        if len(tests) == 1:  # the test at episode 100 comes after the checkpoint of episode 50
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt), listening(interrupt):
+        run(recipe, out=out)
+    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
+    resumed = resume(out)
+    assert json.loads((out / "run.json").read_text())["status"] == "completed"
+    assert resumed.summary["train"]["env_steps"] >= 64 * 16 * 6

@@ -137,13 +137,13 @@ class _MeasuredSearch(Agent):
 
 
 class CoordinateSearch(_MeasuredSearch):
-    """Per-screw pattern search on the worst in-band margin, with step expansion and halving.
+    """Per-screw pattern search on the (soft) worst in-band return loss, with step expansion and halving.
 
     The way a technician tunes one screw at a time: turn screw k by ``h_k``; if the worst in-band
     return loss improved, keep turning that way (``h_k`` grows by ``expand`` up to ``max_move``);
-    if not, undo and try the other way; when neither helps or a run of gains ends, halve ``h_k``
-    and go to the next screw. When every ``h_k`` has fallen below ``min_move`` the search sits in a
-    local optimum that fails the spec; it then starts over at ``initial_move``.
+    if not, undo and try the other way; when neither helps or a run of gains ends, shrink ``h_k``
+    (halve it by default) and go to the next screw. When every ``h_k`` has fallen below ``min_move``
+    the search sits in a local optimum that fails the spec; it then starts over at ``initial_move``.
 
     Args:
         initial_move: first probe of every screw, action units (1.0 = one full step_size).

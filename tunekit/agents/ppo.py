@@ -214,7 +214,8 @@ class PPO(Agent):
         console = open(Path(log_dir) / "console.log", "a", encoding="utf-8") if log_dir else io.StringIO()
         try:
             with contextlib.redirect_stdout(console):
-                torch.manual_seed(self.seed)  # rsl-rl samples actions from the global generator
+                if self._pending_state is None:  # a resumed run keeps the RNG state its checkpoint restored
+                    torch.manual_seed(self.seed)  # rsl-rl samples actions from the global generator
                 vec_env = RslRlEnv(env, self._low, self._high)
                 config = copy.deepcopy(self.rsl_rl_config())
                 self.runner = OnPolicyRunner(vec_env, config, log_dir=log_dir, device=str(self.device))
@@ -224,6 +225,9 @@ class PPO(Agent):
                 self.runner.learn(num_learning_iterations=self._iterations(env, loop), init_at_random_ep_len=False)
         finally:
             if self.runner is not None:
+                if log_dir:  # the budget stops rsl-rl mid-rollout, before it saves its last model
+                    with contextlib.redirect_stdout(console):
+                        self.runner.save(str(Path(log_dir) / f"model_{self.runner.current_learning_iteration}.pt"))
                 self._close_writer()
             console.close()
 
