@@ -106,7 +106,7 @@ def table(results: dict, args) -> str:
              "| pairs N | S11 error dB mean / p95 / worst | worst-RL error dB p95 | trained env steps | success on surrogate "
              "| success on true filter | median steps (true) |",
              "|---|---|---|---|---|---|---|"]
-    for key, row in results.items():
+    for key, row in sorted(results.items(), key=lambda item: (item[1]["pairs"] is None, item[1]["pairs"] or 0)):
         fit = row.get("fit")
         error = (f"{fit['s11_db_error_mean']:.3f} / {fit['s11_db_error_p95']:.3f} / {fit['s11_db_error_worst']:.2f}"
                  if fit else "(trained on the true filter)")

@@ -181,6 +181,7 @@ def fit(dataset_file, out, hidden, activation, target, pca_components, no_s21, v
 
     from tunekit.data.dataset import read_dataset
     from tunekit.data.fitting import FitSettings, fit_surrogate
+    from tunekit.data.sampling import Progress
     from tunekit.experiment.runner import resolve_device
 
     if threads:
@@ -191,8 +192,10 @@ def fit(dataset_file, out, hidden, activation, target, pca_components, no_s21, v
                            patience=patience, batch_size=batch_size, lr=lr, seed=seed, time_limit_s=time_limit_s)
     settings.check()
     data = read_dataset(dataset_file)
-    with _FitProgress(max_epochs) as progress:
-        result = fit_surrogate(data, settings, device=resolve_device(device), progress=progress.update)
+    with Progress(max_epochs, "fitting", "epochs", console=err_console, log_every_s=30.0) as progress:
+        show = lambda epoch, train, validation, best: progress.update(  # noqa: E731
+            epoch, f"train {train:.2e}  validation {validation:.2e}  best {best:.2e}")
+        result = fit_surrogate(data, settings, device=resolve_device(device), progress=show)
     saved = result.save(out)
     plot = result.plot(plot_path or Path(out).with_suffix(".png"))
     report = result.report
@@ -235,30 +238,3 @@ def surrogate_info(model):
     for key, value in (data.get("validation") or {}).items():
         table.add_row(f"validation {key}", f"{value:.4g}" if isinstance(value, float) else str(value))
     console.print(table)
-
-
-class _FitProgress:
-    """A rich bar over epochs (the bound; early stopping usually ends sooner), quiet off a terminal."""
-
-    def __init__(self, total: int):
-        self.total = total
-
-    def __enter__(self) -> "_FitProgress":
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-        self._progress = None
-        if err_console.is_terminal:
-            self._progress = Progress(TextColumn("[bold]fitting"), BarColumn(), MofNCompleteColumn(), TextColumn("epochs"),
-                                      TimeElapsedColumn(), TextColumn("{task.fields[loss]}"), console=err_console)
-            self._progress.__enter__()
-            self._task = self._progress.add_task("fit", total=self.total, loss="")
-        return self
-
-    def update(self, epoch: int, train_loss: float, validation_loss: float, best: float) -> None:
-        if self._progress is not None:
-            self._progress.update(self._task, completed=epoch,
-                                  loss=f"train {train_loss:.2e}  validation {validation_loss:.2e}  best {best:.2e}")
-
-    def __exit__(self, *exc) -> None:
-        if self._progress is not None:
-            self._progress.__exit__(*exc)

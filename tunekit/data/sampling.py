@@ -69,7 +69,7 @@ def sample_dataset(recipe, pairs: int, out: str | Path, *, device: str = "cpu", 
         writer = None
         done = already
         try:
-            with _Progress(pairs, already, console, live) as progress:
+            with Progress(pairs, "sampling", "pairs", already, console, live) as progress:
                 while done < pairs:
                     stop = min(pairs, (done // chunk_pairs + 1) * chunk_pairs)
                     screws = uniform_screws(low, high, seed, done, stop, chunk_pairs)
@@ -154,39 +154,50 @@ def _check_same_stream(path: Path, extra: dict[str, Any]) -> int:
     return committed
 
 
-class _Progress:
-    """A rich bar over the pairs on a terminal; a plain line every few seconds otherwise."""
+class Progress:
+    """A rich bar on a terminal, a plain line every few seconds otherwise.
 
-    def __init__(self, total: int, done: int, console, live: bool | None, log_every_s: float = 5.0):
+    Args:
+        total: the amount to reach.
+        label: what is going on ("sampling", "fitting").
+        unit: what is counted ("pairs", "epochs").
+        done: the amount already done (a resumed collection).
+        console: rich console to draw on (stderr by default).
+        live: draw a bar; default when the console is a terminal.
+    """
+
+    def __init__(self, total: int, label: str, unit: str, done: int = 0, console=None, live: bool | None = None,
+                 log_every_s: float = 5.0):
         from rich.console import Console
 
-        self.total, self.done, self.first = total, done, done
+        self.total, self.label, self.unit, self.done, self.first = total, label, unit, done, done
         self.console = console or Console(stderr=True)
         self.live = self.console.is_terminal if live is None else live
         self.log_every_s = log_every_s
         self._progress = None
 
-    def __enter__(self) -> "_Progress":
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    def __enter__(self) -> "Progress":
+        from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+        from rich.progress import Progress as Bar
 
         self._start = self._last = time.monotonic()
         if self.live:
-            self._progress = Progress(TextColumn("[bold]sampling"), BarColumn(), MofNCompleteColumn(), TextColumn("pairs"),
-                                      TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[rate]}"),
-                                      console=self.console)
+            self._progress = Bar(TextColumn(f"[bold]{self.label}"), BarColumn(), MofNCompleteColumn(), TextColumn(self.unit),
+                                 TimeElapsedColumn(), TextColumn("{task.fields[text]}"), console=self.console)
             self._progress.__enter__()
-            self._task = self._progress.add_task("sample", total=self.total, completed=self.done, rate="")
+            self._task = self._progress.add_task(self.label, total=self.total, completed=self.done, text="")
         return self
 
-    def update(self, done: int) -> None:
+    def update(self, done: int, text: str | None = None) -> None:
+        """Set the amount done; ``text`` defaults to the rate."""
         self.done = done
-        elapsed = max(time.monotonic() - self._start, 1e-9)
-        rate = f"{(done - self.first) / elapsed:,.0f} pairs/s"
+        if text is None:
+            text = f"{(done - self.first) / max(time.monotonic() - self._start, 1e-9):,.0f} {self.unit}/s"
         if self._progress is not None:
-            self._progress.update(self._task, completed=done, rate=rate)
+            self._progress.update(self._task, completed=done, text=text)
         elif time.monotonic() - self._last >= self.log_every_s:
             self._last = time.monotonic()
-            print(f"[tunekit] sampled {done}/{self.total} pairs  {rate}", file=sys.stderr, flush=True)
+            print(f"[tunekit] {self.label} {done}/{self.total} {self.unit}  {text}", file=sys.stderr, flush=True)
 
     def __exit__(self, *exc) -> None:
         if self._progress is not None:
