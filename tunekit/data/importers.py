@@ -60,10 +60,9 @@ def _limits(screws: np.ndarray, names: list[str], low, high, where: str) -> tupl
     def expand(value, fallback, key):
         if value is None:
             return fallback
-        array = np.broadcast_to(np.asarray(value, dtype=np.float64), (m,)).copy() if np.ndim(value) == 0 or len(value) == m else None
-        if array is None:
+        if np.ndim(value) != 0 and len(value) != m:
             raise DatasetError(f"{where}: {key} has {len(value)} values but there are {m} screws {names}")
-        return array
+        return np.broadcast_to(np.asarray(value, dtype=np.float64), (m,)).copy()
 
     lo = expand(low, screws.min(axis=0), "screw_low")
     hi = expand(high, screws.max(axis=0), "screw_high")
