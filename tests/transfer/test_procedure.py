@@ -137,6 +137,19 @@ def test_an_mlp_mapping_on_a_warped_noisy_individual_reusing_the_inverse_model(r
     assert "linear" in summary["results"]["mlp-30"]["fit"]
 
 
+def test_the_randomized_baseline_runs_a_domain_randomised_policy_as_is(recipe, source, tmp_path):
+    randomized = copy_without(source, tmp_path, "pairs.h5")
+    overrides = [f"transfer.randomized_source={randomized}", 'transfer.baselines=["randomized"]',
+                 "transfer.pairs=[20]", "transfer.episodes=10"]
+    with pytest.raises(TunekitError, match="trained without \\[env\\] randomize_units = true"):
+        run_transfer(load_recipe(recipe(), overrides))
+    text = (randomized / "recipe.toml").read_text()
+    (randomized / "recipe.toml").write_text(text.replace("randomize_units = false", "randomize_units = true"))
+    summary = run_transfer(load_recipe(recipe(), overrides), out=tmp_path / "r").summary
+    assert set(summary["results"]) == {"linear-20", "randomized"}
+    assert summary["results"]["randomized"]["fit"]["run"] == str(randomized)
+
+
 # -- bad input ------------------------------------------------------------------------------------
 
 
@@ -152,8 +165,8 @@ def test_a_source_without_saved_pairs_says_how_to_record_them(recipe, source, tm
         run_transfer(load_recipe(recipe(src=bare)), out=tmp_path / "never")
     assert not (tmp_path / "never").exists()
     # the remedy it names works
-    assert main(["transfer", "pairs", str(bare), "--pairs", "300"]) == 0
-    assert (bare / "pairs.h5").is_file()
+    assert main(["dataset", "sample", str(bare / "recipe.toml"), "--pairs", "300", "--out", str(bare / "pairs.h5")]) == 0
+    run_transfer(load_recipe(recipe(src=bare), ["transfer.baselines=[]", "transfer.pairs=[20]", "transfer.episodes=5"]))
     # and the old policy as is needs no pairs at all
     run_transfer(load_recipe(recipe(src=copy_without(source, tmp_path / "b", "pairs.h5"), kind="none"),
                              ["transfer.baselines=[]", "transfer.episodes=5"]), out=tmp_path / "none")

@@ -4,7 +4,7 @@ import torch
 
 from tunekit.data.dataset import read_dataset
 from tunekit.env.build import build_env
-from tunekit.transfer.recorder import PairRecorder, record_by_sampling
+from tunekit.transfer.recorder import PairRecorder
 
 
 def random_steps(env, recorder, steps, seed=0):
@@ -42,10 +42,3 @@ def test_a_resumed_run_continues_the_same_sample(tmp_path):
     assert torch.equal(again.screws, first.screws)
     random_steps(env, again, 5, seed=1)
     assert again.seen == 60 and again.count == 20
-
-
-def test_sampling_a_trained_unit_writes_the_same_format(tmp_path):
-    env = build_env(preset="easy-2", observation="s11-db", num_envs=1)
-    count = record_by_sampling(tmp_path / "p.h5", env.filter, env.filter.units(torch.tensor([3])), 100, seed=2)
-    data = read_dataset(tmp_path / "p.h5")
-    assert count == data.num_pairs == 100 and data.source == "sample"

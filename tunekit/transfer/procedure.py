@@ -159,8 +159,8 @@ def load_pairs(source: Source, pairs_file: str | None):
             f"the source run {str(source.folder.path)!r} saved no (screw positions -> sweep) pairs ({PAIRS_FILE})")
         raise TunekitError(
             f"{where}; the inverse model is fitted on them. Train the source with [train] record_pairs = 10000 "
-            f"(pairs of the states visited during training, as the paper), or sample its unit: "
-            f"tunekit transfer pairs {source.folder.path} --pairs 10000, then run the transfer again"
+            f"(the states visited during training, as the paper), or measure random states of its unit: "
+            f"tunekit dataset sample {source.folder.recipe_path} --pairs 10000 --out {source.folder.path / PAIRS_FILE}"
         )
     data = read_dataset(path)
     model = source.built.filter_model

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from tunekit.data.dataset import Dataset, read_dataset, write_dataset
@@ -113,32 +112,6 @@ class PairRecorder:
         return write_dataset(self.path, self.dataset())
 
     close = save
-
-
-def record_by_sampling(path: str | Path, filter_model, units, pairs: int, seed: int = 0, chunk: int = 4096) -> int:
-    """Write ``pairs`` uniformly random states of one unit (the robot's procedure) to ``path``, for a
-    source run whose training kept none. Returns the pair count."""
-    m = filter_model
-    generator = torch.Generator(device="cpu").manual_seed(seed)
-    low, high = m.screw_low.detach().cpu().double(), m.screw_high.detach().cpu().double()
-    screws, s11, s21 = [], [], []
-    with torch.no_grad():
-        for start in range(0, pairs, chunk):
-            k = min(chunk, pairs - start)
-            z = low + (high - low) * torch.rand(k, m.num_screws, generator=generator, dtype=torch.float64)
-            sweep = m.measure(z.to(m.device, m.dtype), units.expand(k))
-            screws.append(z.numpy())
-            s11.append(sweep.s11.detach().cpu().numpy())
-            if sweep.s21 is not None:
-                s21.append(sweep.s21.detach().cpu().numpy())
-    data = Dataset(
-        frequencies_mhz=m.frequencies_mhz.detach().cpu().double().numpy(), screws=np.concatenate(screws),
-        s11=np.concatenate(s11), s21=np.concatenate(s21) if s21 else None, screw_names=list(m.screw_names),
-        screw_low=low.numpy(), screw_high=high.numpy(), spec=m.spec, source="sample",
-        extra={"recorded": "uniform random states of the trained unit", "seed": seed},
-    )
-    write_dataset(path, data)
-    return data.num_pairs
 
 
 def recorder_for(built, folder, loop) -> PairRecorder | None:
