@@ -90,7 +90,7 @@ class DQN(Agent):
     def __init__(
         self,
         action_set: Literal["single-screw", "grid"] = "single-screw",
-        moves: list[Annotated[float, Field(gt=0, le=1)]] = [1.0],  # noqa: B006 (pydantic copies it)
+        moves: Annotated[list[Annotated[float, Field(gt=0, le=1)]], Field(min_length=1)] = [1.0],  # noqa: B006
         hidden: list[Annotated[int, Field(ge=1)]] = [128, 128],  # noqa: B006
         activation: str = "relu",
         learning_rate: Annotated[float, Field(gt=0)] = 5e-4,
