@@ -123,9 +123,6 @@ def test_sampling_validates_its_arguments(tmp_path):
         sample_dataset(easy_recipe(), 0, tmp_path / "x.h5")
 
 
-@pytest.mark.xfail(reason="Bench filter_model(reset_to='target') cannot settle on a state finer than the robot's "
-                          "0.001-degree resolution (tunekit/hardware/bench.py _drive); passes once that is fixed",
-                   raises=Exception, strict=False)
 def test_sampling_a_bench_measures_one_state_after_another(tmp_path):
     from tunekit.hardware.loopback import LoopbackBench
     from tunekit.recipe import recipe_from_dict

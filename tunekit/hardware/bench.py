@@ -484,10 +484,16 @@ class BenchFilterModel(FilterModel):
                      None if out.s21 is None else out.s21.to(complex_dtype).to(self.device))
 
     def _drive(self, target: np.ndarray, max_steps: int = 1000) -> None:
+        """Move to ``target`` in steps of at most ``max_move``; done when there, when held at a soft
+        limit, or when a move no longer brings the screws closer (the robot's resolution: a GRBL
+        reports positions to 0.001 machine units, which no finer move can improve on)."""
+        remaining = np.inf
         for _ in range(max_steps):
             delta = target - self.bench.last_positions()
-            if np.all(np.abs(delta) <= TOLERANCE * 10):
+            distance = float(np.max(np.abs(delta)))
+            if distance <= TOLERANCE * 10 or distance >= remaining:
                 return
+            remaining = distance
             record = self.bench.move(np.clip(delta, -self.bench.max_move, self.bench.max_move))
             if np.all(np.abs(record["applied"]) < TOLERANCE):
                 return  # held at a soft limit
