@@ -33,6 +33,7 @@ BUILTIN_PLUGINS = (
     "tunekit.agents",
     "tunekit.hardware",
     "tunekit.data",
+    "tunekit.experiment.commands",
     "tunekit.transfer",
 )
 

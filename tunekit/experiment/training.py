@@ -243,6 +243,7 @@ class TrainingLoop:
         self._rate_mark = (self._session_start, 0)
         self._progress = None
         self._last_progress = 0.0
+        self._stats: dict[str, Any] = {}  # the last test's success rate and mean steps, for the progress bar
         self.fixed_states = self._fixed_states()
         self.pairs = None  # tunekit.transfer.recorder.PairRecorder when [train] record_pairs > 0
 
@@ -418,7 +419,6 @@ class TrainingLoop:
 
     def attach_progress(self, progress) -> None:
         self._progress = progress
-        self._stats: dict[str, Any] = getattr(self, "_stats", {})
 
     def _show_progress(self, force: bool = False) -> None:
         if self._progress is None:
@@ -431,7 +431,7 @@ class TrainingLoop:
         rate = (self.env_steps - mark_steps) / max(now - mark_time, 1e-9)
         if now - mark_time > 5.0:
             self._rate_mark = (now, self.env_steps)
-        self._progress.update(self.completed, steps_per_s=rate, **getattr(self, "_stats", {}))
+        self._progress.update(self.completed, steps_per_s=rate, **self._stats)
 
     # -- checkpoints --------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -441,7 +441,7 @@ class TrainingLoop:
             "next_test_at": self.next_test_at, "next_checkpoint_at": self.next_checkpoint_at,
             "stopped_early": self.stopped_early,
             "loss_sums": {k: v.cpu() for k, v in self._loss_sums.items()}, "loss_count": self._loss_count,
-            "stats": dict(getattr(self, "_stats", {})),
+            "stats": dict(self._stats),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
