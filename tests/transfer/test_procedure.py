@@ -69,9 +69,7 @@ def source(tmp_path_factory):
     root = tmp_path_factory.mktemp("source")
     path = root / "source.toml"
     path.write_text(SOURCE, encoding="utf-8")
-    previous = torch.get_num_threads()
-    result = runner.run(load_recipe(path), out=root / "run")
-    torch.set_num_threads(previous)
+    runner.run(load_recipe(path), out=root / "run")
     assert (root / "run" / "pairs.h5").is_file() and (root / "run" / "checkpoints" / "final.pt").is_file()
     return root / "run"
 
