@@ -64,15 +64,17 @@ def test_metrics_rows_tensorboard_and_plots_are_written(finished):
 
 
 def test_episodes_to_converge_is_the_test_after_which_every_test_succeeded():
+    """A streak of at least five successful tests must end the run."""
     class Loop:
         env_steps, episodes, seconds, stopped_early, built = 0, 0, 0.0, False, None
         tests = [{"episodes": e, "env_steps": 10 * e, "seconds": e, "success_rate": s}
-                 for e, s in ((4, 0.0), (8, 1.0), (12, 0.5), (16, 1.0), (20, 1.0))]
+                 for e, s in ((4, 0.0), (8, 1.0), (12, 0.5), (16, 1.0), (20, 1.0), (24, 1.0), (28, 1.0), (32, 1.0))]
 
     out = train_summary(Loop())
     assert (out["episodes_to_converge"], out["env_steps_to_converge"], out["episodes_to_95"]) == (16, 160, 8)
-    Loop.tests[-1] = dict(Loop.tests[-1], success_rate=0.9)
-    assert train_summary(Loop())["episodes_to_converge"] is None
+    Loop.tests[-3] = dict(Loop.tests[-3], success_rate=0.9)
+    short = train_summary(Loop())  # two lucky tests at the end are no convergence
+    assert short["episodes_to_converge"] is None and short["final_success_streak_tests"] == 2
 
 
 def test_an_interrupted_and_resumed_run_writes_the_same_metrics(finished, tmp_path):

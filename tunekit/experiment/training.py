@@ -60,6 +60,7 @@ CHECKPOINT_FORMAT = 1
 DEFAULT_EPISODES = 400  # the paper's M_train, when [train] sets no budget
 NUM_FIXED_STATES = 64  # states of the fixed Q-value set (the paper's Fig. 10b)
 FIXED_STATES_SEED_OFFSET = 7_777_777
+CONVERGE_MIN_TESTS = 5  # successful tests that must end a run for it to count as converged
 WALL_CLOCK_KEYS = ("seconds", "env_steps_per_s")  # the only row fields that differ between identical runs
 
 
@@ -735,11 +736,14 @@ def eval_summary(result: dict[str, Any]) -> dict[str, Any]:
 def train_summary(loop: TrainingLoop, learns: bool = True) -> dict[str, Any]:
     """The ``train`` block of summary.json: budget used, time, and how soon tests succeeded."""
     tests = loop.tests
-    converge = None
-    for i in range(len(tests)):
-        if all(t["success_rate"] >= 1.0 for t in tests[i:]):
-            converge = tests[i]
+    # The first test from which every later test succeeded in full; a streak shorter than
+    # CONVERGE_MIN_TESTS at the very end of training is luck, not convergence, and counts as never.
+    streak = 0
+    for t in reversed(tests):
+        if t["success_rate"] < 1.0:
             break
+        streak += 1
+    converge = tests[len(tests) - streak] if streak >= min(CONVERGE_MIN_TESTS, len(tests)) and streak else None
     first_95 = next((t for t in tests if t["success_rate"] >= 0.95), None)
     return {
         "learns": learns,
@@ -750,6 +754,7 @@ def train_summary(loop: TrainingLoop, learns: bool = True) -> dict[str, Any]:
         "tests": len(tests),
         "last_test_success_rate": tests[-1]["success_rate"] if tests else None,
         "episodes_to_converge": converge["episodes"] if converge else None,
+        "final_success_streak_tests": streak,
         "env_steps_to_converge": converge["env_steps"] if converge else None,
         "episodes_to_95": first_95["episodes"] if first_95 else None,
         "env_steps_to_95": first_95["env_steps"] if first_95 else None,
