@@ -14,6 +14,8 @@ exactly as it was hit a screw limit (the env keeps such a screw where it is), so
 
 from __future__ import annotations
 
+from abc import abstractmethod
+
 import math
 from typing import Annotated, Literal
 
@@ -119,6 +121,7 @@ class _MeasuredSearch(Agent):
         self._pending = torch.where(self._pending.abs() <= _RESIDUE, torch.zeros_like(self._pending), self._pending)
         return action
 
+    @abstractmethod
     def _next_probe(
         self, deciding: torch.Tensor, fresh: torch.Tensor, better: torch.Tensor, failed: torch.Tensor
     ) -> torch.Tensor:
@@ -130,7 +133,6 @@ class _MeasuredSearch(Agent):
             better: ``(n,)`` envs whose last probe improved the margin (the base moved there).
             failed: ``(n,)`` envs whose last probe did not improve it (the base stayed).
         """
-        raise NotImplementedError
 
     def _uniform(self, *shape: int) -> torch.Tensor:
         return torch.rand(*shape, generator=self._generator).to(self.device)

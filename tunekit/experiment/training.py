@@ -151,47 +151,14 @@ def fingerprint(built: Built) -> dict[str, Any]:
 # env state (for bit-for-bit resume)
 # ---------------------------------------------------------------------------------------------
 
-_ENV_TENSORS = (
-    "screws", "start_screws", "episode_length_buf", "finished", "succeeded", "episode_return",
-    "episode_terms", "episode_limit_hits", "episode_invalid_actions", "episode_count", "unit_seeds",
-    "_worst", "_margin",
-)
-
-
 def env_state(env: TuningEnv) -> dict[str, Any]:
     """The mutable state of a ``TuningEnv`` (CPU tensors)."""
-    if hasattr(env, "state_dict"):
-        return env.state_dict()
-    sweep = env._sweep
-    return {
-        **{name: getattr(env, name).detach().cpu().clone() for name in _ENV_TENSORS},
-        "sweep": {k: None if v is None else v.detach().cpu().clone()
-                  for k, v in (("s11", sweep.s11), ("s21", sweep.s21), ("s22", sweep.s22), ("s11_db", sweep.s11_db()))},
-        "obs": env._obs.cpu().clone(),
-        "seed": env.seed,
-    }
+    return env.state_dict()
 
 
 def load_env_state(env: TuningEnv, state: dict[str, Any]) -> None:
     """Restore what ``env_state`` returned into an env built from the same recipe."""
-    if hasattr(env, "load_state_dict"):
-        env.load_state_dict(state)
-        return
-    from tunekit.env.tuning_env import _MeasuredSweep
-
-    for name in _ENV_TENSORS:
-        current = getattr(env, name)
-        saved = state[name]
-        if tuple(saved.shape) != tuple(current.shape):
-            raise TunekitError(f"checkpoint env state {name!r} has shape {tuple(saved.shape)}, the env {tuple(current.shape)}")
-        setattr(env, name, saved.to(current.device, current.dtype))
-    env.units = env.filter.units(env.unit_seeds)
-    s = {k: None if v is None else v.to(env.device) for k, v in state["sweep"].items()}
-    sweep = _MeasuredSweep(env._sweep.frequencies_mhz, s["s11"], s["s21"], s["s22"])
-    sweep.__dict__["_s11_db"] = s["s11_db"]
-    env._sweep = sweep
-    env._obs = state["obs"].to(env.device)
-    env.seed = state["seed"]
+    env.load_state_dict(state)
 
 
 def rng_state() -> dict[str, Any]:

@@ -8,6 +8,7 @@ here can keep a test process alive.
 from __future__ import annotations
 
 import ipaddress
+from abc import ABC, abstractmethod
 import socket
 import threading
 import time
@@ -32,7 +33,7 @@ def check_loopback(host: str) -> str:
     )
 
 
-class TcpServer:
+class TcpServer(ABC):
     """Listen on ``host:port`` (0: an ephemeral port) and run ``handle(conn)`` per connection.
 
     Args:
@@ -150,8 +151,9 @@ class TcpServer:
                 self._connections.discard(conn)
             _close(conn)
 
-    def handle(self, conn: socket.socket) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def handle(self, conn: socket.socket) -> None:
+        """Serve one client connection until it closes (the protocol of the subclass)."""
 
     def recv(self, conn: socket.socket) -> bytes | None:
         """Bytes received, ``b""`` when none arrived within the poll period, None when closed."""
