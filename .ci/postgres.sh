@@ -2,7 +2,8 @@
 # Start a throw-away PostgreSQL server on 127.0.0.1 for the distributed-tuning tests and print
 # its SQLAlchemy URL. Installs the server from Debian's packages when it is missing.
 set -euo pipefail
-port="${1:-54329}"
+# a free port on loopback unless one is given (a server left from an earlier run keeps its own)
+port="${1:-$(python -c "import socket; s = socket.socket(); s.bind(('127.0.0.1', 0)); print(s.getsockname()[1])")}"
 if ! ls -d /usr/lib/postgresql/*/bin >/dev/null 2>&1; then
     (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql) >/dev/null
 fi
