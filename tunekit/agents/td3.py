@@ -176,8 +176,6 @@ class TD3(Agent):
         )
         n = obs.shape[0]
         self.frames += n
-        if dones.any():
-            self.noise.reset(dones.nonzero().squeeze(1))
         count = self.update_ratio.due(n, len(self.replay))
         if count == 0:
             return {}
