@@ -22,8 +22,14 @@
    ``eval.seed + 1 + k`` (so every agent and run faces the same starts);
 5. evaluate the trained agent with the ``[eval]`` protocol, draw the plots, return the summary.
 
-What a run folder receives: ``metrics.jsonl`` rows (``type`` = ``episode``, ``test``, ``agent``),
-the same scalars as TensorBoard event files in the folder itself (step = env steps),
+After each test the result is published to in-process listeners
+(``tunekit.experiment.events.publish_test``; optuna prunes there) and training stops early when
+``train.stop_at_success_rate`` is reached.
+
+What a run folder receives: ``metrics.jsonl`` rows (``type`` = ``episode``: steps, return,
+success, per-term reward sums, mean losses since the last row, ``q_fixed`` the mean Q of a fixed set
+of 64 start states (the paper's Fig. 10b); ``test``: success rate, mean/median steps, per-episode
+steps; ``agent``: an own-loop agent's scalars; ``eval``: the final evaluation), the same scalars as TensorBoard event files in the folder itself (step = env steps),
 ``checkpoints/last.pt`` every ``train.checkpoint_every_episodes`` episodes and
 ``checkpoints/final.pt`` at the end, ``plots/*.png``. A checkpoint holds everything needed to
 continue bit for bit: agent (networks, optimisers, replay and its position, RNG), env state, the
@@ -32,7 +38,17 @@ cuts ``metrics.jsonl`` back to that number.
 
 The loop API an own-loop agent sees (``TrainingLoop``): ``loop.done`` (budget spent or early
 stop), ``loop.remaining_env_steps`` / ``loop.remaining_episodes`` (None when that budget is not
-set), ``loop.env_steps``, ``loop.episodes``, ``loop.log({name: value})`` for its own scalars.
+set), ``loop.env_steps``, ``loop.episodes``, ``loop.folder`` (the ``RunFolder``, for its own
+logs), ``loop.log({name: value})`` for its own scalars. Its checkpoints are taken between env
+steps, so a resumed own-loop agent continues from its saved weights (bit for bit only if its
+``state_dict`` holds everything it needs).
+
+``summary.json``: ``eval.*`` (``success_rate``, ``mean_steps`` and ``median_steps`` over the
+tuned episodes, ``oracle_ratio`` = their mean steps over the oracle's on the same episodes, ...)
+and ``train.*`` (``env_steps``, ``episodes``, ``seconds``, ``episodes_to_converge``: the training
+episodes before the first test from which every later test succeeded in full, null unless at
+least ``CONVERGE_MIN_TESTS`` such tests end the run; ``env_steps_to_95`` / ``seconds_to_95``:
+the first test with 95 % success).
 """
 
 from __future__ import annotations
