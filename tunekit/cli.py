@@ -178,7 +178,7 @@ def _show_study(target: str, storage: str | None, study=None) -> None:
     study = study or loaded
     names = [o["metric"] for o in info.get("objectives", [])] or [f"objective {i}" for i in range(len(study.directions))]
     states = {}
-    for trial in study.trials:
+    for trial in tuning.visible_trials(study):
         states[trial.state.name.lower()] = states.get(trial.state.name.lower(), 0) + 1
     best = tuning.best_trials(study)[:10]
     table = Table(title=f"study {study.study_name!r}: " + ", ".join(f"{n} {s}" for s, n in states.items()))

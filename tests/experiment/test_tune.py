@@ -71,3 +71,32 @@ def test_a_poor_trial_is_pruned_on_its_periodic_tests(fresh_plugins, tmp_path, m
     assert trial.intermediate_values, "the periodic test result reached optuna"
     run = json.loads((folder / "trials" / "trial-0000" / "run.json").read_text())
     assert run["status"] == "stopped" and "pruned" in run["reason"]
+
+
+def test_running_a_study_again_adds_trials_only_up_to_its_budget(fresh_plugins, tmp_path):
+    recipe = tmp_path / "search.toml"
+    recipe.write_text(tune_recipes.search(recipe, trials=2))
+    tuning.tune(recipe, study_dir=tmp_path / "study")
+    study, _ = tuning.tune(recipe, study_dir=tmp_path / "study")  # already holds 2: nothing to run
+    assert len(study.trials) == 2
+    study, _ = tuning.tune(recipe, trials=3, study_dir=tmp_path / "study")  # a larger budget runs the difference
+    assert len(study.trials) == 3
+
+
+def test_a_trial_created_past_the_budget_by_a_worker_race_is_marked_surplus_and_not_counted(fresh_plugins, tmp_path):
+    recipe = tmp_path / "search.toml"
+    recipe.write_text(tune_recipes.search(recipe, trials=2))
+    study, folder = tuning.tune(recipe, study_dir=tmp_path / "study")
+    # a second worker that checked the budget before the first one's last trial was created
+    setup = tuning.StudySetup(str(recipe), [], str(folder), f"sqlite:///{folder / 'study.db'}", study.study_name, 2)
+    settings = tuning.load_recipe(recipe).settings["tune"]
+    late = tuning.open_study(setup, settings)
+    late.optimize(tuning.Objective(setup, settings), n_trials=1, catch=(Exception,))
+    surplus = late.trials[-1]
+    assert surplus.number == 2 and surplus.state == optuna.trial.TrialState.FAIL
+    assert "already held its 2 trials" in surplus.user_attrs[tuning.SURPLUS]
+    assert not (folder / "trials" / "trial-0002").exists(), "a surplus trial runs nothing"
+    assert [t.number for t in tuning.budget_holders(late)] == [0, 1] == [t.number for t in tuning.visible_trials(late)]
+    result = CliRunner().invoke(cli, ["tune", "show", str(folder)], catch_exceptions=False)
+    title = result.output.split("┏")[0]
+    assert "2 complete" in title and "fail" not in title, result.output

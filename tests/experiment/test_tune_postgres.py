@@ -33,7 +33,7 @@ def test_two_worker_processes_share_one_study(fresh_plugins, tmp_path):
     study_name = f"two-workers-{uuid.uuid4().hex[:8]}"
     study, _ = tuning.tune(recipe, storage=URL, study=study_name, workers=2, study_dir=tmp_path / "study")
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    assert len(done) == 4
+    assert len(done) == 4 == len(tuning.visible_trials(study)), "exactly the budget, though both workers raced for it"
     assert len({t.user_attrs["worker"] for t in done}) == 2, "both processes ran trials"
 
 

@@ -7,6 +7,11 @@ file in the study folder by default; any optuna RDB URL (PostgreSQL) lets worker
 processes or machines join one study. Workers send heartbeats: a trial whose worker died is
 marked failed after ``grace_s`` and retried (``max_retry``) by the next worker that asks.
 
+``trials`` is the study's budget, not each worker's: running and queued trials hold a slot, so
+however many workers join, the study ends with that many trials (a run again adds only what is
+missing). A trial that a race between workers creates past the budget runs nothing and is kept as
+failed with the user attribute ``surplus``; results and ``tune show`` leave it out.
+
 Study folder (``studies/<study>/`` unless ``--dir``)::
 
     study.db          SQLite storage (when no --storage URL)
@@ -180,6 +185,10 @@ class Objective:
     def __call__(self, trial: optuna.Trial):
         from tunekit.experiment import runner
 
+        if len(budget_holders(trial.study, before=trial.number)) >= self.setup.trials:
+            # another worker took the last slot between our budget check and this trial's creation
+            trial.set_user_attr(SURPLUS, f"the study already held its {self.setup.trials} trials")
+            raise SurplusTrial(trial.number)
         params = {key: suggest(trial, key, space) for key, space in self.settings.space.items()}
         overrides = [*self.setup.overrides, *trial_overrides(params)]
         out = Path(self.setup.study_dir) / "trials" / f"trial-{trial.number:04d}"
@@ -230,18 +239,68 @@ def _stop_on_input_errors(study: optuna.Study, trial: optuna.trial.FrozenTrial) 
         study.stop()
 
 
+SURPLUS = "surplus"  # user attribute of a trial created past the budget by a race between workers
+
+
+class SurplusTrial(Exception):
+    """A trial created after the study's budget was already taken; recorded as failed and ignored."""
+
+
+def _retried_numbers(trials: list[optuna.trial.FrozenTrial]) -> set[int]:
+    return {n for t in trials for n in t.system_attrs.get("retry_history", [])}
+
+
+def budget_holders(study: optuna.Study, before: int | None = None) -> list[optuna.trial.FrozenTrial]:
+    """The trials that take a slot of the study's budget (those numbered below ``before``, if given).
+
+    Finished, running and queued trials count; a stale trial that was queued again counts once
+    (through its retry), and a surplus trial does not count.
+    """
+    trials = study.get_trials(deepcopy=False)
+    retried = _retried_numbers(trials)
+    return [t for t in trials
+            if (before is None or t.number < before) and SURPLUS not in t.user_attrs
+            and not (t.state == optuna.trial.TrialState.FAIL and t.number in retried)]
+
+
+def visible_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    """The study's trials less the surplus ones a race between workers created."""
+    return [t for t in study.get_trials(deepcopy=False) if SURPLUS not in t.user_attrs]
+
+
+class _BudgetReached:
+    """Stop a worker once the study holds its budget of trials (running and queued ones included).
+
+    optuna's ``MaxTrialsCallback`` counts finished trials only, so with m workers a study of n
+    trials ends with up to n + m - 1 of them.
+    """
+
+    def __init__(self, trials: int):
+        self.trials = trials
+
+    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        holders = budget_holders(study)
+        queued = any(t.state == optuna.trial.TrialState.WAITING for t in holders)
+        if len(holders) >= self.trials and not queued:
+            study.stop()
+
+
 def work(setup: StudySetup) -> None:
     """One worker: join the study and run trials until the study holds ``setup.trials`` of them."""
     recipe = load_recipe(setup.recipe_path, setup.overrides)
     settings = recipe.settings["tune"]
     study = open_study(setup, settings)
-    done = optuna.study.MaxTrialsCallback(
-        setup.trials, states=(optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
-    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        optuna.storages.fail_stale_trials(study)  # a dead worker's trial frees its slot (and is queued again)
+    holders = budget_holders(study)
+    if len(holders) >= setup.trials and not any(t.state == optuna.trial.TrialState.WAITING for t in holders):
+        logger.info("study %s already holds %d trials; nothing to run", setup.study_name, len(holders))
+        return
     objective = Objective(setup, settings)
     # a failed trial (bad sampled value, crash) is recorded with its error and the study goes on
-    study.optimize(objective, n_trials=setup.trials, callbacks=[done, _stop_on_input_errors], catch=(Exception,),
-                   gc_after_trial=True)
+    study.optimize(objective, n_trials=setup.trials, callbacks=[_BudgetReached(setup.trials), _stop_on_input_errors],
+                   catch=(Exception,), gc_after_trial=True)
     for trial in study.trials:
         if "is not in the trial's summary.json" in trial.user_attrs.get("error", ""):
             raise TunekitError(trial.user_attrs["error"].split(": ", 1)[1])
