@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -29,13 +30,16 @@ class TrainingProgress:
         console: where to draw; stderr by default.
         live: draw a live bar; default when the console is a terminal. Otherwise a plain line is
             printed at most every ``log_every_s`` seconds.
+        quiet: show nothing (tune workers, benchmarks); default: the environment variable
+            ``TUNEKIT_QUIET=1``.
     """
 
     def __init__(self, total: int, unit: str = "episodes", console: Console | None = None,
-                 live: bool | None = None, log_every_s: float = 10.0):
+                 live: bool | None = None, log_every_s: float = 10.0, quiet: bool | None = None):
         self.total, self.unit = total, unit
         self.console = console or Console(stderr=True)
-        self.live = self.console.is_terminal if live is None else live
+        self.quiet = os.environ.get("TUNEKIT_QUIET", "") not in ("", "0") if quiet is None else quiet
+        self.live = (self.console.is_terminal if live is None else live) and not self.quiet
         self.log_every_s = log_every_s
         self._last_log = 0.0
         self._progress = None
@@ -63,6 +67,8 @@ class TrainingProgress:
             self._line()
 
     def _line(self) -> None:
+        if self.quiet:
+            return
         self._last_log = time.monotonic()
         print(f"[tunekit] {self.completed}/{self.total} {self.unit}  {format_stats(self.stats)}",
               file=sys.stderr, flush=True)
