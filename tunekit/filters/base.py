@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import torch
 from tensordict import TensorDict
 
+from tunekit.errors import TunekitError
+
 
 @dataclass
 class Sweep:
@@ -152,3 +154,20 @@ class FilterModel(ABC):
         """``(n, m)`` screw positions at which each unit is best tuned, or None when unknown
         (measured data, a real bench)."""
         return None
+
+    def screw_positions(self, screws: torch.Tensor, model: str) -> torch.Tensor:
+        """``screws`` as an ``(n, m)`` tensor of the model's dtype and device.
+
+        Raises:
+            TunekitError: another shape, naming ``model`` (e.g. ``"coupling-matrix"``) and the screws.
+        """
+        screws = torch.as_tensor(screws, dtype=self.dtype, device=self.device)
+        if screws.ndim != 2 or screws.shape[1] != self.num_screws:
+            raise TunekitError(f"filter ({model}): screw positions must be (n, {self.num_screws}) for screws "
+                               f"{', '.join(self.screw_names)}; got {tuple(screws.shape)}")
+        return screws
+
+    def single_unit(self, seeds: torch.Tensor) -> TensorDict:
+        """``units`` of a model with one unit whatever the seed (measured data): just the seeds, batch ``(n,)``."""
+        seeds = torch.as_tensor(seeds, dtype=torch.int64, device=self.device).reshape(-1)
+        return TensorDict({"seed": seeds}, batch_size=[seeds.shape[0]], device=self.device)

@@ -253,12 +253,7 @@ class CouplingMatrixFilter(FilterModel):
 
     def matrix(self, screws: torch.Tensor, units: TensorDict) -> torch.Tensor:
         """``(n, N+2, N+2)`` coupling matrices of units at ``(n, m)`` screw positions."""
-        screws = torch.as_tensor(screws, dtype=self.dtype, device=self.device)
-        if screws.ndim != 2 or screws.shape[-1] != self.num_screws:
-            raise TunekitError(
-                f"filter (coupling-matrix): screw positions must be (n, {self.num_screws}) for screws "
-                f"{', '.join(self.screw_names)}; got {tuple(screws.shape)}"
-            )
+        screws = self.screw_positions(screws, "coupling-matrix")
         return screw_matrix(screws, units, self.ideal_matrix, self._basis)
 
     def sweep(self, matrix: torch.Tensor) -> Sweep:

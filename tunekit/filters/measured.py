@@ -136,14 +136,10 @@ class MeasuredFilter(FilterModel):
 
     def units(self, seeds: torch.Tensor) -> TensorDict:
         """One unit whatever the seed (the measured one); batch ``(n,)``."""
-        seeds = torch.as_tensor(seeds, dtype=torch.int64, device=self.device).reshape(-1)
-        return TensorDict({"seed": seeds}, batch_size=[seeds.shape[0]], device=self.device)
+        return self.single_unit(seeds)
 
     def measure(self, screws: torch.Tensor, units: TensorDict | None = None) -> Sweep:
-        screws = torch.as_tensor(screws, dtype=self.dtype, device=self.device)
-        if screws.ndim != 2 or screws.shape[1] != self.num_screws:
-            raise TunekitError(f"filter (measured {str(self.path)!r}): screw positions must be (n, {self.num_screws}) for "
-                               f"screws {', '.join(self.screw_names)}; got {tuple(screws.shape)}")
+        screws = self.screw_positions(screws, f"measured {str(self.path)!r}")
         tolerance = 1e-9 * self._range
         outside = (screws < self.screw_low - tolerance) | (screws > self.screw_high + tolerance)
         if bool(outside.any()):

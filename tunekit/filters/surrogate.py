@@ -216,14 +216,10 @@ class SurrogateFilter(FilterModel):
 
     def units(self, seeds: torch.Tensor) -> TensorDict:
         """One unit whatever the seed (the one the data were measured on); batch ``(n,)``."""
-        seeds = torch.as_tensor(seeds, dtype=torch.int64, device=self.device).reshape(-1)
-        return TensorDict({"seed": seeds}, batch_size=[seeds.shape[0]], device=self.device)
+        return self.single_unit(seeds)
 
     def measure(self, screws: torch.Tensor, units: TensorDict | None = None) -> Sweep:
-        screws = torch.as_tensor(screws, dtype=self.dtype, device=self.device)
-        if screws.ndim != 2 or screws.shape[1] != self.num_screws:
-            raise TunekitError(f"filter (surrogate {str(self.path)!r}): screw positions must be (n, {self.num_screws}) for "
-                               f"screws {', '.join(self.screw_names)}; got {tuple(screws.shape)}")
+        screws = self.screw_positions(screws, f"surrogate {str(self.path)!r}")
         with torch.no_grad():
             features = self.network((screws - self._centre) / self._half)
         s = features_to_sweep(features, self._mean, self._scale, self.target, self.outputs, self.frequencies_mhz.shape[0])

@@ -171,9 +171,7 @@ class LCLadderFilter(FilterModel):
 
     def measure(self, screws: torch.Tensor, units: TensorDict) -> Sweep:
         """Sweep of each unit at ``(n, N)`` trimmer positions (a batch-1 ``units`` serves every row)."""
-        z = torch.as_tensor(screws, device=self.device).to(torch.float64)
-        if z.ndim != 2 or z.shape[1] != self.order:
-            raise TunekitError(f"filter (lc-ladder): screw positions must be (n, {self.order}), got {tuple(z.shape)}")
+        z = self.screw_positions(screws, "lc-ladder").to(torch.float64)
         c = self.capacitance_f * (1 + units["cap_error"] + units["sensitivity"] * z)  # (n, N)
         l = self.inductance_h * (1 + units["inductor_error"])  # noqa: E741
         w = 2 * math.pi * self._f64 * 1e6  # (P,)
