@@ -1,0 +1,215 @@
+"""What DDPG and TD3 share: an off-policy deterministic actor and its critics.
+
+A tanh actor ``mu(s)`` in the actor's ``[-1, 1]`` units and critics ``Q(s, a)``, each with a slowly
+following target copy; a replay buffer on the device; exploration noise scaled by an annealed
+epsilon (uniform random actions for the first ``random_frames``); optional running normalisation of
+the observations; ``updates_per_step`` gradient updates per stored transition; checkpoints of all of
+it. A subclass names its critics (``CRITICS``) and takes one gradient step in ``update``.
+
+Batched over ``num_envs`` environments: ``act`` and ``observe`` take one row per env. Time-outs are
+not terminal: ``observe`` gets the true next state of every transition and a ``terminated`` flag that
+is true only where the spec was met, so a transition cut by the step limit still bootstraps.
+"""
+
+from __future__ import annotations
+
+import copy
+from abc import abstractmethod
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+
+from tunekit.agents.actions import ActionBounds
+from tunekit.agents.base import Agent, EnvSpec, check_checkpoint, spec_summary
+from tunekit.agents.networks import adam_options, mlp
+from tunekit.agents.noise import LinearSchedule, NoiseKind, make_noise
+from tunekit.agents.normalization import RunningNormalizer
+from tunekit.agents.replay import ReplayBuffer, UpdateRatio, transition_fields
+from tunekit.errors import TunekitError
+
+
+class ActorCritic(Agent):
+    """Base of DDPG and TD3; see their docstrings for the parameters."""
+
+    algorithm: str  # the checkpoint's "algorithm" and the name in action-space errors
+    CRITICS: tuple[str, ...]  # attribute names of the critics; the first one gives q_values
+
+    def __init__(
+        self,
+        *,
+        hidden: tuple[int, ...],
+        activation: str,
+        lr_actor: float,
+        lr_critic: float,
+        gamma: float,
+        tau: float,
+        buffer_size: int,
+        batch_size: int,
+        learning_starts: int,
+        updates_per_step: float,
+        noise: NoiseKind,
+        noise_sigma: float,
+        ou_theta: float,
+        explore_frames: int,
+        epsilon_start: float,
+        epsilon_end: float,
+        random_frames: int,
+        normalize_observations: bool,
+        max_grad_norm: float | None,
+        device: str,
+    ):
+        if not 0.0 <= gamma <= 1.0:
+            raise TunekitError(f"agent.gamma = {gamma}: must lie in [0, 1]")
+        if not 0.0 < tau <= 1.0:
+            raise TunekitError(f"agent.tau = {tau}: must lie in (0, 1]")
+        if batch_size < 1 or buffer_size < 1:
+            raise TunekitError("agent.batch_size and agent.buffer_size must be at least 1")
+        self.hidden = list(hidden)
+        self.activation = activation
+        self.lr_actor, self.lr_critic = lr_actor, lr_critic
+        self.gamma, self.tau = gamma, tau
+        self.buffer_size, self.batch_size = buffer_size, batch_size
+        self.update_ratio = UpdateRatio(updates_per_step, learning_starts)
+        self.noise_kind, self.noise_sigma, self.ou_theta = noise, noise_sigma, ou_theta
+        # With explore_frames = 0 the schedule is constant at epsilon_end.
+        self.epsilon = LinearSchedule(epsilon_start, epsilon_end, explore_frames)
+        self.random_frames = random_frames
+        self.normalize_observations = normalize_observations
+        self.max_grad_norm = max_grad_norm
+        self.device = torch.device(device)
+
+    @property
+    def networks(self) -> tuple[str, ...]:
+        """Attribute names of every network, in checkpoint order."""
+        return ("actor", *self.CRITICS, "actor_target", *(f"{name}_target" for name in self.CRITICS))
+
+    # -- building -------------------------------------------------------------------------------
+    def setup(self, spec: EnvSpec, seed: int) -> None:
+        super().setup(spec, seed)
+        self.bounds = ActionBounds(spec, self.device, self.algorithm)
+        obs_dim, m = spec.observation_dim, spec.num_screws
+        with torch.random.fork_rng(devices=[]):  # initial weights depend on the seed only
+            torch.manual_seed(seed)
+            self.actor = mlp(obs_dim, self.hidden, m, self.activation, "tanh").to(self.device)
+            for name in self.CRITICS:
+                setattr(self, name, mlp(obs_dim + m, self.hidden, 1, self.activation).to(self.device))
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        for name in self.CRITICS:
+            setattr(self, f"{name}_target", copy.deepcopy(getattr(self, name)).requires_grad_(False))
+        self.critic_parameters = [p for name in self.CRITICS for p in getattr(self, name).parameters()]
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.lr_actor, **adam_options(self.device))
+        self.critic_optimizer = torch.optim.Adam(self.critic_parameters, lr=self.lr_critic, **adam_options(self.device))
+        self.normalizer = RunningNormalizer(obs_dim).to(self.device) if self.normalize_observations else None
+        # Actions are stored in the actor's [-1, 1] units.
+        self.replay = ReplayBuffer(self.buffer_size, transition_fields(obs_dim, m), self.device)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.noise = make_noise(self.noise_kind, self.noise_sigma, spec.num_envs, m, self.device,
+                                **({"theta": self.ou_theta} if self.noise_kind == "ou" else {}))
+        self.frames = 0  # transitions stored so far
+        self.updates = 0
+
+    # -- acting ---------------------------------------------------------------------------------
+    def _features(self, observations: TensorDict | torch.Tensor) -> torch.Tensor:
+        x = observations["policy"] if isinstance(observations, TensorDict) else observations
+        x = x.to(self.device, torch.float32)
+        return self.normalizer(x) if self.normalizer is not None else x
+
+    @torch.no_grad()
+    def act(self, observations: TensorDict, explore: bool = False) -> torch.Tensor:
+        """``(n, m)`` screw actions; with ``explore`` the annealed noise is added (then clipped)."""
+        u = self.actor(self._features(observations))
+        if explore:
+            if self.frames < self.random_frames:
+                u = torch.rand(u.shape, device=self.device, generator=self.generator) * 2 - 1
+            else:
+                epsilon = self.epsilon(self.frames)
+                u = (u + epsilon * self.noise.sample(self.generator, rows=u.shape[0])).clamp(-1.0, 1.0)
+        return self.bounds.to_env(u)
+
+    def reset(self, env_ids: torch.Tensor) -> None:
+        self.noise.reset(env_ids)
+
+    @torch.no_grad()
+    def q_values(self, observations: TensorDict) -> torch.Tensor:
+        x = self._features(observations)
+        return getattr(self, self.CRITICS[0])(torch.cat([x, self.actor(x)], dim=1)).squeeze(1)
+
+    # -- learning -------------------------------------------------------------------------------
+    def observe(self, observations, actions, rewards, next_observations, terminated, dones):
+        obs = observations["policy"].to(self.device, torch.float32)
+        if self.normalizer is not None:
+            self.normalizer.update(obs)
+        self.replay.add(
+            observations=obs,
+            actions=self.bounds.to_unit(actions),
+            rewards=rewards.to(self.device, torch.float32),
+            next_observations=next_observations["policy"].to(self.device, torch.float32),
+            terminated=terminated.to(self.device, torch.float32),
+        )
+        n = obs.shape[0]
+        self.frames += n
+        count = self.update_ratio.due(n, len(self.replay))
+        if count == 0:
+            return {}
+        sums: dict[str, torch.Tensor] = {}
+        for _ in range(count):
+            for key, value in self.update().items():
+                sums[key] = sums.get(key, 0.0) + value
+        out = {key: value / count for key, value in sums.items()}
+        out["epsilon"] = torch.tensor(self.epsilon(self.frames))
+        return out
+
+    @abstractmethod
+    def update(self) -> dict[str, torch.Tensor]:
+        """One gradient step on a minibatch of the replay; the losses and the batch's mean Q."""
+
+    def _minibatch(self) -> tuple[torch.Tensor, torch.Tensor, TensorDict]:
+        """A replay minibatch with its (normalised) observations and next observations."""
+        batch = self.replay.sample(self.batch_size, self.generator)
+        obs, next_obs = batch["observations"], batch["next_observations"]
+        if self.normalizer is not None:
+            obs, next_obs = self.normalizer(obs), self.normalizer(next_obs)
+        return obs, next_obs, batch
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, parameters) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.max_grad_norm is not None:
+            torch.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
+        optimizer.step()
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        # Copies, not views of the live tensors: a state taken now must not change as training goes on.
+        return copy.deepcopy({
+            "algorithm": self.algorithm,
+            "spec": spec_summary(self.spec),
+            **{name: getattr(self, name).state_dict() for name in self.networks},
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "normalizer": self.normalizer.state_dict() if self.normalizer is not None else None,
+            "replay": self.replay.state_dict(),
+            "generator": self.generator.get_state(),
+            "noise": self.noise.state_dict(),
+            "frames": self.frames,
+            "updates": self.updates,
+            "update_ratio": self.update_ratio.state_dict(),
+        })
+
+    def load_state_dict(self, state: dict[str, Any], weights_only: bool = False) -> None:
+        """Restore a checkpoint; ``weights_only`` takes the networks (evaluation), not replay and optimisers."""
+        check_checkpoint(self.algorithm, state, self.spec)
+        for name in self.networks:
+            getattr(self, name).load_state_dict(state[name])
+        if self.normalizer is not None and state.get("normalizer") is not None:
+            self.normalizer.load_state_dict(state["normalizer"])
+        if weights_only:
+            return
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.replay.load_state_dict(state["replay"])
+        self.generator.set_state(state["generator"])
+        self.noise.load_state_dict(state["noise"])
+        self.frames, self.updates = int(state["frames"]), int(state["updates"])
+        self.update_ratio.load_state_dict(state["update_ratio"])
