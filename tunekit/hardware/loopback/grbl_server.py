@@ -24,10 +24,11 @@ import socket
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from tunekit.hardware.loopback.faults import FaultSwitches
 from tunekit.hardware.loopback.tcp import TcpServer
 
 BANNER = b"\r\nGrbl 1.1h ['$' for help]\r\n"
@@ -35,7 +36,7 @@ _WORD = re.compile(r"([A-Z])\s*([-+]?(?:\d+\.?\d*|\.\d+))")
 
 
 @dataclass
-class RobotFaults:
+class RobotFaults(FaultSwitches):
     """Fault-injection switches; each counter fires that many times.
 
     Attributes:
@@ -46,34 +47,14 @@ class RobotFaults:
         silent_move: accept the next motion line without answering ``ok`` (a lost reply).
     """
 
+    INSTRUMENT = "robot"
+    SWITCHES = ("alarm_during_move", "refuse_move", "stall_move", "drop_on_move", "silent_move")
     alarm_during_move: int = 0
     refuse_move: int = 0
     refuse_code: int = 20
     stall_move: int = 0
     drop_on_move: int = 0
     silent_move: int = 0
-    fired: list[str] = field(default_factory=list)
-    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
-
-    def arm(self, name: str, times: int = 1) -> None:
-        if not hasattr(self, name) or name.startswith("_") or name in ("fired", "refuse_code"):
-            raise ValueError(f"unknown robot fault {name!r}")
-        with self._lock:
-            setattr(self, name, int(times))
-
-    def take(self, name: str) -> bool:
-        with self._lock:
-            left = getattr(self, name)
-            if left > 0:
-                setattr(self, name, left - 1)
-                self.fired.append(name)
-                return True
-            return False
-
-    def clear(self) -> None:
-        with self._lock:
-            for name in ("alarm_during_move", "refuse_move", "stall_move", "drop_on_move", "silent_move"):
-                setattr(self, name, 0)
 
 
 @dataclass

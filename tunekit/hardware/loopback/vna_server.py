@@ -19,11 +19,12 @@ import socket
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from tunekit.hardware import scpi
+from tunekit.hardware.loopback.faults import FaultSwitches
 from tunekit.hardware.loopback.tcp import TcpServer
 from tunekit.hardware.loopback.unit import LoopbackUnit
 
@@ -50,7 +51,7 @@ _OPTIONAL = {("TRIG", "SEQ"), ("INIT", "IMM"), ("FORM", "DATA"), ("ERR", "NEXT")
 
 
 @dataclass
-class VnaFaults:
+class VnaFaults(FaultSwitches):
     """Fault-injection switches. Each counter fires that many times (then stays off).
 
     Attributes:
@@ -62,6 +63,8 @@ class VnaFaults:
         latency_s: extra delay before every reply, seconds.
     """
 
+    INSTRUMENT = "VNA"
+    SWITCHES = ("drop_mid_block", "truncate_block", "garble_block", "stall_opc", "sweep_error")
     drop_mid_block: int = 0
     truncate_block: int = 0
     garble_block: int = 0
@@ -70,29 +73,10 @@ class VnaFaults:
     sweep_error_code: int = -240
     sweep_error_text: str = "Hardware error; receiver overload at port 2"
     latency_s: float = 0.0
-    fired: list[str] = field(default_factory=list)
-    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
-
-    def arm(self, name: str, times: int = 1) -> None:
-        if not hasattr(self, name) or name.startswith("_") or name in ("fired", "latency_s"):
-            raise ValueError(f"unknown VNA fault {name!r}")
-        with self._lock:
-            setattr(self, name, int(times))
-
-    def take(self, name: str) -> bool:
-        with self._lock:
-            left = getattr(self, name)
-            if left > 0:
-                setattr(self, name, left - 1)
-                self.fired.append(name)
-                return True
-            return False
 
     def clear(self) -> None:
-        with self._lock:
-            for name in ("drop_mid_block", "truncate_block", "garble_block", "stall_opc", "sweep_error"):
-                setattr(self, name, 0)
-            self.latency_s = 0.0
+        super().clear()
+        self.latency_s = 0.0
 
 
 class _Drop(Exception):
