@@ -549,29 +549,8 @@ _HANDLERS = {
 }
 
 
-def _split_commands(line: str) -> list[str]:
-    out, current, quote = [], [], None
-    for ch in line:
-        if quote:
-            current.append(ch)
-            if ch == quote:
-                quote = None
-        elif ch in "'\"":
-            quote = ch
-            current.append(ch)
-        elif ch == ";":
-            out.append("".join(current))
-            current = []
-        else:
-            current.append(ch)
-    out.append("".join(current))
-    return [c for c in out if c.strip()]
-
-
-def _split_args(text: str) -> list[str]:
-    text = text.strip()
-    if not text:
-        return []
+def _split_unquoted(text: str, separator: str) -> list[str]:
+    """``text`` split at each ``separator`` that is not inside single or double quotes."""
     out, current, quote = [], [], None
     for ch in text:
         if quote:
@@ -581,10 +560,19 @@ def _split_args(text: str) -> list[str]:
         elif ch in "'\"":
             quote = ch
             current.append(ch)
-        elif ch == ",":
-            out.append("".join(current).strip())
+        elif ch == separator:
+            out.append("".join(current))
             current = []
         else:
             current.append(ch)
-    out.append("".join(current).strip())
+    out.append("".join(current))
     return out
+
+
+def _split_commands(line: str) -> list[str]:
+    return [c for c in _split_unquoted(line, ";") if c.strip()]
+
+
+def _split_args(text: str) -> list[str]:
+    text = text.strip()
+    return [arg.strip() for arg in _split_unquoted(text, ",")] if text else []
