@@ -79,7 +79,6 @@ def main():
     torch.set_num_threads(args.threads)
     global clock
     clock = CLOCKS[args.clock]
-    dtype = torch.float64 if args.dtype == "float64" else torch.float32
     print(f"torch {torch.__version__}, numpy {np.__version__}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, torch threads {torch.get_num_threads()}, {args.dtype}, {args.clock} clock, "
           f"load average {os.getloadavg()[0]:.1f}")

@@ -327,7 +327,7 @@ def tune(recipe_path: str | Path, overrides: list[str] = (), trials: int | None 
     folder.mkdir(parents=True, exist_ok=True)
     url = storage or f"sqlite:///{(folder / 'study.db').resolve()}"
     setup = StudySetup(str(recipe_path), list(overrides), str(folder), url, name, trials or settings.trials, device)
-    study_obj = open_study(setup, settings)  # checks reachability and directions before any worker starts
+    open_study(setup, settings)  # checks reachability and directions before any worker starts
     write_json_atomic(folder / "study.json", {
         "study": name, "recipe": str(recipe_path), "overrides": list(overrides), "storage": hide_password(url),
         "objectives": [o.model_dump() for o in settings.objectives], "trials": setup.trials,
