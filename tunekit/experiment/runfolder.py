@@ -200,6 +200,11 @@ class RunFolder:
                 return target
         return None
 
+    def policy_checkpoint(self) -> Path | None:
+        """The checkpoint of the trained policy: ``final.pt`` of a finished run, else the latest periodic one."""
+        final = self.checkpoints_dir / "final.pt"
+        return final if final.is_file() else self.latest_checkpoint()
+
     def close(self) -> None:
         if self._metrics is not None:
             self._metrics.close()

@@ -765,8 +765,7 @@ def load_trained(run_dir: str | Path, device: str = "cpu") -> tuple[Built, Path 
     recipe = load_recipe(folder.recipe_path)
     if not recipe.has("agent"):
         raise TunekitError(f"run {str(folder.path)!r} trained no agent (its recipe has no [agent]); there is nothing to evaluate")
-    final = folder.checkpoints_dir / "final.pt"
-    path = final if final.exists() else folder.latest_checkpoint()
+    path = folder.policy_checkpoint()
     state = _load_checkpoint(path) if path is not None else None
     observation_state = state["observation"] if state else _stored_observation(folder)
     built = build(recipe, device, observation_state=observation_state, num_envs=1)
@@ -775,13 +774,19 @@ def load_trained(run_dir: str | Path, device: str = "cpu") -> tuple[Built, Path 
             raise TunekitError(f"run {str(folder.path)!r} has no checkpoint, so there is no trained policy to evaluate")
         return built, None
     check_fingerprint(path, state["fingerprint"], built)
+    load_policy_weights(built.agent, state["agent"])
+    return built, path
+
+
+def load_policy_weights(agent: Agent, agent_state: dict[str, Any]) -> None:
+    """Load a checkpoint's networks into ``agent`` for acting: without replay and optimisers where the
+    agent can leave them out (``load_state_dict(..., weights_only=True)``)."""
     import inspect
 
-    if "weights_only" in inspect.signature(built.agent.load_state_dict).parameters:
-        built.agent.load_state_dict(state["agent"], weights_only=True)
+    if "weights_only" in inspect.signature(agent.load_state_dict).parameters:
+        agent.load_state_dict(agent_state, weights_only=True)
     else:
-        built.agent.load_state_dict(state["agent"])
-    return built, path
+        agent.load_state_dict(agent_state)
 
 
 def evaluate_run(run_dir: str | Path, episodes: int | None = None, individual_seed: int | None = None,

@@ -89,8 +89,7 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> Policy:
         raise TunekitError(f"run folder {str(run_dir)!r} has no recipe.toml; is it a tunekit run folder?")
     recipe = load_recipe(folder.recipe_path)
     agent_spec = recipe.component("agent")
-    final = folder.checkpoints_dir / "final.pt"
-    checkpoint = final if final.exists() else folder.latest_checkpoint()
+    checkpoint = folder.policy_checkpoint()
     state = _load_checkpoint(checkpoint) if checkpoint is not None else None
     agent = agent_spec.build(device=device)
     if state is None and getattr(agent, "learns", True):

@@ -33,7 +33,6 @@ dropped.
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from dataclasses import dataclass
@@ -115,7 +114,7 @@ def load_source(path: str | Path, device: str = "cpu", key: str = "transfer.sour
     Raises:
         TunekitError: not a run folder, no recipe, no agent, or no saved policy.
     """
-    from tunekit.experiment.training import _load_checkpoint, build, check_fingerprint
+    from tunekit.experiment.training import _load_checkpoint, build, check_fingerprint, load_policy_weights
 
     path = Path(path)
     if not path.is_dir():
@@ -126,9 +125,7 @@ def load_source(path: str | Path, device: str = "cpu", key: str = "transfer.sour
     recipe = load_recipe(folder.recipe_path)
     if not recipe.has("agent"):
         raise TunekitError(f"{key} = {str(path)!r}: the run trained no policy (its recipe has no [agent]); nothing to transfer")
-    checkpoint = folder.checkpoints_dir / "final.pt"
-    if not checkpoint.is_file():
-        checkpoint = folder.latest_checkpoint()
+    checkpoint = folder.policy_checkpoint()
     if checkpoint is None:
         status = folder.read_info().get("status", "?")
         raise TunekitError(
@@ -141,11 +138,7 @@ def load_source(path: str | Path, device: str = "cpu", key: str = "transfer.sour
         raise TunekitError(f"{key} = {str(path)!r}: its agent {recipe.component('agent').component.name!r} is a tuner "
                            "that does not learn a policy; there is nothing to transfer")
     check_fingerprint(checkpoint, state["fingerprint"], built)
-    load = built.agent.load_state_dict
-    if "weights_only" in inspect.signature(load).parameters:
-        load(state["agent"], weights_only=True)
-    else:
-        load(state["agent"])
+    load_policy_weights(built.agent, state["agent"])
     return Source(folder, recipe, built, checkpoint, state)
 
 
