@@ -40,22 +40,9 @@ from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
 from tunekit.filters import FilterModel, Spec, Sweep
+from tunekit.filters.synthesis import chebyshev_g_values  # the lowpass prototype, shared with the core
 
 _MASK32 = 0xFFFFFFFF
-
-
-def chebyshev_g_values(order: int, return_loss_db: float) -> list[float]:
-    """Lowpass prototype elements ``g_0 .. g_{N+1}`` of an N-th order Chebyshev filter."""
-    ripple_db = -10.0 * math.log10(1.0 - 10.0 ** (-return_loss_db / 10.0))
-    beta = math.log(1.0 / math.tanh(ripple_db * math.log(10) / 40.0))
-    gamma = math.sinh(beta / (2 * order))
-    a = [math.sin((2 * k - 1) * math.pi / (2 * order)) for k in range(1, order + 1)]
-    b = [gamma**2 + math.sin(k * math.pi / order) ** 2 for k in range(1, order + 1)]
-    g = [1.0, 2 * a[0] / gamma]
-    for k in range(2, order + 1):
-        g.append(4 * a[k - 2] * a[k - 1] / (b[k - 2] * g[k - 1]))
-    g.append(1.0 if order % 2 else 1.0 / math.tanh(beta / 4) ** 2)
-    return g
 
 
 def _uniform(seeds: torch.Tensor, stream: int, count: int) -> torch.Tensor:
@@ -140,7 +127,7 @@ class LCLadderFilter(FilterModel):
         self.spec = Spec(passband_mhz=(f1, f2), return_loss_db=return_loss_db)
         self.tolerances = (cap_tolerance, inductor_tolerance, sensitivity_spread, trimmer_sensitivity)
 
-        g = chebyshev_g_values(order, design_return_loss_db)
+        g = chebyshev_g_values(order, design_return_loss_db).tolist()
         w0, dw, z0 = 2 * math.pi * centre_mhz * 1e6, bandwidth_mhz / centre_mhz, impedance_ohm
         self.shunt = [k % 2 == 1 for k in range(1, order + 1)]  # odd prototype elements are shunt resonators
         inductance = [z0 * dw / (w0 * g[k]) if k % 2 else g[k] * z0 / (w0 * dw) for k in range(1, order + 1)]
