@@ -268,21 +268,14 @@ def visible_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return [t for t in study.get_trials(deepcopy=False) if SURPLUS not in t.user_attrs]
 
 
-class _BudgetReached:
-    """Stop a worker once the study holds its budget of trials (running and queued ones included).
+def budget_spent(study: optuna.Study, trials: int) -> bool:
+    """True once the study holds ``trials`` trials, running ones included, and none is queued.
 
     optuna's ``MaxTrialsCallback`` counts finished trials only, so with m workers a study of n
-    trials ends with up to n + m - 1 of them.
+    trials would end with up to n + m - 1 of them.
     """
-
-    def __init__(self, trials: int):
-        self.trials = trials
-
-    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
-        holders = budget_holders(study)
-        queued = any(t.state == optuna.trial.TrialState.WAITING for t in holders)
-        if len(holders) >= self.trials and not queued:
-            study.stop()
+    holders = budget_holders(study)
+    return len(holders) >= trials and not any(t.state == optuna.trial.TrialState.WAITING for t in holders)
 
 
 def work(setup: StudySetup) -> None:
@@ -293,13 +286,17 @@ def work(setup: StudySetup) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         optuna.storages.fail_stale_trials(study)  # a dead worker's trial frees its slot (and is queued again)
-    holders = budget_holders(study)
-    if len(holders) >= setup.trials and not any(t.state == optuna.trial.TrialState.WAITING for t in holders):
-        logger.info("study %s already holds %d trials; nothing to run", setup.study_name, len(holders))
+    if budget_spent(study, setup.trials):
+        logger.info("study %s already holds its %d trials; nothing to run", setup.study_name, setup.trials)
         return
+
+    def stop_when_spent(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        if budget_spent(study, setup.trials):
+            study.stop()
+
     objective = Objective(setup, settings)
     # a failed trial (bad sampled value, crash) is recorded with its error and the study goes on
-    study.optimize(objective, n_trials=setup.trials, callbacks=[_BudgetReached(setup.trials), _stop_on_input_errors],
+    study.optimize(objective, n_trials=setup.trials, callbacks=[stop_when_spent, _stop_on_input_errors],
                    catch=(Exception,), gc_after_trial=True)
     for trial in study.trials:
         if "is not in the trial's summary.json" in trial.user_attrs.get("error", ""):
