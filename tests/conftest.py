@@ -7,6 +7,18 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import pytest  # noqa: E402
 
 
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Every test runs torch on one thread: its small batches run many times faster so on a shared
+    2-core machine (a module-scoped fixture that trains uses ``tests.data.helpers.one_thread``)."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 @pytest.fixture
 def fresh_plugins():
     """A freshly loaded plugin set, installed as the process-wide one for the test's duration."""

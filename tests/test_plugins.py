@@ -1,7 +1,6 @@
 """Plugins register components through pluggy hooks; a broken plugin is reported, not fatal."""
 
 import importlib.metadata
-import sys
 import types
 
 import pytest

@@ -2,9 +2,6 @@
 
 import copy
 
-import pytest
-import torch
-
 from tunekit.recipe import recipe_from_dict
 
 TINY = {
@@ -39,11 +36,3 @@ def _toml(value):
     if isinstance(value, bool):
         return "true" if value else "false"
     return str(value)
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)

@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pytest
 import skrf
-import torch
 from click.testing import CliRunner
 
 from tunekit.filters import CouplingMatrixFilter

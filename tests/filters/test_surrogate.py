@@ -26,11 +26,6 @@ def fitted(tmp_path_factory):
     return data, result, path
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    with one_thread():
-        yield
-
 
 def test_a_small_fit_reaches_the_stated_validation_error(fitted):
     _, result, _ = fitted
