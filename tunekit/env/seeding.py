@@ -17,6 +17,7 @@ _MIX2 = 0x94D049BB133111EB
 # Streams: independent draws from the same (seed, env, episode) counters.
 STREAM_START = 1
 STREAM_UNIT = 2
+STREAM_BENCH = 3
 
 
 def _signed(c: int) -> int:
@@ -55,3 +56,9 @@ def uniform(keys: torch.Tensor, width: int, dtype: torch.dtype) -> torch.Tensor:
 def unit_seeds(keys: torch.Tensor) -> torch.Tensor:
     """``(n,)`` non-negative int64 unit seeds (31 bits, so any filter model can take them)."""
     return _shr(mix(keys), 33)
+
+
+def measurement_keys(seed: int, env_ids: torch.Tensor, episodes: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
+    """``(n,)`` int64 key of each env's next bench draw (``tunekit.filters.bench``): a pure function of
+    ``(seed, env id, episode, measurements made in the episode)``."""
+    return mix(episode_keys(seed, env_ids, episodes, STREAM_BENCH) ^ mix(measurements))

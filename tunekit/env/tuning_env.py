@@ -15,6 +15,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from tunekit.env import seeding
+from tunekit.filters import bench
 from tunekit.errors import TunekitError
 from tunekit.experiment.settings import EnvSettings
 from tunekit.filters.base import FilterModel, Sweep
@@ -79,6 +80,11 @@ class TuningEnv(VecEnv):
     not a failure state). Finished envs are reset in the same step (``auto_reset``) and the step
     returns their first observation; the observation that ended the episode is in
     ``extras["final_observation"]``.
+
+    With bench effects on the filter model (``filter_model.bench``, ``tunekit.filters.bench``) the env
+    holds each env's bench state (``bench_state``: actual screw positions, their errors, the
+    direction of each screw's last move, the drift), resets it with the episode, and every sweep it
+    measures, judges and observes is the bench's: ``self.screws`` stay the commanded positions.
 
     Random starts are uniform over each screw's range and depend only on ``(seed, env id,
     episode number)`` (``tunekit.env.seeding``): env ``i`` of a batch and a single env with
@@ -208,6 +214,10 @@ class TuningEnv(VecEnv):
         self.episode_limit_hits = torch.zeros(n, device=dev, dtype=torch.long)
         self.episode_invalid_actions = torch.zeros(n, device=dev, dtype=torch.long)
         self._sweep: _MeasuredSweep | None = None
+        # What a bench adds (tunekit.filters.bench): the model declares it, the env holds the state.
+        effects = getattr(filter_model, "bench", None)
+        self.bench = effects if effects is not None and effects.enabled else None
+        self.bench_state: TensorDict | None = None
         self.reset()
 
     # -- starts and units ------------------------------------------------------------------------
@@ -219,9 +229,26 @@ class TuningEnv(VecEnv):
         u = seeding.uniform(keys, self.num_actions, self.dtype)
         return self.screw_low + (self.screw_high - self.screw_low) * u
 
-    def _measure(self, screws: torch.Tensor, units: TensorDict) -> tuple[_MeasuredSweep, torch.Tensor, torch.Tensor]:
-        """Sweep, ``(n,)`` worst in-band return loss and ``(n,)`` spec margin, one ``measure`` call."""
-        sweep = _MeasuredSweep.of(self.filter.measure(screws, units))
+    def _bench_keys(self, index: torch.Tensor | None, measurements: torch.Tensor) -> torch.Tensor:
+        ids, episodes = (self.env_ids, self.episode_count) if index is None else (self.env_ids[index], self.episode_count[index])
+        return seeding.measurement_keys(self.seed, ids, episodes, measurements)
+
+    def _measure(
+        self, screws: torch.Tensor, units: TensorDict, index: torch.Tensor | None = None
+    ) -> tuple[_MeasuredSweep, torch.Tensor, torch.Tensor]:
+        """Sweep, ``(n,)`` worst in-band return loss and ``(n,)`` spec margin, one ``measure`` call.
+
+        With bench effects the sweep is the measured one (``tunekit.filters.bench``) of the envs
+        ``index`` (all when None): screws act at their electrical positions, the trace is drifted,
+        phase loaded and noisy, and success is judged on it.
+        """
+        if self.bench is None:
+            raw = self.filter.measure(screws, units)
+        else:
+            state = self.bench_state if index is None else self.bench_state[index]
+            raw = self.filter.measure(bench.electrical_positions(state, self.bench), units)
+            raw = bench.measured_sweep(raw, state, self.bench, self._bench_keys(index, state["measurements"]))
+        sweep = _MeasuredSweep.of(raw)
         worst = worst_return_loss_db(sweep.s11_db(), self._passband_index)
         margin = worst - self.spec.return_loss_db if self._fast_margin else self.spec.margin_db(sweep)
         return sweep, worst, margin
@@ -236,7 +263,14 @@ class TuningEnv(VecEnv):
         self.episode_count = self.episode_count.index_add(0, index, torch.ones_like(index))
         self.screws = self.screws.index_copy(0, index, starts)
         self.start_screws = self.start_screws.index_copy(0, index, starts)
-        sweep, worst, margin = self._measure(starts, self.units[index])
+        if self.bench is not None:
+            fresh = bench.initial_state(starts)
+            if self.bench_state is None or index.numel() == self.num_envs:
+                self.bench_state = fresh
+            else:
+                self.bench_state = self.bench_state.clone()
+                self.bench_state[index] = fresh
+        sweep, worst, margin = self._measure(starts, self.units[index], index)
         if self._sweep is None or index.numel() == self.num_envs:
             self._sweep, self._worst, self._margin = sweep, worst, margin
         else:
@@ -309,6 +343,9 @@ class TuningEnv(VecEnv):
         proposed = z + a * self.step_size
         hits = (proposed < self.screw_low) | (proposed > self.screw_high)
         z_new = torch.where(hits, z, proposed)
+        if self.bench is not None:
+            keys = self._bench_keys(None, self.bench_state["measurements"] + 1)
+            self.bench_state = bench.advance(self.bench_state, z, z_new, self.bench, keys)
         sweep, worst, margin = self._measure(z_new, self.units)
         success = margin >= 0
         transition = Transition(
@@ -413,6 +450,7 @@ class TuningEnv(VecEnv):
                       for k, v in (("s11", sweep.s11), ("s21", sweep.s21), ("s22", sweep.s22), ("s11_db", sweep.s11_db()))},
             "obs": self._obs.cpu().clone(),
             "seed": self.seed,
+            "bench": None if self.bench_state is None else self.bench_state.cpu().clone().to_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -430,6 +468,15 @@ class TuningEnv(VecEnv):
         self._sweep = sweep
         self._obs = state["obs"].to(self.device)
         self.seed = int(state["seed"])
+        if self.bench is not None:
+            if state.get("bench") is None:
+                raise TunekitError("env state has no bench state, but this env's filter has bench effects; "
+                                   "resume it with the filter it was saved with")
+            saved = state["bench"]
+            self.bench_state = TensorDict(
+                {k: v.to(self.device, self.bench_state[k].dtype) for k, v in saved.items()},
+                batch_size=[self.num_envs], device=self.device,
+            )
 
     def spawn(self, **changes: Any) -> "TuningEnv":
         """A new env on the same filter model, observation (keeping its fit) and reward terms.

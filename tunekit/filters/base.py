@@ -8,11 +8,15 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
+
+if TYPE_CHECKING:
+    from tunekit.filters.bench import BenchEffects
 
 
 @dataclass
@@ -130,7 +134,9 @@ class FilterModel(ABC):
     unit per env and swap some of them (domain randomisation) by indexed assignment.
 
     Subclasses set in ``__init__``: ``num_screws``, ``screw_names``, ``screw_low``/``screw_high``
-    (``(m,)`` normalised limits), ``frequencies_mhz`` (``(P,)``), ``spec``, ``device``, ``dtype``.
+    (``(m,)`` normalised limits), ``frequencies_mhz`` (``(P,)``), ``spec``, ``device``, ``dtype``;
+    optionally ``bench`` (``tunekit.filters.bench.BenchEffects``: what a bench adds to ``measure``,
+    applied by the tuning environment, which holds the per-env bench state).
     """
 
     num_screws: int
@@ -141,6 +147,7 @@ class FilterModel(ABC):
     spec: Spec
     device: torch.device
     dtype: torch.dtype
+    bench: "BenchEffects | None" = None
 
     @abstractmethod
     def units(self, seeds: torch.Tensor) -> TensorDict:

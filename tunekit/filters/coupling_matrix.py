@@ -14,6 +14,7 @@ from tensordict import TensorDict
 
 from tunekit.errors import TunekitError, unknown_name_message
 from tunekit.filters.base import FilterModel, Sweep
+from tunekit.filters.bench import BenchEffects
 from tunekit.filters.frequency import FrequencyPlan
 from tunekit.filters.presets import PRESETS, preset_values
 from tunekit.filters.response import resonator_loss, response
@@ -124,6 +125,9 @@ class CouplingMatrixFilter(FilterModel):
         sensitivity_spread: manufacturing: log-normal spread of each screw's sensitivity (0.1 = 10 %).
         coupling_error: manufacturing: relative standard deviation of every coupling of the design.
         tuned_margin: tuned positions z* stay at least this far inside the screw limits, screw units.
+        bench: what a measurement bench adds (``[filter.bench]``: backlash, hysteresis,
+            positioning_error, drift_mhz, noise_db, noise_deg, port_phase_deg, cable_delay_ns; see
+            ``tunekit.filters.bench``); none (the default) is the plain simulator.
         dtype: torch dtype of every tensor the model returns.
         device: torch device (supplied by the runner).
     """
@@ -167,11 +171,14 @@ class CouplingMatrixFilter(FilterModel):
         sensitivity_spread: Annotated[float, Field(ge=0, le=2)] | None = None,
         coupling_error: Annotated[float, Field(ge=0, le=1)] | None = None,
         tuned_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None,
+        bench: BenchEffects | None = None,
         dtype: Literal["float32", "float64"] = "float32",
         device: str | torch.device = "cpu",
     ):
         given = {k: v for k, v in locals().items() if k not in ("self", "device", "__class__") and v is not None}
         _validate_fields(type(self), given)
+        self.bench = None if bench is None else BenchEffects.model_validate(bench)
+        given.pop("bench", None)
         preset = None if preset == "none" else preset
         self.preset = preset
         values = preset_values(preset)
