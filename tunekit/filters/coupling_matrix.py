@@ -15,6 +15,13 @@ from tensordict import TensorDict
 from tunekit.errors import TunekitError, unknown_name_message
 from tunekit.filters.base import FilterModel, Sweep
 from tunekit.filters.bench import BenchEffects
+from tunekit.filters.designer import (
+    add_port_coupling_screws,
+    guide_coupling_scale,
+    name_non_resonating_screws,
+    parasitic_couplings,
+    per_resonator_losses,
+)
 from tunekit.filters.frequency import FrequencyPlan
 from tunekit.filters.presets import PRESETS, preset_values
 from tunekit.filters.response import resonator_loss, response
@@ -79,6 +86,13 @@ def _check_limits(limits: list[tuple[float, float]] | None):
     return limits
 
 
+def _check_q(q: float | list[float]) -> float | list[float]:
+    values = q if isinstance(q, list) else [q]
+    if not values or not all(v > 0 for v in values):  # NaN compares false
+        raise ValueError("every unloaded Q must be greater than 0 (inf: lossless); give one number or one per resonator")
+    return q
+
+
 PositiveMHz = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Band = Annotated[tuple[PositiveMHz, PositiveMHz], AfterValidator(_check_band)]
 
@@ -107,7 +121,8 @@ class CouplingMatrixFilter(FilterModel):
         passband_mhz: passband edges ``[f1, f2]``, MHz (instead of centre_mhz and bandwidth_mhz).
         span_mhz: width of the VNA sweep, centred on the passband, MHz (default twice the bandwidth).
         num_points: points of the sweep.
-        q_unloaded: unloaded quality factor of every resonator (inf: lossless).
+        q_unloaded: unloaded quality factor of every resonator (inf: lossless), or a list of N, one
+            per resonator (the response then takes its complex-eigendecomposition path).
         transmission_zeros_mhz: finite transmission zeros, MHz, outside the passband, at most order - 1.
         matrix: explicit (N+2) x (N+2) symmetric coupling matrix, rows S, 1..N, L, normalised to the
             passband (replaces the synthesis).
@@ -125,6 +140,15 @@ class CouplingMatrixFilter(FilterModel):
         sensitivity_spread: manufacturing: log-normal spread of each screw's sensitivity (0.1 = 10 %).
         coupling_error: manufacturing: relative standard deviation of every coupling of the design.
         tuned_margin: tuned positions z* stay at least this far inside the screw limits, screw units.
+        non_resonating: 1-based nodes of an explicit ``matrix`` that are non-resonating (``W[k,k] = 0``:
+            M[k,k] is a frequency-independent reactance; its screw, ``N{k}``, moves that reactance).
+        port_coupling_screws: also put a screw on the input and output couplings M[S,1] and M[N,L]
+            (``CS-1``, ``CN-L``, after the others; coupling_sensitivity and loading as coupling screws).
+        parasitic_coupling: manufacturing: standard deviation of the seeded couplings each unit has
+            between resonators the design leaves uncoupled, normalised coupling units (0: none).
+        dispersion_cutoff_mhz: waveguide dispersion: cutoff of the guide's dominant mode, MHz, below
+            the sweep; every coupling then scales as ``sqrt(f^2 - fc^2) / sqrt(f0^2 - fc^2)``
+            (inductive irises, ``tunekit.filters.designer``). None: frequency-independent couplings.
         bench: what a measurement bench adds (``[filter.bench]``: backlash, hysteresis,
             positioning_error, drift_mhz, noise_db, noise_deg, port_phase_deg, cable_delay_ns; see
             ``tunekit.filters.bench``); none (the default) is the plain simulator.
@@ -155,7 +179,7 @@ class CouplingMatrixFilter(FilterModel):
         passband_mhz: Band | None = None,
         span_mhz: PositiveMHz | None = None,
         num_points: Annotated[int, Field(ge=2, le=100_000)] | None = None,
-        q_unloaded: Annotated[float, Field(gt=0)] | None = None,
+        q_unloaded: Annotated[float | list[float], AfterValidator(_check_q)] | None = None,
         transmission_zeros_mhz: list[PositiveMHz] | None = None,
         matrix: Annotated[list[list[float]], AfterValidator(_check_matrix)] | None = None,
         coupling_screws: bool | None = None,
@@ -171,6 +195,10 @@ class CouplingMatrixFilter(FilterModel):
         sensitivity_spread: Annotated[float, Field(ge=0, le=2)] | None = None,
         coupling_error: Annotated[float, Field(ge=0, le=1)] | None = None,
         tuned_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None,
+        non_resonating: list[Annotated[int, Field(ge=1)]] | None = None,
+        port_coupling_screws: bool | None = None,
+        parasitic_coupling: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = None,
+        dispersion_cutoff_mhz: PositiveMHz | None = None,
         bench: BenchEffects | None = None,
         dtype: Literal["float32", "float64"] = "float32",
         device: str | torch.device = "cpu",
@@ -194,6 +222,10 @@ class CouplingMatrixFilter(FilterModel):
         self.plan: FrequencyPlan = plan
         self.design: np.ndarray = design
         order = design.shape[0] - 2
+        self.non_resonating = sorted({int(k) for k in given.get("non_resonating", ())})
+        _check_designer_options(values, given, plan, design.shape[0] - 2, self.non_resonating, problems)
+        if problems:
+            raise FilterParameterError(problems)
         screw_model = _screws(values, given, design, problems)
         spec = _spec(values, plan, problems)
         if problems:
@@ -209,7 +241,21 @@ class CouplingMatrixFilter(FilterModel):
         self.screw_high = torch.as_tensor(screw_model.high, dtype=self.dtype, device=self.device)
         self.frequencies_mhz = plan.frequencies_mhz(self.dtype, self.device)
         self.lam = plan.lam(plan.frequencies_mhz()).to(self.dtype).to(self.device)
-        self.loss = resonator_loss(float(values["q_unloaded"]), plan.fractional_bandwidth)
+        q = values["q_unloaded"]
+        if isinstance(q, list | tuple) or self.non_resonating:
+            losses = per_resonator_losses(q, order, plan.fractional_bandwidth, self.non_resonating)
+            self.loss: float | torch.Tensor = torch.as_tensor(losses, dtype=self.dtype, device=self.device)
+        else:
+            self.loss = resonator_loss(float(q), plan.fractional_bandwidth)
+        self._non_resonating_mask = None
+        if self.non_resonating:
+            mask = torch.zeros(order, dtype=torch.bool, device=self.device)
+            mask[[k - 1 for k in self.non_resonating]] = True
+            self._non_resonating_mask = mask
+        self.coupling_scale: torch.Tensor | None = None
+        if given.get("dispersion_cutoff_mhz") is not None:
+            scale = guide_coupling_scale(plan.frequencies_mhz(), plan.centre_mhz, float(given["dispersion_cutoff_mhz"]))
+            self.coupling_scale = scale.to(self.dtype).to(self.device)
         self.ideal_matrix = torch.as_tensor(design, dtype=self.dtype, device=self.device)
         self._basis = screw_basis(screw_model, self.dtype, self.device)
         self._check_nominal_unit()
@@ -220,7 +266,7 @@ class CouplingMatrixFilter(FilterModel):
         """Units with these ``(n,)`` int64 seeds, batch ``(n,)``: ``seed``, ``tuned_screws`` ``(n, m)``,
         ``sensitivity`` ``(n, m)``, ``coupling_error`` ``(n, N+2, N+2)``. Deterministic per seed."""
         v = self.values
-        return manufacture(
+        units = manufacture(
             torch.as_tensor(seeds, dtype=torch.int64).reshape(-1),
             self.design,
             self.screw_model,
@@ -231,6 +277,12 @@ class CouplingMatrixFilter(FilterModel):
             dtype=self.dtype,
             device=self.device,
         )
+        spread = float(v.get("parasitic_coupling") or 0.0)
+        if spread > 0:
+            units["coupling_error"] = units["coupling_error"] + parasitic_couplings(
+                units["seed"], self.design, spread, self.dtype, self.device
+            )
+        return units
 
     def measure(self, screws: torch.Tensor, units: TensorDict) -> Sweep:
         """Sweep of each unit at ``(n, m)`` screw positions (a batch-1 ``units`` serves every row).
@@ -243,7 +295,7 @@ class CouplingMatrixFilter(FilterModel):
         if not bool(torch.isfinite(matrix.sum())):
             self._report_non_finite(screws, units, torch.isfinite(matrix).all(dim=(1, 2)))
         try:
-            s = response(matrix, self.lam, self.loss)
+            s = self._response(matrix)
         except torch.linalg.LinAlgError:
             self._report_non_finite(screws, units, torch.zeros(screws.shape[0], dtype=torch.bool), "cannot be solved")
         # |S| <= 1 for a passive network, so these sums are finite exactly when every entry is.
@@ -265,8 +317,12 @@ class CouplingMatrixFilter(FilterModel):
 
     def sweep(self, matrix: torch.Tensor) -> Sweep:
         """Sweep of explicit ``(n, N+2, N+2)`` matrices (the design itself: ``model.ideal_matrix[None]``)."""
-        s = response(torch.as_tensor(matrix, dtype=self.dtype, device=self.device), self.lam, self.loss)
+        s = self._response(torch.as_tensor(matrix, dtype=self.dtype, device=self.device))
         return Sweep(self.frequencies_mhz, s.s11, s.s21, s.s22)
+
+    def _response(self, matrix: torch.Tensor):
+        loss = self.loss if isinstance(self.loss, float) else self.loss.expand(matrix.shape[0], -1)
+        return response(matrix, self.lam, loss, non_resonating=self._non_resonating_mask, coupling_scale=self.coupling_scale)
 
     def sample_screws(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``(n, m)`` positions uniform within each screw's limits (the paper's random starts)."""
@@ -415,14 +471,33 @@ def _design(values, given, plan: FrequencyPlan, problems) -> np.ndarray | None:
         return None
 
 
+def _check_designer_options(values, given, plan: FrequencyPlan, order: int, non_resonating: list[int], problems) -> None:
+    q = values["q_unloaded"]
+    if isinstance(q, list | tuple) and len(q) != order:
+        problems.append(f"filter.q_unloaded: {len(q)} values for {order} resonators; give one number or {order}")
+    if non_resonating:
+        if values["matrix"] is None:
+            problems.append("filter.non_resonating: needs an explicit filter.matrix (a synthesised design has no "
+                            "non-resonating nodes); give the matrix with their M[k,k] reactances")
+        elif non_resonating[-1] > order:
+            problems.append(f"filter.non_resonating: node {non_resonating[-1]} does not exist; valid: 1..{order}")
+    cutoff = given.get("dispersion_cutoff_mhz")
+    if cutoff is not None and not cutoff < plan.start_mhz:
+        problems.append(
+            f"filter.dispersion_cutoff_mhz: {cutoff:g} MHz is not below the sweep start {plan.start_mhz:g} MHz; "
+            "the guide must propagate over the whole sweep (a cutoff well below the passband)"
+        )
+
+
 def _screws(values, given, design: np.ndarray, problems):
     order = design.shape[0] - 2
     coupling = bool(values["coupling_screws"])
     couplings = len(inner_couplings(design)) if coupling else 0
-    count = order + couplings
+    ports = 2 if given.get("port_coupling_screws") else 0
+    count = order + couplings + ports
     what = f"order {order} gives {order} resonator screws" + (
         f" plus {couplings} coupling screws (coupling_screws = true)" if coupling else ""
-    )
+    ) + (" plus 2 input/output coupling screws (port_coupling_screws = true)" if ports else "")
     if values["num_screws"] is not None and int(values["num_screws"]) != count:
         problems.append(f"filter.num_screws: {values['num_screws']} does not match the design: {what}; valid: {count}")
     limits = values["screw_limits"]
@@ -433,7 +508,8 @@ def _screws(values, given, design: np.ndarray, problems):
         return None
     if problems:
         return None
-    return build_screw_model(
+    limits = [(float(lo), float(hi)) for lo, hi in limits]
+    model = build_screw_model(
         design,
         coupling_screws=coupling,
         sensitivity=float(values["sensitivity"]),
@@ -441,8 +517,16 @@ def _screws(values, given, design: np.ndarray, problems):
         coupling_sensitivity=float(values["coupling_sensitivity"]),
         loading=float(values["loading"]),
         nonlinearity=float(values["nonlinearity"]),
-        limits=[(float(lo), float(hi)) for lo, hi in limits],
+        limits=limits[: count - ports],
     )
+    if ports:
+        model = add_port_coupling_screws(
+            model, design, coupling_sensitivity=float(values["coupling_sensitivity"]), loading=float(values["loading"]),
+            nonlinearity=float(values["nonlinearity"]), limits=limits[count - ports :],
+        )
+    if given.get("non_resonating"):
+        model = name_non_resonating_screws(model, [int(k) for k in given["non_resonating"]])
+    return model
 
 
 def _spec(values, plan: FrequencyPlan, problems):

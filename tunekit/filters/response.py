@@ -8,9 +8,11 @@ Nodes are ordered S, 1..N, L. In the book form (DOMAIN.md section 2)::
 with ``W`` the identity less its S and L entries, ``R = diag(1, 0, ..., 0, 1)`` and
 ``G = g * W`` the resonator loss, ``g = 1 / (FBW * Qu)``.
 
-Two paths give the same numbers:
+Three paths give the same numbers:
 
-- ``direct``: one complex (N+2) x (N+2) solve per state and frequency point (the reference).
+- ``direct``: one complex (N+2) x (N+2) solve per state and frequency point (the reference). It also
+  takes non-resonating nodes (``W[k,k] = 0``) and couplings that vary with frequency (a per-point
+  factor on every off-diagonal entry, e.g. waveguide dispersion).
 - ``fast``: the inner N x N block ``M_in`` is real symmetric and a uniform loss only shifts
   ``lam``, so one real eigendecomposition ``M_in = V diag(mu) V^T`` per state turns the inner
   inverse into ``V diag(1 / (lam + mu - j g)) V^T``. Folding it onto the ports (the Schur complement
@@ -18,8 +20,14 @@ Two paths give the same numbers:
   one batched real matrix product) and a closed-form 2 x 2 complex solve. Source-load coupling and S/L
   self terms sit in that 2 x 2 block.
 
-``response(..., method="auto")`` takes the fast path whenever it applies (uniform loss) and the
-direct one otherwise (a loss that differs between resonators makes ``M_in - jG`` non-Hermitian).
+- ``eig``: a loss that differs between resonators makes ``M_in - jG`` complex symmetric, not
+  Hermitian; one complex eigendecomposition ``M_in - jG = V diag(mu) V^-1`` per state still folds
+  the inner block onto the ports (``Z = A_pp - sum_k (A_p,in V)_k (V^-1 A_in,p)_k / (lam + mu_k)``)
+  and leaves a 2 x 2 solve per point. Done in complex128 whatever the input dtype; states whose
+  eigenvectors are ill-conditioned take the direct path.
+
+``response(..., method="auto")`` takes the fast path for a uniform loss, ``eig`` for a loss per
+resonator, and the direct one with non-resonating nodes or frequency-dependent couplings.
 
 Shapes: ``(..., N+2, N+2)`` matrices (any leading batch dimensions), ``(P,)`` normalised
 frequencies; every output is ``(..., P)`` complex.
@@ -72,6 +80,8 @@ def response(
     loss: float | torch.Tensor = 0.0,
     *,
     method: Method = "auto",
+    non_resonating: torch.Tensor | None = None,
+    coupling_scale: torch.Tensor | None = None,
 ) -> SParameters:
     """S11, S21 and S22 of coupling matrices over normalised frequencies.
 
@@ -79,8 +89,13 @@ def response(
         matrix: ``(..., N+2, N+2)`` real symmetric coupling matrices, float32 or float64.
         lam: ``(P,)`` normalised frequencies (see ``normalised_frequency``).
         loss: resonator loss ``g = 1/(FBW Qu)``: a float, a ``(...)`` tensor (one per state), or a
-            ``(..., N)`` tensor (one per resonator, which needs the direct path).
-        method: ``fast`` (eigendecomposition), ``direct`` (per-point solve) or ``auto``.
+            ``(..., N)`` tensor (one per resonator: the ``eig`` or ``direct`` path).
+        method: ``fast`` (eigendecomposition), ``eig`` (complex eigendecomposition, per-resonator
+            loss), ``direct`` (per-point solve) or ``auto``.
+        non_resonating: ``(N,)`` bool, the resonator nodes without a frequency term (``W[k,k] = 0``);
+            give them no loss. Needs the direct path.
+        coupling_scale: ``(P,)`` factor on every off-diagonal entry at each point (frequency-dependent
+            couplings; 1 at every point is the plain matrix). Needs the direct path.
 
     Returns:
         ``SParameters`` of complex ``(..., P)`` tensors.
@@ -96,10 +111,14 @@ def response(
     per_resonator = loss.ndim == len(batch_shape) + 1 and loss.shape[-1] == size - 2
     if not per_resonator:
         loss = loss.expand(batch_shape)
+    plain = non_resonating is None or not bool(torch.as_tensor(non_resonating).any())
+    plain = plain and coupling_scale is None
     if method == "auto":
-        method = "direct" if per_resonator else "fast"
+        method = ("eig" if per_resonator else "fast") if plain else "direct"
     if method == "fast" and per_resonator:
-        raise ValueError("the fast path needs the same loss on every resonator; use method='direct'")
+        raise ValueError("the fast path needs the same loss on every resonator; use method='eig' or 'direct'")
+    if method in ("fast", "eig") and not plain:
+        raise ValueError("non-resonating nodes and frequency-dependent couplings need method='direct'")
 
     flat = matrix.reshape(-1, size, size)
     if per_resonator:
@@ -108,10 +127,18 @@ def response(
         flat_loss = loss.reshape(-1)
     if method == "fast":
         s11, s21, s22 = _fast(flat, lam, flat_loss)
+    elif method == "eig":
+        if not per_resonator:
+            flat_loss = flat_loss[:, None].expand(-1, size - 2)
+        s11, s21, s22 = _eig(flat, lam, flat_loss)
     elif method == "direct":
-        s11, s21, s22 = _direct(flat, lam, flat_loss)
+        if non_resonating is not None:
+            non_resonating = torch.as_tensor(non_resonating, dtype=torch.bool, device=matrix.device).reshape(size - 2)
+        if coupling_scale is not None:
+            coupling_scale = torch.as_tensor(coupling_scale, dtype=matrix.dtype, device=matrix.device).reshape(lam.shape)
+        s11, s21, s22 = _direct(flat, lam, flat_loss, non_resonating, coupling_scale)
     else:
-        raise ValueError(f"unknown response method {method!r}; use 'auto', 'fast' or 'direct'")
+        raise ValueError(f"unknown response method {method!r}; use 'auto', 'fast', 'eig' or 'direct'")
     out_shape = (*batch_shape, lam.shape[0])
     return SParameters(s11.reshape(out_shape), s21.reshape(out_shape), s22.reshape(out_shape))
 
@@ -225,17 +252,54 @@ def _fast_block(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
     return s11, s21, s22
 
 
-def _direct(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
-    """Reference: solve ``A(lam) X = [e_S, e_L]`` at every point. ``loss`` is ``(n,)`` or ``(n, N)``."""
+def _eig(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
+    """Per-resonator loss: ``(n, K, K)`` real, ``(P,)`` lam, ``(n, N)`` loss -> three ``(n, P)`` complex."""
+    complex_dtype = torch.complex128 if matrix.dtype == torch.float64 else torch.complex64
+    m = matrix.to(torch.float64)
+    inner = torch.complex(m[:, 1:-1, 1:-1], -torch.diag_embed(loss.to(torch.float64)))
+    mu, vectors = torch.linalg.eig(inner)  # (n, N), (n, N, N): inner = V diag(mu) V^-1
+    inverse = torch.linalg.inv(vectors)
+    ports = m[:, [0, -1], 1:-1].to(torch.complex128)  # (n, 2, N)
+    left, right = ports @ vectors, inverse @ ports.transpose(1, 2)  # (n, 2, N), (n, N, 2)
+    d = 1.0 / (lam.to(torch.float64)[None, None, :] + mu[:, :, None])  # (n, N, P)
+    z = torch.einsum("nik,nkj,nkp->nijp", left, right, d)  # (n, 2, 2, P)
+    base = m[:, [0, -1]][:, :, [0, -1]].to(torch.complex128) - 1j * torch.eye(2, dtype=torch.complex128, device=m.device)
+    z = base[..., None] - z
+    det = z[:, 0, 0] * z[:, 1, 1] - z[:, 0, 1] * z[:, 1, 0]
+    s11 = 1.0 + 2j * z[:, 1, 1] / det
+    s21 = 2j * z[:, 1, 0] / det
+    s22 = 1.0 + 2j * z[:, 0, 0] / det
+    # An ill-conditioned eigenbasis (nearly defective M_in - jG) loses digits: solve those directly.
+    condition = torch.linalg.matrix_norm(vectors) * torch.linalg.matrix_norm(inverse)
+    shaky = ~(condition < 1e6) | ~torch.isfinite(torch.view_as_real(s11 + s21 + s22)).all(dim=(1, 2))
+    if bool(shaky.any()):
+        idx = shaky.nonzero().flatten()
+        parts = _direct(m[idx], lam.to(torch.float64), loss[idx].to(torch.float64))
+        s11, s21, s22 = (t.index_put((idx,), p) for t, p in zip((s11, s21, s22), parts))
+    return tuple(t.to(complex_dtype) for t in (s11, s21, s22))
+
+
+def _direct(
+    matrix: torch.Tensor,
+    lam: torch.Tensor,
+    loss: torch.Tensor,
+    non_resonating: torch.Tensor | None = None,
+    coupling_scale: torch.Tensor | None = None,
+):
+    """Reference: solve ``A(lam) X = [e_S, e_L]`` at every point. ``loss`` is ``(n,)`` or ``(n, N)``;
+    ``non_resonating`` ``(N,)`` bool zeroes those nodes' ``W``; ``coupling_scale`` ``(P,)`` multiplies
+    every off-diagonal entry at each point."""
     n, size, _ = matrix.shape
     complex_dtype = torch.complex128 if matrix.dtype == torch.float64 else torch.complex64
     device = matrix.device
     w = torch.ones(size, dtype=matrix.dtype, device=device)
     w[0] = w[-1] = 0.0
+    if non_resonating is not None:
+        w[1:-1] = (~non_resonating).to(matrix.dtype)
     r = torch.zeros(size, dtype=matrix.dtype, device=device)
     r[0] = r[-1] = 1.0
     if loss.ndim == 1:
-        g = loss[:, None] * w  # (n, K)
+        g = loss[:, None] * w  # (n, K): a non-resonating node has no resonator loss
     else:
         g = torch.zeros(n, size, dtype=matrix.dtype, device=device)
         g[:, 1:-1] = loss
@@ -248,7 +312,13 @@ def _direct(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
     for start in range(0, n, chunk):
         m = matrix[start : start + chunk]
         diagonal_imag = -(r + g[start : start + chunk])  # (c, K)
-        a = m[:, None].to(complex_dtype) + torch.diag_embed(
+        if coupling_scale is None:
+            m = m[:, None]
+        else:  # (c, P, K, K): off-diagonal entries scaled per point, the diagonal kept
+            eye = torch.eye(size, dtype=matrix.dtype, device=device)
+            factor = eye + (1 - eye) * coupling_scale[:, None, None]
+            m = m[:, None] * factor[None]
+        a = m.to(complex_dtype) + torch.diag_embed(
             torch.complex(lam[None, :, None] * w, diagonal_imag[:, None, :].expand(-1, lam.shape[0], -1))
         )  # (c, P, K, K)
         x = torch.linalg.solve(a, rhs.expand(*a.shape[:-2], size, 2))
