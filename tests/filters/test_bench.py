@@ -159,3 +159,24 @@ def test_bench_episodes_are_the_same_whatever_the_batch_and_resume_bit_for_bit()
 def test_no_bench_leaves_the_env_as_it_was():
     env = _env(CouplingMatrixFilter(bench={"noise_db": 0.0}))
     assert env.bench is None and env.bench_state is None
+
+
+def test_a_finished_env_keeps_its_last_bench_measurement():
+    model = CouplingMatrixFilter(bench={"noise_db": 0.2, "drift_mhz": 0.05})
+    env = _env(model, auto_reset=False)
+    tuned = env.tuned_screws()
+    env.step(((tuned - env.screws) / env.step_size).clamp(-1, 1))
+    for _ in range(30):
+        env.step(((tuned - env.screws) / env.step_size).clamp(-1, 1))
+        if bool(env.finished.any()):
+            break
+    done = env.finished.clone()
+    assert bool(done.any())
+    stats = env.episode_stats()
+    state = env.bench_state.clone()
+    for _ in range(3):
+        env.step(torch.zeros(6, 4))
+    after = env.episode_stats()
+    assert torch.equal(after["margin_db"][done], stats["margin_db"][done])
+    assert bool((after["margin_db"][done] >= 0).all())  # a success stays a success in its figures
+    assert torch.equal(env.bench_state["drift_mhz"][done], state["drift_mhz"][done])

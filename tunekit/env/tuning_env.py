@@ -282,6 +282,19 @@ class TuningEnv(VecEnv):
         self.finished = self.finished.index_fill(0, index, False)
         self.succeeded = self.succeeded.index_fill(0, index, False)
 
+    def _hold_finished(
+        self, active: torch.Tensor, before: TensorDict, sweep: _MeasuredSweep, worst: torch.Tensor, margin: torch.Tensor
+    ):
+        """A frozen env's bench stands still: its last measurement (noise, drift) stays its result."""
+        held = (~active).nonzero().squeeze(1)
+        if held.numel() == 0:
+            return sweep, worst, margin
+        state = self.bench_state.clone()
+        state[held] = before[held]
+        self.bench_state = state
+        return (sweep.with_rows(held, self._sweep[held]), worst.index_copy(0, held, self._worst[held]),
+                margin.index_copy(0, held, self._margin[held]))
+
     # -- observations ---------------------------------------------------------------------------
     def _observe(self, sweep: Sweep, margin: torch.Tensor, moves: torch.Tensor) -> TensorDict:
         groups = {
@@ -345,8 +358,11 @@ class TuningEnv(VecEnv):
         z_new = torch.where(hits, z, proposed)
         if self.bench is not None:
             keys = self._bench_keys(None, self.bench_state["measurements"] + 1)
-            self.bench_state = bench.advance(self.bench_state, z, z_new, self.bench, keys)
+            bench_before = self.bench_state
+            self.bench_state = bench.advance(bench_before, z, z_new, self.bench, keys)
         sweep, worst, margin = self._measure(z_new, self.units)
+        if self.bench is not None and not self.auto_reset:
+            sweep, worst, margin = self._hold_finished(active, bench_before, sweep, worst, margin)
         success = margin >= 0
         transition = Transition(
             before=self._sweep, after=sweep, spec=self.spec, screws_before=z, screws_after=z_new,
