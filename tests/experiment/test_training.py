@@ -163,3 +163,19 @@ def test_checkpoint_holds_agent_replay_rng_env_and_observation(finished):
     assert state["agent"]["replay"]["size"] > 0 and "position" in state["agent"]["replay"]
     assert "components" in state["observation"]
     assert state["loop"]["env_steps"] >= 480
+
+
+def test_a_checkpoint_saved_before_a_filter_parameter_existed_still_loads(finished, tmp_path):
+    folder, summary = finished
+    copy = tmp_path / "older"
+    shutil.copytree(folder, copy)
+    path = copy / "checkpoints" / "final.pt"
+    state = torch.load(path, weights_only=False)
+    state["fingerprint"]["filter"] = {k: v for k, v in state["fingerprint"]["filter"].items() if v is not None}
+    torch.save(state, path)
+    result = CliRunner().invoke(cli, ["eval", str(copy), "--episodes", "8"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    state["fingerprint"]["filter"]["preset"] = "chebyshev-8"  # a parameter that is set still has to agree
+    torch.save(state, path)
+    refused = CliRunner().invoke(cli, ["eval", str(copy), "--episodes", "8"])
+    assert refused.exit_code == 2 and "does not fit this recipe" in refused.output

@@ -550,12 +550,18 @@ def _load_checkpoint(path: Path) -> dict[str, Any]:
     return state
 
 
+def _parameters_set(value: Any) -> Any:
+    """A table less its unset (None) parameters, so a parameter added since a checkpoint was saved,
+    left at its default, does not make the checkpoint look like another filter's."""
+    return {k: v for k, v in value.items() if v is not None} if isinstance(value, dict) else value
+
+
 def check_fingerprint(path: Path | str, saved: dict[str, Any], built: Built) -> None:
     """Refuse a checkpoint whose filter, agent or observation shape differs from ``built``."""
     now = fingerprint(built)
     for key, label in (("num_screws", "screws"), ("observation_dim", "observation features"),
                        ("num_points", "sweep points"), ("agent", "agent kind"), ("filter", "filter")):
-        if saved.get(key) != now[key]:
+        if _parameters_set(saved.get(key)) != _parameters_set(now[key]):
             raise TunekitError(
                 f"checkpoint {str(path)!r} does not fit this recipe: its {label} {saved.get(key)!r} differ from "
                 f"{now[key]!r}; it was trained on another filter or observation"
