@@ -195,3 +195,18 @@ def test_dispersive_couplings_follow_the_guide_wavelength_and_conserve_power():
 def test_a_cutoff_inside_the_sweep_is_refused():
     with pytest.raises(FilterParameterError, match=r"dispersion_cutoff_mhz: 730 MHz is not below the sweep start"):
         CouplingMatrixFilter(dispersion_cutoff_mhz=730.0)
+
+
+def test_auto_picks_the_path_each_option_needs_and_a_wrong_choice_is_refused():
+    m = random_matrix(torch.Generator().manual_seed(1))[None]
+    lam = torch.linspace(-2, 2, 9, dtype=torch.float64)
+    losses = torch.full((1, 4), 0.01, dtype=torch.float64)
+    with pytest.raises(ValueError, match="method='eig' or 'direct'"):
+        response(m, lam, losses, method="fast")
+    with pytest.raises(ValueError, match="need method='direct'"):
+        response(m, lam, 0.01, method="eig", coupling_scale=torch.ones(9, dtype=torch.float64))
+    uniform = response(m, lam, 0.01)  # the fast path
+    for a, b in zip(uniform, response(m, lam, losses, method="eig")):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+    for a, b in zip(uniform, response(m, lam, 0.01, coupling_scale=torch.ones(9, dtype=torch.float64))):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)

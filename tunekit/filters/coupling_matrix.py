@@ -223,7 +223,7 @@ class CouplingMatrixFilter(FilterModel):
         self.design: np.ndarray = design
         order = design.shape[0] - 2
         self.non_resonating = sorted({int(k) for k in given.get("non_resonating", ())})
-        _check_designer_options(values, given, plan, design.shape[0] - 2, self.non_resonating, problems)
+        _check_designer_options(values, given, plan, order, self.non_resonating, problems)
         if problems:
             raise FilterParameterError(problems)
         screw_model = _screws(values, given, design, problems)
