@@ -120,7 +120,7 @@ def test_bench_parameters_are_validated_with_their_key():
         CouplingMatrixFilter(bench={"noise_db": -0.1})
     with pytest.raises(FilterParameterError, match=r"filter\.bench\.backlsh"):
         CouplingMatrixFilter(bench={"backlsh": 0.1})
-    assert CouplingMatrixFilter().bench is None
+    assert CouplingMatrixFilter().bench_effects is None
     assert not BenchEffects().enabled
 
 
@@ -135,7 +135,7 @@ def test_a_bench_env_judges_success_on_the_measured_sweep():
     env.step(torch.zeros(6, 4))
     clean = model.measure(env.screws, env.units)
     keys = seeding.measurement_keys(3, env.env_ids, env.episode_count, env.bench_state["measurements"])
-    measured = bench.measured_sweep(clean, env.bench_state, model.bench, keys)
+    measured = bench.measured_sweep(clean, env.bench_state, model.bench_effects, keys)
     torch.testing.assert_close(env._margin, model.spec.margin_db(measured))
     assert not torch.allclose(env._margin, model.spec.margin_db(clean))
 

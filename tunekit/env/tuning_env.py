@@ -81,7 +81,7 @@ class TuningEnv(VecEnv):
     returns their first observation; the observation that ended the episode is in
     ``extras["final_observation"]``.
 
-    With bench effects on the filter model (``filter_model.bench``, ``tunekit.filters.bench``) the env
+    With bench effects on the filter model (``filter_model.bench_effects``, ``tunekit.filters.bench``) the env
     holds each env's bench state (``bench_state``: actual screw positions, their errors, the
     direction of each screw's last move, the drift), resets it with the episode, and every sweep it
     measures, judges and observes is the bench's: ``self.screws`` stay the commanded positions.
@@ -215,7 +215,7 @@ class TuningEnv(VecEnv):
         self.episode_invalid_actions = torch.zeros(n, device=dev, dtype=torch.long)
         self._sweep: _MeasuredSweep | None = None
         # What a bench adds (tunekit.filters.bench): the model declares it, the env holds the state.
-        effects = getattr(filter_model, "bench", None)
+        effects = getattr(filter_model, "bench_effects", None)
         self.bench = effects if effects is not None and effects.enabled else None
         self.bench_state: TensorDict | None = None
         self.reset()

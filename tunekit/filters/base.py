@@ -135,7 +135,7 @@ class FilterModel(ABC):
 
     Subclasses set in ``__init__``: ``num_screws``, ``screw_names``, ``screw_low``/``screw_high``
     (``(m,)`` normalised limits), ``frequencies_mhz`` (``(P,)``), ``spec``, ``device``, ``dtype``;
-    optionally ``bench`` (``tunekit.filters.bench.BenchEffects``: what a bench adds to ``measure``,
+    optionally ``bench_effects`` (``tunekit.filters.bench.BenchEffects``: what a bench adds to ``measure``,
     applied by the tuning environment, which holds the per-env bench state).
     """
 
@@ -147,7 +147,7 @@ class FilterModel(ABC):
     spec: Spec
     device: torch.device
     dtype: torch.dtype
-    bench: "BenchEffects | None" = None
+    bench_effects: "BenchEffects | None" = None
 
     @abstractmethod
     def units(self, seeds: torch.Tensor) -> TensorDict:

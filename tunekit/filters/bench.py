@@ -1,7 +1,7 @@
 """What a measurement bench adds to a simulated filter: screw backlash and hysteresis, robot
 positioning error, drift between measurements, VNA trace noise and port phase loading / cable delay.
 
-Who holds what: a filter model *declares* the effects (``FilterModel.bench``, the ``[filter.bench]``
+Who holds what: a filter model *declares* the effects (``FilterModel.bench_effects``, the ``[filter.bench]``
 table of ``coupling-matrix``); the tuning environment *holds* the per-env state (``initial_state``:
 each screw's actual position, its error and the direction of its last move, the drift so far, the
 measurements made), resets it with the episode, and calls the pure functions here on every move

@@ -205,7 +205,7 @@ class CouplingMatrixFilter(FilterModel):
     ):
         given = {k: v for k, v in locals().items() if k not in ("self", "device", "__class__") and v is not None}
         _validate_fields(type(self), given)
-        self.bench = None if bench is None else BenchEffects.model_validate(bench)
+        self.bench_effects = None if bench is None else BenchEffects.model_validate(bench)
         given.pop("bench", None)
         preset = None if preset == "none" else preset
         self.preset = preset
