@@ -50,6 +50,7 @@ if TYPE_CHECKING:
 # Sub-streams of one measurement key (``tunekit.env.seeding.measurement_keys``).
 _SUB_POSITION, _SUB_DRIFT, _SUB_NOISE = 1, 2, 3
 
+
 class BenchEffects(pydantic.BaseModel):
     """What a bench adds; every effect is off at its default (0)."""
 
@@ -85,17 +86,8 @@ class BenchEffects(pydantic.BaseModel):
     @property
     def enabled(self) -> bool:
         """Whether any effect is on (an all-zero bench is the plain simulator)."""
-        return any(self.moves_change()) or self.changes_trace()
-
-    def moves_change(self) -> tuple[bool, bool, bool]:
-        """Whether backlash, hysteresis and positioning error are on."""
-        return self.backlash > 0, self.hysteresis > 0, self.positioning_error > 0
-
-    def changes_trace(self) -> bool:
-        return (
-            self.drift_mhz > 0 or self.noise_db > 0 or self.noise_deg > 0
-            or any(v != 0 for v in self.port_phase_deg) or any(v != 0 for v in self.cable_delay_ns)
-        )
+        scalars = (self.backlash, self.hysteresis, self.positioning_error, self.drift_mhz, self.noise_db, self.noise_deg)
+        return any(v != 0 for v in (*scalars, *self.port_phase_deg, *self.cable_delay_ns))
 
 
 def _normal(keys: torch.Tensor, sub: int, width: int, dtype: torch.dtype) -> torch.Tensor:
