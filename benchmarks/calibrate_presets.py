@@ -1,20 +1,26 @@
 """Calibration numbers of the coupling-matrix presets (quoted in ``tunekit/filters/presets.py``).
 
     python benchmarks/calibrate_presets.py [--presets paper-4 easy-2] [--starts 1000] [--units 200]
+        [--coupling-screws] [--set sensitivity=0.3 offset_spread=0.6]
 
 For each preset, in float64:
   units pass at z*   share of seeded units whose tuned positions meet the spec, and the worst margin
+  corners            worst in-band return loss with every screw at its low limit, and at its high
+                     limit: the nominal unit, and median / max over the seeded units
+  random starts      median worst in-band return loss at the random starts
   basin              half-width h of the cube z* +- h where 95 % of sampled points pass (nominal unit)
   axis basin         smallest over screws of how far one screw alone may move and still pass
   start passes       share of random starts (uniform in the limits) that already pass
-  oracle steps       ceil(max_k |z_k - z*_k| / 0.25) from random starts: p10 / median / p90 / max
-  to spec            moves of a tuner walking straight to z* (<= 0.25 per screw) until the spec holds
+  steps to z*        ceil(max_k |z_k - z*_k| / 0.25) from random starts: p10 / median / p90 / max
+  oracle steps       moves of a tuner walking straight to z* (<= 0.25 per screw) until the spec
+                     first holds (it stops inside the basin): p10 / median / p90 / max
   greedy             a coordinate tuner that sees only S11: success within 200 moves, median moves
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import math
 import time
 
@@ -96,16 +102,23 @@ def main():
     parser.add_argument("--units", type=int, default=200)
     parser.add_argument("--greedy-starts", type=int, default=100)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--coupling-screws", action="store_true", help="put a screw on every inner coupling too")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="override filter parameters (a Python literal each), e.g. sensitivity=0.3")
     args = parser.parse_args()
+    overrides = {key: ast.literal_eval(value) for key, value in (item.split("=", 1) for item in args.set)}
+    if args.coupling_screws:
+        overrides["coupling_screws"] = True
     torch.set_num_threads(args.threads)
     g = torch.Generator().manual_seed(0)
     for name in args.presets:
         t0 = time.perf_counter()
-        model = CouplingMatrixFilter(preset=name, dtype="float64")
+        model = CouplingMatrixFilter(preset=name, dtype="float64", **overrides)
         units = model.units(torch.arange(args.units))
         tuned = model.tuned_screws(units)
         ok = model.spec.margin_db(model.measure(tuned, units))
-        nominal = CouplingMatrixFilter(preset=name, dtype="float64", offset_spread=0, sensitivity_spread=0, coupling_error=0)
+        nominal_values = {**overrides, "offset_spread": 0, "sensitivity_spread": 0, "coupling_error": 0}
+        nominal = CouplingMatrixFilter(preset=name, dtype="float64", **nominal_values)
         nominal_unit = nominal.units([0])
         nominal_tuned = nominal.tuned_screws(nominal_unit)
         basin = cube_basin(nominal, nominal_unit, nominal_tuned, generator=g)
@@ -115,7 +128,13 @@ def main():
         start_units = units[pick]
         start = model.sample_screws(args.starts, generator=g)
         target = tuned[pick]
-        start_pass = passes(model, start, start_units).double().mean().item()
+        start_sweep = model.measure(start, start_units)
+        start_pass = model.spec.passes(start_sweep).double().mean().item()
+        start_rl = model.spec.worst_return_loss_db(start_sweep).median().item()
+        corner_text = []
+        for label, corner, nominal_rl in zip(("low", "high"), (model.screw_low, model.screw_high), model.corner_return_loss_db()):
+            rl = model.spec.worst_return_loss_db(model.measure(corner.expand(args.units, -1), units))
+            corner_text.append(f"{label} {nominal_rl:.2f} / {rl.median().item():.2f} / {rl.max().item():.2f}")
         oracle = torch.ceil((start - target).abs().max(dim=1).values / STEP)
         z, to_spec = start.clone(), torch.zeros(args.starts)
         done = passes(model, z, start_units)
@@ -131,9 +150,10 @@ def main():
         print(f"  units pass at z*   {ok.ge(0).double().mean().item():.3f} (worst margin {ok.min().item():+.2f} dB, "
               f"nominal {float(nominal.spec.margin_db(nominal.measure(nominal_tuned, nominal_unit))[0]):+.2f} dB)")
         print(f"  basin (cube, 95%)  +-{basin:.3f} screw units; axis basin +-{axis:.3f}")
-        print(f"  start passes       {start_pass:.4f}")
-        print(f"  oracle steps       p10/median/p90/max {q(oracle)}  (mean {oracle.mean().item():.1f})")
-        print(f"  to spec (oracle)   p10/median/p90/max {q(to_spec)}  never {int((~done).sum())}")
+        print(f"  corners (dB)       nominal / median / max over units: {'; '.join(corner_text)}")
+        print(f"  random starts      median worst in-band RL {start_rl:.2f} dB, already passing {start_pass:.4f}")
+        print(f"  steps to z*        p10/median/p90/max {q(oracle)}  (mean {oracle.mean().item():.1f})")
+        print(f"  oracle steps       p10/median/p90/max {q(to_spec)}  never {int((~done).sum())}")
         print(f"  greedy (S11 only)  success {success.double().mean().item():.3f} within 200 moves, "
               f"median moves {int(moves[success].median().item()) if success.any() else -1}")
         print(f"  ({time.perf_counter() - t0:.1f} s)")

@@ -1,4 +1,4 @@
-"""DDPG and TD3 each learn the easy preset (2 screws, 13 dB spec) from scratch within a small seeded budget.
+"""DDPG and TD3 each learn the easy preset (2 screws, 11 dB spec) from scratch within a small seeded budget.
 
 Four envs, small networks, one update per transition; training stops once a 20-episode test
 reaches 90 %, and the final 50-episode evaluation on other starts must reach 80 % (a random

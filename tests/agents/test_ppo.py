@@ -20,8 +20,9 @@ def easy_recipe(**changes):
         "reward": {"goal": {"kind": "goal"}, "limit": {"kind": "limit"}, "direction": {"kind": "direction", "weight": 10}},
         "env": {"num_envs": 128, "max_steps": 50},
         "agent": {"kind": "ppo", "num_steps_per_env": 16},
-        # Stop at the first periodic test that passes 96 % (at most 30 rsl-rl iterations).
-        "train": {"env_steps": 128 * 16 * 30, "eval_every_episodes": 400, "eval_episodes": 50,
+        # Stop at the first periodic test that passes 96 % (at most 60 rsl-rl iterations; on the
+        # recalibrated easy-2, whose screws detune it far at their ends, seed 0 stops after 49).
+        "train": {"env_steps": 128 * 16 * 60, "eval_every_episodes": 400, "eval_episodes": 50,
                   "stop_at_success_rate": 0.96, "checkpoint_every_episodes": 100_000},
         "eval": {"episodes": 100},
     }

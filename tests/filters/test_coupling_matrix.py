@@ -8,7 +8,7 @@ import torch
 from tunekit.errors import TunekitError
 from tunekit.filters import CouplingMatrixFilter, Sweep
 from tunekit.filters.coupling_matrix import FilterParameterError, NonFiniteResponseError
-from tunekit.filters.presets import PRESETS
+from tunekit.filters.presets import GENERIC, PRESETS
 from tunekit.filters.response import response
 from tunekit.filters.synthesis import chebyshev_chain_matrix
 from tunekit.registry import argument_descriptions, params_model
@@ -29,6 +29,30 @@ def test_every_preset_builds_and_its_tuned_units_pass_while_random_starts_fail(p
     assert ((starts >= model.screw_low) & (starts <= model.screw_high)).all()
     passing = model.spec.passes(model.measure(starts, units[torch.arange(256) % 32])).float().mean()
     assert passing < (0.2 if preset == "easy-2" else 0.02)
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_every_preset_is_far_out_of_tune_with_all_screws_at_one_end_of_their_travel(preset):
+    model = CouplingMatrixFilter(preset=preset, dtype="float64")
+    nominal = CouplingMatrixFilter(preset=preset, dtype="float64", offset_spread=0, sensitivity_spread=0, coupling_error=0)
+    unit = nominal.units([0])
+    for corner, reported in zip((model.screw_low, model.screw_high), model.corner_return_loss_db()):
+        measured = float(nominal.spec.worst_return_loss_db(nominal.measure(corner[None], unit))[0])
+        assert measured == pytest.approx(reported, abs=1e-9) and measured <= 3.0
+        # a screw set pushed to one end is worse than a typical random start, never a near-tuned trap
+        units = model.units(torch.arange(64))
+        corner_rl = model.spec.worst_return_loss_db(model.measure(corner.expand(64, -1), units))
+        starts = model.sample_screws(64, torch.Generator().manual_seed(1))
+        start_rl = model.spec.worst_return_loss_db(model.measure(starts, units))
+        assert corner_rl.median() < start_rl.median()
+
+
+def test_cavity_12_follows_the_ku_band_waveguide_filter():
+    model = CouplingMatrixFilter(preset="cavity-12", dtype="float64")
+    assert model.num_screws == 23 and model.screw_names[11:13] == ["R12", "C1-2"]
+    f = model.frequencies_mhz
+    assert f[0] == 12660.0 and f[-1] == 12800.0 and f[1] - f[0] == pytest.approx(0.28)  # every other CST point
+    assert model.spec.passband_mhz == (12710.0, 12750.0)
 
 
 def test_paper_4_resembles_the_paper():
@@ -75,7 +99,8 @@ def test_preset_values_are_overridable_and_a_missing_value_takes_the_presets():
 def test_without_a_preset_the_parameters_alone_build_a_filter():
     model = CouplingMatrixFilter(preset="none", order=3, passband_mhz=(1000.0, 1050.0), dtype="float64")
     assert model.order == 3 and model.plan.start_mhz == pytest.approx(975.0)  # span = 2 x bandwidth
-    assert torch.allclose(model.ideal_matrix, torch.as_tensor(chebyshev_chain_matrix(3, 25.0)))
+    design_rl = GENERIC["design_return_loss_db"]
+    assert torch.allclose(model.ideal_matrix, torch.as_tensor(chebyshev_chain_matrix(3, design_rl)))
 
 
 def test_an_explicit_matrix_replaces_the_synthesis():
@@ -111,7 +136,10 @@ def test_float32_and_float64_agree():
         ({"preset": "paper4"}, ["filter.preset", "did you mean 'paper-4'?"]),
         ({"preset": None}, ["filter.order", "required without a preset"]),
         ({"preset": "none"}, ["filter.order", "filter.centre_mhz"]),
-        ({"return_loss_db": 30.0}, ["filter.return_loss_db", "design_return_loss_db = 25"]),
+        ({"return_loss_db": 35.0}, ["filter.return_loss_db", "design_return_loss_db = 30"]),
+        ({"nonlinearity": 0.5}, ["filter.nonlinearity", "0.5", "turns a screw back", "-0.3333 < nonlinearity < 0.3333"]),
+        ({"nonlinearity": -0.2, "screw_limits": [(-1.0, 6.0)] * 4}, ["filter.nonlinearity", "at z = 6", "< 0.1667"]),
+        ({"sensitivity": 0.15}, ["filter.sensitivity", "0.15", "near-tuned at the low", "valid range is sensitivity >="]),
         ({"span_mhz": 10.0}, ["filter.span_mhz", "does not cover the 16 MHz passband"]),
         ({"rejection_masks": [(600.0, 650.0, 30.0)]}, ["filter.rejection_masks[0]", "outside the sweep"]),
         ({"rejection_masks": [(740.0, 750.0, 30.0)]}, ["filter.rejection_masks[0]", "overlaps the passband"]),

@@ -5,8 +5,10 @@ import json
 import numpy as np
 import pytest
 import skrf
+import torch
 from click.testing import CliRunner
 
+from tunekit.errors import TunekitError
 from tunekit.filters import CouplingMatrixFilter
 from tunekit.filters.export import plot_response, write_touchstone
 
@@ -25,8 +27,37 @@ def test_touchstone_round_trips_through_scikit_rf(tmp_path):
     assert np.allclose(network.s[:, 1, 1], sweep.s22[1].numpy(), atol=1e-9)
 
 
+def touchstone_rows(path):
+    """``(frequencies as written, (P, 2, 2) complex S)`` parsed from a ``# MHz S RI`` file by hand."""
+    rows = [line.split() for line in path.read_text().splitlines() if line.strip() and line[0] not in "!#"]
+    values = np.array([[float(x) for x in row] for row in rows])
+    s = (values[:, 1::2] + 1j * values[:, 2::2]).reshape(-1, 2, 2).transpose(0, 2, 1)  # column-major per row
+    return values[:, 0], s
+
+
+def test_touchstone_carries_exact_frequencies_and_conserves_power(tmp_path):
+    model = CouplingMatrixFilter(preset="paper-4", q_unloaded=float("inf"), dtype="float64")
+    units = model.units([3])
+    sweep = model.measure(model.sample_screws(1, torch.Generator().manual_seed(1)), units)
+    frequencies, s = touchstone_rows(write_touchstone(sweep, tmp_path / "lossless"))
+    assert (frequencies == model.plan.frequencies_mhz().numpy()).all()  # the float64 grid, digit for digit
+    assert frequencies[0] == 723.0 and frequencies[1] == 723.16 and frequencies[-1] == 755.0
+    power = np.abs(s[:, 0, 0]) ** 2 + np.abs(s[:, 1, 0]) ** 2
+    assert np.abs(power - 1).max() < 1e-12
+    assert np.abs(s[:, 0, 0] - sweep.s11[0].numpy()).max() == 0.0
+
+
+def test_files_are_written_from_float64_sweeps_only(tmp_path):
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float32")
+    units = model.units([0])
+    sweep = model.measure(model.tuned_screws(units), units)
+    for write in (lambda: write_touchstone(sweep, tmp_path / "a.s2p"), lambda: plot_response(sweep, None, tmp_path / "a.png")):
+        with pytest.raises(TunekitError, match="float64 sweeps only"):
+            write()
+
+
 def test_plot_is_written(tmp_path):
-    model = CouplingMatrixFilter(preset="folded-6-2")
+    model = CouplingMatrixFilter(preset="folded-6-2", dtype="float64")
     units = model.units([0])
     path = plot_response(model.measure(model.tuned_screws(units), units), model.spec, tmp_path / "r.png")
     assert path.stat().st_size > 10_000 and path.read_bytes()[:4] == b"\x89PNG"
@@ -44,6 +75,13 @@ def test_the_response_command_writes_touchstone_and_plots(fresh_plugins, recipe,
                                    str(tmp_path / "a.png")], catch_exceptions=False)
     assert out.exit_code == 0, out.output
     assert "passes" in out.output and (tmp_path / "a.s2p").exists() and (tmp_path / "a.png").exists()
+    lossless = CliRunner().invoke(cli, ["response", str(recipe), "--screws", "random", "filter.q_unloaded=inf",
+                                        "--out", str(tmp_path / "b.s2p")], catch_exceptions=False)
+    assert lossless.exit_code == 0, lossless.output
+    frequencies, s = touchstone_rows(tmp_path / "b.s2p")
+    expected = CouplingMatrixFilter(preset="paper-4").plan.frequencies_mhz().numpy()
+    assert (frequencies == expected).all()
+    assert np.abs(np.abs(s[:, 0, 0]) ** 2 + np.abs(s[:, 1, 0]) ** 2 - 1).max() < 1e-12
     random = CliRunner().invoke(cli, ["response", str(recipe), "--screws", "random", "filter.num_points=51"])
     assert random.exit_code == 0, random.output
     assert "fails" in random.output

@@ -12,6 +12,7 @@ from tunekit.filters.screws import (
     hash_uniform,
     inner_couplings,
     manufacture,
+    monotonic_problems,
     screw_basis,
     screw_matrix,
 )
@@ -90,8 +91,8 @@ def test_the_matrix_at_the_tuned_positions_is_the_design_plus_the_coupling_error
     assert 0.002 < rel.mean() < 0.02
 
 
-def test_the_model_is_the_domain_quadratic_in_z():
-    # M(z) = M0 + dM + sum z_k D'_k + 0.5 sum z_k^2 Q'_k with per-unit D', Q': check by finite differences
+def test_the_model_is_a_quadratic_in_z_whose_curvature_is_the_depth_law():
+    # M(z) = M0 + dM + sum z_k D'_k + 0.5 sum z_k^2 Q'_k with D' = s D, Q' = s Q: by finite differences
     screws = model(coupling_screws=True)
     u = units([3], screws)
     basis = screw_basis(screws, torch.float64, torch.device("cpu"))
@@ -103,11 +104,40 @@ def test_the_model_is_the_domain_quadratic_in_z():
         e = torch.zeros(7, dtype=torch.float64)
         e[k] = 1.0
         second = f(z0 + e) - 2 * f(z0) + f(z0 - e)
-        assert torch.allclose(second, s[k] ** 2 * torch.as_tensor(screws.curvature[k]), atol=1e-12)
+        assert torch.allclose(second, s[k] * torch.as_tensor(screws.curvature[k]), atol=1e-12)
+        # the rate at depth z is s D (1 + nonlinearity z), whatever the unit's tuned position
+        for depth in (-2.5, 0.0, 2.5):
+            h = 1e-4
+            at = z0.clone()
+            at[k] = depth
+            rate = (f(at + h * e) - f(at - h * e)) / (2 * h)
+            expected = s[k] * torch.as_tensor(screws.derivative[k]) * (1 + 0.1 * depth)
+            assert torch.allclose(rate, expected, atol=1e-9)
         # the term of one screw does not depend on another screw's position
         other = torch.zeros(7, dtype=torch.float64)
         other[(k + 1) % 7] = 1.7
         assert torch.allclose(f(other + e) - f(other), f(e) - f(z0), atol=1e-12)
+
+
+def test_monotonic_screws_are_exactly_those_whose_rate_stays_positive_at_both_limits():
+    low, high = np.array([-3.0, -2.0]), np.array([3.0, 4.0])
+    assert monotonic_problems(0.33, low, high) == [] and monotonic_problems(-0.24, low, high) == []
+    (problem,) = monotonic_problems(0.34, low, high)
+    assert "filter.nonlinearity: 0.34" in problem and "-0.3333 < nonlinearity < 0.3333" in problem
+    (problem,) = monotonic_problems(-0.26, low, high)
+    assert "at z = 4" in problem and "< 0.25" in problem
+    # and a screw the check passes never turns back: its resonance moves one way over the whole travel
+    screws = model(nonlinearity=0.33)
+    u = units([1], screws)
+    u["tuned_screws"][0, 0] = 2.0  # a unit tuned near one end of the travel
+    basis = screw_basis(screws, torch.float64, torch.device("cpu"))
+    z = torch.zeros(601, 4, dtype=torch.float64)
+    z[:, 0] = torch.linspace(-3, 3, 601, dtype=torch.float64)
+    m11 = screw_matrix(z, u, torch.as_tensor(IDEAL), basis)[:, 1, 1]
+    assert (m11.diff() > 0).all()
+    # the old law, quadratic around z*, turned this screw back within the travel
+    d = u["sensitivity"][0, 0] * (z[:, 0] - u["tuned_screws"][0, 0])
+    assert not ((d + 0.5 * 0.33 * d * d).diff() > 0).all()
 
 
 def test_a_tuning_screw_moves_its_resonator_and_leaks_onto_its_couplings():

@@ -53,8 +53,9 @@ def read_screws(text_or_path: str, names: list[str]) -> list[float]:
 
 
 def response_of_recipe(recipe, screws: str = "tuned", unit: int | None = None, device: str = "cpu"):
-    """``(model, units, positions (1, m), sweep)`` of the recipe's filter at the chosen screws."""
-    model = recipe.build("filter", device=device)
+    """``(model, units, positions (1, m), sweep)`` of the recipe's filter at the chosen screws, in
+    float64 (the files written from it carry exact frequencies and conserve power to ~1e-15)."""
+    model = recipe.build("filter", device=device, dtype="float64")
     seed = recipe.env.unit_seed if unit is None else unit
     units = model.units(torch.tensor([seed], dtype=torch.int64))
     if screws == "tuned":

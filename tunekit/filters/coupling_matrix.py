@@ -17,8 +17,20 @@ from tunekit.filters.base import FilterModel, Sweep
 from tunekit.filters.frequency import FrequencyPlan
 from tunekit.filters.presets import PRESETS, preset_values
 from tunekit.filters.response import resonator_loss, response
-from tunekit.filters.screws import build_screw_model, inner_couplings, manufacture, screw_basis, screw_matrix
+from tunekit.filters.screws import (
+    build_screw_model,
+    inner_couplings,
+    manufacture,
+    monotonic_problems,
+    screw_basis,
+    screw_matrix,
+)
 from tunekit.filters.synthesis import generalised_chebyshev_matrix, matrix_problems
+
+
+# A screw set pushed to one end of its travel must leave the filter far out of tune: its worst
+# in-band return loss at most this, dB (a real detuned filter reflects almost everything in band).
+CORNER_RETURN_LOSS_DB = 3.0
 
 
 class FilterParameterError(TunekitError):
@@ -87,12 +99,16 @@ class CouplingMatrixFilter(FilterModel):
 
     The design comes from a preset, from synthesis (Chebyshev, or generalised Chebyshev with
     transmission zeros, folded), or from an explicit matrix. Screw positions map to the matrix by
-    ``M(z) = M_ideal + dM + sum d_k D_k + 0.5 sum d_k^2 Q_k`` with ``d_k = s_k (z_k - z*_k)``
-    (``tunekit.filters.screws``); each unit (seed) has its own tuned positions ``z*``, sensitivity
-    scales ``s`` and coupling errors ``dM``. Every parameter left unset takes the preset's value.
+    ``M(z) = M_ideal + dM + sum d_k D_k + sum q_k Q_k`` with ``d_k = s_k (z_k - z*_k)`` and
+    ``q_k = 0.5 s_k (z_k^2 - z*_k^2)`` (``tunekit.filters.screws``, ``docs/physics.md`` "Screw model");
+    each unit (seed) has its own tuned positions ``z*``, sensitivity scales ``s`` and coupling errors
+    ``dM``. Every parameter left unset takes the preset's value. Refused at construction: a screw that
+    turns back within its travel, and screws too weak to detune the filter at the ends of their travel
+    (all at the low limit, or all at the high limit, must leave the nominal unit's worst in-band
+    return loss at most ``CORNER_RETURN_LOSS_DB`` = 3 dB).
 
     Args:
-        preset: named design: paper-4, easy-2, chebyshev-6, folded-4-2, folded-6-2 or chebyshev-8
+        preset: named design: paper-4, easy-2, chebyshev-6, folded-4-2, folded-6-2, chebyshev-8 or cavity-12
             (see ``tunekit.filters.presets``); "none" builds from the parameters given alone.
         order: number of resonators N.
         design_return_loss_db: return loss the matrix is synthesised for, dB (above the spec's, so a
@@ -119,7 +135,9 @@ class CouplingMatrixFilter(FilterModel):
         leakage: resonator screw: change of each adjacent coupling, as a fraction of its M[k,k] change.
         coupling_sensitivity: coupling screw: change of its coupling per screw unit.
         loading: coupling screw: change of M[i,i] and M[j,j], as a fraction of its coupling change.
-        nonlinearity: quadratic term Q = nonlinearity * D of every screw, per screw unit.
+        nonlinearity: depth law of every screw: at position z it bites (1 + nonlinearity * z) times as
+            hard as at z = 0 (deeper harder for > 0); refused unless that stays positive over the
+            travel, so every screw is monotonic (|nonlinearity| < 1/3 on [-3, 3]).
         offset_spread: manufacturing: standard deviation of the tuned positions z*, screw units.
         sensitivity_spread: manufacturing: log-normal spread of each screw's sensitivity (0.1 = 10 %).
         coupling_error: manufacturing: relative standard deviation of every coupling of the design.
@@ -206,6 +224,7 @@ class CouplingMatrixFilter(FilterModel):
         self.ideal_matrix = torch.as_tensor(design, dtype=self.dtype, device=self.device)
         self._basis = screw_basis(screw_model, self.dtype, self.device)
         self._check_nominal_unit()
+        self._check_corners()
 
     # -- FilterModel ---------------------------------------------------------------------------
 
@@ -282,6 +301,55 @@ class CouplingMatrixFilter(FilterModel):
                 ]
             )
 
+    def corner_return_loss_db(self, sensitivity: float | None = None) -> tuple[float, float]:
+        """Worst in-band return loss (dB) of the nominal unit with every screw at its low limit,
+        and with every screw at its high limit; at another resonator ``sensitivity`` if given."""
+        model = self.screw_model
+        if sensitivity is not None:
+            values = {**self.values, "sensitivity": sensitivity}
+            model = _screws(values, {}, self.design, [])
+        v = self.values
+        nominal = manufacture(
+            torch.zeros(1, dtype=torch.int64), self.design, model, offset_spread=0.0, sensitivity_spread=0.0,
+            coupling_error=0.0, tuned_margin=float(v["tuned_margin"]), dtype=torch.float64, device=torch.device("cpu"),
+        )
+        corners = torch.as_tensor(np.stack((model.low, model.high)), dtype=torch.float64)
+        matrix = screw_matrix(corners, nominal, torch.as_tensor(self.design), screw_basis(model, torch.float64, corners.device))
+        s = response(matrix, self.lam.double().cpu(), self.loss)
+        sweep = Sweep(self.plan.frequencies_mhz(), s.s11, s.s21, s.s22)
+        low, high = self.spec.worst_return_loss_db(sweep).tolist()
+        return low, high
+
+    def _check_corners(self) -> None:
+        """Screws that cannot detune the filter make a corner of the screw box a near-tuned trap."""
+        low, high = self.corner_return_loss_db()
+        if max(low, high) <= CORNER_RETURN_LOSS_DB:
+            return
+        which = "low (all screws at their low limit)" if low > high else "high (all screws at their high limit)"
+        sensitivity = float(self.values["sensitivity"])
+        needed = None
+        for factor in 1.25 ** np.arange(1, 32):
+            if max(self.corner_return_loss_db(sensitivity * factor)) <= CORNER_RETURN_LOSS_DB:
+                lo, hi = sensitivity * factor / 1.25, sensitivity * factor
+                for _ in range(12):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (lo, mid) if max(self.corner_return_loss_db(mid)) <= CORNER_RETURN_LOSS_DB else (mid, hi)
+                needed = hi
+                break
+        valid = (
+            f"with these screw limits, leakage and nonlinearity the valid range is sensitivity >= {needed:.4g}"
+            if needed is not None
+            else "no sensitivity up to 800 times this one does it; lower filter.leakage or filter.nonlinearity"
+        )
+        raise FilterParameterError(
+            [
+                f"filter.sensitivity: {sensitivity:g} leaves the nominal unit near-tuned at the {which} corner of "
+                f"the screw travel: worst in-band return loss {max(low, high):.2f} dB, but a screw set pushed to "
+                f"one end must leave the filter far out of tune (<= {CORNER_RETURN_LOSS_DB:g} dB); {valid}, or "
+                "widen filter.screw_limit / filter.screw_limits"
+            ]
+        )
+
     def _report_non_finite(self, screws, units, finite: torch.Tensor, what: str = "is NaN or Inf") -> None:
         rows = (~finite).nonzero().flatten().tolist() or list(range(screws.shape[0]))
         first = rows[0]
@@ -317,12 +385,14 @@ def _validate_fields(cls: type, given: dict[str, Any]) -> None:
 
 def _frequency_plan(values, given, preset, problems) -> FrequencyPlan | None:
     span, points = values["span_mhz"], int(values["num_points"])
+    edges = None  # the passband as given, kept exact (through f0 and back it gains ~1e-12 MHz)
     if "passband_mhz" in given:
         if "centre_mhz" in given or "bandwidth_mhz" in given:
             problems.append("filter.passband_mhz: give either passband_mhz or centre_mhz and bandwidth_mhz, not both")
             return None
         f1, f2 = (float(x) for x in given["passband_mhz"])
         centre, bandwidth = math.sqrt(f1 * f2), f2 - f1
+        edges = (f1, f2)
     else:
         base = preset_values(preset)
         if base["passband_mhz"] is not None:
@@ -330,6 +400,8 @@ def _frequency_plan(values, given, preset, problems) -> FrequencyPlan | None:
             centre, bandwidth = math.sqrt(f1 * f2), f2 - f1
         else:
             centre, bandwidth = base["centre_mhz"], base["bandwidth_mhz"]
+        if base["passband_mhz"] is not None and "centre_mhz" not in given and "bandwidth_mhz" not in given:
+            edges = (float(f1), float(f2))
         centre = given.get("centre_mhz", centre)
         bandwidth = given.get("bandwidth_mhz", bandwidth)
         missing = [k for k, v in (("centre_mhz", centre), ("bandwidth_mhz", bandwidth)) if v is None]
@@ -340,7 +412,10 @@ def _frequency_plan(values, given, preset, problems) -> FrequencyPlan | None:
             )
             return None
     span = 2.0 * bandwidth if span is None else float(span)
-    plan = FrequencyPlan.from_centre(float(centre), float(bandwidth), span, points)
+    if edges is None:
+        plan = FrequencyPlan.from_centre(float(centre), float(bandwidth), span, points)
+    else:
+        plan = FrequencyPlan.from_edges(*edges, span, points)
     if span < bandwidth:
         problems.append(
             f"filter.span_mhz: a {span:g} MHz sweep does not cover the {bandwidth:g} MHz passband; "
@@ -425,6 +500,12 @@ def _screws(values, given, design: np.ndarray, problems):
         problems.append(f"filter.screw_limits: {len(limits)} [low, high] pairs, but {what}; give {count}")
         return None
     if problems:
+        return None
+    low = np.array([float(lo) for lo, _ in limits])
+    high = np.array([float(hi) for _, hi in limits])
+    turned_back = monotonic_problems(float(values["nonlinearity"]), low, high)
+    if turned_back:
+        problems.extend(turned_back)
         return None
     return build_screw_model(
         design,

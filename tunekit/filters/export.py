@@ -5,7 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from tunekit.errors import TunekitError
 from tunekit.filters.base import Spec, Sweep, db
 
 
@@ -15,8 +17,21 @@ def _one(sweep: Sweep, index: int) -> Sweep:
     return sweep[index : index + 1]
 
 
+def _require_float64(sweep: Sweep, what: str) -> None:
+    """A float32 sweep carries 723.15997 for 723.16 MHz and breaks |S11|^2 + |S21|^2 <= 1 by ~1e-6."""
+    if sweep.frequencies_mhz.dtype != torch.float64 or sweep.s11.dtype != torch.complex128:
+        raise TunekitError(
+            f"{what}: the sweep is {sweep.frequencies_mhz.dtype} / {sweep.s11.dtype}, but files are written from "
+            "float64 sweeps only (exact frequencies, power conserved to machine precision); build the filter "
+            "with dtype = \"float64\" (the response command does)"
+        )
+
+
 def write_touchstone(sweep: Sweep, path: str | Path, index: int = 0, name: str | None = None) -> Path:
-    """Write one unit of ``sweep`` as Touchstone through scikit-rf (50 ohm reference, MHz, RI).
+    """Write one unit of a float64 ``sweep`` as Touchstone through scikit-rf (50 ohm reference, MHz, RI).
+
+    Frequencies and S-parameters are written at full float64 precision, so a file read back gives
+    the sweep's frequencies exactly and a lossless filter's ``|S11|^2 + |S21|^2 = 1`` to ~1e-15.
 
     A sweep with S21 and S22 gives a reciprocal two-port ``.s2p`` (S12 = S21); one with S11 only a
     ``.s1p``. The suffix of ``path`` is replaced by the right one.
@@ -32,6 +47,7 @@ def write_touchstone(sweep: Sweep, path: str | Path, index: int = 0, name: str |
     """
     import skrf
 
+    _require_float64(sweep, f"Touchstone {path}")
     one = _one(sweep, index)
     f_mhz = one.frequencies_mhz.detach().cpu().double().numpy()
     s11 = one.s11.detach().cpu().reshape(-1).numpy().astype(complex)
@@ -50,7 +66,7 @@ def write_touchstone(sweep: Sweep, path: str | Path, index: int = 0, name: str |
 
 
 def plot_response(sweep: Sweep, spec: Spec | None, path: str | Path, index: int = 0, title: str | None = None) -> Path:
-    """Plot |S11| and |S21| in dB of one unit with the spec mask; writes PNG/PDF/SVG by suffix.
+    """Plot |S11| and |S21| in dB of one unit of a float64 sweep with the spec mask; PNG/PDF/SVG by suffix.
 
     The return-loss line spans the passband; rejection masks are drawn as ceilings on |S21| and
     the insertion-loss floor as a line under the passband.
@@ -60,6 +76,7 @@ def plot_response(sweep: Sweep, spec: Spec | None, path: str | Path, index: int 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    _require_float64(sweep, f"plot {path}")
     one = _one(sweep, index)
     f = one.frequencies_mhz.detach().cpu().double().numpy()
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=120)

@@ -5,33 +5,35 @@ replaces the preset's. ``GENERIC`` holds the values every preset starts from (an
 ``preset = "none"`` uses for what the recipe leaves out).
 
 Calibration (``python benchmarks/calibrate_presets.py --threads 1``; float64, 200 seeded units,
-1000 random starts uniform over each screw's range, greedy tuner on 100 of them):
+1000 random starts uniform over each screw's range, greedy tuner on 100 of them; the physics and
+the sources of each target are in ``docs/physics.md``, sections "Screw model" and "Calibration"):
 
-- *units pass*: share of units whose tuned positions z* meet the spec, and the worst margin;
+- *margin*: worst spec margin over the units at their tuned positions z* (every unit passes there);
 - *basin*: half-width h (screw units) of the cube z* +- h in which 95 % of sampled points pass,
   for the nominal unit; *axis*: how far one screw alone may move and still pass;
-- *oracle steps*: ``ceil(max_k |z_k - z*_k| / 0.25)``, the moves of a tuner that knows z* and moves
-  every screw by at most 0.25 per step (p10 / median / p90 / max);
-- *to spec*: the same tuner's moves until the spec first holds (it stops inside the basin);
+- *corners*: worst in-band return loss (dB) with every screw at its low limit / at its high
+  limit: the nominal unit (checked at construction, <= 3 dB) and the worst of the 200 units;
+- *random*: median worst in-band return loss at the random starts (dB), share already passing;
+- *oracle steps*: moves of a tuner that knows z*, moves every screw straight at it by at most 0.25
+  per step and stops at the first passing state (p10 / median / p90);
+- *to z-star*: ``ceil(max_k |z_k - z*_k| / 0.25)``, its moves to reach z* exactly (p10 / median / p90);
 - *greedy*: a coordinate tuner that sees only S11 (tries +-0.25 on each screw, keeps the move that
   most reduces the paper's distance to the spec line, halves the step when none helps): share that
   reaches the spec within 200 moves, median moves when it does.
 
-  preset       screws  units pass (worst)  basin, axis  start passes  oracle steps  to spec     greedy
-  paper-4      4       100 % (+1.6 dB)     0.20, 0.24   0.2 %         7/12/16/20    5/10/14/19  87 %, 21
-  easy-2       2       100 % (+5.1 dB)     0.79, 0.83   11 %          4/9/13/17     0/5/9/13    100 %, 7
-  chebyshev-6  11      100 % (+1.6 dB)     0.16, 0.24   0 %           11/14/17/20   8/11/14/19  88 %, 52
-  folded-4-2   4       100 % (+1.0 dB)     0.21, 0.27   0.2 %         8/11/15/20    5/9/13/18   78 %, 18
-  folded-6-2   6       100 % (+1.9 dB)     0.21, 0.30   0 %           9/12/16/20    6/10/14/19  96 %, 27
-  chebyshev-8  8       100 % (+2.3 dB)     0.15, 0.22   0 %           10/13/16/20   8/11/14/19  96 %, 42
+  preset       screws  margin   basin, axis  corners nominal (worst)   random       oracle    to z-star greedy
+  paper-4      4       +5.1 dB  0.20, 0.25   0.9 (3.0) / 0.3 (1.1)     3.0 dB, 0 %  6/9/12    7/11/14   83 %, 22
+  easy-2       2       +7.1 dB  0.89, 1.05   2.7 (5.3) / 1.5 (3.3)     6.0 dB, 11 % 0/5/9     4/9/13    100 %, 6
 
-How the numbers were reached: designs are synthesised at 25 dB (easy-2: 20 dB) against a 20 dB
-spec (easy-2: 13 dB); the resonator screw sensitivity (change of M[k,k] per screw unit) was chosen
-per preset so the basin is about 0.2 screw units, i.e. a bit less than one 0.25 step each way
-(paper-4: 0.15; 0.25 gave a basin of only 0.12, 0.10 made 1 % of random starts pass); tuned-position
-spread 0.75 (paper-4: 1.0, easy-2: 0.5) with z* kept 1 unit inside the +-3 range puts the oracle at 10-20 moves;
-coupling errors of 0.5 % (0.3 % for chebyshev-6 and folded-6-2, 0.2 % for chebyshev-8) are the
-largest of 0.2, 0.3, 0.5 and 1 % that kept every one of 400 tested units passing at z*.
+How the numbers were reached: a screw's full travel (6 units) moves its resonator by about a
+bandwidth or more (paper-4: sensitivity 0.35 per unit, 2.8 MHz per half turn), leakage onto the
+couplings is at its physical size (0.02), and the tuned positions use the middle of the travel
+(std 0.6, at least 2 units from each limit), so pushing every screw to one end leaves the filter
+far out of tune (the old paper-4, sensitivity 0.15 with leakage 0.15, kept 9.8 dB there, median
+over units). Designs are synthesised at 30 dB against a 20 dB spec (folded presets: 25 dB, which
+their rejection masks need; easy-2: 20 dB against 11 dB) so the basin stays about 0.2 screw units,
+a bit less than one 0.25 step each way, at the higher sensitivity; the random starts then need
+the paper's "about 10" moves (its Fig. 11).
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from typing import Any
 
 GENERIC: dict[str, Any] = {
     "order": None,
-    "design_return_loss_db": 25.0,
+    "design_return_loss_db": 30.0,
     "return_loss_db": 20.0,
     "insertion_loss_db": None,
     "rejection_masks": [],
@@ -56,55 +58,55 @@ GENERIC: dict[str, Any] = {
     "num_screws": None,
     "screw_limit": 3.0,
     "screw_limits": None,
-    "sensitivity": 0.25,
-    "leakage": 0.15,
+    "sensitivity": 0.5,
+    "leakage": 0.02,
     "coupling_sensitivity": 0.05,
     "loading": 0.3,
-    "nonlinearity": 0.1,
-    "offset_spread": 0.75,
+    "nonlinearity": 0.05,
+    "offset_spread": 0.6,
     "sensitivity_spread": 0.1,
     "coupling_error": 0.005,
-    "tuned_margin": 1.0,
+    "tuned_margin": 2.0,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's channel: 4 cavities, only the 4 resonator screws tuned (its other 3 screws stay
-    # at their standard position), passband 731-747 MHz, spec S11 <= -20 dB. Synthesised at 25 dB
-    # so a tuned unit has margin: the basin of passing states is a few tenths of a screw unit wide.
+    # at their standard position), passband 731-747 MHz, spec S11 <= -20 dB. Synthesised at 30 dB
+    # so a tuned unit has margin: the basin of passing states is about 0.2 screw units wide.
     "paper-4": {
         "order": 4,
-        "design_return_loss_db": 25.0,
+        "design_return_loss_db": 30.0,
         "return_loss_db": 20.0,
         "passband_mhz": (731.0, 747.0),
         "span_mhz": 32.0,
         "num_points": 201,
         "q_unloaded": 3000.0,
-        "sensitivity": 0.15,
-        "offset_spread": 1.0,
+        "sensitivity": 0.35,
+        "offset_spread": 0.6,
     },
     # Two resonators and a loose spec: a smoke test an RL agent learns in seconds.
     "easy-2": {
         "order": 2,
         "design_return_loss_db": 20.0,
-        "return_loss_db": 13.0,
+        "return_loss_db": 11.0,
         "passband_mhz": (731.0, 747.0),
         "span_mhz": 32.0,
         "num_points": 101,
         "q_unloaded": 3000.0,
-        "sensitivity": 0.4,
+        "sensitivity": 0.55,
         "offset_spread": 0.5,
     },
     # Six resonators with coupling screws on the five inter-resonator irises (11 screws).
     "chebyshev-6": {
         "order": 6,
-        "design_return_loss_db": 25.0,
+        "design_return_loss_db": 30.0,
         "return_loss_db": 20.0,
         "passband_mhz": (1805.0, 1880.0),
         "span_mhz": 150.0,
         "num_points": 201,
         "q_unloaded": 4000.0,
         "coupling_screws": True,
-        "sensitivity": 0.08,
+        "sensitivity": 0.15,
         "coupling_sensitivity": 0.03,
         "coupling_error": 0.003,
     },
@@ -119,7 +121,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "span_mhz": 240.0,
         "num_points": 201,
         "q_unloaded": 4000.0,
-        "sensitivity": 0.12,
+        "sensitivity": 0.16,
     },
     # Six poles, asymmetric zeros at 915 and 975 MHz guarding a 925-960 MHz downlink band.
     "folded-6-2": {
@@ -132,20 +134,36 @@ PRESETS: dict[str, dict[str, Any]] = {
         "span_mhz": 150.0,
         "num_points": 201,
         "q_unloaded": 4000.0,
-        "sensitivity": 0.08,
+        "sensitivity": 0.1,
         "coupling_error": 0.003,
     },
     # Eight resonators, resonator screws only: the scale test.
     "chebyshev-8": {
         "order": 8,
-        "design_return_loss_db": 25.0,
+        "design_return_loss_db": 30.0,
         "return_loss_db": 20.0,
         "passband_mhz": (3450.0, 3550.0),
         "span_mhz": 200.0,
         "num_points": 201,
         "q_unloaded": 5000.0,
-        "sensitivity": 0.06,
+        "sensitivity": 0.1,
         "coupling_error": 0.002,
+    },
+    # Twelve Ku-band waveguide cavities with a screw on every resonator and on each of the 11
+    # irises (23 screws), after the CST-simulated 12th-order filter of IztvAV/mwlab (Data/Filter12):
+    # its 12660-12800 MHz sweep, the 12710-12750 MHz passband its units transmit in.
+    "cavity-12": {
+        "order": 12,
+        "design_return_loss_db": 30.0,
+        "return_loss_db": 20.0,
+        "passband_mhz": (12710.0, 12750.0),
+        "span_mhz": 140.0,
+        "num_points": 501,
+        "q_unloaded": 8000.0,
+        "coupling_screws": True,
+        "sensitivity": 0.15,
+        "coupling_sensitivity": 0.03,
+        "coupling_error": 0.003,
     },
 }
 

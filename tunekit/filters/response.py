@@ -1,6 +1,6 @@
 """S-parameters of an (N+2) x (N+2) coupling matrix, batched over filter states.
 
-Nodes are ordered S, 1..N, L. In the book form (DOMAIN.md section 2)::
+Nodes are ordered S, 1..N, L. In the book form (`docs/physics.md`, section "Response")::
 
     A(lam) = lam*W - j*R + M - j*G
     S11 = 1 + 2j [A^-1]_SS     S21 = -2j [A^-1]_LS     S22 = 1 + 2j [A^-1]_LL

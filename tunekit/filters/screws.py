@@ -1,14 +1,19 @@
 """From screw positions to the coupling matrix, and the seeded manufacturing of individual units.
 
-A unit's matrix at normalised screw positions ``z`` (``(n, m)``) is::
+A screw's bite depends on how deep it is, not on where a unit happens to be tuned: screw k of a
+unit moves the matrix at the rate ``s_k D_k (1 + nonlinearity * z_k)`` per screw unit at position
+``z_k`` (a deeper screw bites harder, and a retracted one less). Integrated from the unit's tuned
+positions ``z*`` this gives (``docs/physics.md``, section "Screw model")::
 
-    M(z) = M_ideal + dM + sum_k d_k D_k + 0.5 sum_k d_k^2 Q_k,     d_k = s_k (z_k - z*_k)
+    M(z) = M_ideal + dM + sum_k d_k D_k + sum_k q_k Q_k,
+    d_k = s_k (z_k - z*_k),   q_k = 0.5 s_k (z_k^2 - z*_k^2),   Q_k = nonlinearity * D_k
 
-with ``z*`` the unit's tuned positions, ``s`` its per-screw sensitivity scale and ``dM`` a small
-coupling error. Expanded in ``z`` this is DOMAIN.md's ``M0 + dM + sum z_k D_k + 0.5 sum z_k^2 Q_k``
-with per-unit ``M0``, ``D`` and ``Q``; writing it around ``z*`` makes ``M(z*) = M_ideal + dM``
-exact, so ``z*`` *is* where the unit is tuned. Both sums are one matrix product with the stacked
-``(2m, (N+2)^2)`` basis ``[D; Q]``.
+with ``s`` the unit's per-screw sensitivity scale and ``dM`` a small coupling error. It is the
+quadratic ``M0 + dM + sum z_k D'_k + 0.5 sum z_k^2 Q'_k`` with per-unit ``M0``, ``D' = s D`` and
+``Q' = s Q``; writing it around ``z*`` makes ``M(z*) = M_ideal + dM`` exact, so ``z*`` *is*
+where the unit is tuned. Every screw is monotonic over its travel exactly when
+``1 + nonlinearity * z > 0`` at both of its limits (``monotonic_problems``). Both sums are one
+matrix product with the stacked ``(2m, (N+2)^2)`` basis ``[D; Q]``.
 
 Screw shapes ``D_k`` (the matrix change per screw unit):
 
@@ -16,8 +21,7 @@ Screw shapes ``D_k`` (the matrix change per screw unit):
   ``lam = -M[k, k]``), and ``leakage * sensitivity`` taken off the magnitude of every coupling the
   resonator has (the field the screw pulls towards itself is missing at the irises);
 - coupling screw (i, j): ``+coupling_sensitivity`` on ``|M[i, j]|`` and
-  ``loading * coupling_sensitivity`` on ``M[i, i]`` and ``M[j, j]`` (it loads both resonators);
-- ``Q_k = nonlinearity * D_k``: a screw bites harder the deeper it goes.
+  ``loading * coupling_sensitivity`` on ``M[i, i]`` and ``M[j, j]`` (it loads both resonators).
 
 Units are drawn from their integer seeds with a counter-based hash, so ``units(seeds)`` is one
 batched integer computation, the same unit for the same seed whatever else is in the batch.
@@ -43,7 +47,7 @@ class ScrewModel:
         names: ``m`` screw names: ``R1``.. for resonators, ``C1-2``.. for couplings.
         targets: ``m`` matrix entries ``(i, j)`` each screw mainly moves (``i == j`` for resonators).
         derivative: ``(m, N+2, N+2)`` ``D_k``, matrix change per screw unit.
-        curvature: ``(m, N+2, N+2)`` ``Q_k``.
+        curvature: ``(m, N+2, N+2)`` ``Q_k = nonlinearity * D_k``, per screw unit squared.
         low: ``(m,)`` lower limits, normalised screw units.
         high: ``(m,)`` upper limits.
     """
@@ -54,6 +58,7 @@ class ScrewModel:
     curvature: np.ndarray
     low: np.ndarray
     high: np.ndarray
+    nonlinearity: float = 0.0
 
     @property
     def num_screws(self) -> int:
@@ -107,7 +112,25 @@ def build_screw_model(
         raise ValueError(f"{len(limits)} screw limits for {len(names)} screws")
     low = np.array([lo for lo, _ in limits], dtype=float)
     high = np.array([hi for _, hi in limits], dtype=float)
-    return ScrewModel(names, targets, derivative, nonlinearity * derivative, low, high)
+    return ScrewModel(names, targets, derivative, nonlinearity * derivative, low, high, nonlinearity)
+
+
+def monotonic_problems(nonlinearity: float, low: np.ndarray, high: np.ndarray) -> list[str]:
+    """Why some screw would turn its matrix change back within its travel (empty if none would).
+
+    A screw's rate ``1 + nonlinearity * z`` must stay positive over ``[low, high]``; being linear in
+    ``z`` it does exactly when it is positive at both limits, i.e. ``|nonlinearity| < 1 / z_max``
+    with ``z_max`` the limit on the side the sign of ``nonlinearity`` makes weaker.
+    """
+    edge = float(np.min(low)) if nonlinearity > 0 else float(np.max(high))
+    if 1.0 + nonlinearity * edge > 0.0:
+        return []
+    bound = 1.0 / abs(edge)
+    return [
+        f"filter.nonlinearity: {nonlinearity:g} turns a screw back within its travel (its rate "
+        f"1 + nonlinearity * z reaches {1.0 + nonlinearity * edge:.3g} at z = {edge:g}, so two positions give "
+        f"the same matrix); with these screw limits the valid range is -{bound:.4g} < nonlinearity < {bound:.4g}"
+    ]
 
 
 def screw_basis(model: ScrewModel, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -120,7 +143,7 @@ def screw_basis(model: ScrewModel, dtype: torch.dtype, device: torch.device) -> 
 def screw_matrix(
     screws: torch.Tensor, units: TensorDict, ideal: torch.Tensor, basis: torch.Tensor
 ) -> torch.Tensor:
-    """``(n, N+2, N+2)`` matrices of units at ``(n, m)`` screw positions.
+    """``(n, N+2, N+2)`` matrices of units at ``(n, m)`` screw positions (the module's ``M(z)``).
 
     Args:
         screws: ``(n, m)`` normalised positions.
@@ -129,8 +152,10 @@ def screw_matrix(
         ideal: ``(N+2, N+2)`` the synthesised matrix.
         basis: ``screw_basis`` of the screw model.
     """
-    d = units["sensitivity"] * (screws - units["tuned_screws"])  # (n, m)
-    coefficients = torch.cat((d, 0.5 * d * d), dim=-1)  # (n, 2m)
+    scale, tuned = units["sensitivity"], units["tuned_screws"]
+    d = scale * (screws - tuned)  # (n, m)
+    q = 0.5 * scale * (screws * screws - tuned * tuned)  # (n, m)
+    coefficients = torch.cat((d, q), dim=-1)  # (n, 2m)
     size = ideal.shape[-1]
     change = (coefficients @ basis).reshape(-1, size, size)
     return ideal + units["coupling_error"] + change

@@ -10,7 +10,7 @@
   mappings and classical tuners run on hardware unchanged.
 
 Screw positions everywhere in this package are *normalised* screw units (the simulator's
-[-3, +3] scale, DOMAIN.md section 1); each robot converts to its own machine units.
+[-3, +3] scale, `docs/physics.md` section "Screw model"); each robot converts to its own machine units.
 """
 
 from __future__ import annotations

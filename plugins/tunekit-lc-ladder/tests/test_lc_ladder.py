@@ -20,7 +20,7 @@ def test_the_plugin_registers_lc_ladder():
 
 
 def test_g_values_match_the_chain_matrix_check_values():
-    # DOMAIN check values, N = 4, RL = 22 dB: M_S1 = 1/sqrt(g0 g1), M12 = 1/sqrt(g1 g2), M23 = 1/sqrt(g2 g3)
+    # check values of docs/physics.md "Synthesis", N = 4, RL = 22 dB: M_S1 = 1/sqrt(g0 g1), M12 = 1/sqrt(g1 g2), M23 = 1/sqrt(g2 g3)
     g = chebyshev_g_values(4, 22.0)
     assert 1 / math.sqrt(g[0] * g[1]) == pytest.approx(1.0822, abs=1e-4)
     assert 1 / math.sqrt(g[1] * g[2]) == pytest.approx(0.9600, abs=1e-4)
