@@ -141,9 +141,11 @@ def test_port_coupling_screws_move_the_input_and_output_couplings():
     moved[0, 4] += 1.0
     change = model.matrix(moved, units)[0] - at_tuned
     k = model.values["coupling_sensitivity"]
-    nl = model.values["nonlinearity"]
-    assert float(abs(at_tuned[0, 1] + change[0, 1]) - abs(at_tuned[0, 1])) == pytest.approx(k * (1 + 0.5 * nl))
-    assert float(change[1, 1]) == pytest.approx(model.values["loading"] * k * (1 + 0.5 * nl))
+    z = float(tuned[0, 4])
+    # the screw law integrated from z* to z* + 1: rate k (1 + nonlinearity * z) per screw unit
+    travel = 1.0 + model.values["nonlinearity"] * 0.5 * ((z + 1.0) ** 2 - z**2)
+    assert float(abs(at_tuned[0, 1] + change[0, 1]) - abs(at_tuned[0, 1])) == pytest.approx(k * travel)
+    assert float(change[1, 1]) == pytest.approx(model.values["loading"] * k * travel)
     untouched = torch.ones_like(change, dtype=torch.bool)
     untouched[0, 1] = untouched[1, 0] = untouched[1, 1] = False
     assert float(change[untouched].abs().max()) == 0.0
