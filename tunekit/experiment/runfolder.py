@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from tunekit.errors import RunError, TunekitError
+from tunekit.safety import redact_argv, redact_text
 
 STATUS_RUNNING, STATUS_COMPLETED = "running", "completed"
 STATUS_INTERRUPTED, STATUS_FAILED, STATUS_STOPPED = "interrupted", "failed", "stopped"
@@ -87,8 +88,11 @@ class RunFolder:
                     f"or continue it with: tunekit run --resume {path}"
                 )
         else:
+            from tunekit.safety import check_slug, confined
+
+            check_slug(name, "run name")
             stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-            path = Path(root) / f"{name}-{stamp}"
+            path = confined(root, f"{name}-{stamp}", "run folder")
             suffix = 2
             while path.exists():
                 path = Path(root) / f"{name}-{stamp}-{suffix}"
@@ -125,18 +129,47 @@ class RunFolder:
 
     # -- run.json --------------------------------------------------------------------------------
     def read_info(self) -> dict[str, Any]:
+        path = self.path / "run.json"
         try:
-            return json.loads((self.path / "run.json").read_text(encoding="utf-8"))
+            info = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             return {}
-        except json.JSONDecodeError as exc:
-            raise RunError(f"{self.path / 'run.json'} is not valid JSON ({exc})") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise TunekitError(f"{path} is not valid JSON ({exc})") from None
+        if not isinstance(info, dict):
+            raise TunekitError(f"{path} holds a JSON {type(info).__name__}, not the object tunekit writes "
+                           "(versions, seed, status); is it a tunekit run folder?")
+        return info
 
     def update_info(self, **fields: Any) -> dict[str, Any]:
         info = self.read_info()
         info.update(fields)
         write_json_atomic(self.path / "run.json", info)
         return info
+
+    def running_process(self) -> tuple[str, int | None]:
+        """Whether a ``running`` status is true: ``("alive", pid)``, ``("stale", pid)`` or ``("not-running", None)``.
+
+        A run killed with -9 (or by a power cut) never writes its end, so ``running`` stays; the
+        process id and host in ``run.json`` tell a dead run from a live one on this machine. A run
+        started on another host counts as alive: its process cannot be checked from here.
+        """
+        info = self.read_info()
+        if info.get("status") != STATUS_RUNNING:
+            return "not-running", None
+        pid = info.get("pid")
+        if not isinstance(pid, int) or isinstance(pid, bool) or info.get("host") != socket.gethostname():
+            return "alive", pid if isinstance(pid, int) else None
+        # this very process holds no run it could resume or evaluate: its own pid counts as gone
+        return ("alive" if pid != os.getpid() and _process_alive(pid) else "stale"), pid
+
+    def stale_note(self) -> str | None:
+        """A sentence for a run whose ``running`` status outlived its process (None otherwise)."""
+        state, pid = self.running_process()
+        if state != "stale":
+            return None
+        return (f"run {str(self.path)!r} says 'running', but its process {pid} is gone (killed or crashed), so it "
+                f"stopped at its last checkpoint; continue it with: tunekit run --resume {self.path}")
 
     # -- metrics ---------------------------------------------------------------------------------
     def log(self, record: dict[str, Any]) -> None:
@@ -151,11 +184,13 @@ class RunFolder:
         if not self.metrics_path.exists():
             return []
         records = []
-        for line in self.metrics_path.read_text(encoding="utf-8").splitlines():
+        for line in self.metrics_path.read_text(encoding="utf-8", errors="replace").splitlines():
             try:
-                records.append(json.loads(line))
+                record = json.loads(line)
             except json.JSONDecodeError:
                 continue
+            if isinstance(record, dict):  # a damaged line is skipped like a torn one
+                records.append(record)
         return records
 
     def truncate_metrics(self, keep) -> None:
@@ -193,10 +228,18 @@ class RunFolder:
         return target
 
     def latest_checkpoint(self) -> Path | None:
+        from tunekit.safety import confined
+
         pointer = self.checkpoints_dir / "LATEST"
-        if pointer.exists():
-            target = self.checkpoints_dir / pointer.read_text(encoding="utf-8").strip()
-            if target.exists():
+        if pointer.is_file():
+            try:
+                name = pointer.read_text(encoding="utf-8").strip()
+            except (OSError, UnicodeDecodeError):
+                raise TunekitError(f"{str(pointer)!r} is not a text file naming a checkpoint; delete it or "
+                                   "write the name of a file in checkpoints/ into it") from None
+            # A run folder may come from someone else: LATEST names a file of this folder, nothing more.
+            target = confined(self.checkpoints_dir, name, f"checkpoint named by {str(pointer)!r}:")
+            if target.is_file():
                 return target
         return None
 
@@ -223,10 +266,11 @@ class RunFolder:
                 recipe=recipe.name,
                 recipe_source=str(recipe.path) if recipe.path else None,
                 seed=recipe.seed,
-                overrides=recipe.overrides,
+                overrides=[redact_text(o) for o in recipe.overrides],
                 device=device,
-                command=" ".join(sys.argv),
+                command=" ".join(redact_argv(sys.argv)),
                 host=socket.gethostname(),
+                pid=os.getpid(),
                 git_commit=git_commit(Path(recipe.path).parent if recipe.path else None),
                 started=now_iso(),
                 ended=None,
@@ -235,8 +279,9 @@ class RunFolder:
             )
         else:
             info = self.read_info()
-            resumes = info.get("resumes", []) + [{"at": now_iso(), "command": " ".join(sys.argv)}]
-            self.update_info(status=STATUS_RUNNING, ended=None, error=None, resumes=resumes, device=device)
+            resumes = info.get("resumes", []) + [{"at": now_iso(), "command": " ".join(redact_argv(sys.argv))}]
+            self.update_info(status=STATUS_RUNNING, ended=None, error=None, resumes=resumes, device=device,
+                             host=socket.gethostname(), pid=os.getpid())
 
     @contextmanager
     def recording(self):
@@ -264,7 +309,7 @@ class RunFolder:
             raise
         except BaseException as exc:
             self.close()
-            self.update_info(status=STATUS_FAILED, ended=now_iso(), error=f"{type(exc).__name__}: {exc}")
+            self.update_info(status=STATUS_FAILED, ended=now_iso(), error=redact_text(f"{type(exc).__name__}: {exc}"))
             raise
         else:
             self.close()
@@ -272,6 +317,18 @@ class RunFolder:
         finally:
             if in_main:
                 signal.signal(signal.SIGTERM, previous)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    except OSError:
+        return False
+    return True
 
 
 def _in_main_thread() -> bool:

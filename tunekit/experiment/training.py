@@ -541,10 +541,9 @@ def _describe_table(table: dict[str, Any]) -> str:
 
 
 def _load_checkpoint(path: Path) -> dict[str, Any]:
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise TunekitError(f"checkpoint {str(path)!r} cannot be read ({type(exc).__name__}: {exc})") from None
+    from tunekit.safety import load_tensors
+
+    state = load_tensors(path, "checkpoint")
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or "fingerprint" not in state:
         raise TunekitError(f"{str(path)!r} is not a tunekit training checkpoint (format {CHECKPOINT_FORMAT})")
     return state
@@ -563,8 +562,12 @@ def check_fingerprint(path: Path | str, saved: dict[str, Any], built: Built) -> 
 
 
 def train(recipe: Recipe, folder: RunFolder, device: str = "cpu", console=None, resume: bool = False,
-          progress: bool = True) -> dict[str, Any]:
-    """Train and evaluate ``recipe``'s agent into ``folder``; returns the summary (see module doc)."""
+          progress: bool = True, built: Built | None = None) -> dict[str, Any]:
+    """Train and evaluate ``recipe``'s agent into ``folder``; returns the summary (see module doc).
+
+    ``built`` is what ``preflight`` built for a new run (seeded as training seeds); without it the
+    recipe is built here.
+    """
     from torch.utils.tensorboard import SummaryWriter
 
     from tunekit.experiment.progress import TrainingProgress
@@ -578,10 +581,11 @@ def train(recipe: Recipe, folder: RunFolder, device: str = "cpu", console=None, 
         if resume:
             path = check_resumable(recipe, folder)
             state = _load_checkpoint(path)
-        else:
+        elif built is None:
             torch.manual_seed(recipe.seed)
-        observation_state = state["observation"] if state else _stored_observation(folder)
-        built = build(recipe, device, observation_state=observation_state)
+        if built is None or state is not None:
+            observation_state = state["observation"] if state else _stored_observation(folder)
+            built = build(recipe, device, observation_state=observation_state)
         if state is not None:
             check_fingerprint(path, state["fingerprint"], built)
             built.agent.load_state_dict(state["agent"])
@@ -649,7 +653,14 @@ def _step_loop(built: Built, loop: TrainingLoop) -> None:
 
 def _stored_observation(folder: RunFolder) -> dict[str, Any] | None:
     path = folder.path / "observation.pt"
-    return torch.load(path, map_location="cpu", weights_only=False) if path.exists() else None
+    if not path.exists():
+        return None
+    from tunekit.safety import load_tensors
+
+    state = load_tensors(path, "observation fit")
+    if not isinstance(state, dict):
+        raise TunekitError(f"observation fit {str(path)!r} holds a {type(state).__name__}, not the dict tunekit writes")
+    return state
 
 
 def _store_observation(folder: RunFolder, observation) -> None:

@@ -28,7 +28,6 @@ import logging
 import math
 import multiprocessing
 import os
-import re
 import socket
 import warnings
 from dataclasses import dataclass
@@ -42,6 +41,7 @@ from tunekit.experiment import events
 from tunekit.experiment.runfolder import write_json_atomic
 from tunekit.experiment.settings import ParameterRange, TuneSettings
 from tunekit.recipe import Recipe, load_recipe
+from tunekit.safety import check_slug, confined, redact_text, redact_url
 
 optuna.logging.set_verbosity(optuna.logging.ERROR)  # failed trials are logged by us, in one line
 # heartbeats and stale-trial retries are marked experimental in optuna; they are what we rely on
@@ -60,10 +60,6 @@ class StudySetup:
     study_name: str
     trials: int
     device: str | None = None
-
-
-def hide_password(url: str) -> str:
-    return re.sub(r"(://[^:/@]+:)[^@]+@", r"\1***@", url)
 
 
 def summary_value(summary: dict[str, Any], metric: str) -> Any:
@@ -145,7 +141,7 @@ def open_storage(url: str, settings: TuneSettings) -> optuna.storages.RDBStorage
             )
     except Exception as exc:  # sqlalchemy raises many kinds; all mean the same to the user
         raise TunekitError(
-            f"cannot open the study storage {hide_password(url)!r}: {type(exc).__name__}: {str(exc).splitlines()[0]}. "
+            f"cannot open the study storage {redact_url(url)!r}: {type(exc).__name__}: {redact_text(str(exc).splitlines()[0])}. "
             "Check the URL (e.g. postgresql+psycopg2://user:password@host:5432/db, sqlite:///path/study.db), "
             "that the server is running and reachable, and that its driver is installed"
         ) from None
@@ -162,7 +158,7 @@ def open_study(setup: StudySetup, settings: TuneSettings) -> optuna.Study:
         have = [d.name.lower() for d in existing.directions]
         if have != directions:
             raise TunekitError(
-                f"study {setup.study_name!r} already exists in {hide_password(setup.storage_url)!r} with directions "
+                f"study {setup.study_name!r} already exists in {redact_url(setup.storage_url)!r} with directions "
                 f"{have}, but the recipe's [tune] objectives ask for {directions}; choose another --study name "
                 "or make the objectives match"
             )
@@ -215,8 +211,8 @@ class Objective:
             trial.set_user_attr("pruned", str(exc))
             raise optuna.TrialPruned(str(exc)) from None
         except Exception as exc:
-            trial.set_user_attr("error", f"{type(exc).__name__}: {exc}")
-            logger.warning("trial %d failed: %s", trial.number, exc)
+            trial.set_user_attr("error", redact_text(f"{type(exc).__name__}: {exc}"))
+            logger.warning("trial %d failed: %s", trial.number, redact_text(str(exc)))
             raise
         values = []
         for objective in self.settings.objectives:
@@ -225,7 +221,7 @@ class Objective:
             except KeyError:
                 message = (f"tune objective {objective.metric!r} is not in the trial's summary.json "
                            f"({out / 'summary.json'}); numeric keys there: {', '.join(summary_keys(result.summary))}")
-                trial.set_user_attr("error", f"TunekitError: {message}")
+                trial.set_user_attr("error", redact_text(f"TunekitError: {message}"))
                 raise TunekitError(message) from None
             if value is None:  # e.g. episodes_to_converge when the trial never converged
                 value = math.inf if objective.direction == "minimize" else -math.inf
@@ -319,14 +315,20 @@ def tune(recipe_path: str | Path, overrides: list[str] = (), trials: int | None 
     settings = recipe.settings.get("tune")
     if settings is None:
         raise TunekitError(f"recipe {str(recipe_path)!r} has no [tune] table; add objectives and a search space")
-    name = study or settings.study or recipe.name
-    folder = Path(study_dir) if study_dir else Path("studies") / name
+    name = check_slug(study if study is not None else settings.study or recipe.name,
+                      "--study" if study is not None else "tune.study" if settings.study else "name")
+    folder = Path(study_dir) if study_dir else confined("studies", name, "study folder")
+    created = [p for p in (folder, *folder.parents) if not p.exists()]
     folder.mkdir(parents=True, exist_ok=True)
     url = storage or f"sqlite:///{(folder / 'study.db').resolve()}"
     setup = StudySetup(str(recipe_path), list(overrides), str(folder), url, name, trials or settings.trials, device)
-    open_study(setup, settings)  # checks reachability and directions before any worker starts
+    try:
+        open_study(setup, settings)  # checks reachability and directions before any worker starts
+    except BaseException:
+        _remove_created(folder, created)
+        raise
     write_json_atomic(folder / "study.json", {
-        "study": name, "recipe": str(recipe_path), "overrides": list(overrides), "storage": hide_password(url),
+        "study": name, "recipe": str(recipe_path), "overrides": list(overrides), "storage": redact_url(url),
         "objectives": [o.model_dump() for o in settings.objectives], "trials": setup.trials,
     })
     if workers <= 1:
@@ -341,7 +343,29 @@ def tune(recipe_path: str | Path, overrides: list[str] = (), trials: int | None 
         failed = [p.name for p in processes if p.exitcode not in (0, None)]
         if failed:
             raise RunError(f"tune workers {', '.join(failed)} exited with an error; the study is kept in {folder}")
-    return optuna.load_study(study_name=name, storage=open_storage(url, settings)), folder
+    loaded = optuna.load_study(study_name=name, storage=open_storage(url, settings))
+    finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)  # pruned: a result, not a failure
+    if not any(t.state in finished for t in loaded.trials):
+        errors = sorted({t.user_attrs["error"] for t in loaded.trials if t.user_attrs.get("error")})
+        raise RunError(f"study {name!r} has no completed trial ({len(loaded.trials)} tried); "
+                       + (f"trials failed with: {'; '.join(e[:300] for e in errors[:3])}. " if errors else "")
+                       + f"Trial folders are in {folder / 'trials'}")
+    return loaded, folder
+
+
+def _remove_created(folder: Path, created: list[Path]) -> None:
+    """Undo a refused start: remove ``folder`` and the parents made for it, if nothing else is inside."""
+    import shutil
+
+    if folder in created:
+        leftovers = [p for p in folder.iterdir() if p.name not in ("study.db", "study.db-journal")]
+        if not leftovers:
+            shutil.rmtree(folder, ignore_errors=True)
+    for parent in created[1:]:
+        try:
+            parent.rmdir()
+        except OSError:
+            break
 
 
 # ---------------------------------------------------------------------------------------------
@@ -374,7 +398,7 @@ def load_for_show(study: str, storage: str | None) -> tuple[optuna.Study, Path, 
         loaded = optuna.load_study(study_name=name, storage=open_storage(url, TuneSettings.model_construct(heartbeat_s=30, grace_s=120, max_retry=0)))
     except KeyError:
         names = [s.study_name for s in optuna.get_all_study_summaries(storage=url)]
-        raise TunekitError(f"storage {hide_password(url)!r} has no study {name!r}; studies there: {', '.join(names) or 'none'}") from None
+        raise TunekitError(f"storage {redact_url(url)!r} has no study {name!r}; studies there: {', '.join(names) or 'none'}") from None
     return loaded, folder, info
 
 

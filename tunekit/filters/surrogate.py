@@ -41,6 +41,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from tunekit.errors import TunekitError
+from tunekit.safety import UnsafeFileError, load_tensors
 from tunekit.filters.base import FilterModel, Spec, Sweep
 
 FORMAT = "tunekit-surrogate"
@@ -113,10 +114,9 @@ def read_surrogate_file(path: str | Path) -> dict[str, Any]:
         raise SurrogateFileError(f"surrogate file {str(path)!r} does not exist; fit one with "
                                  f"'tunekit surrogate fit DATASET --out {path}'")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises pickle, zip and runtime errors alike
-        raise SurrogateFileError(f"surrogate file {str(path)!r} cannot be read by torch.load "
-                                 f"({type(exc).__name__}: {str(exc)[:200]}); is it a tunekit surrogate?") from None
+        data = load_tensors(path, "surrogate file", hint="is it a tunekit surrogate?")
+    except UnsafeFileError as exc:
+        raise SurrogateFileError(str(exc)) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise SurrogateFileError(f"surrogate file {str(path)!r} is not a tunekit surrogate (key 'format' is "
                                  f"{data.get('format') if isinstance(data, dict) else type(data).__name__!r}, expected {FORMAT!r})")

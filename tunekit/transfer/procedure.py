@@ -42,6 +42,7 @@ from typing import Any
 import torch
 
 from tunekit.errors import TunekitError
+from tunekit.safety import load_tensors
 from tunekit.experiment.runfolder import RunFolder
 from tunekit.experiment.settings import EnvSettings, EvalSettings, TransferSettings
 from tunekit.recipe import Recipe, load_recipe
@@ -249,7 +250,7 @@ class Transfer:
             path = Path(s.load)
             if not path.is_file():
                 raise TunekitError(f"transfer.inverse.load = {str(path)!r} does not exist")
-            state = torch.load(path, map_location="cpu", weights_only=False)
+            state = load_tensors(path, f"transfer.inverse.load = {str(path)!r}: inverse model")
             self.inverse = InverseModel.from_state_dict(state, self.device, where=f"transfer.inverse.load = {str(path)!r}")
             if self.inverse.num_screws != old.num_screws or self.inverse.num_points != int(old.frequencies_mhz.numel()):
                 raise TunekitError(f"transfer.inverse.load = {str(path)!r} was fitted for {self.inverse.num_screws} screws "
