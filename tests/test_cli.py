@@ -20,9 +20,36 @@ def invoke(toy_plugins):
 
 
 def test_validate_accepts_a_good_recipe(invoke, write):
-    result = invoke("validate", str(write("toy.toml", BASE)), "seed=2")
+    result = invoke("validate", str(write("small.toml", SMALL)), "seed=2")
     assert result.exit_code == 0, result.output
-    assert "is valid" in result.output and "toy-shaping" in result.output
+    assert "is valid" in result.output and "direction" in result.output
+
+
+def test_validate_builds_the_components_and_refuses_one_that_is_not_a_filter_model(invoke, write):
+    result = invoke("validate", str(write("toy.toml", BASE)), "seed=2")
+    assert result.exit_code == 2 and "is not a tunekit FilterModel" in result.output, result.output
+
+
+SMALL = """
+name = "small"
+seed = 1
+[filter]
+kind = "coupling-matrix"
+preset = "easy-2"
+[observation]
+kind = "pca"
+n_components = 4
+num_samples = 50
+[reward.direction]
+kind = "direction"
+weight = 10
+[agent]
+kind = "td3"
+hidden = [8]
+buffer_size = 100
+[env]
+num_envs = 2
+"""
 
 
 @pytest.mark.parametrize(

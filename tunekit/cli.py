@@ -16,6 +16,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from tunekit.errors import TunekitError
+from tunekit.safety import redact_text
 from tunekit.registry import KINDS
 
 console = Console()
@@ -32,8 +33,13 @@ def _plugins():
     plugins = get_plugins()
     plugins.registries  # noqa: B018  (record hook failures)
     for failure in plugins.failures:
-        err_console.print(f"[yellow]warning:[/] {failure.message()}", highlight=False)
+        err_console.print(f"[yellow]warning:[/] {error_text(failure.message())}", highlight=False)
     return plugins
+
+
+def error_text(error: BaseException | str) -> str:
+    """An error for the console: secrets redacted, rich markup in user values shown literally."""
+    return escape(redact_text(str(error)))
 
 
 class TunekitGroup(click.Group):
@@ -60,11 +66,26 @@ class TunekitGroup(click.Group):
         try:
             return super().invoke(ctx)
         except TunekitError as exc:
-            err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            err_console.print(f"[bold red]error:[/] {error_text(exc)}", highlight=False, soft_wrap=True)
             ctx.exit(exc.exit_code)
         except KeyboardInterrupt:
+            _exit_130_on_second_interrupt()
             err_console.print("[bold yellow]interrupted.[/]")
             ctx.exit(130)
+
+
+def _exit_130_on_second_interrupt() -> None:
+    """From the first Ctrl-C on, a second one ends the process at once with 130, not Python's -2 (SIGINT)."""
+    import os
+    import signal
+
+    def _second(signum, frame):
+        os._exit(130)
+
+    try:
+        signal.signal(signal.SIGINT, _second)
+    except ValueError:  # not the main thread (embedded use): nothing to install
+        pass
 
 
 @click.group(cls=TunekitGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -82,9 +103,23 @@ def _load(recipe: str, overrides: tuple[str, ...]):
 @cli.command()
 @click.argument("recipe", type=click.Path(dir_okay=False))
 @click.argument("overrides", nargs=-1)
-def validate(recipe, overrides):
-    """Check RECIPE (and dotted key=value OVERRIDES) without building anything."""
+@click.option("--device", help="torch device to build on (default the recipe's, or cpu where it is absent)")
+def validate(recipe, overrides, device):
+    """Check RECIPE (and dotted key=value OVERRIDES): the preflight of 'tunekit run', building every
+    component (observation fit, env, agent networks) without training."""
+    from tunekit.experiment.preflight import preflight
+    from tunekit.experiment.runner import resolve_device
+
     loaded = _load(recipe, overrides)
+    if not loaded.has("transfer"):  # a transfer recipe is built against its source run by 'tunekit transfer'
+        wanted = device or loaded.device
+        try:
+            wanted = resolve_device(wanted)
+        except TunekitError:
+            if device:
+                raise
+            wanted = "cpu"
+        preflight(loaded, wanted)
     table = Table(title=f"recipe {loaded.name!r} is valid", show_header=True)
     table.add_column("table")
     table.add_column("kind")
@@ -195,7 +230,7 @@ def _show_study(target: str, storage: str | None, study=None) -> None:
     console.print(table)
     failed = [t for t in study.trials if t.state == optuna.trial.TrialState.FAIL and t.user_attrs.get("error")]
     for trial in failed[:5]:
-        console.print(f"[red]trial {trial.number} failed:[/] {trial.user_attrs['error']}", highlight=False)
+        console.print(f"[red]trial {trial.number} failed:[/] {escape(redact_text(str(trial.user_attrs['error'])))}", highlight=False)
     written = tuning.write_results(study, folder, info)
     for path in written["plots"]:
         console.print(f"plot: {path}")
@@ -295,6 +330,8 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 1)
+    except KeyboardInterrupt:  # a Ctrl-C outside a command (start-up) or while one was being reported
+        return 130
     return 0
 
 

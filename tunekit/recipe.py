@@ -21,6 +21,7 @@ line before anything is built. A recipe never names code: components come only f
 from __future__ import annotations
 
 import copy
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ import pydantic
 from pydantic import BaseModel
 
 from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
+from tunekit.safety import SLUG_RULE, is_slug as _is_slug
 from tunekit.experiment.settings import EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings
 from tunekit.registry import Component
 
@@ -210,11 +212,25 @@ def _read_chain(path: Path, source: _Source, chain: list[Path]) -> dict[str, Any
         if chain:
             raise RecipeError([f"'extends' names {str(path)!r}, which does not exist (paths are relative to the extending file)"], str(chain[-1]))
         raise RecipeError([f"file {str(path)!r} does not exist" + (" (it is a folder)" if path.is_dir() else "")])
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = path.read_bytes()[: exc.start].count(b"\n") + 1
+        raise RecipeError([f"line {line}: byte {exc.object[exc.start:exc.start + 1]!r} is not UTF-8 text; a recipe is a "
+                           "UTF-8 TOML file (is this a binary file, or saved in another encoding?)"], str(path)) from None
+    except OSError as exc:
+        raise RecipeError([f"cannot be read ({exc.strerror or exc})"], str(path)) from None
+    if "\x00" in text:
+        raise RecipeError([f"line {text[: text.index(chr(0))].count(chr(10)) + 1}: a NUL byte; a recipe is a TOML text file, "
+                           "not a binary one"], str(path))
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise RecipeError([f"TOML syntax error: {exc}; fix the line and column named"], str(path)) from None
+    except RecursionError:
+        raise RecipeError([f"tables or arrays nested too deeply for a recipe (at most {MAX_DEPTH} levels)"], str(path)) from None
+    if _depth(data) > MAX_DEPTH:
+        raise RecipeError([f"tables or arrays nested more than {MAX_DEPTH} levels deep; no recipe key needs that"], str(path))
     own = _Source()
     _locate_lines(text, path.name, own)
     extends = data.pop("extends", None)
@@ -226,6 +242,18 @@ def _read_chain(path: Path, source: _Source, chain: list[Path]) -> dict[str, Any
     else:
         source.where.update(own.where)
     return data
+
+
+#: nesting a recipe may have (tables and arrays); the deepest real one has 4
+MAX_DEPTH = 32
+
+
+def _depth(value: Any, limit: int = MAX_DEPTH + 1) -> int:
+    """Nesting depth of tables and arrays, counted up to ``limit``."""
+    if limit <= 0 or not isinstance(value, dict | list):
+        return 0
+    children = value.values() if isinstance(value, dict) else value
+    return 1 + max((_depth(child, limit - 1) for child in children), default=0)
 
 
 def _merge(base: dict[str, Any], child: dict[str, Any], source: _Source, own: _Source) -> dict[str, Any]:
@@ -284,6 +312,14 @@ def apply_overrides(data: dict[str, Any], overrides, source: _Source, problems: 
             value = tomllib.loads(f"v = {raw}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw.strip()
+        except RecursionError:
+            value = None
+        if value is None or _depth(value) > MAX_DEPTH:
+            problems.append(f"override {override!r}: its value is nested more than {MAX_DEPTH} levels deep")
+            continue
+        if isinstance(value, str) and "\x00" in value:
+            problems.append(f"override {key!r}: its value holds a NUL byte")
+            continue
         parts = key.split(".")
         node = data
         for i, part in enumerate(parts[:-1]):
@@ -364,8 +400,8 @@ def validate(
                 continue
             table = dict(table)
             weight = table.pop("weight", 1.0)
-            if isinstance(weight, bool) or not isinstance(weight, int | float):
-                problem(f"{dotted}.weight", f"must be a number, got {weight!r}")
+            if isinstance(weight, bool) or not isinstance(weight, int | float) or not math.isfinite(weight):
+                problem(f"{dotted}.weight", f"must be a finite number, got {weight!r}")
                 weight = 1.0
             table.setdefault("kind", term)
             spec = _validate_component("reward", dotted, table, plugins, problem)
@@ -391,9 +427,12 @@ def validate(
             if message:
                 problem(f"tune.space.{key}", message)
 
+    if isinstance(data.get("name"), str) and not _is_slug(data["name"]):
+        problem("name", f"{data['name']!r} is not a valid name: use {SLUG_RULE} (it names the run folder)")
     if problems:
         raise RecipeError(problems, str(path) if path else None)
-    name = data.get("name") or (path.stem if path else "recipe")
+    # A file stem is only a default: characters a folder name should not hold become '-'.
+    name = data.get("name") or (re.sub(r"[^A-Za-z0-9._-]", "-", path.stem).lstrip(".-_")[:100] or "recipe" if path else "recipe")
     return Recipe(
         name=name,
         path=path,

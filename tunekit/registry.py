@@ -106,7 +106,8 @@ def params_model(cls: type) -> type[BaseModel]:
         fields[name] = (hints[name], pydantic.Field(default, description=descriptions.get(name)))
     return pydantic.create_model(
         f"{cls.__name__}Params",
-        __config__=ConfigDict(extra="forbid", arbitrary_types_allowed=True, protected_namespaces=()),
+        # No component parameter is meaningful at inf or NaN (a learning rate, a weight, a limit).
+        __config__=ConfigDict(extra="forbid", arbitrary_types_allowed=True, protected_namespaces=(), allow_inf_nan=False),
         **fields,
     )
 

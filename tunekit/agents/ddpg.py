@@ -19,8 +19,11 @@ true only where the spec was met, so a transition cut by the 200-step limit stil
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import torch
 import torch.nn.functional as F
+from pydantic import Field
 
 from tunekit.agents.actor_critic import ActorCritic
 from tunekit.agents.networks import soft_update
@@ -58,25 +61,25 @@ class DDPG(ActorCritic):
 
     def __init__(
         self,
-        hidden: tuple[int, ...] = (300, 600),
+        hidden: tuple[Annotated[int, Field(ge=1)], ...] = (300, 600),
         activation: str = "relu",
-        lr_actor: float = 1e-4,
-        lr_critic: float = 1e-3,
-        gamma: float = 0.9,
-        tau: float = 0.001,
-        buffer_size: int = 100_000,
-        batch_size: int = 32,
-        learning_starts: int = 32,
-        updates_per_step: float = 1.0,
+        lr_actor: Annotated[float, Field(gt=0)] = 1e-4,
+        lr_critic: Annotated[float, Field(gt=0)] = 1e-3,
+        gamma: Annotated[float, Field(ge=0, le=1)] = 0.9,
+        tau: Annotated[float, Field(gt=0, le=1)] = 0.001,
+        buffer_size: Annotated[int, Field(ge=1)] = 100_000,
+        batch_size: Annotated[int, Field(ge=1)] = 32,
+        learning_starts: Annotated[int, Field(ge=0)] = 32,
+        updates_per_step: Annotated[float, Field(ge=0, le=1000)] = 1.0,
         noise: NoiseKind = "gaussian",
-        noise_sigma: float = 0.3,
-        ou_theta: float = 0.15,
-        explore_frames: int = 100_000,
-        epsilon_start: float = 1.0,
-        epsilon_end: float = 0.0,
-        random_frames: int = 0,
+        noise_sigma: Annotated[float, Field(ge=0)] = 0.3,
+        ou_theta: Annotated[float, Field(ge=0)] = 0.15,
+        explore_frames: Annotated[int, Field(ge=0)] = 100_000,
+        epsilon_start: Annotated[float, Field(ge=0, le=1)] = 1.0,
+        epsilon_end: Annotated[float, Field(ge=0, le=1)] = 0.0,
+        random_frames: Annotated[int, Field(ge=0)] = 0,
         normalize_observations: bool = False,
-        max_grad_norm: float | None = None,
+        max_grad_norm: Annotated[float, Field(gt=0)] | None = None,
         device: str = "cpu",
     ):
         super().__init__(

@@ -15,10 +15,11 @@ tensors; noise scales are fractions of each screw's half range.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 import torch
 import torch.nn.functional as F
+from pydantic import Field
 
 from tunekit.agents.actor_critic import ActorCritic
 from tunekit.agents.base import EnvSpec
@@ -60,28 +61,28 @@ class TD3(ActorCritic):
 
     def __init__(
         self,
-        hidden: tuple[int, ...] = (256, 256),
+        hidden: tuple[Annotated[int, Field(ge=1)], ...] = (256, 256),
         activation: str = "relu",
-        lr_actor: float = 3e-4,
-        lr_critic: float = 3e-4,
-        gamma: float = 0.9,
-        tau: float = 0.005,
-        buffer_size: int = 100_000,
-        batch_size: int = 256,
-        learning_starts: int = 256,
-        updates_per_step: float = 1.0,
-        policy_delay: int = 2,
-        target_noise: float = 0.2,
-        target_noise_clip: float = 0.5,
+        lr_actor: Annotated[float, Field(gt=0)] = 3e-4,
+        lr_critic: Annotated[float, Field(gt=0)] = 3e-4,
+        gamma: Annotated[float, Field(ge=0, le=1)] = 0.9,
+        tau: Annotated[float, Field(gt=0, le=1)] = 0.005,
+        buffer_size: Annotated[int, Field(ge=1)] = 100_000,
+        batch_size: Annotated[int, Field(ge=1)] = 256,
+        learning_starts: Annotated[int, Field(ge=0)] = 256,
+        updates_per_step: Annotated[float, Field(ge=0, le=1000)] = 1.0,
+        policy_delay: Annotated[int, Field(ge=1)] = 2,
+        target_noise: Annotated[float, Field(ge=0)] = 0.2,
+        target_noise_clip: Annotated[float, Field(ge=0)] = 0.5,
         noise: NoiseKind = "gaussian",
-        noise_sigma: float = 0.2,
-        ou_theta: float = 0.15,
-        explore_frames: int = 0,
-        epsilon_start: float = 1.0,
-        epsilon_end: float = 1.0,
-        random_frames: int = 0,
+        noise_sigma: Annotated[float, Field(ge=0)] = 0.2,
+        ou_theta: Annotated[float, Field(ge=0)] = 0.15,
+        explore_frames: Annotated[int, Field(ge=0)] = 0,
+        epsilon_start: Annotated[float, Field(ge=0, le=1)] = 1.0,
+        epsilon_end: Annotated[float, Field(ge=0, le=1)] = 1.0,
+        random_frames: Annotated[int, Field(ge=0)] = 0,
         normalize_observations: bool = False,
-        max_grad_norm: float | None = None,
+        max_grad_norm: Annotated[float, Field(gt=0)] | None = None,
         device: str = "cpu",
     ):
         if policy_delay < 1:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from tunekit.hookspecs import hookimpl
@@ -21,6 +22,11 @@ def register_commands(cli):
         from tunekit.experiment.runner import resolve_device
         from tunekit.experiment.training import evaluate_run
 
+        from tunekit.experiment.runfolder import RunFolder
+
+        note = RunFolder.open(run_dir).stale_note()
+        if note:
+            Console(stderr=True).print(f"[yellow]note:[/] {escape(note)}; evaluating its last checkpoint", highlight=False)
         out = evaluate_run(run_dir, episodes=episodes, individual_seed=individual_seed, device=resolve_device(device))
         console = Console()
         table = Table(title=f"evaluation of {run_dir} ({out['checkpoint'] or 'no checkpoint: a tuner that does not learn'})",

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from rich.markup import escape
 
 from tunekit.errors import TunekitError
 from tunekit.experiment.runfolder import STATUS_COMPLETED, RunFolder
@@ -42,14 +43,16 @@ def run(
     device: str | None = None,
     console=None,
 ) -> RunResult:
-    """Run a validated recipe into a new run folder."""
+    """Run a validated recipe into a new run folder, created once the preflight has built everything."""
+    from tunekit.experiment.preflight import preflight
     from tunekit.plugins import get_plugins
 
     device = resolve_device(device or recipe.device)
+    built = preflight(recipe, device)
     folder = RunFolder.create(recipe.name, root=runs_root, out=out)
     folder.start(recipe, get_plugins().versions(), device)
     with folder.recording():
-        summary = _execute(recipe, folder, device, console, resume=False)
+        summary = _execute(recipe, folder, device, console, resume=False, built=built)
         folder.write_summary(summary)
     return RunResult(folder, summary)
 
@@ -65,6 +68,12 @@ def resume(run_dir: str | Path, device: str | None = None, console=None) -> RunR
             f"run {str(folder.path)!r} has already completed; nothing to resume. "
             f"Start a new run with: tunekit run {folder.recipe_path}"
         )
+    state, pid = folder.running_process()
+    if state == "alive":
+        raise TunekitError(f"run {str(folder.path)!r} is still running (process {pid}, host {info.get('host')!r}); "
+                           "stop it (Ctrl-C) before resuming, or wait for it to finish")
+    if state == "stale" and console is not None:
+        console.print(f"[yellow]note:[/] {escape(folder.stale_note() or '')}", highlight=False)
     if not folder.recipe_path.exists():
         raise TunekitError(f"run {str(folder.path)!r} has no recipe.toml, so it cannot be resumed")
     recipe = load_recipe(folder.recipe_path)
@@ -80,11 +89,11 @@ def resume(run_dir: str | Path, device: str | None = None, console=None) -> RunR
     return RunResult(folder, summary)
 
 
-def _execute(recipe: Recipe, folder: RunFolder, device: str, console, resume: bool) -> dict[str, Any]:
+def _execute(recipe: Recipe, folder: RunFolder, device: str, console, resume: bool, built=None) -> dict[str, Any]:
     if recipe.has("agent"):
         from tunekit.experiment.training import train
 
-        return train(recipe, folder, device=device, console=console, resume=resume)
+        return train(recipe, folder, device=device, console=console, resume=resume, built=built)
     return _without_agent(recipe, folder, device)
 
 

@@ -8,7 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class Settings(BaseModel):
-    model_config = ConfigDict(extra="forbid", protected_namespaces=())
+    # allow_inf_nan=False: no setting is meaningful at inf or NaN, and either would pass ge/gt checks silently
+    model_config = ConfigDict(extra="forbid", protected_namespaces=(), allow_inf_nan=False)
 
 
 class EnvSettings(Settings):
@@ -113,7 +114,8 @@ class TuneSettings(Settings):
     sampler: Literal["tpe", "random", "cmaes", "nsga2", "qmc"] = "tpe"
     pruner: Literal["median", "hyperband", "none"] = "median"
     seed: Annotated[int, Field(description="sampler seed")] = 0
-    study: Annotated[str | None, Field(description="study name; default the recipe name")] = None
+    study: Annotated[str | None, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$",
+                                       description="study name (a folder name); default the recipe name")] = None
     heartbeat_s: Annotated[int, Field(ge=1, description="worker heartbeat period, s")] = 30
     grace_s: Annotated[int, Field(ge=2, description="a running trial without heartbeat this long is stale, s")] = 120
     max_retry: Annotated[int, Field(ge=0, description="times a stale trial is retried")] = 2

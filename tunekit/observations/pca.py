@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 import torch
+from pydantic import Field
 from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
@@ -34,8 +35,8 @@ class PCA(Observation):
 
     def __init__(
         self,
-        n_components: int = 20,
-        num_samples: int = 2000,
+        n_components: Annotated[int, Field(ge=1)] = 20,
+        num_samples: Annotated[int, Field(ge=1, le=10_000_000)] = 2000,
         window: WindowName = "full",
         window_mhz: tuple[float, float] | None = None,
         window_fraction: tuple[float, float] | None = None,
