@@ -354,13 +354,31 @@ def _check_format(f, where: str) -> None:
     if f.attrs.get("format") != FORMAT:
         raise DatasetError(f"{where} is HDF5 but not a tunekit data set (attribute 'format' is "
                            f"{f.attrs.get('format')!r}, expected {FORMAT!r})")
-    version = int(f.attrs.get("format_version", -1))
+    version = _int_attr(f, "format_version", where, default=-1)
     if version != FORMAT_VERSION:
         raise DatasetError(f"{where} has format_version {version}; this tunekit reads version {FORMAT_VERSION}. "
                            f"It was written by tunekit {f.attrs.get('tunekit_version')!r}")
     for key in ("frequencies_mhz", "screws", "s11", "screw_low", "screw_high"):
         if key not in f:
             raise DatasetError(f"{where} lacks the array {key!r}; the file is damaged")
+        if not hasattr(f[key], "shape"):
+            raise DatasetError(f"{where}: {key!r} is an HDF5 group, not an array; the file is damaged")
+    if "num_pairs" not in f.attrs:
+        raise DatasetError(f"{where} lacks the attribute 'num_pairs' (the committed rows); the file is damaged")
+    n = _int_attr(f, "num_pairs", where)
+    if not 0 <= n <= f["screws"].shape[0] or any(f[k].shape[0] < n for k in ("s11", *(["s21"] if "s21" in f else []))):
+        raise DatasetError(f"{where}: num_pairs = {n}, but the arrays hold {f['screws'].shape[0]} rows; the file is damaged")
+
+
+def _int_attr(f, key: str, where: str, default: int | None = None) -> int:
+    """An integer attribute of ``f``, refusing text, fractions and arrays with a message."""
+    value = f.attrs.get(key, default)
+    try:
+        if isinstance(value, str | bytes) or int(value) != value:  # text such as "1" is not a version either
+            raise ValueError
+    except (TypeError, ValueError, OverflowError):
+        raise DatasetError(f"{where}: attribute {key!r} is {value!r}, not an integer; the file is damaged") from None
+    return int(value)
 
 
 def read_dataset(path: str | Path) -> Dataset:

@@ -30,6 +30,7 @@ normalised screw unit), recording the original limits and unit in ``extra``.
 from __future__ import annotations
 
 import csv
+import io
 import re
 from pathlib import Path
 from typing import Any, Sequence
@@ -109,6 +110,20 @@ def _finish(where: str, out, *, frequencies_mhz, screws, s11, s21, names, row_la
 # ---------------------------------------------------------------------------------------------
 
 
+def read_text(path: Path, where: str) -> str:
+    """The UTF-8 text of ``path`` (a BOM dropped); a binary or otherwise encoded file is a ``DatasetError``."""
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise DatasetError(f"{where} line {line}: byte {data[exc.start:exc.start + 1]!r} is not UTF-8 text; save the file "
+                           "as UTF-8 CSV (is it a binary or spreadsheet file?)") from None
+    if "\x00" in text:
+        raise DatasetError(f"{where} line {text[: text.index(chr(0))].count(chr(10)) + 1}: a NUL byte; a CSV is a text file")
+    return text
+
+
 def import_csv(path: str | Path, out: str | Path | None = None, *, screws: Sequence[str] | None = None,
                screw_low=None, screw_high=None, normalise: bool = False, screw_unit: str = "normalised",
                passband_mhz: Sequence[float] | None = None, return_loss_db: float | None = None) -> Dataset:
@@ -117,7 +132,7 @@ def import_csv(path: str | Path, out: str | Path | None = None, *, screws: Seque
     where = f"CSV {str(path)!r}"
     if not path.is_file():
         raise DatasetError(f"{where} does not exist")
-    with path.open(newline="", encoding="utf-8-sig") as handle:
+    with io.StringIO(read_text(path, where), newline="") as handle:
         lines = (line for line in handle if not line.lstrip().startswith("#"))
         reader = csv.reader(lines)
         try:
@@ -285,6 +300,36 @@ def touchstone_parameters(path: Path) -> dict[str, float]:
     return {}
 
 
+def _check_frequencies_increase(path: Path, ports: int, points_read: int) -> None:
+    """Refuse a Touchstone file whose frequencies do not strictly increase (scikit-rf silently drops points).
+
+    Reads the data lines as Touchstone 1.x/2.x write them: after comments (``!``), the option line
+    (``#``) and keywords (``[...]``), records of ``1 + 2 * ports**2`` numbers, frequency first.
+    """
+    where = f"Touchstone {str(path)!r}"
+    record = 1 + 2 * ports * ports
+    numbers: list[tuple[float, int]] = []  # (value, line)
+    for number, line in enumerate(read_text(path, where).splitlines(), start=1):
+        line = line.split("!", 1)[0].strip()
+        if not line or line.startswith("#") or line.startswith("["):
+            continue
+        for token in line.split():
+            try:
+                numbers.append((float(token), number))
+            except ValueError:
+                return  # a layout this reader does not know (scikit-rf read it): leave it to scikit-rf
+    frequencies = numbers[::record]
+    for k, ((before, _), (value, line)) in enumerate(zip(frequencies, frequencies[1:]), start=1):
+        if not value > before:
+            if ports == 2 and k == points_read and (len(numbers) - k * record) % 5 == 0:
+                return  # Touchstone 1.x: 2-port noise parameters follow, starting again at a lower frequency
+            raise DatasetError(f"{where} line {line}: frequency {value:g} does not increase on the previous {before:g}; "
+                               "the points of a sweep must be in increasing frequency, each once")
+    if len(numbers) % record == 0 and len(frequencies) != points_read:
+        raise DatasetError(f"{where}: {len(frequencies)} frequency points in the file, but {points_read} read; "
+                           "is a point repeated?")
+
+
 def import_touchstone(folder: str | Path, out: str | Path | None = None, *, table: str | Path | None = None,
                       screws: Sequence[str] | None = None, pattern: str = "*.s*p", screw_low=None,
                       screw_high=None, normalise: bool = False, screw_unit: str | None = None,
@@ -319,6 +364,10 @@ def import_touchstone(folder: str | Path, out: str | Path | None = None, *, tabl
         if network.nports not in (1, 2):
             raise DatasetError(f"Touchstone {str(path)!r} has {network.nports} ports; tunekit data sets hold 1-port (S11) "
                                "or 2-port (S11, S21) sweeps. Export the filter's two ports only")
+        if network.f.shape[0] < 2:
+            raise DatasetError(f"Touchstone {str(path)!r} holds {network.f.shape[0]} frequency point(s); a sweep needs at "
+                               "least 2 (is the file empty or cut short?)")
+        _check_frequencies_increase(path, network.nports, network.f.shape[0])
         if ports is None:
             ports, first = network.nports, path
         elif network.nports != ports:
@@ -372,7 +421,7 @@ def _side_table(table: Path, files: list[Path], screws: Sequence[str] | None) ->
     where = f"side table {str(table)!r}"
     if not table.is_file():
         raise DatasetError(f"{where} does not exist")
-    with table.open(newline="", encoding="utf-8-sig") as handle:
+    with io.StringIO(read_text(table, where), newline="") as handle:
         reader = csv.reader(line for line in handle if not line.lstrip().startswith("#"))
         header = [h.strip() for h in next(reader, [])]
         if "file" not in header:

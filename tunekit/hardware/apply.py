@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from tunekit.errors import TunekitError
+from tunekit.safety import load_tensors
 from tunekit.hardware.errors import BenchConfigError, HardwareError
 from tunekit.hardware.journal import write_touchstone
 
@@ -152,14 +153,17 @@ def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | 
     for path in (mappings_path, inverse_path):
         if not path.exists():
             raise TunekitError(f"--transfer {str(transfer_dir)!r} has no {path.name}; did the transfer run finish?")
-    mappings = torch.load(mappings_path, map_location="cpu", weights_only=False)
+    mappings = load_tensors(mappings_path, "transfer mappings")
+    if not isinstance(mappings, dict):
+        raise TunekitError(f"--transfer {str(transfer_dir)!r}: {mappings_path.name} holds a {type(mappings).__name__}, "
+                           "not the mapping table tunekit writes")
     label = mapping or f"{kind}-{max(settings.pairs)}"
     if label not in mappings:
         from tunekit.errors import unknown_name_message
 
         raise TunekitError(f"--transfer {str(transfer_dir)!r}: " + unknown_name_message("mapping", label, mappings))
     strategy.load_state_dict(mappings[label])
-    inverse = InverseModel.from_state_dict(torch.load(inverse_path, map_location="cpu", weights_only=False),
+    inverse = InverseModel.from_state_dict(load_tensors(inverse_path, "inverse model"),
                                            where=f"{inverse_path}")
     return Transfer(folder.path, label, strategy, inverse, settings)
 
@@ -207,8 +211,16 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     }
     started = time.perf_counter()
     status, error = "running", None
+    # Written before the first move and after each step, so an apply killed outright (-9, power)
+    # leaves a report that --resume continues from.
+    _write_report(out, {**report, "seconds": (previous or {}).get("seconds", 0.0),
+                        "resume": f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"})
+    positions_trusted = previous is None  # a resumed session trusts the robot once it agrees with the journal
     try:
         bench.connect(journal=out / "journal")
+        if previous is not None and not previous.get("dry_run") and not bench.dry_run:
+            bench.check_positions(_last_positions(previous), f"--resume {out}")
+        positions_trusted = True
         model = bench.filter_model(spec=spec, dtype=sim.dtype, reset_to="current")
         env_settings = {**recipe.env.model_dump(), "num_envs": 1, "max_steps": remaining, "randomize_units": False}
         observation = policy.observation
@@ -259,6 +271,8 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
                 report["steps"] = step
                 if bench.journal is not None:
                     bench.journal.record("note", text="apply step", **row)
+                _write_report(out, {**report, "seconds": (previous or {}).get("seconds", 0.0) + time.perf_counter() - started,
+                                    "resume": f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"})
                 display.step(model, row)
                 if bool(extras["terminated"][0]):
                     status = "tuned"
@@ -272,10 +286,10 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     finally:
         report["status"] = status
         report["seconds"] = (previous or {}).get("seconds", 0.0) + time.perf_counter() - started
-        report["final_positions"] = bench.last_positions().tolist() if bench.connected else None
+        report["final_positions"] = bench.last_positions().tolist() if bench.connected and positions_trusted else None
         if error is not None:
             report["error"] = {"type": type(error).__name__, "message": str(error)}
-        if status in ("fault", "interrupted"):
+        if status in ("fault", "interrupted", "running"):
             report["resume"] = f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"
         last = getattr(locals().get("model"), "last_sweep", None)
         if last is not None:
@@ -318,12 +332,27 @@ def _check_fingerprint(policy: Policy, spec) -> None:
                                    f"the bench gives {now[key]}; check the bench's axes and sweep set-up")
 
 
+def _last_positions(report: dict[str, Any]) -> list[float] | None:
+    """Where the previous session left the screws: its final positions, else its last step's."""
+    if report.get("final_positions") is not None:
+        return report["final_positions"]
+    for row in reversed(report.get("history", [])):
+        if row.get("positions") is not None:
+            return row["positions"]
+    return report.get("start_positions")
+
+
 def _previous_report(out: Path, resume: bool) -> dict[str, Any] | None:
     path = out / REPORT
     if resume:
         if not path.exists():
             raise TunekitError(f"--resume: {out} has no {REPORT} to resume from")
-        previous = json.loads(path.read_text(encoding="utf-8"))
+        try:
+            previous = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise TunekitError(f"--resume: {path} is not valid JSON ({exc}); it cannot be resumed") from None
+        if not isinstance(previous, dict) or not isinstance(previous.get("history", []), list):
+            raise TunekitError(f"--resume: {path} is not an apply report (expected a JSON object with a history list)")
         if previous.get("status") == "tuned":
             raise TunekitError(f"{out}: this unit was already tuned ({previous['steps']} steps); nothing to resume")
         return previous
@@ -333,8 +362,10 @@ def _previous_report(out: Path, resume: bool) -> dict[str, Any] | None:
 
 
 def _write_report(out: Path, report: dict[str, Any]) -> None:
+    from tunekit.hardware.journal import plain_json
+
     tmp = out / ".report.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2, allow_nan=True), encoding="utf-8")
+    tmp.write_text(json.dumps(plain_json(report), indent=2, allow_nan=False), encoding="utf-8")
     tmp.replace(out / REPORT)
     lines = [f"# tunekit apply: {report['status']}", "",
              f"- run: `{report['run']}` (agent {report['agent']}, checkpoint `{report['checkpoint']}`)",

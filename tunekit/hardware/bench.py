@@ -43,6 +43,9 @@ from tunekit.hardware.errors import BenchConfigError, HardwareError, SoftLimitEr
 from tunekit.hardware.journal import Journal
 
 TOLERANCE = 1e-9
+#: after a reconnect or on resume, the robot's screws may differ this much (normalised units) from
+#: where the journal left them
+POSITION_TOLERANCE = 0.01
 
 
 def _check_table(role: str):
@@ -133,6 +136,17 @@ class Bench(HardwareBackend):
             raise BenchConfigError(f"bench: screw_high {self.screw_high.tolist()} must exceed screw_low {self.screw_low.tolist()}")
         if np.any(self.max_move <= 0):
             raise BenchConfigError(f"bench: max_move {self.max_move.tolist()} must be > 0")
+        if np.any(self.max_move > self.screw_high - self.screw_low):
+            raise BenchConfigError(f"bench: max_move {self.max_move.tolist()} is larger than the span between the soft "
+                                   f"limits {self.screw_low.tolist()} .. {self.screw_high.tolist()}; one step could cross it")
+        travel = self.robot.limits()
+        if travel is not None:
+            low, high = (np.asarray(t, dtype=np.float64) for t in travel)
+            outside = (self.screw_low < low - TOLERANCE) | (self.screw_high > high + TOLERANCE)
+            if np.any(outside):
+                names = ", ".join(f"{n} [{a:g}, {b:g}] outside travel [{c:g}, {d:g}]" for n, a, b, c, d, o in
+                                  zip(self.screw_names, self.screw_low, self.screw_high, low, high, outside) if o)
+                raise BenchConfigError(f"bench: the soft limits must lie within the robot's travel: {names}")
         self.on_limit = on_limit
         self.spec_values = {"passband_mhz": passband_mhz, "return_loss_db": return_loss_db,
                             "insertion_loss_db": insertion_loss_db}
@@ -190,7 +204,12 @@ class Bench(HardwareBackend):
             )
 
     def reconnect(self) -> None:
-        """Reconnect both instruments after a fault (resume); the journal goes on."""
+        """Reconnect both instruments after a fault (resume); the journal goes on.
+
+        Raises:
+            BenchConfigError: the robot reports other positions than before the fault.
+        """
+        before = None if self._positions is None else self._positions.copy()
         for part in (self.vna, self.robot):
             try:
                 part.close()
@@ -198,6 +217,35 @@ class Bench(HardwareBackend):
                 pass
         self.connected = False
         self.connect()
+        if not self.dry_run:
+            self.check_positions(before, "reconnect")
+
+    def check_positions(self, expected, where: str) -> None:
+        """Stop when the robot reports other positions than ``expected`` (where the journal left them).
+
+        A bench restart, a re-homing or a hand on a screw moves the unit behind the journal's back;
+        a policy going on from there would act on positions that are not the real ones.
+
+        Raises:
+            BenchConfigError: naming each screw, its expected and its reported position.
+        """
+        if expected is None or self._positions is None:
+            return
+        now, expected = self._positions, np.asarray(expected, dtype=np.float64)
+        if expected.shape != now.shape:
+            raise BenchConfigError(f"{where}: the journal has {expected.size} screw positions, this bench {now.size} screws")
+        off = np.abs(now - expected) > POSITION_TOLERANCE
+        if np.any(off):
+            names = ", ".join(f"{n}: journal {a:+.3f}, robot {b:+.3f}"
+                              for n, a, b, o in zip(self.screw_names, expected, now, off) if o)
+            error = BenchConfigError(
+                f"{where}: the robot reports other screw positions than the journal's last ones ({names}; tolerance "
+                f"{POSITION_TOLERANCE:g}). The bench was restarted, re-homed or moved by hand; check the unit and "
+                "start a new apply (a new --out) rather than resuming"
+            )
+            error.resumable = False
+            self._fault(error, where, expected=expected)
+            raise error
 
     def close(self) -> None:
         for part in (self.vna, self.robot):
@@ -387,7 +435,13 @@ class Bench(HardwareBackend):
 
 
 def _per_screw(value, m: int, name: str) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise BenchConfigError(f"bench: {name} must be a number or a list of numbers, got {value!r}") from None
+    if not np.all(np.isfinite(array)):
+        # an infinite limit or move switches the safety layer off; NaN compares false and would too
+        raise BenchConfigError(f"bench: {name} = {array.tolist()} must be finite numbers")
     if array.ndim == 0:
         return np.full(m, float(array))
     if array.shape != (m,):

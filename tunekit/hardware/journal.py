@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -59,17 +60,20 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
 
 
-def _plain(value: Any) -> Any:
+def plain_json(value: Any) -> Any:
+    """``value`` as plain JSON data: arrays and tensors as lists, non-finite floats as None."""
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return plain_json(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        return plain_json(value.item())
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
+        return {k: plain_json(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
+        return [plain_json(v) for v in value]
     if hasattr(value, "tolist"):  # torch tensors
-        return value.tolist()
+        return plain_json(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # JSON has no NaN or inf; a reader in another language would refuse the line
     return value
 
 
@@ -103,8 +107,8 @@ class Journal:
         start = time.perf_counter()
         self.seq += 1
         record = {"seq": self.seq, "type": type, "time_utc": _now(), "t_s": round(time.monotonic() - self._t0, 6)}
-        record.update(_plain(fields))
-        line = json.dumps(record, allow_nan=True)
+        record.update(plain_json(fields))
+        line = json.dumps(record, allow_nan=False)
         if self._file.closed:
             raise JournalError(f"journal {str(self.path)!r} is closed")
         self._file.write(line + "\n")
