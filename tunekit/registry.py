@@ -106,7 +106,8 @@ def params_model(cls: type) -> type[BaseModel]:
         fields[name] = (hints[name], pydantic.Field(default, description=descriptions.get(name)))
     return pydantic.create_model(
         f"{cls.__name__}Params",
-        # No component parameter is meaningful at inf or NaN (a learning rate, a weight, a limit).
+        # inf and NaN are refused (a learning rate, a weight, a limit at inf switches a check off); a
+        # parameter where inf means something (q_unloaded: lossless) says Field(allow_inf_nan=True).
         __config__=ConfigDict(extra="forbid", arbitrary_types_allowed=True, protected_namespaces=(), allow_inf_nan=False),
         **fields,
     )

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from tunekit.errors import TunekitError
 from tunekit.hardware.errors import VnaInstrumentError
 from tunekit.hardware.journal import read_journal
 
@@ -156,3 +157,92 @@ def test_apply_loads_a_trained_checkpoint(plugins, bench_file, tmp_path):
     result = apply(folder.path, bench_file, out=tmp_path / "out")
     assert result.status in ("tuned", "budget") and result.steps <= 4
     assert result.report["checkpoint"].endswith("final.pt") and result.report["agent"] == "ddpg"
+
+
+# -- a bench whose safety cannot be switched off, and an apply that survives kill -9 ---------------
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["hardware.screw_low=-inf", "hardware.screw_high=inf", "hardware.max_move=inf"], "finite number"),
+    (["hardware.screw_low=nan"], "finite number"),
+    (["hardware.max_move=[0.25, nan]"], "finite number"),
+    (["hardware.max_move=7"], "larger than the span between the soft limits"),
+    (["hardware.robot.travel=[-2.0, 2.0]"], "must lie within the robot's travel"),
+])
+def test_the_bench_refuses_limits_that_switch_its_safety_off(bench_file, overrides, message):
+    from tunekit.hardware.apply import load_bench
+
+    with pytest.raises(TunekitError, match=message):
+        load_bench(bench_file, overrides)
+
+
+def test_the_bench_class_refuses_non_finite_limits_given_in_python(loop):
+    from tunekit.hardware.bench import Bench
+
+    table = loop.bench_table(vna=FAST_VNA, robot=FAST_ROBOT, fsync=False)
+    for key, value in (("screw_low", float("-inf")), ("screw_high", [3.0, float("nan")]), ("max_move", float("inf"))):
+        with pytest.raises(TunekitError, match=f"{key} = .* must be finite"):
+            Bench(vna=table["vna"], robot=table["robot"], **{key: value})
+
+
+def test_the_journal_and_the_report_hold_valid_json_without_nan(tmp_path):
+    from tunekit.hardware.journal import Journal
+
+    journal = Journal(tmp_path / "j", fsync=False)
+    journal.record("note", margin_db=float("nan"), positions=np.array([np.inf, 1.0]))
+    journal.close()
+    line = (tmp_path / "j" / "journal.jsonl").read_text().splitlines()[-1]
+    record = json.loads(line, parse_constant=lambda name: pytest.fail(f"{name} in the journal"))
+    assert record["margin_db"] is None and record["positions"] == [None, 1.0]
+
+
+def test_an_apply_killed_with_sigkill_leaves_a_report_that_resume_finishes(run_dir, bench_file, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from tunekit.hardware.apply import apply
+
+    out = tmp_path / "killed"
+    root = Path(__file__).resolve().parents[2]
+    child = subprocess.Popen([sys.executable, "-m", "tunekit", "apply", str(run_dir), "--bench", str(bench_file),
+                              "--out", str(out)], env={**os.environ, "PYTHONPATH": str(root)},
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and child.poll() is None:
+            if (out / "report.json").exists() and json.loads((out / "report.json").read_text()).get("steps", 0) >= 1:
+                break
+            time.sleep(0.05)
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] in ("running", "tuned") and "--resume" in report.get("resume", "--resume")
+    if report["status"] == "running":  # killed before it had tuned the unit: resume goes on from the journal
+        result = apply(run_dir, bench_file, out=out, resume=True)
+        assert result.status == "tuned" and result.report["sessions"] == 2
+        assert result.steps >= report["steps"]
+
+
+def test_resume_stops_when_the_robot_stands_elsewhere_than_the_journal_left_it(run_dir, bench_file, loop, tmp_path):
+    from tunekit.hardware.apply import apply
+    from tunekit.hardware.errors import BenchConfigError
+    from tunekit.hardware.serial_robot import SerialRobot
+
+    out = tmp_path / "restarted"
+    first = apply(run_dir, bench_file, out=out, max_steps=2)
+    assert first.status == "budget"
+    robot = SerialRobot(**{k: v for k, v in loop.bench_table(robot=FAST_ROBOT)["robot"].items() if k != "kind"})
+    robot.connect()
+    robot.move(np.array([0.8, -0.5]))  # the unit moved behind the journal's back (a restart, a hand)
+    robot.close()
+    with pytest.raises(BenchConfigError, match=r"other screw positions than the journal's last ones \(R1: journal"):
+        apply(run_dir, bench_file, out=out, max_steps=6, resume=True)
+    with pytest.raises(BenchConfigError, match="other screw positions"):  # and again: the report kept the journal's
+        apply(run_dir, bench_file, out=out, max_steps=6, resume=True)

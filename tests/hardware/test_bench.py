@@ -73,8 +73,8 @@ def test_the_journal_holds_every_move_and_measurement(bench, tmp_path):
         bench.move(np.array([0.1, -0.05]))
         bench.measure()
     journal = records(bench)
-    assert [r["type"] for r in journal] == ["session"] + ["measure"] + ["move", "measure"] * 3
-    assert [r["seq"] for r in journal] == list(range(1, 9))
+    assert [r["type"] for r in journal] == ["session"] + ["measure"] + ["moving", "move", "measure"] * 3
+    assert [r["seq"] for r in journal] == list(range(1, 12))
     session = journal[0]
     assert session["vna"]["dialect"] == "rohde-schwarz" and session["robot"]["axes"] == ["X", "Y"]
     measure = journal[-1]

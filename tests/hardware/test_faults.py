@@ -181,7 +181,7 @@ def test_robot_connection_dropped(bench, loop):
     assert_journal_ends_with_fault(bench, type(info.value), "move")
     bench.reconnect()  # resume
     step(bench)
-    assert read_journal(bench.journal.folder)[-3]["type"] == "session"
+    assert read_journal(bench.journal.folder)[-4]["type"] == "session"  # session, moving, move, measure
 
 
 # -- the agent pushes against a limit -------------------------------------------------------------

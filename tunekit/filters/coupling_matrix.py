@@ -151,7 +151,7 @@ class CouplingMatrixFilter(FilterModel):
         passband_mhz: Band | None = None,
         span_mhz: PositiveMHz | None = None,
         num_points: Annotated[int, Field(ge=2, le=100_000)] | None = None,
-        q_unloaded: Annotated[float, Field(gt=0)] | None = None,
+        q_unloaded: Annotated[float, Field(gt=0, allow_inf_nan=True)] | None = None,  # inf: lossless; NaN fails gt=0
         transmission_zeros_mhz: list[PositiveMHz] | None = None,
         matrix: Annotated[list[list[float]], AfterValidator(_check_matrix)] | None = None,
         coupling_screws: bool | None = None,

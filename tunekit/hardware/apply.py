@@ -41,7 +41,8 @@ import torch
 from tunekit.errors import TunekitError
 from tunekit.safety import load_tensors
 from tunekit.hardware.errors import BenchConfigError, HardwareError
-from tunekit.hardware.journal import write_touchstone
+from tunekit.hardware.journal import last_positions as journal_positions
+from tunekit.hardware.journal import read_journal, write_touchstone
 
 REPORT = "report.json"
 
@@ -219,7 +220,10 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     try:
         bench.connect(journal=out / "journal")
         if previous is not None and not previous.get("dry_run") and not bench.dry_run:
-            bench.check_positions(_last_positions(previous), f"--resume {out}")
+            records = read_journal(out / "journal", missing_ok=True)
+            sessions = [i for i, r in enumerate(records) if r.get("type") == "session"]
+            earlier = records[: sessions[-1]] if sessions else records  # before the session this connect began
+            bench.check_positions(journal_positions(earlier), f"--resume {out}")
         positions_trusted = True
         model = bench.filter_model(spec=spec, dtype=sim.dtype, reset_to="current")
         env_settings = {**recipe.env.model_dump(), "num_envs": 1, "max_steps": remaining, "randomize_units": False}
@@ -330,16 +334,6 @@ def _check_fingerprint(policy: Policy, spec) -> None:
         if key in saved and saved[key] != now[key]:
             raise BenchConfigError(f"checkpoint {policy.checkpoint}: the policy was trained with {saved[key]} {label}, "
                                    f"the bench gives {now[key]}; check the bench's axes and sweep set-up")
-
-
-def _last_positions(report: dict[str, Any]) -> list[float] | None:
-    """Where the previous session left the screws: its final positions, else its last step's."""
-    if report.get("final_positions") is not None:
-        return report["final_positions"]
-    for row in reversed(report.get("history", [])):
-        if row.get("positions") is not None:
-            return row["positions"]
-    return report.get("start_positions")
 
 
 def _previous_report(out: Path, resume: bool) -> dict[str, Any] | None:

@@ -209,7 +209,7 @@ class Bench(HardwareBackend):
         Raises:
             BenchConfigError: the robot reports other positions than before the fault.
         """
-        before = None if self._positions is None else self._positions.copy()
+        before = None if self._positions is None else [self._positions.copy()]
         for part in (self.vna, self.robot):
             try:
                 part.close()
@@ -220,8 +220,8 @@ class Bench(HardwareBackend):
         if not self.dry_run:
             self.check_positions(before, "reconnect")
 
-    def check_positions(self, expected, where: str) -> None:
-        """Stop when the robot reports other positions than ``expected`` (where the journal left them).
+    def check_positions(self, expected: list[np.ndarray] | None, where: str) -> None:
+        """Stop when the robot stands at none of ``expected`` (where the journal left it; two after an unfinished move).
 
         A bench restart, a re-homing or a hand on a screw moves the unit behind the journal's back;
         a policy going on from there would act on positions that are not the real ones.
@@ -231,9 +231,13 @@ class Bench(HardwareBackend):
         """
         if expected is None or self._positions is None:
             return
-        now, expected = self._positions, np.asarray(expected, dtype=np.float64)
-        if expected.shape != now.shape:
-            raise BenchConfigError(f"{where}: the journal has {expected.size} screw positions, this bench {now.size} screws")
+        now = self._positions
+        candidates = [np.asarray(e, dtype=np.float64) for e in expected]
+        if any(c.shape != now.shape for c in candidates):
+            raise BenchConfigError(f"{where}: the journal has {candidates[0].size} screw positions, this bench {now.size} screws")
+        if any(np.all(np.abs(now - c) <= POSITION_TOLERANCE) for c in candidates):
+            return
+        expected = candidates[-1]
         off = np.abs(now - expected) > POSITION_TOLERANCE
         if np.any(off):
             names = ", ".join(f"{n}: journal {a:+.3f}, robot {b:+.3f}"
@@ -244,7 +248,7 @@ class Bench(HardwareBackend):
                 "start a new apply (a new --out) rather than resuming"
             )
             error.resumable = False
-            self._fault(error, where, expected=expected)
+            self._fault(error, where, positions=expected, reported=now)  # the journal keeps its own positions
             raise error
 
     def close(self) -> None:
@@ -324,6 +328,8 @@ class Bench(HardwareBackend):
         elif np.all(np.abs(applied) < TOLERANCE):
             after, moved_s = before, 0.0
         else:
+            if self.journal is not None:
+                self.journal.record("moving", before=before, target=before + applied)
             try:
                 result = self.robot.move(applied)
             except KeyboardInterrupt:

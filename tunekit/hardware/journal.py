@@ -11,6 +11,8 @@ Every record has ``seq`` (increasing, also across resumed sessions), ``type``, `
 - ``session``: a bench connected: ``format``, ``format_version``, ``screw_names``, ``screw_low``,
   ``screw_high``, ``max_move``, ``on_limit``, ``dry_run``, ``vna`` and ``robot`` (identities and
   settings), ``positions`` at connect, ``resumed`` (True when the journal already had records).
+- ``moving``: a move about to be sent: ``before`` and ``target`` ``(m,)`` (a process killed during
+  the motion leaves this as its last record, so a resume knows the unit stands at one of the two).
 - ``move``: ``requested`` / ``applied`` ``(m,)`` relative moves (normalised screw units), ``before``
   and ``after`` positions read from the robot, ``limited`` ``(m,)`` which screws the safety layer
   cut (soft limit or maximum move), ``dry_run``, ``duration_s``.
@@ -162,6 +164,22 @@ def write_touchstone(stem: str | Path, frequencies_mhz, s11, s21=None, positions
     network.comments = "\n".join(lines)
     network.write_touchstone(filename=stem.name, dir=str(stem.parent))
     return stem.with_suffix(".s2p" if s21 is not None else ".s1p")
+
+
+def last_positions(records: list[dict[str, Any]]) -> list[np.ndarray] | None:
+    """Where a journal leaves the screws: ``[positions]``, or ``[before, target]`` after an unfinished move.
+
+    None when no record holds positions.
+    """
+    for record in reversed(records):
+        if record.get("type") == "moving":
+            return [np.asarray(record["before"], dtype=np.float64), np.asarray(record["target"], dtype=np.float64)]
+        if record.get("type") == "session" or record.get("type") == "move" and record.get("dry_run"):
+            continue  # a session records what the robot claimed at connect; a dry run moved nothing
+        for key in ("after", "positions"):
+            if record.get(key) is not None:
+                return [np.asarray(record[key], dtype=np.float64)]
+    return None
 
 
 def read_journal(folder: str | Path, missing_ok: bool = False) -> list[dict[str, Any]]:

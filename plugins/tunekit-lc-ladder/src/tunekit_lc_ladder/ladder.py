@@ -92,7 +92,7 @@ class LCLadderFilter(FilterModel):
         span_mhz: Annotated[float, Field(gt=0)] | None = None,
         num_points: Annotated[int, Field(ge=2, le=100_000)] = 201,
         impedance_ohm: Annotated[float, Field(gt=0)] = 50.0,
-        q_inductor: Annotated[float, Field(gt=0)] = 200.0,
+        q_inductor: Annotated[float, Field(gt=0, allow_inf_nan=True)] = 200.0,  # inf: lossless; NaN fails gt=0
         trimmer_sensitivity: Annotated[float, Field(gt=0, lt=0.3)] = 0.06,
         cap_tolerance: Annotated[float, Field(ge=0, lt=0.5)] = 0.03,
         inductor_tolerance: Annotated[float, Field(ge=0, lt=0.5)] = 0.01,
