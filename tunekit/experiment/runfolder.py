@@ -28,7 +28,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from tunekit.errors import RunError, TunekitError
+from tunekit.errors import TunekitError
 from tunekit.safety import redact_argv, redact_text
 
 STATUS_RUNNING, STATUS_COMPLETED = "running", "completed"
