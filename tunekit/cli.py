@@ -325,14 +325,23 @@ def _type_name(annotation) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; returns the exit code."""
+    code = 0
     try:
         cli.main(args=argv, prog_name="tunekit", standalone_mode=True)
     except SystemExit as exc:
-        code = exc.code
-        return code if isinstance(code, int) else (0 if code is None else 1)
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except KeyboardInterrupt:  # a Ctrl-C outside a command (start-up) or while one was being reported
-        return 130
-    return 0
+        code = 130
+    if code == 130:
+        # Python resets its own SIGINT handler to the default while it shuts down, and a Ctrl-C
+        # then would end the process as -2; an ignored signal stays ignored, so the exit stays 130.
+        import signal
+
+        try:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        except ValueError:
+            pass
+    return code
 
 
 if __name__ == "__main__":
