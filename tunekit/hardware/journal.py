@@ -11,6 +11,8 @@ Every record has ``seq`` (increasing, also across resumed sessions), ``type``, `
 - ``session``: a bench connected: ``format``, ``format_version``, ``screw_names``, ``screw_low``,
   ``screw_high``, ``max_move``, ``on_limit``, ``dry_run``, ``vna`` and ``robot`` (identities and
   settings), ``positions`` at connect, ``resumed`` (True when the journal already had records).
+- ``moving``: a move about to be sent: ``before`` and ``target`` ``(m,)`` (a process killed during
+  the motion leaves this as its last record, so a resume knows the unit stands at one of the two).
 - ``move``: ``requested`` / ``applied`` ``(m,)`` relative moves (normalised screw units), ``before``
   and ``after`` positions read from the robot, ``limited`` ``(m,)`` which screws the safety layer
   cut (soft limit or maximum move), ``dry_run``, ``duration_s``.
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -59,17 +62,20 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
 
 
-def _plain(value: Any) -> Any:
+def plain_json(value: Any) -> Any:
+    """``value`` as plain JSON data: arrays and tensors as lists, non-finite floats as None."""
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return plain_json(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        return plain_json(value.item())
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
+        return {k: plain_json(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
+        return [plain_json(v) for v in value]
     if hasattr(value, "tolist"):  # torch tensors
-        return value.tolist()
+        return plain_json(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # JSON has no NaN or inf; a reader in another language would refuse the line
     return value
 
 
@@ -103,8 +109,8 @@ class Journal:
         start = time.perf_counter()
         self.seq += 1
         record = {"seq": self.seq, "type": type, "time_utc": _now(), "t_s": round(time.monotonic() - self._t0, 6)}
-        record.update(_plain(fields))
-        line = json.dumps(record, allow_nan=True)
+        record.update(plain_json(fields))
+        line = json.dumps(record, allow_nan=False)
         if self._file.closed:
             raise JournalError(f"journal {str(self.path)!r} is closed")
         self._file.write(line + "\n")
@@ -158,6 +164,22 @@ def write_touchstone(stem: str | Path, frequencies_mhz, s11, s21=None, positions
     network.comments = "\n".join(lines)
     network.write_touchstone(filename=stem.name, dir=str(stem.parent))
     return stem.with_suffix(".s2p" if s21 is not None else ".s1p")
+
+
+def last_positions(records: list[dict[str, Any]]) -> list[np.ndarray] | None:
+    """Where a journal leaves the screws: ``[positions]``, or ``[before, target]`` after an unfinished move.
+
+    None when no record holds positions.
+    """
+    for record in reversed(records):
+        if record.get("type") == "moving":
+            return [np.asarray(record["before"], dtype=np.float64), np.asarray(record["target"], dtype=np.float64)]
+        if record.get("type") == "session" or record.get("type") == "move" and record.get("dry_run"):
+            continue  # a session records what the robot claimed at connect; a dry run moved nothing
+        for key in ("after", "positions"):
+            if record.get(key) is not None:
+                return [np.asarray(record[key], dtype=np.float64)]
+    return None
 
 
 def read_journal(folder: str | Path, missing_ok: bool = False) -> list[dict[str, Any]]:
