@@ -1,0 +1,461 @@
+"""The coupling matrix that explains a measured sweep: direct optimisation, batched over sweeps.
+
+Model of a measurement (``docs/diagnosis.md``)::
+
+    S11_meas = S11(M, g) exp(-j (a1 + b1 x))       S22_meas = S22(M, g) exp(-j (a2 + b2 x))
+    S21_meas = S21(M, g) exp(-j ((a1 + a2) + (b1 + b2) x) / 2)
+
+with ``S(M, g)`` the coupling-matrix response (``tunekit.filters.response``), ``g_k = 1/(FBW Qu_k)``
+the resonator loss (one value or one per resonator), ``x = (f - f0) / BW`` and ``a, b`` the port phase
+loading (``a = 2 theta``, ``b = 4 pi tau BW``). The unknowns are the topology's entries of ``M`` (every
+resonator's self coupling and the design's non-zero couplings, plus any extra ones asked for), ``g``
+and the four phase terms. A centre-frequency offset is a common shift of every self coupling, so it is
+not a separate unknown: it is read off the fitted diagonal (``frequency_offset_mhz``).
+
+Method: Levenberg-Marquardt on the complex residual with the closed-form Jacobian
+``d(A^-1) = -A^-1 dA A^-1`` (one (N+2) x (N+2) solve per frequency point gives the two port columns
+of ``A^-1``, and every derivative is a product of two of their entries). A first stage weighs every
+point alike (robust far from the solution); a second weighs each point by the trace noise
+``1 / (sigma_rel |S| + floor)`` so the normalised residual reads in units of the noise: about 1 for a
+model that explains the sweep, and a fit whose residual exceeds ``reliable_residual`` is flagged as
+not reliable. Several starts (the design, then the design with random resonator detunings) run side
+by side and the best is kept. Everything is batched: ``(n, P)`` sweeps in, ``(n, N+2, N+2)`` out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from tunekit.errors import TunekitError
+
+
+class ExtractionError(TunekitError):
+    """A sweep or a topology the extraction cannot work with."""
+
+
+@dataclass(frozen=True)
+class Topology:
+    """Which entries of the ``(N+2) x (N+2)`` matrix are unknowns.
+
+    Attributes:
+        size: ``N + 2``.
+        entries: ``(i, j)`` with ``i <= j``: every resonator's self coupling ``(k, k)``, then the couplings.
+    """
+
+    size: int
+    entries: tuple[tuple[int, int], ...]
+
+    @classmethod
+    def of_design(cls, design: np.ndarray, extra: list[tuple[int, int]] | None = None) -> "Topology":
+        """Every self coupling of the resonators, the non-zero couplings of ``design`` and ``extra`` ones."""
+        design = np.asarray(design, dtype=float)
+        size = design.shape[0]
+        entries = [(k, k) for k in range(1, size - 1)]
+        for i in range(size):
+            for j in range(i + 1, size):
+                if design[i, j] != 0.0 or (i, j) in (extra or ()):
+                    entries.append((i, j))
+        for i, j in extra or ():
+            i, j = min(i, j), max(i, j)
+            if not (0 <= i < j < size):
+                raise ExtractionError(f"extra coupling ({i}, {j}) lies outside a {size} x {size} matrix "
+                                      f"(rows 0 = S, 1..{size - 2}, {size - 1} = L)")
+            if (i, j) not in entries:
+                entries.append((i, j))
+        return cls(size, tuple(entries))
+
+    @property
+    def order(self) -> int:
+        return self.size - 2
+
+    def index(self, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+        rows = torch.tensor([i for i, _ in self.entries], device=device)
+        cols = torch.tensor([j for _, j in self.entries], device=device)
+        return rows, cols
+
+    def values(self, matrix: torch.Tensor) -> torch.Tensor:
+        """``(..., E)`` the topology's entries of ``(..., N+2, N+2)`` matrices."""
+        rows, cols = self.index(matrix.device)
+        return matrix[..., rows, cols]
+
+    def matrix(self, values: torch.Tensor) -> torch.Tensor:
+        """``(n, N+2, N+2)`` symmetric matrices from ``(n, E)`` entry values."""
+        rows, cols = self.index(values.device)
+        out = values.new_zeros(values.shape[0], self.size, self.size)
+        out[:, rows, cols] = values
+        out[:, cols, rows] = values
+        return out
+
+    def names(self) -> list[str]:
+        """``M11``, ``MS1``, ``M2-11``: rows named S, 1..N, L."""
+        label = lambda k: "S" if k == 0 else ("L" if k == self.size - 1 else str(k))  # noqa: E731
+        sep = lambda i, j: "-" if self.size - 2 >= 10 and i not in (0, self.size - 1) and j not in (0, self.size - 1) else ""  # noqa: E731
+        return [f"M{label(i)}{sep(i, j)}{label(j)}" for i, j in self.entries]
+
+
+@dataclass
+class NoiseModel:
+    """Trace noise of the VNA: the residual is read in its units.
+
+    Attributes:
+        magnitude_db: standard deviation of |S| in dB.
+        phase_deg: standard deviation of the phase in degrees.
+        floor_db: absolute noise floor, dB (the trace noise of a null).
+    """
+
+    magnitude_db: float = 0.05
+    phase_deg: float = 0.5
+    floor_db: float = -70.0
+
+    @property
+    def relative(self) -> float:
+        """Standard deviation of each real component of ``S / |S|``."""
+        m = self.magnitude_db * math.log(10.0) / 20.0
+        p = math.radians(self.phase_deg)
+        return math.sqrt(0.5 * (m * m + p * p))
+
+    @property
+    def floor(self) -> float:
+        return 10.0 ** (self.floor_db / 20.0)
+
+
+@dataclass
+class Extraction:
+    """What the fit found, one row per sweep.
+
+    Attributes:
+        matrix: ``(n, N+2, N+2)`` extracted coupling matrices.
+        loss: ``(n, N)`` resonator loss ``g_k = 1/(FBW Qu_k)`` (equal entries when one Q is fitted).
+        phase: ``(n, 4)`` ``a1, b1, a2, b2``, rad (see the module docstring).
+        residual: ``(n,)`` rms complex residual in units of the trace noise.
+        residual_abs: ``(n,)`` rms complex residual |S_meas - S_model| (linear).
+        fit_error_db: ``(n,)`` rms of the dB difference of |S11| and |S21|, model against measurement.
+        worst_error_db: ``(n,)`` the largest such dB difference (points above the noise floor).
+        reliable: ``(n,)`` bool, the residual is within ``reliable_residual`` noise units.
+        iterations: LM iterations run.
+        fractional_bandwidth: ``BW / f0`` of the plan the fit used.
+    """
+
+    matrix: torch.Tensor
+    loss: torch.Tensor
+    phase: torch.Tensor
+    residual: torch.Tensor
+    residual_abs: torch.Tensor
+    fit_error_db: torch.Tensor
+    worst_error_db: torch.Tensor
+    reliable: torch.Tensor
+    iterations: int
+    fractional_bandwidth: float
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def q_unloaded(self) -> torch.Tensor:
+        """``(n, N)`` unloaded Q of each resonator (inf where the fitted loss is 0)."""
+        return 1.0 / (self.fractional_bandwidth * self.loss.clamp_min(0.0))
+
+
+def port_columns(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor) -> torch.Tensor:
+    """``(n, P, N+2, 2)`` the S and L columns of ``A(lam)^-1``, ``A = lam W - jR + M - jG``.
+
+    Args:
+        matrix: ``(n, N+2, N+2)`` real.
+        lam: ``(P,)`` normalised frequencies.
+        loss: ``(n, N)`` resonator loss.
+    """
+    n, size, _ = matrix.shape
+    complex_dtype = torch.complex128 if matrix.dtype == torch.float64 else torch.complex64
+    w = torch.ones(size, dtype=matrix.dtype, device=matrix.device)
+    w[0] = w[-1] = 0.0
+    diagonal_imag = torch.zeros(n, size, dtype=matrix.dtype, device=matrix.device)
+    diagonal_imag[:, 0] = diagonal_imag[:, -1] = -1.0
+    diagonal_imag[:, 1:-1] = -loss
+    a = matrix[:, None].to(complex_dtype) + torch.diag_embed(
+        torch.complex(lam[None, :, None] * w, diagonal_imag[:, None, :].expand(-1, lam.shape[0], -1))
+    )
+    rhs = torch.zeros(size, 2, dtype=complex_dtype, device=matrix.device)
+    rhs[0, 0] = rhs[-1, 1] = 1.0
+    return torch.linalg.solve(a, rhs.expand(n, lam.shape[0], size, 2))
+
+
+class _Model:
+    """Measured S-parameters of the parameter vector ``[entries, loss, phase]`` and their Jacobian."""
+
+    def __init__(self, topology: Topology, lam: torch.Tensor, x: torch.Tensor, per_resonator_q: bool, ports: int):
+        self.topology = topology
+        self.lam, self.x = lam, x
+        self.per_resonator_q = per_resonator_q
+        self.ports = ports  # 1: S11 only; 2: S11, S21; 3: S11, S21, S22
+        self.num_entries = len(topology.entries)
+        self.num_loss = topology.order if per_resonator_q else 1
+        self.rows, self.cols = topology.index(lam.device)
+
+    @property
+    def num_params(self) -> int:
+        return self.num_entries + self.num_loss + 4
+
+    def split(self, p: torch.Tensor):
+        e, nl = self.num_entries, self.num_loss
+        loss = p[:, e : e + nl].expand(-1, self.topology.order) if nl == 1 else p[:, e : e + nl]
+        return self.topology.matrix(p[:, :e]), loss, p[:, e + nl :]
+
+    def __call__(self, p: torch.Tensor, jacobian: bool):
+        """``(n, C, P)`` complex measured curves (C = S11, S21, S22 as ``ports`` asks) and
+        ``(n, C, P, q)`` their derivatives (or None)."""
+        matrix, loss, phase = self.split(p)
+        x_cols = port_columns(matrix, self.lam, loss.clamp_min(0.0))  # (n, P, K, 2)
+        xs, xl = x_cols[..., 0], x_cols[..., 1]  # (n, P, K): A^-1[:, S], A^-1[:, L]
+        s11 = 1.0 + 2j * xs[..., 0]
+        s21 = -2j * xl[..., 0]
+        s22 = 1.0 + 2j * xl[..., -1]
+        a1, b1, a2, b2 = (phase[:, k, None] for k in range(4))
+        x = self.x[None, :]
+        e11 = torch.exp(-1j * (a1 + b1 * x))
+        e22 = torch.exp(-1j * (a2 + b2 * x))
+        e21 = torch.exp(-0.5j * ((a1 + a2) + (b1 + b2) * x))
+        curves = [s11 * e11, s21 * e21, s22 * e22][: self.ports]
+        out = torch.stack(curves, dim=1)
+        if not jacobian:
+            return out, None
+        i, j = self.rows, self.cols
+        diag = (i == j).to(xs.dtype)
+        # d A^-1_ab / dM_ij = -(A^-1_ai A^-1_jb + A^-1_aj A^-1_ib) (i != j), -A^-1_ai A^-1_ib (i == j)
+        scale = 1.0 - 0.5 * diag
+        d_ss = -2.0 * scale * xs[..., i] * xs[..., j]
+        d_ls = -scale * (xl[..., i] * xs[..., j] + xl[..., j] * xs[..., i])
+        d_ll = -2.0 * scale * xl[..., i] * xl[..., j]
+        # d A^-1_ab / dg_k = j A^-1_ak A^-1_bk
+        g_ss = 1j * xs[..., 1:-1] ** 2
+        g_ls = 1j * xl[..., 1:-1] * xs[..., 1:-1]
+        g_ll = 1j * xl[..., 1:-1] ** 2
+        if self.num_loss == 1:
+            g_ss, g_ls, g_ll = (t.sum(dim=-1, keepdim=True) for t in (g_ss, g_ls, g_ll))
+        zeros = torch.zeros_like(out[:, 0, :, None]).expand(-1, -1, 1)
+        x3 = self.x[None, :, None]
+
+        def phase_terms(curve, w1, w2):
+            c = curve[..., None]
+            return torch.cat((-1j * w1 * c, -1j * w1 * x3 * c, -1j * w2 * c, -1j * w2 * x3 * c), dim=-1)
+
+        j11 = torch.cat((2j * d_ss, 2j * g_ss) , dim=-1) * e11[..., None]
+        j11 = torch.cat((j11, phase_terms(curves[0], 1.0, 0.0)), dim=-1)
+        parts = [j11]
+        if self.ports >= 2:
+            j21 = torch.cat((-2j * d_ls, -2j * g_ls), dim=-1) * e21[..., None]
+            parts.append(torch.cat((j21, phase_terms(curves[1], 0.5, 0.5)), dim=-1))
+        if self.ports >= 3:
+            j22 = torch.cat((2j * d_ll, 2j * g_ll), dim=-1) * e22[..., None]
+            parts.append(torch.cat((j22, phase_terms(curves[2], 0.0, 1.0)), dim=-1))
+        del zeros
+        return out, torch.stack(parts, dim=1)
+
+
+def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, weight: torch.Tensor,
+                         iterations: int, tolerance: float = 1e-10):
+    """Batched LM on ``sum |weight (S(p) - data)|^2``; ``p`` ``(n, q)``, ``data``/``weight`` ``(n, C, P)``."""
+    n, q = p.shape
+    damping = torch.full((n,), 1e-3, dtype=p.dtype, device=p.device)
+    curves, jac = model(p, True)
+    r = weight * (curves - data)
+    cost = (r.abs() ** 2).sum(dim=(1, 2))
+    eye = torch.eye(q, dtype=p.dtype, device=p.device)
+    done = torch.zeros(n, dtype=torch.bool, device=p.device)
+    used = 0
+    for used in range(1, iterations + 1):
+        jw = (weight[..., None] * jac).reshape(n, -1, q)
+        jtj = (jw.conj().transpose(1, 2) @ jw).real
+        jtr = (jw.conj().transpose(1, 2) @ r.reshape(n, -1, 1)).real[..., 0]
+        diag = torch.diagonal(jtj, dim1=1, dim2=2).clamp_min(1e-12)
+        system = jtj + damping[:, None, None] * torch.diag_embed(diag) + 1e-15 * eye
+        step = -torch.linalg.solve(system, jtr)
+        step = torch.where(done[:, None], torch.zeros_like(step), step)
+        trial = p + step
+        trial_curves, trial_jac = model(trial, True)
+        trial_r = weight * (trial_curves - data)
+        trial_cost = (trial_r.abs() ** 2).sum(dim=(1, 2))
+        better = (trial_cost < cost) & torch.isfinite(trial_cost) & ~done
+        gain = (cost - trial_cost) / cost.clamp_min(1e-300)
+        p = torch.where(better[:, None], trial, p)
+        r = torch.where(better[:, None, None], trial_r, r)
+        jac = torch.where(better[:, None, None, None], trial_jac, jac)
+        done = done | (better & (gain < tolerance)) | (damping > 1e12)
+        cost = torch.where(better, trial_cost, cost)
+        damping = torch.where(better, (damping / 3.0).clamp_min(1e-9), damping * 4.0)
+        if bool(done.all()):
+            break
+    return p, cost, used
+
+
+def extract(
+    frequencies_mhz: torch.Tensor,
+    s11: torch.Tensor,
+    s21: torch.Tensor | None,
+    s22: torch.Tensor | None,
+    *,
+    passband_mhz: tuple[float, float],
+    design: np.ndarray | torch.Tensor,
+    q_unloaded: float = math.inf,
+    topology: Topology | None = None,
+    start: torch.Tensor | None = None,
+    per_resonator_q: bool = False,
+    fit_phase: bool = True,
+    noise: NoiseModel | None = None,
+    restarts: int = 12,
+    start_spread: float = 0.3,
+    iterations: int = 60,
+    reliable_residual: float = 3.0,
+    seed: int = 0,
+) -> Extraction:
+    """Fit the coupling matrix, resonator loss and port phase loading to measured sweeps.
+
+    Args:
+        frequencies_mhz: ``(P,)`` sweep frequencies, MHz.
+        s11: ``(n, P)`` complex measured S11.
+        s21: ``(n, P)`` complex S21, or None (a reflection-only fit is refused: the matrix is not
+            determined by S11 alone).
+        s22: ``(n, P)`` complex S22, or None (S11 and S21 only).
+        passband_mhz: ``(f1, f2)`` of the design, MHz: fixes the normalised frequency.
+        design: ``(N+2, N+2)`` design matrix: the start and the topology.
+        q_unloaded: starting unloaded Q (inf: start lossless).
+        topology: the unknown entries (default: ``Topology.of_design(design)``).
+        start: ``(n, N+2, N+2)`` starting matrices instead of the design (a tuner's prediction).
+        per_resonator_q: fit one Q per resonator instead of one for all.
+        fit_phase: fit the port phase loading (off for sweeps known to be de-embedded).
+        noise: the trace noise the residual is measured against.
+        restarts: a sweep whose fit from the start is not reliable is fitted again from this many
+            starts that detune the resonators by ``start_spread`` times a standard normal; the best
+            fit is kept (0: no second try).
+        start_spread: standard deviation of the extra starts' detunings, normalised frequency.
+        iterations: LM iterations per stage.
+        reliable_residual: a fit whose rms residual exceeds this many noise units is not reliable.
+        seed: seed of the extra starts.
+
+    Returns:
+        ``Extraction`` with one row per sweep.
+    """
+    noise = noise or NoiseModel()
+    if s21 is None:
+        raise ExtractionError("the extraction needs S21 as well as S11 (a 1-port sweep does not determine the "
+                              "coupling matrix); measure or export a 2-port sweep (.s2p)")
+    dtype = torch.float64
+    device = s11.device
+    f = torch.as_tensor(frequencies_mhz, dtype=dtype, device=device).reshape(-1)
+    f1, f2 = float(passband_mhz[0]), float(passband_mhz[1])
+    f0, bw = math.sqrt(f1 * f2), f2 - f1
+    lam = (f0 / bw) * (f / f0 - f0 / f)
+    x = (f - f0) / bw
+    design_t = torch.as_tensor(np.asarray(design, dtype=float), dtype=dtype, device=device)
+    topology = topology or Topology.of_design(design_t.cpu().numpy())
+    if design_t.shape != (topology.size, topology.size):
+        raise ExtractionError(f"design matrix {tuple(design_t.shape)} does not fit a topology of size {topology.size}")
+    curves = [s11, s21] + ([s22] if s22 is not None else [])
+    data = torch.stack([torch.as_tensor(c, device=device).to(torch.complex128) for c in curves], dim=1)  # (n, C, P)
+    n = data.shape[0]
+    model = _Model(topology, lam, x, per_resonator_q, data.shape[1])
+
+    # starting point: design (or the given start), loss from q_unloaded, phase from the far skirts
+    base = design_t.expand(n, -1, -1) if start is None else torch.as_tensor(start, dtype=dtype, device=device)
+    fbw = bw / f0
+    g0 = 0.0 if math.isinf(q_unloaded) else 1.0 / (fbw * q_unloaded)
+    p0 = torch.cat(
+        (topology.values(base), torch.full((n, model.num_loss), g0, dtype=dtype, device=device),
+         torch.zeros(n, 4, dtype=dtype, device=device)), dim=1)
+    # the skirts' phase estimate is poor on a narrow sweep of a detuned unit, so the first fit starts at
+    # zero phase loading and the estimate seeds the restarts
+    skirt_phase = _initial_phase(model, p0, data, x) if fit_phase else p0[:, -4:]
+    mask = torch.ones(model.num_params, dtype=dtype, device=device)
+    if not fit_phase:
+        mask[-4:] = 0.0
+    masked = _Masked(model, mask)
+    frozen = _Masked(model, torch.cat((mask[:-4], torch.zeros(4, dtype=dtype, device=device))))
+    p, cost, used = _fit(frozen, masked, p0, data, noise, iterations)
+    matrix, loss, phase = model.split(p)
+    fitted, _ = model(p, False)
+    result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used, fbw)
+    retry = (~result.reliable).nonzero().flatten()
+    if restarts > 0 and retry.numel() > 0:
+        generator = torch.Generator(device="cpu").manual_seed(int(seed))
+        k = retry.numel()
+        kick = start_spread * torch.randn(k, restarts, topology.order, generator=generator, dtype=dtype).to(device)
+        kick[:, 0] = 0.0
+        rep = p0[retry, None].repeat(1, restarts, 1)
+        rep[:, :, : topology.order] += kick
+        rep[:, ::2, -4:] = skirt_phase[retry, None]
+        p_rep, cost_rep, used_rep = _fit(frozen, masked, rep.reshape(k * restarts, -1), data[retry].repeat_interleave(restarts, dim=0),
+                                         noise, iterations)
+        best = cost_rep.reshape(k, restarts).argmin(dim=1)
+        p_best = p_rep.reshape(k, restarts, -1)[torch.arange(k, device=device), best]
+        improved = cost_rep.reshape(k, restarts).min(dim=1).values < cost[retry]
+        p = p.index_copy(0, retry, torch.where(improved[:, None], p_best, p[retry]))
+        matrix, loss, phase = model.split(p)
+        fitted, _ = model(p, False)
+        result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used + used_rep, fbw)
+        result.extra["restarted"] = int(k)
+    return result
+
+
+class _Masked:
+    """A model whose masked-out parameters stay at their start (the LM step is zeroed there)."""
+
+    def __init__(self, model: _Model, mask: torch.Tensor):
+        self.model, self.mask = model, mask
+
+    def __call__(self, p, jacobian):
+        out, jac = self.model(p, jacobian)
+        if jac is not None:
+            jac = jac * self.mask
+        return out, jac
+
+
+def _fit(frozen, model, p0: torch.Tensor, data: torch.Tensor, noise: NoiseModel, iterations: int):
+    """Two LM stages: every point weighed alike with the phase loading held (``frozen``), then
+    everything free and weighed by the trace noise. Returns ``p, cost, iterations``."""
+    uniform = torch.ones(data.shape, dtype=p0.dtype, device=p0.device)
+    p, _, used1 = _levenberg_marquardt(frozen, p0, data, uniform, iterations)
+    weight = 1.0 / (noise.relative * data.abs() + noise.floor)
+    p, cost, used2 = _levenberg_marquardt(model, p, data, weight, iterations)
+    return p, cost, used1 + used2
+
+
+def _initial_phase(model: _Model, p0: torch.Tensor, data: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``(n, 4)`` phase loading from the skirts: the linear phase of ``S_meas / S_design`` where the
+    design reflects almost everything (|S11| > 0.9), as in Meng & Wu's de-embedding."""
+    nominal, _ = model(p0, False)
+    out = torch.zeros(p0.shape[0], 4, dtype=p0.dtype, device=p0.device)
+    for k, port in ((0, 0), (2, 2)):
+        if port >= data.shape[1]:
+            out[:, k : k + 2] = out[:, 0:2]
+            continue
+        ratio = data[:, port] / nominal[:, port]
+        far = nominal[:, port].abs() > 0.9  # (n, P)
+        angle = -torch.angle(ratio)
+        for row in range(p0.shape[0]):  # once per sweep, at the start only
+            idx = far[row].nonzero().flatten()
+            if idx.numel() < 4:
+                continue
+            phase = torch.tensor(np.unwrap(angle[row, idx].cpu().numpy()), dtype=p0.dtype, device=p0.device)
+            design = torch.stack((torch.ones_like(x[idx]), x[idx]), dim=1)
+            coef = torch.linalg.lstsq(design, phase[:, None]).solution[:, 0]
+            coef[0] = torch.remainder(coef[0] + math.pi, 2 * math.pi) - math.pi
+            out[row, k : k + 2] = coef
+    return out
+
+
+def _summary(matrix, loss, phase, fitted, data, noise: NoiseModel, reliable_residual, iterations, fbw) -> Extraction:
+    weight = 1.0 / (noise.relative * data.abs() + noise.floor)
+    normalised = (weight * (fitted - data)).abs()
+    # each complex point carries two real components of unit variance under the noise model
+    residual = torch.sqrt((normalised**2).mean(dim=(1, 2)) / 2.0)
+    residual_abs = torch.sqrt(((fitted - data).abs() ** 2).mean(dim=(1, 2)))
+    db = lambda s: 20.0 * torch.log10(s.abs().clamp_min(1e-15))  # noqa: E731
+    curves = min(2, data.shape[1])
+    diff = (db(fitted[:, :curves]) - db(data[:, :curves])).abs()
+    visible = db(data[:, :curves]) > noise.floor_db + 20.0
+    diff = torch.where(visible, diff, torch.zeros_like(diff))
+    fit_error_db = torch.sqrt((diff**2).sum(dim=(1, 2)) / visible.sum(dim=(1, 2)).clamp_min(1))
+    worst = diff.amax(dim=(1, 2))
+    reliable = torch.isfinite(residual) & (residual <= reliable_residual)
+    return Extraction(matrix, loss, phase, residual, residual_abs, fit_error_db, worst, reliable, iterations, fbw)
