@@ -4,11 +4,12 @@ from tunekit.agents.base import Agent, EnvSpec
 from tunekit.agents.classical import CoordinateSearch, RandomSearch
 from tunekit.agents.ddpg import DDPG
 from tunekit.agents.dqn import DQN
+from tunekit.agents.model_tuner import ModelTuner
 from tunekit.agents.ppo import PPO
 from tunekit.agents.td3 import TD3
 from tunekit.hookspecs import hookimpl
 
-__all__ = ["Agent", "EnvSpec", "DDPG", "TD3", "DQN", "PPO", "CoordinateSearch", "RandomSearch"]
+__all__ = ["Agent", "EnvSpec", "DDPG", "TD3", "DQN", "PPO", "CoordinateSearch", "RandomSearch", "ModelTuner"]
 
 
 @hookimpl
@@ -19,3 +20,4 @@ def register_agents(register):
     register(PPO, "ppo")
     register(CoordinateSearch, "coordinate-search")
     register(RandomSearch, "random-search")
+    register(ModelTuner, "model-tuner")

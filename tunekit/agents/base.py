@@ -36,6 +36,8 @@ class EnvSpec:
         device: torch device of every tensor exchanged.
         passband: ``(P,)`` bool, the points of ``observations["s11_db"]`` inside the spec's
             passband (what a technician reads off the VNA's limit lines); None when unknown.
+        filter_model: the recipe's simulated filter (its design and screw model), for tuners that
+            work from a model of the filter; on a bench this is the simulator, not the bench.
     """
 
     num_envs: int
@@ -48,6 +50,7 @@ class EnvSpec:
     action_high: torch.Tensor
     device: torch.device
     passband: torch.Tensor | None = None
+    filter_model: Any = None
 
 
 class Agent(ABC):

@@ -147,6 +147,7 @@ def env_spec(env: TuningEnv) -> EnvSpec:
         action_high=torch.ones(m, device=env.device),
         device=env.device,
         passband=env.spec.passband_mask(env.filter.frequencies_mhz.to(env.device)),
+        filter_model=env.filter,
     )
 
 

@@ -19,6 +19,7 @@ def register_filter_models(register):
 
 @hookimpl
 def register_commands(cli):
-    from tunekit.filters.commands import add_commands
+    from tunekit.filters import commands, diagnose
 
-    add_commands(cli)
+    commands.add_commands(cli)
+    diagnose.add_commands(cli)

@@ -181,6 +181,19 @@ def port_columns(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor) ->
     return torch.linalg.solve(a, rhs.expand(n, lam.shape[0], size, 2))
 
 
+def measured_response(result: "Extraction", frequencies_mhz: torch.Tensor, passband_mhz: tuple[float, float]):
+    """``(S11, S21, S22)`` ``(n, P)`` of the extracted models at the measurement plane (phase loading on)."""
+    f = torch.as_tensor(frequencies_mhz, dtype=torch.float64).reshape(-1)
+    f1, f2 = passband_mhz
+    f0, bw = math.sqrt(f1 * f2), f2 - f1
+    topology = Topology(result.matrix.shape[-1], tuple((i, j) for i in range(result.matrix.shape[-1])
+                                                        for j in range(i, result.matrix.shape[-1])))
+    model = _Model(topology, (f0 / bw) * (f / f0 - f0 / f), (f - f0) / bw, True, 3)
+    p = torch.cat((topology.values(result.matrix.double()), result.loss.double(), result.phase.double()), dim=1)
+    curves, _ = model(p, False)
+    return curves[:, 0], curves[:, 1], curves[:, 2]
+
+
 class _Model:
     """Measured S-parameters of the parameter vector ``[entries, loss, phase]`` and their Jacobian."""
 
@@ -254,15 +267,20 @@ class _Model:
 
 
 def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, weight: torch.Tensor,
-                         iterations: int, tolerance: float = 1e-10):
-    """Batched LM on ``sum |weight (S(p) - data)|^2``; ``p`` ``(n, q)``, ``data``/``weight`` ``(n, C, P)``."""
+                         iterations: int, good_enough: float, tolerance: float = 1e-7):
+    """Batched LM on ``sum |weight (S(p) - data)|^2``; ``p`` ``(n, q)``, ``data``/``weight`` ``(n, C, P)``.
+
+    A row stops when its rms weighted residual is below ``good_enough``, when an accepted step gains
+    less than ``tolerance`` of the cost, or when its steps shrink to nothing.
+    """
     n, q = p.shape
     damping = torch.full((n,), 1e-3, dtype=p.dtype, device=p.device)
     curves, jac = model(p, True)
     r = weight * (curves - data)
     cost = (r.abs() ** 2).sum(dim=(1, 2))
     eye = torch.eye(q, dtype=p.dtype, device=p.device)
-    done = torch.zeros(n, dtype=torch.bool, device=p.device)
+    floor = good_enough**2 * data[0].numel()
+    done = cost < floor
     used = 0
     for used in range(1, iterations + 1):
         jw = (weight[..., None] * jac).reshape(n, -1, q)
@@ -281,8 +299,9 @@ def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, wei
         p = torch.where(better[:, None], trial, p)
         r = torch.where(better[:, None, None], trial_r, r)
         jac = torch.where(better[:, None, None, None], trial_jac, jac)
-        done = done | (better & (gain < tolerance)) | (damping > 1e12)
         cost = torch.where(better, trial_cost, cost)
+        tiny = step.abs().amax(dim=1) <= 1e-10 * (1.0 + p.abs().amax(dim=1))
+        done = done | (better & (gain < tolerance)) | (damping > 1e12) | (cost < floor) | tiny
         damping = torch.where(better, (damping / 3.0).clamp_min(1e-9), damping * 4.0)
         if bool(done.all()):
             break
@@ -414,9 +433,10 @@ def _fit(frozen, model, p0: torch.Tensor, data: torch.Tensor, noise: NoiseModel,
     """Two LM stages: every point weighed alike with the phase loading held (``frozen``), then
     everything free and weighed by the trace noise. Returns ``p, cost, iterations``."""
     uniform = torch.ones(data.shape, dtype=p0.dtype, device=p0.device)
-    p, _, used1 = _levenberg_marquardt(frozen, p0, data, uniform, iterations)
+    # stage one only has to come near: within a tenth of the noise of a full-reflection point
+    p, _, used1 = _levenberg_marquardt(frozen, p0, data, uniform, iterations, good_enough=0.1 * noise.relative)
     weight = 1.0 / (noise.relative * data.abs() + noise.floor)
-    p, cost, used2 = _levenberg_marquardt(model, p, data, weight, iterations)
+    p, cost, used2 = _levenberg_marquardt(model, p, data, weight, iterations, good_enough=0.01)
     return p, cost, used1 + used2
 
 

@@ -221,7 +221,7 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
             report["transfer"] = {"folder": str(transfer.folder), "mapping": transfer.label, "move_scale": move_scale}
         env = bench_env(TuningEnv)(model, observation, {}, EnvSettings(**env_settings), seed=recipe.seed, auto_reset=False)
         agent = policy.agent
-        spec_for_agent = env_spec(env)
+        spec_for_agent = dataclasses.replace(env_spec(env), filter_model=sim)  # the design, not the bench
         if transfer is not None:  # the old agent sees the old observation and moves at the old step
             spec_for_agent = dataclasses.replace(spec_for_agent, observation_dim=int(observation.source_dim),
                                                  step_size=float(recipe.env.step_size))

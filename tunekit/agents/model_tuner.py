@@ -1,0 +1,144 @@
+"""``model-tuner``: computer-aided tuning. Measure, extract the coupling matrix, turn the screws whose
+entries are off, repeat.
+
+Every step it reads the complex sweep (``observations["s11"]``, ``["s21"]``, ``["s22"]``), extracts
+the coupling matrix (``tunekit.filters.extraction``, warm-started from the previous extraction plus
+the predicted effect of the last move) and solves ``J dz = M_design - M_extracted`` over the entries
+the screws target (each resonator's self coupling; each coupled iris's coupling). ``J`` starts as
+the screw model's mean Jacobian (autograd through the simulator's ``matrix(screws, units)`` at the
+tuned positions of seeded units, ``tunekit.filters.diagnose.screw_jacobian``) and, with ``broyden``,
+is corrected after each move by Broyden's rank-one rule from the move made and the change
+extracted (aggressive space mapping). Each screw moves at most one action per step, so a move
+larger than ``step_size`` is travelled over several steps, re-aimed at every measurement.
+Every measurement is one env step: its step counts compare one to one with any other agent's.
+
+It needs the recipe's filter model (``EnvSpec.filter_model``: design, plan, screw model) and a
+2-port sweep; on a bench the screws it turns are the bench's, the model is the recipe's simulator.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import torch
+from pydantic import Field
+from tensordict import TensorDict
+
+from tunekit.agents.base import Agent, EnvSpec
+from tunekit.errors import TunekitError
+
+
+class ModelTuner(Agent):
+    """Computer-aided tuning by coupling-matrix extraction and the screw model's Jacobian.
+
+    Args:
+        gain: fraction of the computed move applied (1.0: all of it, travelled at one action per step).
+        broyden: update the Jacobian after each move from the extracted change (aggressive space mapping).
+        noise_db: trace noise of |S| the extraction judges its residual against, dB.
+        noise_deg: trace noise of the phase, degrees.
+        fit_phase: fit port phase loading (off when the sweep is known to be de-embedded).
+        iterations: LM iterations per stage of each extraction.
+        jacobian_units: seeded units the starting Jacobian is averaged over.
+    """
+
+    learns = False
+
+    def __init__(
+        self,
+        gain: Annotated[float, Field(gt=0, le=2)] = 1.0,
+        broyden: bool = True,
+        noise_db: Annotated[float, Field(gt=0)] = 0.05,
+        noise_deg: Annotated[float, Field(gt=0)] = 0.5,
+        fit_phase: bool = True,
+        iterations: Annotated[int, Field(ge=1, le=1000)] = 40,
+        jacobian_units: Annotated[int, Field(ge=1, le=4096)] = 32,
+        device: str = "cpu",
+    ):
+        self.gain = gain
+        self.broyden = broyden
+        self.noise_db, self.noise_deg = noise_db, noise_deg
+        self.fit_phase = fit_phase
+        self.iterations = iterations
+        self.jacobian_units = jacobian_units
+        self.device = torch.device(device)
+
+    def setup(self, spec: EnvSpec, seed: int) -> None:
+        from tunekit.filters.diagnose import require_coupling_model, screw_jacobian, target_rows
+        from tunekit.filters.extraction import NoiseModel, Topology
+
+        super().setup(spec, seed)
+        if spec.filter_model is None:
+            raise TunekitError("model-tuner needs the recipe's filter model (its design and screw model); "
+                               "this environment gives none")
+        model = require_coupling_model(spec.filter_model, "model-tuner")
+        if model.num_screws != spec.num_screws:
+            raise TunekitError(f"model-tuner: the filter model has {model.num_screws} screws, the environment "
+                               f"{spec.num_screws}")
+        self.model = model
+        self.device = torch.device(spec.device)
+        self._design = torch.as_tensor(model.design, dtype=torch.float64)
+        self._topology = Topology.of_design(model.design)
+        self._jacobian0 = screw_jacobian(model, self.jacobian_units)  # (m, K, K)
+        targets = target_rows(model)
+        self._rows = torch.tensor([i for i, _ in targets])
+        self._cols = torch.tensor([j for _, j in targets])
+        self._noise = NoiseModel(self.noise_db, self.noise_deg)
+        self._frequencies = model.frequencies_mhz.detach().to(torch.float64).cpu()
+        self._passband = (model.plan.f1_mhz, model.plan.f2_mhz)
+        self._q = float(getattr(model, "values", {}).get("q_unloaded", float("inf")))
+        self._allocate(spec.num_envs)
+
+    def _allocate(self, n: int) -> None:
+        m, size = self.spec.num_screws, self._design.shape[0]
+        self._fresh = torch.ones(n, dtype=torch.bool)
+        self._matrix = self._design.expand(n, size, size).clone()
+        self._moves = torch.zeros(n, m, dtype=torch.float64)  # screw moves since the start at the last measurement
+        j = self._jacobian0[:, self._rows, self._cols].T  # (T, m)
+        self._j = j.expand(n, -1, -1).clone()
+        self._j_full = self._jacobian0.expand(n, -1, -1, -1)  # (n, m, K, K) for predicting the whole matrix
+
+    def reset(self, env_ids: torch.Tensor) -> None:
+        env_ids = env_ids.cpu()
+        if env_ids.numel() and int(env_ids.max()) >= self._fresh.numel():
+            self._allocate(int(env_ids.max()) + 1)
+        self._fresh[env_ids] = True
+        self._moves[env_ids] = 0.0
+        self._matrix[env_ids] = self._design
+        self._j[env_ids] = self._jacobian0[:, self._rows, self._cols].T
+
+    def act(self, observations: TensorDict, explore: bool = False) -> torch.Tensor:
+        from tunekit.filters.extraction import extract
+
+        if "s21" not in observations.keys():
+            raise TunekitError("model-tuner needs S21 (a 2-port sweep); this filter model or bench measures S11 only")
+        n = observations["s11"].shape[0]
+        if n != self._fresh.numel():
+            self._allocate(n)
+        moves = observations["screw_moves"].to(torch.float64).cpu()
+        made = torch.where(self._fresh[:, None], torch.zeros_like(moves), moves - self._moves)  # (n, m)
+        # warm start: the last extraction plus the predicted effect of the move made since
+        predicted = self._matrix + torch.einsum("nm,mij->nij", made, self._jacobian0)
+        start = torch.where(self._fresh[:, None, None], self._design.expand_as(predicted), predicted)
+        s22 = observations["s22"].cpu() if "s22" in observations.keys() else None
+        fit = extract(self._frequencies, observations["s11"].cpu(), observations["s21"].cpu(), s22,
+                      passband_mhz=self._passband, design=self.model.design, q_unloaded=self._q,
+                      topology=self._topology, start=start, fit_phase=self.fit_phase, noise=self._noise,
+                      iterations=self.iterations, seed=int(self.seed))
+        extracted = fit.matrix  # (n, K, K)
+        rows, cols = self._rows, self._cols
+        if self.broyden:
+            change = extracted[:, rows, cols] - self._matrix[:, rows, cols]  # (n, T)
+            norm = (made * made).sum(dim=1)
+            update = (~self._fresh) & fit.reliable & (norm > 1e-12)
+            miss = change - (self._j @ made[..., None])[..., 0]
+            rank_one = miss[:, :, None] * made[:, None, :] / norm.clamp_min(1e-12)[:, None, None]
+            self._j = torch.where(update[:, None, None], self._j + rank_one, self._j)
+        gap = self._design[rows, cols][None] - extracted[:, rows, cols]  # (n, T)
+        dz = torch.linalg.lstsq(self._j, gap[..., None]).solution[..., 0] * self.gain
+        self._matrix = extracted
+        self._moves = moves
+        self._fresh[:] = False
+        action = (dz / self.spec.step_size).clamp(-1.0, 1.0)
+        low, high = self.spec.action_low.cpu().double(), self.spec.action_high.cpu().double()
+        action = torch.maximum(torch.minimum(action, high), low)
+        return action.to(device=self.device, dtype=torch.float32)
