@@ -1,7 +1,8 @@
 """``model-tuner``: computer-aided tuning. Measure, extract the coupling matrix, turn the screws whose
 entries are off, repeat.
 
-Every step it reads the complex sweep (``observations["s11"]``, ``["s21"]``, ``["s22"]``), extracts
+Every step it reads the complex sweep (``observations["s11"]``, ``["s21"]``, ``["s22"]``, real and
+imaginary parts), extracts
 the coupling matrix (``tunekit.filters.extraction``, warm-started from the previous extraction plus
 the predicted effect of the last move) and solves ``J dz = M_design - M_extracted`` over the entries
 the screws target (each resonator's self coupling; each coupled iris's coupling). ``J`` starts as
@@ -119,8 +120,9 @@ class ModelTuner(Agent):
         # warm start: the last extraction plus the predicted effect of the move made since
         predicted = self._matrix + torch.einsum("nm,mij->nij", made, self._jacobian0)
         start = torch.where(self._fresh[:, None, None], self._design.expand_as(predicted), predicted)
-        s22 = observations["s22"].cpu() if "s22" in observations.keys() else None
-        fit = extract(self._frequencies, observations["s11"].cpu(), observations["s21"].cpu(), s22,
+        curve = lambda name: torch.view_as_complex(observations[name].cpu().to(torch.float64).contiguous())  # noqa: E731
+        s22 = curve("s22") if "s22" in observations.keys() else None
+        fit = extract(self._frequencies, curve("s11"), curve("s21"), s22,
                       passband_mhz=self._passband, design=self.model.design, q_unloaded=self._q,
                       topology=self._topology, start=start, fit_phase=self.fit_phase, noise=self._noise,
                       iterations=self.iterations, seed=int(self.seed))

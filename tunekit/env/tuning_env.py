@@ -90,8 +90,8 @@ class TuningEnv(VecEnv):
         ``policy``: ``(n, observation.dim)`` the features; ``s11_db``: ``(n, P)`` the measured
         curve; ``margin_db``: ``(n,)`` how far the
         unit is inside its spec (>= 0 passes); ``screw_moves``: ``(n, m)`` screws relative to the
-        episode start (all a robot knows of its screws); ``s11``, ``s21``, ``s22``: ``(n, P)`` the
-        complex sweep (S21/S22 when the model measures them). Classical tuners use the measured groups.
+        episode start (all a robot knows of its screws); ``s11``, ``s21``, ``s22``: ``(n, P, 2)`` the
+        complex sweep as real and imaginary parts (S21/S22 when the model measures them). Classical tuners use the measured groups.
 
     Extras of ``step``:
         ``time_outs``, ``terminated``: ``(n,)`` bool, why an episode ended;
@@ -256,13 +256,12 @@ class TuningEnv(VecEnv):
             "s11_db": sweep.s11_db().to(OBS_DTYPE),
             "margin_db": margin.to(OBS_DTYPE),
             "screw_moves": moves.to(OBS_DTYPE),
-            # the complex sweep, for tuners that extract a model from it (tunekit.agents.model_tuner)
-            "s11": sweep.s11,
+            # the complex sweep as (re, im), for tuners that extract a model from it (tunekit.agents.model_tuner)
+            "s11": torch.view_as_real(sweep.s11).to(OBS_DTYPE),
         }
-        if sweep.s21 is not None:
-            groups["s21"] = sweep.s21
-        if sweep.s22 is not None:
-            groups["s22"] = sweep.s22
+        for name in ("s21", "s22"):
+            if getattr(sweep, name) is not None:
+                groups[name] = torch.view_as_real(getattr(sweep, name)).to(OBS_DTYPE)
         return TensorDict(groups, batch_size=[sweep.num_units], device=self.device)
 
     def get_observations(self) -> TensorDict:

@@ -436,7 +436,7 @@ def _fit(frozen, model, p0: torch.Tensor, data: torch.Tensor, noise: NoiseModel,
     # stage one only has to come near: within a tenth of the noise of a full-reflection point
     p, _, used1 = _levenberg_marquardt(frozen, p0, data, uniform, iterations, good_enough=0.1 * noise.relative)
     weight = 1.0 / (noise.relative * data.abs() + noise.floor)
-    p, cost, used2 = _levenberg_marquardt(model, p, data, weight, iterations, good_enough=0.01)
+    p, cost, used2 = _levenberg_marquardt(model, p, data, weight, iterations, good_enough=1e-3)
     return p, cost, used1 + used2
 
 

@@ -1,0 +1,100 @@
+"""Coupling-matrix extraction: it recovers what made a sweep, and says so when nothing explains it."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tunekit.filters import CouplingMatrixFilter
+from tunekit.filters.extraction import ExtractionError, NoiseModel, Topology, extract, measured_response
+from tunekit.filters.response import response
+
+
+def _noisy(s: torch.Tensor, generator: torch.Generator, db: float = 0.05, deg: float = 0.5) -> torch.Tensor:
+    magnitude = db * math.log(10.0) / 20.0 * torch.randn(s.shape, generator=generator, dtype=torch.float64)
+    phase = math.radians(deg) * torch.randn(s.shape, generator=generator, dtype=torch.float64)
+    return s * torch.exp(magnitude + 1j * phase)
+
+
+def _random_units(model, n, seed=1):
+    units = model.units(torch.arange(n) + 100)
+    screws = model.sample_screws(n, torch.Generator().manual_seed(seed))
+    return model.matrix(screws, units), model.measure(screws, units)
+
+
+def _fit(model, sweep, **kw):
+    return extract(sweep.frequencies_mhz, sweep.s11, sweep.s21, sweep.s22, passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz),
+                   design=model.design, q_unloaded=model.values["q_unloaded"], **kw)
+
+
+@pytest.mark.parametrize("preset", ["paper-4", "folded-4-2"])
+def test_it_recovers_the_matrix_of_detuned_units_from_noisy_sweeps(preset):
+    model = CouplingMatrixFilter(preset=preset, dtype="float64")
+    truth, sweep = _random_units(model, 6)
+    g = torch.Generator().manual_seed(0)
+    noisy = type(sweep)(sweep.frequencies_mhz, *(_noisy(s, g) for s in (sweep.s11, sweep.s21, sweep.s22)))
+    fit = _fit(model, noisy)
+    topology = Topology.of_design(model.design)
+    rms = (topology.values(fit.matrix) - topology.values(truth)).pow(2).mean(dim=1).sqrt()
+    assert float(rms.max()) < 1.5e-3
+    # the residual reads in noise units: about 1 when the model explains the sweep
+    assert bool(fit.reliable.all()) and 0.5 < float(fit.residual.mean()) < 1.5
+    assert torch.allclose(fit.q_unloaded.mean(dim=1), torch.full((6,), model.values["q_unloaded"], dtype=torch.float64), rtol=0.05)
+
+
+def test_transmission_zeros_come_back_from_the_cross_coupling():
+    model = CouplingMatrixFilter(preset="folded-6-2", dtype="float64")
+    truth, sweep = _random_units(model, 3)
+    fit = _fit(model, sweep)
+    assert torch.allclose(fit.matrix, truth, atol=1e-4)
+    cross = [(i, j) for i, j in Topology.of_design(model.design).entries if j - i > 1 and i > 0 and j < model.order + 1]
+    assert cross, "folded-6-2 has a cross coupling"
+
+
+def test_port_phase_loading_and_per_resonator_q_are_de_embedded():
+    model = CouplingMatrixFilter(preset="chebyshev-6", dtype="float64")
+    truth, _ = _random_units(model, 2)
+    q = torch.tensor([[2000.0, 2500, 3000, 3500, 4000, 4500], [3000.0] * 6], dtype=torch.float64)
+    s = response(truth, model.lam.double(), 1.0 / (model.plan.fractional_bandwidth * q), method="direct")
+    x = (model.frequencies_mhz.double() - model.plan.centre_mhz) / model.plan.bandwidth_mhz
+    a1, b1, a2, b2 = 0.4, 1.5, -0.3, 0.8
+    e11, e22 = torch.exp(-1j * (a1 + b1 * x)), torch.exp(-1j * (a2 + b2 * x))
+    e21 = torch.exp(-0.5j * ((a1 + a2) + (b1 + b2) * x))
+    fit = extract(model.frequencies_mhz, s.s11 * e11, s.s21 * e21, s.s22 * e22, passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz),
+                  design=model.design, q_unloaded=4000.0, per_resonator_q=True)
+    assert torch.allclose(fit.matrix, truth, atol=1e-4)
+    assert torch.allclose(fit.q_unloaded, q, rtol=0.02)
+    assert torch.allclose(fit.phase, torch.tensor([a1, b1, a2, b2], dtype=torch.float64).expand(2, 4), atol=1e-3)
+    # the fitted model, phase loading on, reproduces the measured curves
+    s11, s21, _ = measured_response(fit, model.frequencies_mhz, (model.plan.f1_mhz, model.plan.f2_mhz))
+    assert torch.allclose(s11, s.s11 * e11, atol=1e-4) and torch.allclose(s21, s.s21 * e21, atol=1e-4)
+
+
+def test_a_sweep_that_covers_part_of_the_passband_still_fits():
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    truth, sweep = _random_units(model, 3)
+    keep = sweep.frequencies_mhz < model.plan.f1_mhz + 0.6 * model.plan.bandwidth_mhz  # lower 60 % of the band and below
+    fit = extract(sweep.frequencies_mhz[keep], sweep.s11[:, keep], sweep.s21[:, keep], sweep.s22[:, keep],
+                  passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz), design=model.design, q_unloaded=3000.0)
+    assert torch.allclose(fit.matrix, truth, atol=1e-3) and bool(fit.reliable.all())
+
+
+def test_a_topology_that_cannot_explain_the_sweep_is_no_reliable_fit():
+    folded = CouplingMatrixFilter(preset="folded-4-2", dtype="float64")
+    units = folded.units([0])
+    sweep = folded.measure(folded.tuned_screws(units), units)
+    chain = np.array(folded.design)
+    chain[1, 4] = chain[4, 1] = 0.0  # a chain cannot make the folded quartet's transmission zeros
+    fit = extract(sweep.frequencies_mhz, sweep.s11, sweep.s21, sweep.s22, passband_mhz=(folded.plan.f1_mhz, folded.plan.f2_mhz),
+                  design=chain, q_unloaded=4000.0, noise=NoiseModel(0.05, 0.5))
+    assert not bool(fit.reliable[0]) and float(fit.residual[0]) > 10.0
+    assert float(fit.worst_error_db[0]) > 3.0
+
+
+def test_reflection_alone_is_refused():
+    model = CouplingMatrixFilter(preset="paper-4")
+    units = model.units([0])
+    sweep = model.measure(model.tuned_screws(units), units)
+    with pytest.raises(ExtractionError, match="needs S21"):
+        extract(sweep.frequencies_mhz, sweep.s11, None, None, passband_mhz=(731.0, 747.0), design=model.design)
