@@ -205,6 +205,12 @@ class _Model:
         self.num_entries = len(topology.entries)
         self.num_loss = topology.order if per_resonator_q else 1
         self.rows, self.cols = topology.index(lam.device)
+        self.bound = math.inf
+
+    def valid(self, p: torch.Tensor) -> torch.Tensor:
+        """``(n,)`` parameters a physical filter can have: couplings within ``bound``, loss >= 0."""
+        e = self.num_entries
+        return (p[:, :e].abs().amax(dim=1) <= self.bound) & (p[:, e : e + self.num_loss].amin(dim=1) >= 0.0)
 
     @property
     def num_params(self) -> int:
@@ -294,7 +300,7 @@ def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, wei
         trial_curves, trial_jac = model(trial, True)
         trial_r = weight * (trial_curves - data)
         trial_cost = (trial_r.abs() ** 2).sum(dim=(1, 2))
-        better = (trial_cost < cost) & torch.isfinite(trial_cost) & ~done
+        better = (trial_cost < cost) & torch.isfinite(trial_cost) & ~done & model.valid(trial)
         gain = (cost - trial_cost) / cost.clamp_min(1e-300)
         p = torch.where(better[:, None], trial, p)
         r = torch.where(better[:, None, None], trial_r, r)
@@ -319,6 +325,8 @@ def extract(
     q_unloaded: float = math.inf,
     topology: Topology | None = None,
     start: torch.Tensor | None = None,
+    start_phase: torch.Tensor | None = None,
+    start_loss: torch.Tensor | None = None,
     per_resonator_q: bool = False,
     fit_phase: bool = True,
     noise: NoiseModel | None = None,
@@ -341,6 +349,8 @@ def extract(
         q_unloaded: starting unloaded Q (inf: start lossless).
         topology: the unknown entries (default: ``Topology.of_design(design)``).
         start: ``(n, N+2, N+2)`` starting matrices instead of the design (a tuner's prediction).
+        start_phase: ``(n, 4)`` starting phase loading ``a1, b1, a2, b2`` instead of zero.
+        start_loss: ``(n, N)`` starting resonator loss instead of the one ``q_unloaded`` gives.
         per_resonator_q: fit one Q per resonator instead of one for all.
         fit_phase: fit the port phase loading (off for sweeps known to be de-embedded).
         noise: the trace noise the residual is measured against.
@@ -374,14 +384,22 @@ def extract(
     data = torch.stack([torch.as_tensor(c, device=device).to(torch.complex128) for c in curves], dim=1)  # (n, C, P)
     n = data.shape[0]
     model = _Model(topology, lam, x, per_resonator_q, data.shape[1])
+    # a fit that wanders off to couplings many times the design's has lost the filter
+    model.bound = 4.0 * float(design_t.abs().max()) + 1.0
 
     # starting point: design (or the given start), loss from q_unloaded, phase from the far skirts
     base = design_t.expand(n, -1, -1) if start is None else torch.as_tensor(start, dtype=dtype, device=device)
     fbw = bw / f0
     g0 = 0.0 if math.isinf(q_unloaded) else 1.0 / (fbw * q_unloaded)
+    e0 = len(topology.entries)
     p0 = torch.cat(
         (topology.values(base), torch.full((n, model.num_loss), g0, dtype=dtype, device=device),
          torch.zeros(n, 4, dtype=dtype, device=device)), dim=1)
+    if start_phase is not None:
+        p0[:, -4:] = torch.as_tensor(start_phase, dtype=dtype, device=device)
+    if start_loss is not None:
+        loss0 = torch.as_tensor(start_loss, dtype=dtype, device=device)
+        p0[:, e0 : e0 + model.num_loss] = loss0 if model.num_loss > 1 else loss0.mean(dim=1, keepdim=True)
     # the skirts' phase estimate is poor on a narrow sweep of a detuned unit, so the first fit starts at
     # zero phase loading and the estimate seeds the restarts
     skirt_phase = _initial_phase(model, p0, data, x) if fit_phase else p0[:, -4:]
@@ -421,6 +439,9 @@ class _Masked:
 
     def __init__(self, model: _Model, mask: torch.Tensor):
         self.model, self.mask = model, mask
+
+    def valid(self, p):
+        return self.model.valid(p)
 
     def __call__(self, p, jacobian):
         out, jac = self.model(p, jacobian)
