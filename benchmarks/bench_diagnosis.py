@@ -34,7 +34,7 @@ from tunekit.filters.extraction import NoiseModel, Topology, extract, measured_r
 from tunekit.filters.presets import PRESETS
 
 EM_FOLDER = Path(__file__).resolve().parents[2] / "shared" / "data" / "filter12-cst"
-EM_PASSBAND_MHZ = (12700.0, 12750.0)
+EM_PASSBAND_MHZ = (12705.0, 12755.0)  # where the median |S21| of the files is above -20 dB
 EM_CROSS = [(2, 11), (3, 10), (4, 9), (5, 8)]
 HELD_OUT_UNITS = list(range(10_000, 10_050))
 
@@ -106,7 +106,7 @@ def section_em(quick: bool, out: Path) -> None:
     sweeps = [read_touchstone(p) for p in files]
     f = sweeps[0].frequencies_mhz
     s11, s21, s22 = (torch.cat([getattr(s, k) for s in sweeps]) for k in ("s11", "s21", "s22"))
-    every = slice(None, None, 3)  # fit on a third of the 1001 points, judge on all of them
+    every = slice(None, None, 4)  # fit on a quarter of the 1001 points, judge on all of them
     noise = NoiseModel(0.05, 0.5)
     print(f"\n## 2. em: {len(files)} CST sweeps, order-12 folded topology ({len(topology.entries)} entries: chain "
           f"+ cross {', '.join(f'{i}-{j}' for i, j in EM_CROSS)}), passband {EM_PASSBAND_MHZ[0]:g}-{EM_PASSBAND_MHZ[1]:g} MHz")
