@@ -77,29 +77,29 @@ class ModelTuner(Agent):
                                f"{spec.num_screws}")
         self.model = model
         self.device = torch.device(spec.device)
-        self._design = torch.as_tensor(model.design, dtype=torch.float64)
+        dev = self.device
+        self._design = torch.as_tensor(model.design, dtype=torch.float64, device=dev)
         self._topology = Topology.of_design(model.design)
-        self._jacobian0 = screw_jacobian(model, self.jacobian_units)  # (m, K, K)
+        self._jacobian0 = screw_jacobian(model, self.jacobian_units).to(dev)  # (m, K, K)
         targets = target_rows(model)
-        self._rows = torch.tensor([i for i, _ in targets])
-        self._cols = torch.tensor([j for _, j in targets])
+        self._rows = torch.tensor([i for i, _ in targets], device=dev)
+        self._cols = torch.tensor([j for _, j in targets], device=dev)
         self._noise = NoiseModel(self.noise_db, self.noise_deg)
-        self._frequencies = model.frequencies_mhz.detach().to(torch.float64).cpu()
+        self._frequencies = model.frequencies_mhz.detach().to(dev, torch.float64)
         self._passband = (model.plan.f1_mhz, model.plan.f2_mhz)
         self._q = float(getattr(model, "values", {}).get("q_unloaded", float("inf")))
         self._allocate(spec.num_envs)
 
     def _allocate(self, n: int) -> None:
         m, size = self.spec.num_screws, self._design.shape[0]
-        self._fresh = torch.ones(n, dtype=torch.bool)
+        self._fresh = torch.ones(n, dtype=torch.bool, device=self.device)
         self._matrix = self._design.expand(n, size, size).clone()
-        self._moves = torch.zeros(n, m, dtype=torch.float64)  # screw moves since the start at the last measurement
+        self._moves = torch.zeros(n, m, dtype=torch.float64, device=self.device)  # screw moves since the start at the last measurement
         j = self._jacobian0[:, self._rows, self._cols].T  # (T, m)
         self._j = j.expand(n, -1, -1).clone()
-        self._j_full = self._jacobian0.expand(n, -1, -1, -1)  # (n, m, K, K) for predicting the whole matrix
 
     def reset(self, env_ids: torch.Tensor) -> None:
-        env_ids = env_ids.cpu()
+        env_ids = env_ids.to(self.device)
         if env_ids.numel() and int(env_ids.max()) >= self._fresh.numel():
             self._allocate(int(env_ids.max()) + 1)
         self._fresh[env_ids] = True
@@ -115,12 +115,12 @@ class ModelTuner(Agent):
         n = observations["s11"].shape[0]
         if n != self._fresh.numel():
             self._allocate(n)
-        moves = observations["screw_moves"].to(torch.float64).cpu()
+        moves = observations["screw_moves"].to(self.device, torch.float64)
         made = torch.where(self._fresh[:, None], torch.zeros_like(moves), moves - self._moves)  # (n, m)
         # warm start: the last extraction plus the predicted effect of the move made since
         predicted = self._matrix + torch.einsum("nm,mij->nij", made, self._jacobian0)
         start = torch.where(self._fresh[:, None, None], self._design.expand_as(predicted), predicted)
-        curve = lambda name: torch.view_as_complex(observations[name].cpu().to(torch.float64).contiguous())  # noqa: E731
+        curve = lambda name: torch.view_as_complex(observations[name].to(self.device, torch.float64).contiguous())  # noqa: E731
         s22 = curve("s22") if "s22" in observations.keys() else None
         fit = extract(self._frequencies, curve("s11"), curve("s21"), s22,
                       passband_mhz=self._passband, design=self.model.design, q_unloaded=self._q,
@@ -141,6 +141,6 @@ class ModelTuner(Agent):
         self._moves = moves
         self._fresh[:] = False
         action = (dz / self.spec.step_size).clamp(-1.0, 1.0)
-        low, high = self.spec.action_low.cpu().double(), self.spec.action_high.cpu().double()
+        low, high = self.spec.action_low.to(self.device).double(), self.spec.action_high.to(self.device).double()
         action = torch.maximum(torch.minimum(action, high), low)
-        return action.to(device=self.device, dtype=torch.float32)
+        return action.to(torch.float32)

@@ -252,14 +252,13 @@ class _Model:
         g_ll = 1j * xl[..., 1:-1] ** 2
         if self.num_loss == 1:
             g_ss, g_ls, g_ll = (t.sum(dim=-1, keepdim=True) for t in (g_ss, g_ls, g_ll))
-        zeros = torch.zeros_like(out[:, 0, :, None]).expand(-1, -1, 1)
         x3 = self.x[None, :, None]
 
         def phase_terms(curve, w1, w2):
             c = curve[..., None]
             return torch.cat((-1j * w1 * c, -1j * w1 * x3 * c, -1j * w2 * c, -1j * w2 * x3 * c), dim=-1)
 
-        j11 = torch.cat((2j * d_ss, 2j * g_ss) , dim=-1) * e11[..., None]
+        j11 = torch.cat((2j * d_ss, 2j * g_ss), dim=-1) * e11[..., None]
         j11 = torch.cat((j11, phase_terms(curves[0], 1.0, 0.0)), dim=-1)
         parts = [j11]
         if self.ports >= 2:
@@ -268,7 +267,6 @@ class _Model:
         if self.ports >= 3:
             j22 = torch.cat((2j * d_ll, 2j * g_ll), dim=-1) * e22[..., None]
             parts.append(torch.cat((j22, phase_terms(curves[2], 0.0, 1.0)), dim=-1))
-        del zeros
         return out, torch.stack(parts, dim=1)
 
 
@@ -402,7 +400,6 @@ def extract(
         p0[:, e0 : e0 + model.num_loss] = loss0 if model.num_loss > 1 else loss0.mean(dim=1, keepdim=True)
     # the skirts' phase estimate is poor on a narrow sweep of a detuned unit, so the first fit starts at
     # zero phase loading and the estimate seeds the restarts
-    skirt_phase = _initial_phase(model, p0, data, x) if fit_phase else p0[:, -4:]
     mask = torch.ones(model.num_params, dtype=dtype, device=device)
     if not fit_phase:
         mask[-4:] = 0.0
@@ -420,7 +417,8 @@ def extract(
         kick[:, 0] = 0.0
         rep = p0[retry, None].repeat(1, restarts, 1)
         rep[:, :, : topology.order] += kick
-        rep[:, ::2, -4:] = skirt_phase[retry, None]
+        if fit_phase:
+            rep[:, ::2, -4:] = _initial_phase(model, p0[retry], data[retry], x)[:, None]
         p_rep, cost_rep, used_rep = _fit(frozen, masked, rep.reshape(k * restarts, -1), data[retry].repeat_interleave(restarts, dim=0),
                                          noise, iterations)
         best = cost_rep.reshape(k, restarts).argmin(dim=1)
@@ -462,26 +460,26 @@ def _fit(frozen, model, p0: torch.Tensor, data: torch.Tensor, noise: NoiseModel,
 
 
 def _initial_phase(model: _Model, p0: torch.Tensor, data: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """``(n, 4)`` phase loading from the skirts: the linear phase of ``S_meas / S_design`` where the
-    design reflects almost everything (|S11| > 0.9), as in Meng & Wu's de-embedding."""
+    """``(n, 4)`` phase loading from the skirts: the linear phase of ``S_meas / S_start`` fitted where the
+    start reflects almost everything (|S11| > 0.9), as in Meng & Wu's de-embedding. Batched: the phase
+    is unwrapped along the sweep and fitted by weighted least squares with weight 1 on those points."""
     nominal, _ = model(p0, False)
     out = torch.zeros(p0.shape[0], 4, dtype=p0.dtype, device=p0.device)
+    basis = torch.stack((torch.ones_like(x), x), dim=1)  # (P, 2)
     for k, port in ((0, 0), (2, 2)):
         if port >= data.shape[1]:
             out[:, k : k + 2] = out[:, 0:2]
             continue
-        ratio = data[:, port] / nominal[:, port]
-        far = nominal[:, port].abs() > 0.9  # (n, P)
-        angle = -torch.angle(ratio)
-        for row in range(p0.shape[0]):  # once per sweep, at the start only
-            idx = far[row].nonzero().flatten()
-            if idx.numel() < 4:
-                continue
-            phase = torch.tensor(np.unwrap(angle[row, idx].cpu().numpy()), dtype=p0.dtype, device=p0.device)
-            design = torch.stack((torch.ones_like(x[idx]), x[idx]), dim=1)
-            coef = torch.linalg.lstsq(design, phase[:, None]).solution[:, 0]
-            coef[0] = torch.remainder(coef[0] + math.pi, 2 * math.pi) - math.pi
-            out[row, k : k + 2] = coef
+        angle = -torch.angle(data[:, port] / nominal[:, port])  # (n, P)
+        step = torch.diff(angle, dim=1)
+        step = torch.remainder(step + math.pi, 2 * math.pi) - math.pi
+        unwrapped = torch.cat((angle[:, :1], angle[:, :1] + torch.cumsum(step, dim=1)), dim=1)
+        far = (nominal[:, port].abs() > 0.9).to(p0.dtype)  # (n, P)
+        normal = torch.einsum("np,pa,pb->nab", far, basis, basis) + 1e-9 * torch.eye(2, dtype=p0.dtype, device=p0.device)
+        rhs = torch.einsum("np,pa,np->na", far, basis, unwrapped)
+        coef = torch.linalg.solve(normal, rhs)
+        coef[:, 0] = torch.remainder(coef[:, 0] + math.pi, 2 * math.pi) - math.pi
+        out[:, k : k + 2] = torch.where((far.sum(dim=1) >= 4)[:, None], coef, torch.zeros_like(coef))
     return out
 
 
