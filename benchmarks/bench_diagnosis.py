@@ -106,13 +106,13 @@ def section_em(quick: bool, out: Path) -> None:
     sweeps = [read_touchstone(p) for p in files]
     f = sweeps[0].frequencies_mhz
     s11, s21, s22 = (torch.cat([getattr(s, k) for s in sweeps]) for k in ("s11", "s21", "s22"))
-    every = slice(None, None, 4)  # fit on a quarter of the 1001 points, judge on all of them
+    every = slice(None, None, 5)  # fit on a fifth of the 1001 points (201), judge on all of them
     noise = NoiseModel(0.05, 0.5)
     print(f"\n## 2. em: {len(files)} CST sweeps, order-12 folded topology ({len(topology.entries)} entries: chain "
           f"+ cross {', '.join(f'{i}-{j}' for i, j in EM_CROSS)}), passband {EM_PASSBAND_MHZ[0]:g}-{EM_PASSBAND_MHZ[1]:g} MHz")
     start = time.perf_counter()
     kw = dict(passband_mhz=EM_PASSBAND_MHZ, design=design_model.design, q_unloaded=20000.0, topology=topology, noise=noise,
-              iterations=60)
+              iterations=40)
 
     def fit_rows(index, restarts, **extra):
         parts = [extract(f[every], s11[index[i : i + 16], every], s21[index[i : i + 16], every], s22[index[i : i + 16], every],
@@ -120,11 +120,11 @@ def section_em(quick: bool, out: Path) -> None:
                  for i in range(0, len(index), 16)]
         return (torch.cat([getattr(p, name) for p in parts]) for name in ("matrix", "loss", "phase", "residual"))
 
-    # pass 1: every file from the design (restarts for the ones that do not fit)
-    matrix, loss, phase, residual = fit_rows(torch.arange(len(files)), 4)
+    # pass 1: every file from the design
+    matrix, loss, phase, residual = fit_rows(torch.arange(len(files)), 0)
     # pass 2: the files the design start left in a local minimum start again from the best fits of
     # the population (neighbouring geometries of one design: their matrix, Q and phase loading)
-    for donor in torch.argsort(residual)[:3].tolist():
+    for donor in torch.argsort(residual)[:2].tolist():
         bad = (residual > 3.0).nonzero().flatten()
         bad = bad[bad != donor]
         if bad.numel() == 0:
@@ -170,7 +170,7 @@ def section_tuner(quick: bool) -> None:
     from tunekit.experiment.training import env_spec
     from tunekit.observations import S11Db
 
-    episodes = 20 if quick else 200
+    episodes = 20 if quick else 100
     print(f"\n## 3. model tuner: {episodes} episodes per design (eval seed 12345, {len(HELD_OUT_UNITS)} held-out units "
           f"{HELD_OUT_UNITS[0]}..{HELD_OUT_UNITS[-1]}), step 0.25, max 60 steps")
     print(f"{'design':22s} {'screws':>6s} {'success':>8s} {'steps':>6s} {'oracle':>7s} {'ratio':>6s} {'per-ep':>7s} {'s':>6s}")
