@@ -12,6 +12,7 @@ from tunekit.plugins import BUILTIN_PLUGINS, Plugins
 
 
 def test_builtins_register_through_the_same_hooks(fresh_plugins):
+    fresh_plugins.registries  # noqa: B018  (the built-in modules are registered when these are built)
     for module in BUILTIN_PLUGINS:
         assert fresh_plugins.pm.get_plugin(module) is not None
     for kind, registry in fresh_plugins.registries.items():

@@ -36,8 +36,23 @@ def _plugins():
     return plugins
 
 
+# Built-in commands defined outside this module, imported when used: name -> "module:attribute".
+# A new built-in command is one line here; its module imports torch only inside the command body
+# (tests/test_cli_fast.py checks that `tunekit NAME --help` does not import torch).
+BUILTIN_COMMANDS = {
+    "apply": "tunekit.hardware.cli:apply_command",
+    "bench": "tunekit.hardware.cli:bench_group",
+    "dataset": "tunekit.commands.data:dataset",
+    "eval": "tunekit.experiment.commands:eval_command",
+    "response": "tunekit.commands.response:response_command",
+    "surrogate": "tunekit.commands.data:surrogate",
+    "transfer": "tunekit.commands.transfer:transfer",
+}
+
+
 class TunekitGroup(click.Group):
-    """Adds plugin commands lazily, and turns TunekitError into a one-paragraph message."""
+    """Loads built-in commands when used, plugin commands (hook ``register_commands``) when asked
+    for, and turns TunekitError into a one-paragraph message."""
 
     _plugin_commands_added = False
 
@@ -46,15 +61,29 @@ class TunekitGroup(click.Group):
             self._plugin_commands_added = True
             from tunekit.plugins import get_plugins
 
-            get_plugins().add_commands(self)
+            taken = set(self.commands) | set(BUILTIN_COMMANDS)
+            plugin_group = click.Group()
+            get_plugins().add_commands(plugin_group)
+            for name, command in plugin_group.commands.items():
+                if name in taken:
+                    err_console.print(f"[yellow]warning:[/] a plugin's command {name!r} is not added: "
+                                      "tunekit has a command of that name", highlight=False)
+                else:
+                    self.add_command(command, name)
 
     def list_commands(self, ctx):
         self._add_plugin_commands()
-        return super().list_commands(ctx)
+        return sorted(set(self.commands) | set(BUILTIN_COMMANDS))
 
     def get_command(self, ctx, name):
-        self._add_plugin_commands()
-        return super().get_command(ctx, name)
+        if name not in self.commands and name in BUILTIN_COMMANDS:
+            import importlib
+
+            module, attribute = BUILTIN_COMMANDS[name].split(":")
+            self.add_command(getattr(importlib.import_module(module), attribute), name)
+        if name not in self.commands:
+            self._add_plugin_commands()
+        return self.commands.get(name)
 
     def invoke(self, ctx):
         try:
@@ -142,7 +171,24 @@ def _flatten(data: dict, prefix: str = "") -> dict:
     return out
 
 
-@cli.command(context_settings={"ignore_unknown_options": False})
+class TuneCommand(click.Command):
+    """``tunekit tune RECIPE ...``, and ``tunekit tune show STUDY`` with its own arguments and help."""
+
+    def parse_args(self, ctx, args):
+        if args[:1] == ["show"]:
+            ctx.meta["tunekit.tune.show"] = tune_show.make_context("tune show", args[1:], parent=ctx.parent)
+            return []
+        return super().parse_args(ctx, args)
+
+    def invoke(self, ctx):
+        show_ctx = ctx.meta.pop("tunekit.tune.show", None)
+        if show_ctx is not None:
+            with show_ctx:
+                return tune_show.invoke(show_ctx)
+        return super().invoke(ctx)
+
+
+@cli.command(cls=TuneCommand)
 @click.argument("recipe")
 @click.argument("rest", nargs=-1)
 @click.option("--trials", type=click.IntRange(min=1), help="trials in the study (default [tune].trials)")
@@ -158,15 +204,18 @@ def tune(recipe, rest, trials, storage, study_name, workers, study_dir, device):
     """
     from tunekit.experiment import tune as tuning
 
-    if recipe == "show":
-        if len(rest) != 1:
-            raise click.UsageError("usage: tunekit tune show STUDY_FOLDER_OR_NAME [--storage URL]")
-        _show_study(rest[0], storage)
-        return
     _plugins()
     study, folder = tuning.tune(recipe, list(rest), trials=trials, storage=storage, study=study_name,
                                 workers=workers, study_dir=study_dir, device=device)
     _show_study(str(folder), storage if storage else None, study=study)
+
+
+@click.command(name="show")
+@click.argument("study")
+@click.option("--storage", help="optuna RDB URL the study is in (default: the study folder's SQLite file)")
+def tune_show(study, storage):
+    """Print the best trials of STUDY (a study folder or name), write its plots and best recipe."""
+    _show_study(study, storage)
 
 
 def _show_study(target: str, storage: str | None, study=None) -> None:

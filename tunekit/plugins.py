@@ -4,6 +4,10 @@ Built-in components register through exactly the hooks a third-party plugin impl
 in ``BUILTIN_PLUGINS`` are registered with the plugin manager like any entry point of group
 ``tunekit``. Set ``TUNEKIT_DISABLE_PLUGIN_AUTOLOAD=1`` to load only the built-ins (tests do).
 
+The built-in modules (which import torch) are registered when the registries are first built, not
+when ``Plugins`` is made: listing and adding plugin commands (``tunekit --help``) imports only the
+third-party plugin modules, which should therefore import their heavy modules inside the hooks.
+
 A plugin that fails to import, or whose hook raises, is recorded in ``failures`` with its
 distribution name; the other plugins load as usual.
 """
@@ -33,7 +37,6 @@ BUILTIN_PLUGINS = (
     "tunekit.agents",
     "tunekit.hardware",
     "tunekit.data",
-    "tunekit.experiment.commands",
     "tunekit.transfer",
 )
 
@@ -78,9 +81,7 @@ class Plugins:
         self.pm.add_hookspecs(hookspecs)
         self.failures: list[PluginFailure] = []
         self.distributions: dict[str, tuple[str, str]] = {}  # plugin name -> (dist, version)
-        for module_name in BUILTIN_PLUGINS:
-            module = importlib.import_module(module_name)
-            self.pm.register(module, name=module_name)
+        self._builtins_loaded = False
         if autoload is None:
             autoload = os.environ.get(DISABLE_AUTOLOAD_ENV, "") in ("", "0", "false")
         if autoload:
@@ -106,6 +107,20 @@ class Plugins:
                 self.failures.append(PluginFailure(ep.name, dist_name, _describe(exc), "register"))
                 continue
             self.distributions[ep.name] = (dist_name or ep.name, version or "?")
+
+    def _load_builtins(self) -> None:
+        """Register the built-in modules (first, so that they own their names in duplicate errors)."""
+        if self._builtins_loaded:
+            return
+        self._builtins_loaded = True
+        for module_name in BUILTIN_PLUGINS:
+            self.pm.register(importlib.import_module(module_name), name=module_name)
+        self.pm.check_pending()
+
+    def _hookimpls(self, hook_name: str) -> list:
+        """The hook's implementations in registration order, the built-ins first."""
+        impls = list(reversed(getattr(self.pm.hook, hook_name).get_hookimpls()))
+        return sorted(impls, key=lambda impl: impl.plugin_name not in BUILTIN_PLUGINS)
 
     # -- plugins added by hand (tests, notebooks) ---------------------------------------------
     def register(self, plugin, name: str | None = None) -> str:
@@ -136,11 +151,12 @@ class Plugins:
         return self.registries[kind]
 
     def _build_registries(self) -> dict[str, Registry]:
+        self._load_builtins()
         self.failures = [f for f in self.failures if f.where in ("import", "register")]
         registries = {kind: Registry(kind) for kind in KINDS}
         for hook_name, kind in HOOKS.items():
             registry = registries[kind]
-            for impl in reversed(getattr(self.pm.hook, hook_name).get_hookimpls()):
+            for impl in self._hookimpls(hook_name):
                 owner = self.owner(impl.plugin_name)
                 register = partial(_register_into, registry, owner)
                 try:
@@ -156,7 +172,8 @@ class Plugins:
         return registries
 
     def add_commands(self, cli) -> None:
-        for impl in reversed(self.pm.hook.register_commands.get_hookimpls()):
+        """Let the plugins add their commands to ``cli`` (built-in commands live in ``tunekit.cli``)."""
+        for impl in self._hookimpls("register_commands"):
             try:
                 impl.function(**{arg: cli for arg in impl.argnames})
             except Exception as exc:

@@ -9,14 +9,5 @@ Commands: ``tunekit dataset sample|import|info`` and ``tunekit surrogate fit|inf
 """
 
 from tunekit.data.dataset import Dataset, DatasetError, DatasetWriter, read_dataset, write_dataset
-from tunekit.hookspecs import hookimpl
 
 __all__ = ["Dataset", "DatasetError", "DatasetWriter", "read_dataset", "write_dataset"]
-
-
-@hookimpl
-def register_commands(cli):
-    from tunekit.data.cli import dataset, surrogate
-
-    cli.add_command(dataset)
-    cli.add_command(surrogate)

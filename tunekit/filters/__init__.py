@@ -15,10 +15,3 @@ def register_filter_models(register):
 
     register(SurrogateFilter, "surrogate")
     register(MeasuredFilter, "measured")
-
-
-@hookimpl
-def register_commands(cli):
-    from tunekit.filters.commands import add_commands
-
-    add_commands(cli)

@@ -24,10 +24,3 @@ def register_hardware_backends(register):
     register(Bench, "bench")
     register(ScpiVna, "scpi-vna")
     register(SerialRobot, "serial-robot")
-
-
-@hookimpl
-def register_commands(cli):
-    from tunekit.hardware.cli import add_commands
-
-    add_commands(cli)

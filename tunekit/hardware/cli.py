@@ -5,11 +5,6 @@ from __future__ import annotations
 import click
 
 
-def add_commands(cli: click.Group) -> None:
-    cli.add_command(bench_group)
-    cli.add_command(apply_command)
-
-
 @click.group(name="bench")
 def bench_group():
     """Hardware benches: the loopback simulator, journals."""

@@ -20,10 +20,3 @@ def register_transfer_strategies(register):
     register(NoTransfer, "none")
     register(LinearMapping, "linear")
     register(MLPMapping, "mlp")
-
-
-@hookimpl
-def register_commands(cli):
-    from tunekit.transfer.cli import add_commands
-
-    add_commands(cli)

@@ -6,11 +6,9 @@ import json
 from pathlib import Path
 
 import click
-import numpy as np
 from rich.table import Table
 
 from tunekit.cli import _load, console, err_console
-from tunekit.data.dataset import DatasetError
 
 
 def _floats(text: str | None, what: str) -> list[float] | None:
@@ -73,6 +71,7 @@ def sample(recipe, overrides, pairs, out, chunk_pairs, seed, device):
 @click.option("--force", is_flag=True, help="replace --out if it exists")
 def import_(source, out, table, screws, low, high, normalise, screw_unit, passband_mhz, return_loss_db, limit, force):
     """Import SOURCE: a wide CSV file, or a folder of Touchstone files (layouts: docs/datasets.md)."""
+    from tunekit.data.dataset import DatasetError
     from tunekit.data.importers import import_csv, import_touchstone
 
     if Path(out).exists() and not force:
@@ -118,6 +117,8 @@ def info(file, as_json):
 
 def dataset_summary(data) -> dict:
     """A JSON-ready summary of a data set."""
+    import numpy as np
+
     out = {
         "pairs": data.num_pairs,
         "points": data.num_points,
