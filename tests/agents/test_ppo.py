@@ -56,7 +56,7 @@ def test_the_adapter_clips_rsl_rl_samples_to_the_screw_bounds():
     adapter = RslRlEnv(env, -torch.ones(env.num_actions), torch.ones(env.num_actions))
     before = env.screws.clone()
     obs, rewards, dones, extras = adapter.step(torch.full((4, env.num_actions), 5.0))
-    assert float(extras["log"]["/env/invalid_actions"]) == 0.0  # nothing out of range reached the env
+    assert float(extras["log"]["step/env/invalid_actions"]) == 0.0  # nothing out of range reached the env
     moved = (env.screws - before).abs()
     assert float(moved.max()) <= env.step_size + 1e-6
     assert set(extras) == {"time_outs", "log"}

@@ -43,7 +43,7 @@ def test_env_implements_the_rsl_rl_vecenv_contract():
     obs, reward, done, extras = env.step(torch.zeros(4, 3))
     assert reward.shape == (4,) and done.shape == (4,) and done.dtype == torch.bool
     assert {"time_outs", "terminated", "limit_hits", "final_observation", "log", "episode", "episode_env_ids"} <= set(extras)
-    assert set(extras["log"]) >= {"/reward/goal", "/reward/limit", "/env/success", "/env/limit_hits"}
+    assert set(extras["log"]) >= {"step/reward/goal", "step/reward/limit", "step/env/success", "step/env/limit_hits"}
     assert all(isinstance(v, torch.Tensor) and v.ndim == 0 for v in extras["log"].values())
 
 
@@ -52,8 +52,8 @@ def test_reward_is_the_weighted_sum_and_each_term_is_logged():
     env.screws = env.screw_high.expand(4, -1).clone()  # every +move hits the limit
     _, reward, _, extras = env.step(torch.tensor([[1.0, 1.0, 0.0]] * 4))
     expected_limit = 2.0 * (-0.1 * 2 / 3)
-    assert extras["log"]["/reward/limit"].item() == pytest.approx(expected_limit)
-    assert extras["log"]["/reward/goal"].item() == pytest.approx(-0.01)
+    assert extras["log"]["step/reward/limit"].item() == pytest.approx(expected_limit)
+    assert extras["log"]["step/reward/goal"].item() == pytest.approx(-0.01)
     assert reward.tolist() == pytest.approx([expected_limit - 0.01] * 4)
     assert env.episode_limit_hits.tolist() == [2] * 4
 

@@ -37,6 +37,7 @@ def test_the_same_seed_samples_the_same_trials(fresh_plugins, tmp_path):
     a, _ = tuning.tune(recipe, study_dir=tmp_path / "a")
     b, _ = tuning.tune(recipe, study_dir=tmp_path / "b")
     assert [t.params for t in a.trials] == [t.params for t in b.trials]
+    assert a.metric_names == ["eval.success_rate"]  # what optuna-dashboard shows instead of "Objective 0"
 
 
 def test_show_prints_the_best_trials_and_writes_plots_and_the_best_recipe(fresh_plugins, tmp_path):

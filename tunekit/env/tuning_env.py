@@ -97,7 +97,8 @@ class TuningEnv(VecEnv):
         ``limit_hits``: ``(n, m)`` bool, the screws whose move was refused this step;
         ``final_observation``: the observation before any reset (equal to the returned one for envs
         that did not finish);
-        ``log``: ``{"/reward/<name>": weighted mean of the term, "/env/...": rates}``, 0-d tensors;
+        ``log``: ``{"step/reward/<name>": weighted mean of the term, "step/env/...": rates}``, 0-d tensors (the
+        TensorBoard tags of a PPO run);
         ``episode``: one entry per episode that ended this step, ``(k,)`` tensors ``steps, success,
         return, limit_hits, invalid_actions, worst_return_loss_db, margin_db`` and ``reward/<name>``
         (the term's episode sum), for the envs ``extras["episode_env_ids"]`` ``(k,)``; empty of them
@@ -107,7 +108,7 @@ class TuningEnv(VecEnv):
 
     Invalid actions (NaN, inf, or outside [-1, 1]) follow ``invalid_actions``: ``clip`` replaces
     NaN by 0 and clips to [-1, 1], counting each such entry (``invalid_actions`` in the episode
-    info, ``/env/invalid_actions`` in the log); ``reject`` raises ``TunekitError``.
+    info, ``step/env/invalid_actions`` in the log); ``reject`` raises ``TunekitError``.
 
     Args:
         filter_model: the filter type; its device and dtype are the env's.
@@ -325,7 +326,7 @@ class TuningEnv(VecEnv):
                 r = r * active
             terms.append(r)
             reward = reward + r
-            log[f"/reward/{name}"] = r.mean()
+            log[f"step/reward/{name}"] = r.mean()
         if not self.auto_reset:
             success = success & active
             hits = hits & active[:, None]
@@ -344,10 +345,10 @@ class TuningEnv(VecEnv):
         self.screws, self._sweep, self._worst, self._margin = z_new, sweep, worst, margin
 
         obs = self._observe(sweep, margin, z_new - self.start_screws)
-        log["/env/success"] = success.to(OBS_DTYPE).mean()
-        log["/env/limit_hits"] = hit_count.to(OBS_DTYPE).mean()
-        log["/env/invalid_actions"] = invalid.to(OBS_DTYPE).mean()
-        log["/env/worst_return_loss_db"] = worst.to(OBS_DTYPE).mean()
+        log["step/env/success"] = success.to(OBS_DTYPE).mean()
+        log["step/env/limit_hits"] = hit_count.to(OBS_DTYPE).mean()
+        log["step/env/invalid_actions"] = invalid.to(OBS_DTYPE).mean()
+        log["step/env/worst_return_loss_db"] = worst.to(OBS_DTYPE).mean()
         index = done.nonzero().squeeze(1)  # the step's one host sync
         episode: dict[str, torch.Tensor] = {}
         if index.numel() > 0:

@@ -166,7 +166,7 @@ def open_study(setup: StudySetup, settings: TuneSettings) -> optuna.Study:
                 f"{have}, but the recipe's [tune] objectives ask for {directions}; choose another --study name "
                 "or make the objectives match"
             )
-    return optuna.create_study(
+    study = optuna.create_study(
         storage=storage,
         study_name=setup.study_name,
         directions=directions,
@@ -174,6 +174,12 @@ def open_study(setup: StudySetup, settings: TuneSettings) -> optuna.Study:
         pruner=_pruner(settings),
         load_if_exists=True,
     )
+    metric_names = [o.metric for o in settings.objectives]
+    if study.metric_names != metric_names:  # optuna-dashboard shows these instead of "Objective 0"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            study.set_metric_names(metric_names)
+    return study
 
 
 class Objective:

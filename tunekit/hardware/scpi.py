@@ -1,9 +1,10 @@
 """SCPI pieces shared by the VNA client and the loopback VNA server.
 
 - IEEE 488.2 *definite-length arbitrary blocks*: ``#`` + one digit ``n`` + ``n`` digits giving the
-  byte count + the bytes (+ the message terminator). ``encode_block``/``block_header_length``/
-  ``decode_values`` write and read them, with the byte order explicit (``FORM:BORD NORM`` is
-  big-endian, ``SWAP`` little-endian).
+  byte count + the bytes (+ the message terminator). ``encode_block``/``block_header_length``
+  write and parse them with PyVISA's own ``pyvisa.util`` functions (adding the checks and messages
+  of a client that reads the header in two steps); ``decode_values`` reads the values with the byte
+  order explicit (``FORM:BORD NORM`` is big-endian, ``SWAP`` little-endian).
 - ``SYST:ERR?`` replies: ``-113,"Undefined header"`` -> ``(-113, "Undefined header")``.
 - Mnemonic matching for the server: each node of a header matches its short form (the capitals of
   ``FREQuency``) or its long form, case-insensitively, with an optional numeric suffix.
@@ -14,6 +15,7 @@ from __future__ import annotations
 import re
 
 import numpy as np
+from pyvisa import util as visa_util
 
 from tunekit.hardware.errors import VnaBlockError
 
@@ -32,10 +34,9 @@ def value_dtype(bits: int, byte_order: str) -> np.dtype:
 
 def encode_block(payload: bytes) -> bytes:
     """``#<n><length><payload>`` (definite length; no terminator)."""
-    length = str(len(payload))
-    if len(length) > 9:
+    if len(str(len(payload))) > 9:  # IEEE 488.2 allows 1-9 length digits (PyVISA also writes hex A-F)
         raise ValueError("a definite-length block holds at most 999,999,999 bytes")
-    return b"#" + str(len(length)).encode() + length.encode() + payload
+    return visa_util.to_ieee_block(bytes(payload), "s")
 
 
 def block_header_length(head: bytes, where: str = "") -> tuple[int, int]:
@@ -66,7 +67,9 @@ def block_header_length(head: bytes, where: str = "") -> tuple[int, int]:
     length = head[2 : 2 + n]
     if not length.isdigit():
         raise VnaBlockError(f"garbled binary block{suffix}: length field {bytes(length)!r} is not {n} digits")
-    return 2 + n, int(length)
+    offset, payload_bytes = visa_util.parse_ieee_block_header(bytes(head[: 2 + n]), length_before_block=0,
+                                                              raise_on_late_block=True)
+    return offset, payload_bytes
 
 
 def decode_values(payload: bytes, bits: int, byte_order: str, where: str = "") -> np.ndarray:
