@@ -24,6 +24,20 @@ def test_a_new_run_folder_holds_the_resolved_recipe_and_run_info(recipe, tmp_pat
     assert load_recipe(folder.recipe_path).resolved() == recipe.resolved()
 
 
+def test_run_info_records_the_versions_a_result_depends_on(recipe, tmp_path):
+    import platform
+
+    import torch
+
+    folder = RunFolder.create(recipe.name, root=tmp_path)
+    folder.start(recipe, {"tunekit": "0.1.0"}, "cpu")
+    versions = folder.read_info()["versions"]
+    assert set(versions) == {"python", "tunekit", "torch", "rsl-rl-lib", "gymnasium", "optuna", "numpy"}
+    assert versions["python"] == platform.python_version()
+    assert versions["torch"] == torch.__version__
+    assert all(versions[name] for name in versions)  # all installed where the tests run
+
+
 def test_two_runs_in_the_same_second_get_distinct_folders(recipe, tmp_path):
     a = RunFolder.create(recipe.name, root=tmp_path)
     b = RunFolder.create(recipe.name, root=tmp_path)

@@ -3,7 +3,8 @@
 Layout (``runs/<recipe-name>-<timestamp>/`` unless ``--out``)::
 
     recipe.toml      the fully resolved recipe (defaults filled in)
-    run.json         versions, seed, overrides, device, times, status, git commit
+    run.json         versions (python, tunekit, torch, rsl-rl-lib, gymnasium, optuna, numpy, plugins),
+                     seed, overrides, device, times, status, git commit
     metrics.jsonl    one JSON object per record, appended and flushed as training goes
     summary.json     final figures (written at the end)
     checkpoints/     agent state (atomic writes; ``latest.pt`` is the newest)
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import signal
 import socket
 import subprocess
@@ -32,6 +34,23 @@ from tunekit.errors import RunError, TunekitError
 
 STATUS_RUNNING, STATUS_COMPLETED = "running", "completed"
 STATUS_INTERRUPTED, STATUS_FAILED, STATUS_STOPPED = "interrupted", "failed", "stopped"
+
+
+LIBRARIES = ("tunekit", "torch", "rsl-rl-lib", "gymnasium", "optuna", "numpy")
+"""Distributions whose versions ``run.json`` records (under ``versions``, with ``python``)."""
+
+
+def library_versions() -> dict[str, str | None]:
+    """``{"python": "3.11.7", "tunekit": ..., "torch": "2.13.0+cpu", ...}``; None where not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in LIBRARIES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
 
 
 def now_iso() -> str:
@@ -219,6 +238,7 @@ class RunFolder:
             os.replace(tmp, self.recipe_path)
             self.update_info(
                 tunekit_version=versions.get("tunekit"),
+                versions=library_versions(),
                 plugins=versions,
                 recipe=recipe.name,
                 recipe_source=str(recipe.path) if recipe.path else None,
@@ -235,7 +255,8 @@ class RunFolder:
             )
         else:
             info = self.read_info()
-            resumes = info.get("resumes", []) + [{"at": now_iso(), "command": " ".join(sys.argv)}]
+            resumes = info.get("resumes", []) + [{"at": now_iso(), "command": " ".join(sys.argv),
+                                                  "versions": library_versions()}]
             self.update_info(status=STATUS_RUNNING, ended=None, error=None, resumes=resumes, device=device)
 
     @contextmanager
