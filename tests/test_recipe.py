@@ -126,6 +126,14 @@ def test_extends_reports_the_child_line_of_an_error(toy_plugins, write):
         load_recipe(child)
 
 
+def test_extends_a_builtin_recipe_shipped_with_the_package(fresh_plugins, write):
+    child = write("mine.toml", 'extends = "tunekit:agents/td3.toml"\nname = "mine"\n[env]\nmax_steps = 30\n')
+    recipe = load_recipe(child)
+    assert recipe.name == "mine" and recipe.component("agent").component.name == "td3" and recipe.env.max_steps == 30
+    with pytest.raises(RecipeError, match="built-in recipe 'agents/td4.toml'.*tunekit:agents/td3.toml"):
+        load_recipe(write("typo.toml", 'extends = "tunekit:agents/td4.toml"\n'))
+
+
 def test_an_extends_cycle_is_an_error(toy_plugins, write):
     write("a.toml", 'extends = "b.toml"\n')
     write("b.toml", 'extends = "a.toml"\n')

@@ -11,7 +11,8 @@ tables. Component tables carry ``kind`` (a registered name) and that component's
     kind = "direction"
     weight = 10
 
-``extends = "base.toml"`` starts from another recipe (tables merge key by key; a table whose
+``extends = "base.toml"`` starts from another recipe (a path relative to the extending file, or
+``"tunekit:agents/td3.toml"``, a built-in recipe shipped with the package; tables merge key by key; a table whose
 ``kind`` changes is replaced whole; ``reward.<name> = false`` drops an inherited reward term).
 Dotted ``key=value`` overrides (values in TOML syntax, bare words taken as strings) are applied
 last and validated like the file. Validation collects every problem with its dotted path and
@@ -221,11 +222,31 @@ def _read_chain(path: Path, source: _Source, chain: list[Path]) -> dict[str, Any
     if extends is not None:
         if not isinstance(extends, str):
             raise RecipeError([f"'extends' must be a file name (a string), got {extends!r}"], str(path))
-        base = _read_chain(path.parent / extends, source, [*chain, resolved])
+        base = _read_chain(_extended_path(path, extends), source, [*chain, resolved])
         data = _merge(base, data, source, own)
     else:
         source.where.update(own.where)
     return data
+
+
+BUILTIN_RECIPE_PREFIX = "tunekit:"
+
+
+def builtin_recipes_dir() -> Path:
+    """The recipes shipped with tunekit (``tunekit/recipes``, the repository's ``recipes/``)."""
+    return Path(__file__).resolve().parent / "recipes"
+
+
+def _extended_path(path: Path, extends: str) -> Path:
+    if not extends.startswith(BUILTIN_RECIPE_PREFIX):
+        return path.parent / extends
+    name = extends[len(BUILTIN_RECIPE_PREFIX):]
+    target = builtin_recipes_dir() / name
+    if not target.is_file() or ".." in Path(name).parts:
+        shipped = sorted(str(p.relative_to(builtin_recipes_dir())) for p in builtin_recipes_dir().rglob("*.toml"))
+        raise RecipeError([f"'extends' names the built-in recipe {name!r}, which tunekit does not ship; built-in "
+                           f"recipes: {', '.join(BUILTIN_RECIPE_PREFIX + n for n in shipped)}"], str(path))
+    return target
 
 
 def _merge(base: dict[str, Any], child: dict[str, Any], source: _Source, own: _Source) -> dict[str, Any]:

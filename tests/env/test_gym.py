@@ -48,6 +48,41 @@ def test_registered_ids_make_single_and_vector_envs():
     assert reward.shape == terminated.shape == truncated.shape == (3,)
 
 
+def test_one_id_per_preset_with_the_episode_limit():
+    from tunekit.experiment.settings import EnvSettings
+    from tunekit.filters.presets import PRESETS
+
+    for preset in PRESETS:
+        spec = gymnasium.spec(f"tunekit/CouplingMatrix-{preset}-v0")
+        assert spec.kwargs["preset"] == preset and spec.max_episode_steps == EnvSettings().max_steps
+    env = gymnasium.make("tunekit/CouplingMatrix-easy-2-v0", observation_params=SMALL["observation_params"])
+    assert env.unwrapped.core.filter.num_screws == env.action_space.shape[0] == 2
+
+
+def test_a_misspelt_keyword_is_named_with_a_suggestion():
+    from tunekit.errors import TunekitError
+
+    with pytest.raises(TunekitError, match="unknown keyword argument 'stepsize'; did you mean 'step_size'"):
+        gymnasium.make("tunekit/CouplingMatrix-easy-2-v0", stepsize=0.5)
+    with pytest.raises(TunekitError, match="step_size = -1.*greater than 0"):
+        gymnasium.make("tunekit/CouplingMatrix-easy-2-v0", step_size=-1)
+
+
+def test_num_envs_in_make_is_one_or_names_make_vec():
+    from tunekit.errors import TunekitError
+
+    env = gymnasium.make("tunekit/CouplingMatrix-easy-2-v0", num_envs=1, **SMALL)
+    assert env.reset(seed=0)[0].shape == (6,)
+    with pytest.raises(TunekitError, match=r"gym.make_vec\(id, num_envs=4"):
+        gymnasium.make("tunekit/CouplingMatrix-easy-2-v0", num_envs=4)
+
+
+def test_make_vec_uses_the_ids_episode_limit():
+    vec = gymnasium.make_vec("tunekit/CouplingMatrix-easy-2-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                             max_episode_steps=7, **SMALL)
+    assert vec.core.max_episode_length == 7
+
+
 def test_batched_and_single_envs_agree_step_by_step(parts):
     """Env i of a batch and a single env with first_env_id = i: same starts, observations, rewards,
     ends, also across episodes (the batch auto-resets, the single env is reset by its user)."""

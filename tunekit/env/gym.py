@@ -2,13 +2,24 @@
 
 Both run on ``TuningEnv`` (numpy float32 at the boundary), so a gymnasium-speaking library
 (stable-baselines3, CleanRL scripts, ...) trains on tunekit filters. Importing ``tunekit.env``
-registers the ids::
+registers one id per coupling-matrix preset, ``tunekit/CouplingMatrix-<preset>-v0`` (and
+``tunekit/CouplingMatrix-v0`` = ``paper-4``), each with ``max_episode_steps`` = the ``[env]``
+default ``max_steps``::
 
     import gymnasium as gym
     import tunekit.env  # noqa: F401  (registers tunekit/* ids)
 
-    env = gym.make("tunekit/CouplingMatrix-v0", preset="easy-2")
-    vec = gym.make_vec("tunekit/CouplingMatrix-v0", num_envs=64, vectorization_mode="vector_entry_point")
+    env = gym.make("tunekit/CouplingMatrix-easy-2-v0", step_size=0.5)
+    vec = gym.make_vec("tunekit/CouplingMatrix-easy-2-v0", num_envs=64, vectorization_mode="vector_entry_point")
+
+Keyword arguments (``GYM_KWARGS`` lists them; a misspelt one is a ``TunekitError`` with a
+suggestion): the ``[env]`` settings ``max_steps``, ``step_size``, ``unit_seed``,
+``randomize_units``, ``invalid_actions``; ``seed``, ``device``; ``filter`` / ``filter_params``
+(``preset`` a shortcut), ``observation`` / ``observation_params``, ``rewards`` (recipe-style tables,
+default the paper's goal + limit + 10 * direction); ``num_envs`` for ``gym.make_vec`` (``gym.make``
+accepts 1 and names the ``make_vec`` call for more). To lengthen
+episodes give ``max_steps=N`` and, for ``gym.make``, ``max_episode_steps=N`` (gymnasium's own
+time limit, which ``gym.make`` applies on top).
 
 Observation: the ``policy`` features (``Box(-inf, inf, (dim,), float32)``); action:
 ``Box(-1, 1, (m,), float32)``. The measured curve and spec margin are in ``info``
@@ -28,11 +39,42 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from tunekit.env.tuning_env import TuningEnv
+from tunekit.errors import TunekitError, closest
 
-ENV_IDS = {
+
+def _env_ids() -> dict[str, dict[str, Any]]:
+    from tunekit.filters.presets import PRESETS
+
     # The paper's MDP on the coupling-matrix simulator: 20 PCA features, goal + limit + 10 * direction.
-    "tunekit/CouplingMatrix-v0": {"filter": "coupling-matrix", "preset": "paper-4"},
-}
+    ids = {"tunekit/CouplingMatrix-v0": {"filter": "coupling-matrix", "preset": "paper-4"}}
+    ids.update({f"tunekit/CouplingMatrix-{name}-v0": {"filter": "coupling-matrix", "preset": name} for name in PRESETS})
+    return ids
+
+
+ENV_IDS = _env_ids()
+
+BUILD_KWARGS = ("filter", "filter_params", "preset", "observation", "observation_params", "observation_state",
+                "rewards", "settings", "seed", "device", "first_env_id")
+"""Keyword arguments of ``tunekit.env.build.build_env`` a gymnasium env takes (plus the ``[env]`` fields)."""
+
+
+def gym_kwargs() -> list[str]:
+    """Every keyword argument the ``tunekit/*`` gymnasium ids take."""
+    from tunekit.experiment.settings import EnvSettings
+
+    return sorted({*BUILD_KWARGS, *EnvSettings.model_fields, "env", "render_mode", "max_episode_steps"})
+
+
+def _check_kwargs(kwargs: dict[str, Any], num_envs_allowed: bool) -> None:
+    allowed = set(gym_kwargs()) | ({"num_envs"} if num_envs_allowed else set())
+    for name in kwargs:
+        if name not in allowed:
+            suggestion = closest(name, sorted(allowed))
+            raise TunekitError(
+                f"tunekit gymnasium env: unknown keyword argument {name!r}"
+                + (f"; did you mean {suggestion!r}?" if suggestion else ";")
+                + f" The keyword arguments are: {', '.join(sorted(allowed))}."
+            )
 
 
 def _numpy(t: torch.Tensor) -> np.ndarray:
@@ -46,9 +88,19 @@ def _core(env: TuningEnv | None, num_envs: int, auto_reset: bool, kwargs: dict[s
         if env.num_envs != num_envs or env.auto_reset != auto_reset:
             raise ValueError(f"env has num_envs={env.num_envs}, auto_reset={env.auto_reset}; need {num_envs}, {auto_reset}")
         return env
+    import pydantic
+
     from tunekit.env.build import build_env
 
-    return build_env(num_envs=num_envs, auto_reset=auto_reset, **kwargs)
+    if "max_episode_steps" in kwargs:  # gymnasium's name (make_vec passes the id's) for the env's own limit
+        limit = kwargs.pop("max_episode_steps")
+        kwargs.setdefault("max_steps", limit)
+    try:
+        return build_env(num_envs=num_envs, auto_reset=auto_reset, **kwargs)
+    except pydantic.ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])} = {e.get('input')!r}: {e['msg']}" for e in exc.errors())
+        raise TunekitError(f"tunekit gymnasium env: {problems} (the keyword arguments are [env] settings: "
+                           "tunekit list or tunekit.env.gym.gym_kwargs())") from None
 
 
 class TuningGymEnv(gymnasium.Env):
@@ -68,6 +120,7 @@ class TuningGymEnv(gymnasium.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, env: TuningEnv | None = None, render_mode: str | None = None, **build_kwargs: Any):
+        _check_kwargs(build_kwargs, num_envs_allowed=False)
         self.core = _core(env, 1, False, build_kwargs)
         self.render_mode = render_mode
         m, dim = self.core.num_actions, self.core.observation.dim
@@ -125,6 +178,7 @@ class TuningVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, env: TuningEnv | None = None, render_mode: str | None = None, **build_kwargs: Any):
+        _check_kwargs(build_kwargs, num_envs_allowed=False)
         self.core = _core(env, num_envs if env is None else env.num_envs, True, build_kwargs)
         self.num_envs = self.core.num_envs
         self.render_mode = render_mode
@@ -177,15 +231,34 @@ class TuningVectorEnv(VectorEnv):
         self.core.close()
 
 
+def make_env(**kwargs: Any) -> TuningGymEnv:
+    """``gym.make``'s entry point: one env (``num_envs=1`` accepted).
+
+    ``gym.make`` returns a ``gymnasium.Env``, one unit; ``num_envs`` > 1 is refused with the
+    ``gym.make_vec`` call that builds the batched ``TuningVectorEnv``.
+    """
+    num_envs = kwargs.pop("num_envs", 1)
+    if num_envs != 1:
+        raise TunekitError(
+            f"gym.make(..., num_envs={num_envs!r}): gym.make builds one env (a gymnasium.Env); for {num_envs} units "
+            f"stepped together use gym.make_vec(id, num_envs={num_envs!r}, vectorization_mode='vector_entry_point'), "
+            "a gymnasium VectorEnv on one batched TuningEnv"
+        )
+    return TuningGymEnv(**kwargs)
+
+
 def register_envs() -> None:
     """Register the ``tunekit/*`` ids with gymnasium (idempotent)."""
+    from tunekit.experiment.settings import EnvSettings
+
     for env_id, kwargs in ENV_IDS.items():
         if env_id in gymnasium.registry:
             continue
         gymnasium.register(
             id=env_id,
-            entry_point="tunekit.env.gym:TuningGymEnv",
+            entry_point="tunekit.env.gym:make_env",
             vector_entry_point="tunekit.env.gym:TuningVectorEnv",
+            max_episode_steps=EnvSettings().max_steps,
             kwargs=dict(kwargs),
             disable_env_checker=False,
         )
