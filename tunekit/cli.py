@@ -44,7 +44,9 @@ BUILTIN_COMMANDS = {
     "bench": "tunekit.hardware.cli:bench_group",
     "dataset": "tunekit.commands.data:dataset",
     "eval": "tunekit.experiment.commands:eval_command",
+    "new-plugin": "tunekit.commands.new_plugin:new_plugin",
     "response": "tunekit.commands.response:response_command",
+    "schema": "tunekit.commands.schema:schema",
     "surrogate": "tunekit.commands.data:surrogate",
     "transfer": "tunekit.commands.transfer:transfer",
 }
