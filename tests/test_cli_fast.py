@@ -23,7 +23,8 @@ def modules_after(*argv: str, env: dict | None = None) -> dict:
         "import json, sys\n"
         "from tunekit.cli import main\n"
         f"code = main({list(argv)!r})\n"
-        "print(json.dumps({'code': code, 'torch': 'torch' in sys.modules, 'plugins': 'tunekit.filters' in sys.modules}))\n"
+        "print(json.dumps({'code': code, 'torch': 'torch' in sys.modules, 'plugins': 'tunekit.filters' in sys.modules,\n"
+        "                  'pydantic': 'pydantic' in sys.modules}))\n"
     )
     environment = {**os.environ, "PYTHONPATH": str(ROOT), **(env or {})}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environment, cwd=ROOT,
@@ -33,7 +34,7 @@ def modules_after(*argv: str, env: dict | None = None) -> dict:
 
 
 def test_help_imports_neither_torch_nor_the_builtin_plugins():
-    assert modules_after("--help") == {"code": 0, "torch": False, "plugins": False}
+    assert modules_after("--help") == {"code": 0, "torch": False, "plugins": False, "pydantic": False}
 
 
 @pytest.mark.parametrize("argv", [("tune", "show", "--help"), ("dataset", "sample", "--help"), ("run", "--help")])

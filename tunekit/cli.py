@@ -16,14 +16,13 @@ from rich.markup import escape
 from rich.table import Table
 
 from tunekit.errors import TunekitError
-from tunekit.registry import KINDS
 
 console = Console()
 err_console = Console(stderr=True)
 
-KIND_ALIASES = {**{k: k for k in KINDS}, "filters": "filter", "observations": "observation", "rewards": "reward",
-                "agents": "agent", "transfers": "transfer", "backends": "hardware", "filter-model": "filter",
-                "reward-term": "reward"}
+KIND_ALIASES = {"filters": "filter", "observations": "observation", "rewards": "reward", "agents": "agent",
+                "transfers": "transfer", "backends": "hardware", "filter-model": "filter", "reward-term": "reward"}
+"""Other names ``tunekit list`` accepts for a kind (besides the kinds themselves)."""
 
 
 def _plugins():
@@ -290,9 +289,11 @@ def list_components(kind, as_json):
     """Components of KIND (filter, observation, reward, agent, transfer, hardware) and their parameters."""
     from tunekit.errors import unknown_name_message
 
-    if kind not in KIND_ALIASES:
+    from tunekit.registry import KINDS  # imports pydantic: not at the top, so that --help stays fast
+
+    if kind not in KINDS and kind not in KIND_ALIASES:
         raise TunekitError(unknown_name_message("component kind", kind, KINDS))
-    registry = _plugins().registry(KIND_ALIASES[kind])
+    registry = _plugins().registry(KIND_ALIASES.get(kind, kind))
     rows = []
     for component in registry:
         params = []

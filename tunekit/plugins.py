@@ -20,12 +20,15 @@ import os
 import traceback
 from dataclasses import dataclass, field
 from functools import partial
+from typing import TYPE_CHECKING
 
 import pluggy
 
 from tunekit import hookspecs
 from tunekit.errors import PluginError, TunekitError
-from tunekit.registry import KINDS, Registry
+
+if TYPE_CHECKING:  # the registry imports pydantic: loaded with the registries, not for `tunekit --help`
+    from tunekit.registry import Registry
 
 ENTRY_POINT_GROUP = "tunekit"
 DISABLE_AUTOLOAD_ENV = "TUNEKIT_DISABLE_PLUGIN_AUTOLOAD"
@@ -146,11 +149,15 @@ class Plugins:
         return self._registries
 
     def registry(self, kind: str) -> Registry:
+        from tunekit.registry import KINDS
+
         if kind not in KINDS:
             raise TunekitError(f"unknown component kind {kind!r}; kinds are: {', '.join(KINDS)}")
         return self.registries[kind]
 
     def _build_registries(self) -> dict[str, Registry]:
+        from tunekit.registry import KINDS, Registry
+
         self._load_builtins()
         self.failures = [f for f in self.failures if f.where in ("import", "register")]
         registries = {kind: Registry(kind) for kind in KINDS}
