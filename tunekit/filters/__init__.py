@@ -15,11 +15,3 @@ def register_filter_models(register):
 
     register(SurrogateFilter, "surrogate")
     register(MeasuredFilter, "measured")
-
-
-@hookimpl
-def register_commands(cli):
-    from tunekit.filters import commands, diagnose
-
-    commands.add_commands(cli)
-    diagnose.add_commands(cli)

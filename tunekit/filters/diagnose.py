@@ -3,7 +3,7 @@
 The extraction itself is ``tunekit.filters.extraction``; this module ties it to a recipe's filter
 (design, topology, passband, screw model), turns the fit into what an engineer reads (deviations
 that matter, Qu, phase loading, frequency offset, suggested screw moves) and reads Touchstone files.
-Registered through the ``register_commands`` hook of ``tunekit.filters``.
+The command is ``tunekit.commands.diagnose``.
 """
 
 from __future__ import annotations
@@ -256,7 +256,7 @@ def model_sweep(result: Extraction, sweep: Sweep, passband_mhz: tuple[float, flo
     return Sweep(sweep.frequencies_mhz, s11, s21, s22)
 
 
-def _parse_couplings(text: str | None, size: int) -> list[tuple[int, int]]:
+def parse_couplings(text: str | None, size: int) -> list[tuple[int, int]]:
     if not text:
         return []
     out = []
@@ -273,58 +273,7 @@ def _parse_couplings(text: str | None, size: int) -> list[tuple[int, int]]:
     return out
 
 
-def add_commands(cli) -> None:
-    import click
-
-    @cli.command(name="diagnose")
-    @click.argument("sweep", type=click.Path(dir_okay=False))
-    @click.argument("recipe", type=click.Path(dir_okay=False))
-    @click.argument("overrides", nargs=-1)
-    @click.option("--json", "as_json", is_flag=True, help="print the diagnosis as JSON")
-    @click.option("--out", "out", type=click.Path(dir_okay=False), help="plot measured against model (.png/.pdf/.svg)")
-    @click.option("--noise-db", default=0.05, show_default=True, type=click.FloatRange(min=0, min_open=True),
-                  help="trace noise of |S|, dB")
-    @click.option("--noise-deg", default=0.5, show_default=True, type=click.FloatRange(min=0, min_open=True),
-                  help="trace noise of the phase, degrees")
-    @click.option("--floor-db", default=-70.0, show_default=True, type=float, help="noise floor, dB")
-    @click.option("--per-resonator-q", is_flag=True, help="fit one Qu per resonator")
-    @click.option("--couplings", default=None, help="extra couplings to fit, e.g. 2-11,3-10 (rows 0 = S .. N+1 = L)")
-    def diagnose_command(sweep, recipe, overrides, as_json, out, noise_db, noise_deg, floor_db, per_resonator_q, couplings):
-        """Extract the coupling matrix of SWEEP (2-port Touchstone) for the filter of RECIPE; compare it
-        with the design and suggest screw moves. Exit 1 when no reliable fit explains the sweep."""
-        from rich.console import Console
-        from rich.table import Table
-
-        from tunekit.cli import _load
-
-        if out is not None and Path(out).suffix.lower() not in (".png", ".pdf", ".svg"):
-            raise TunekitError(f"--out {out!r}: unknown plot type; use .png, .pdf or .svg")
-        loaded = _load(recipe, overrides)
-        model = require_coupling_model(loaded.build("filter", device="cpu"), f"recipe {recipe!r}")
-        measured = read_touchstone(sweep)
-        extra = _parse_couplings(couplings, model.design.shape[0])
-        noise = NoiseModel(noise_db, noise_deg, floor_db)
-        (result,), extraction = diagnose(model, measured, noise=noise, per_resonator_q=per_resonator_q,
-                                         extra_couplings=extra, where=f"sweep {sweep!r}")
-        if out is not None:
-            fitted = model_sweep(extraction, measured, (model.plan.f1_mhz, model.plan.f2_mhz))
-            verdict = "fit" if result.reliable else "NO RELIABLE FIT"
-            plot_fit(measured, fitted, model.spec, out, title=f"{Path(sweep).name}: {verdict}, "
-                     f"rms {result.fit_error_db:.2f} dB, residual {result.residual_noise_units:.1f} x noise")
-        if as_json:
-            click.echo(json.dumps(result.to_dict(), indent=1))
-        else:
-            _print(Console(), result, model, sweep, Table)
-        if not result.reliable:
-            raise NoReliableFitError(
-                f"sweep {sweep!r}: no reliable fit; the extracted model leaves a residual of {result.residual_noise_units:.3g} "
-                f"x the trace noise ({noise_db:g} dB / {noise_deg:g} deg; threshold 3), rms {result.fit_error_db:.3g} dB, "
-                f"worst {result.worst_error_db:.3g} dB. The matrix above does not explain the sweep: the topology may miss a "
-                "coupling (--couplings), the sweep may hold spurious modes, or the unit is too far from the design"
-            )
-
-
-def _print(console, result: Diagnosis, model, sweep: str, table_class) -> None:
+def print_diagnosis(console, result: Diagnosis, model, sweep: str, table_class) -> None:
     size = len(result.matrix)
     label = lambda k: "S" if k == 0 else ("L" if k == size - 1 else str(k))  # noqa: E731
     table = table_class(title=f"extracted matrix of {sweep} (design in brackets where they differ by > 1e-3)")
