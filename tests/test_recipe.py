@@ -160,3 +160,15 @@ def test_coupling_matrix_cross_parameter_problems_are_found_at_validation(fresh_
     text = '[filter]\nkind = "coupling-matrix"\npreset = "paper-4"\nreturn_loss_db = 40\n'
     with pytest.raises(RecipeError, match=r"filter.return_loss_db \(spec.toml line 4\): the spec asks 40 dB"):
         load_recipe(write("spec.toml", text))
+
+
+def test_held_out_evaluation_on_a_training_unit_is_refused_with_the_reason(toy_plugins, write):
+    from tunekit.recipe import recipe_from_dict
+
+    base = {"filter": {"kind": "coupling-matrix", "preset": "paper-4"}}
+    with pytest.raises(RecipeError, match=r"eval.unit_seeds.*training units \[0\].*trains on unit 0"):
+        recipe_from_dict({**base, "env": {"randomize_units": False}, "eval": {"unit_seeds": [0, 7]}})
+    with pytest.raises(RecipeError, match=r"training units \[1073741829\].*seeds 1073741824 to"):
+        recipe_from_dict({**base, "eval": {"unit_seeds": [7, (1 << 30) + 5]}})
+    recipe_from_dict({**base, "eval": {"unit_seeds": [7]}})  # below 2**30: never a unit of training over units
+    recipe_from_dict({**base, "env": {"randomize_units": False}, "eval": {"unit_seeds": [0], "units": "training"}})

@@ -31,7 +31,8 @@ import pydantic
 from pydantic import BaseModel
 
 from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
-from tunekit.experiment.settings import EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings
+from tunekit.experiment.settings import (EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings,
+                                         held_out_problem)
 from tunekit.registry import Component
 
 COMPONENT_TABLES = ("filter", "observation", "agent", "transfer", "hardware")
@@ -383,6 +384,11 @@ def validate(
                 settings[table] = parsed
             elif table not in OPTIONAL_TABLES:
                 settings[table] = model()
+
+    if isinstance(settings.get("env"), EnvSettings) and isinstance(settings.get("eval"), EvalSettings):
+        message = held_out_problem(settings["env"], settings["eval"])
+        if message:
+            problem("eval.unit_seeds", message)
 
     tune = settings.get("tune")
     if isinstance(tune, TuneSettings):

@@ -36,7 +36,8 @@ def test_coordinate_search_is_within_a_few_times_the_oracle_on_the_easy_preset()
     agent = CoordinateSearch()
     agent.setup(env_spec(env), seed=0)
     result = evaluate(env, agent, {"episodes": 50, "num_envs": 50})
-    assert result["steps_over_oracle_mean"] < 2.0
+    # 2.2x the oracle that stops at the first passing state (1.6x the old steps-to-z* count)
+    assert result["steps_over_oracle_mean"] < 3.0
 
 
 # -- the search itself, on a toy bench where the objective is known ----------------------------------

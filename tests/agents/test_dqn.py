@@ -88,12 +88,12 @@ def test_learns_the_easy_preset_within_a_small_seeded_budget(tmp_path, fresh_plu
         "filter": {"kind": "coupling-matrix", "preset": "easy-2"},
         "observation": {"kind": "pca"},
         "reward": {"goal": {"kind": "goal"}, "limit": {"kind": "limit"}, "direction": {"kind": "direction", "weight": 10}},
-        "env": {"num_envs": 32, "max_steps": 50},
+        "env": {"num_envs": 32, "max_steps": 50, "randomize_units": False},  # one unit: the learner, not generalisation
         "agent": {"kind": "dqn", "learning_starts": 500, "explore_frames": 6000, "batch_size": 128},
         # Stop at the first periodic test that passes 96 % (at most 400 vector steps of 32 envs).
         "train": {"env_steps": 12_800, "eval_every_episodes": 300, "eval_episodes": 50,
                   "stop_at_success_rate": 0.96, "checkpoint_every_episodes": 100_000},
-        "eval": {"episodes": 100},
+        "eval": {"episodes": 100, "units": "training"},
     })
     summary = run(recipe, out=tmp_path / "run").summary
     assert summary["eval"]["success_rate"] >= 0.9

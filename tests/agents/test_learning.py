@@ -14,6 +14,8 @@ FAST = {
     "observation.n_components": 20,
     "observation.num_samples": 1000,
     "env.max_steps": 50,
+    "env.randomize_units": False,  # one unit, tested on it: these test the learner, not generalisation
+    "eval.units": "training",
     "agent.hidden": [64, 64],
     "agent.batch_size": 64,
     "agent.learning_starts": 64,

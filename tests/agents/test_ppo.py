@@ -18,12 +18,12 @@ def easy_recipe(**changes):
         "filter": {"kind": "coupling-matrix", "preset": "easy-2"},
         "observation": {"kind": "pca"},
         "reward": {"goal": {"kind": "goal"}, "limit": {"kind": "limit"}, "direction": {"kind": "direction", "weight": 10}},
-        "env": {"num_envs": 128, "max_steps": 50},
+        "env": {"num_envs": 128, "max_steps": 50, "randomize_units": False},  # one unit: the learner, not generalisation
         "agent": {"kind": "ppo", "num_steps_per_env": 16},
         # Stop at the first periodic test that passes 96 % (at most 30 rsl-rl iterations).
         "train": {"env_steps": 128 * 16 * 30, "eval_every_episodes": 400, "eval_episodes": 50,
                   "stop_at_success_rate": 0.96, "checkpoint_every_episodes": 100_000},
-        "eval": {"episodes": 100},
+        "eval": {"episodes": 100, "units": "training"},
     }
     for key, value in changes.items():
         data[key] = {**data[key], **value}

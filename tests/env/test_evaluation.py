@@ -6,14 +6,16 @@ import pytest
 import torch
 
 from tests.env.toy_filter import ToyFilter
-from tunekit.env import TuningEnv
-from tunekit.experiment.evaluation import evaluate
+from tunekit.env import TuningEnv, seeding
+from tunekit.experiment.evaluation import evaluate, evaluation_units
+from tunekit.experiment.settings import HELD_OUT_LIMIT, EvalSettings
 from tunekit.observations import S11Db
 from tunekit.rewards import Goal
 
 
 def template(**settings) -> TuningEnv:
-    return TuningEnv(ToyFilter(), S11Db(), {"goal": (1.0, Goal())}, {"num_envs": 2, "max_steps": 30, **settings}, seed=99)
+    settings = {"num_envs": 2, "max_steps": 30, "randomize_units": False, **settings}
+    return TuningEnv(ToyFilter(), S11Db(), {"goal": (1.0, Goal())}, settings, seed=99)
 
 
 class StandStill:
@@ -85,12 +87,15 @@ def test_a_good_policy_reports_steps_and_the_ratio_to_the_oracle():
         return holder["env"]
 
     env.spawn = spawn
-    result = evaluate(env, toward_tuned, {"episodes": 20, "max_steps": 30})
-    assert result["success_rate"] == 1.0
+    result = evaluate(env, toward_tuned, {"episodes": 20, "max_steps": 30, "units": "training"})
+    assert result["success_rate"] == 1.0 and result["units"] == "training" and result["num_units"] == 1
     oracle = torch.tensor(result["per_episode"]["oracle_steps"], dtype=torch.float64)
     steps = torch.tensor(result["per_episode"]["steps"], dtype=torch.float64)
-    assert (steps <= oracle.clamp_min(1)).all()  # the spec holds within 0.3 of z*, before arriving
-    assert result["steps_over_oracle_median"] <= 1.0
+    to_zstar = torch.tensor(result["per_episode"]["steps_to_zstar"], dtype=torch.float64)
+    # a straight line to z* is the oracle's own path: it stops where the oracle stops, before z*
+    assert torch.equal(steps, oracle.clamp_min(1))
+    assert (oracle <= to_zstar).all() and result["oracle_steps_mean"] < result["steps_to_zstar_mean"]
+    assert result["steps_over_oracle_median"] == pytest.approx(1.0)
     assert result["steps_mean"] == pytest.approx(float(steps.mean()))
     assert result["steps_all_mean"] == result["steps_mean"]
 
@@ -99,3 +104,50 @@ def test_an_agent_object_is_driven_through_act_and_reset():
     agent = StandStill()
     evaluate(template(), agent, {"episodes": 6, "num_envs": 3, "max_steps": 2})
     assert agent.resets == 2  # once per batch of side-by-side episodes
+
+
+# -- which units ---------------------------------------------------------------------------------
+
+def test_by_default_every_episode_runs_on_its_own_held_out_unit():
+    result = evaluate(template(), zero, {"episodes": 12, "max_steps": 1, "seed": 5})
+    units = result["per_episode"]["unit_seed"]
+    assert result["units"] == "held-out" and result["num_units"] == len(set(units)) == 12
+    assert all(0 <= u < HELD_OUT_LIMIT for u in units) and 0 not in units  # 0: the training unit
+    assert units == seeding.held_out_unit_seeds(5, 12).tolist()
+    other = evaluate(template(), zero, {"episodes": 12, "max_steps": 1, "seed": 6})["per_episode"]["unit_seed"]
+    assert set(units).isdisjoint(other)
+
+
+def test_held_out_units_never_are_units_of_randomised_training():
+    env = template(randomize_units=True, num_envs=64)
+    trained = set(env.unit_seeds.tolist())
+    for _ in range(3):
+        env.step(torch.ones(64, 3))  # move on, some envs reset and draw new units
+        trained |= set(env.unit_seeds.tolist())
+    assert all(u >= HELD_OUT_LIMIT for u in trained)
+    held_out, label = evaluation_units(env, EvalSettings(episodes=50))
+    assert label == "held-out" and trained.isdisjoint(held_out.tolist())
+
+
+def test_a_held_out_draw_equal_to_the_fixed_training_unit_is_replaced():
+    seeds = seeding.held_out_unit_seeds(12345, 4)
+    env = template(unit_seed=int(seeds[2]))
+    units, _ = evaluation_units(env, EvalSettings(episodes=4))
+    assert int(seeds[2]) not in units.tolist() and units[[0, 1, 3]].tolist() == seeds[[0, 1, 3]].tolist()
+
+
+def test_training_units_are_the_training_unit_or_the_first_training_draws():
+    assert evaluation_units(template(unit_seed=3), EvalSettings(units="training"))[0].tolist() == [3]
+    env = template(randomize_units=True, num_envs=4)
+    units, label = evaluation_units(env, EvalSettings(units="training", num_units=4))
+    assert label == "training" and units.tolist() == env.unit_seeds.tolist()
+
+
+def test_num_units_cycles_fewer_units_over_the_episodes():
+    result = evaluate(template(), zero, {"episodes": 6, "max_steps": 1, "num_units": 2})
+    units = result["per_episode"]["unit_seed"]
+    assert result["num_units"] == 2 and units[:2] == units[2:4] == units[4:]
+
+
+def test_the_held_out_limit_is_one_number_in_settings_and_seeding():
+    assert seeding.HELD_OUT_LIMIT == HELD_OUT_LIMIT == 1 << 30

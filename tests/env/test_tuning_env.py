@@ -205,18 +205,38 @@ def test_device_other_than_the_filter_models_is_a_clear_error():
 
 # -- the oracle on the coupling-matrix model --------------------------------------------------------
 
-def test_oracle_steps_is_the_full_step_count_to_the_tuned_screws():
+def test_steps_to_zstar_is_the_full_step_count_to_the_tuned_screws():
     model = CouplingMatrixFilter(preset="paper-4")
     env = TuningEnv(model, S11Db(), {"goal": (1.0, Goal())}, {"num_envs": 16, "max_steps": 200}, seed=1, auto_reset=False)
-    oracle = env.oracle_steps()
-    assert oracle.shape == (16,) and (oracle >= 1).all()
+    to_zstar = env.steps_to_zstar()
+    assert to_zstar.shape == (16,) and (to_zstar >= 1).all()
     tuned = env.tuned_screws()
-    for step in range(int(oracle.max())):
+    for step in range(int(to_zstar.max())):
         env.step(oracle_action(env))
         arrived = (env.screws - tuned).abs().amax(dim=1) < 1e-5
-        assert torch.equal(arrived | env.finished, (oracle <= step + 1) | env.finished)
+        assert torch.equal(arrived | env.finished, (to_zstar <= step + 1) | env.finished)
     assert env.finished.all() and env.succeeded.all()  # the tuned unit meets the spec
-    assert (env.episode_length_buf <= oracle).all()
+    assert (env.episode_length_buf <= to_zstar).all()
+
+
+def test_oracle_steps_are_the_straight_line_tuner_stopping_at_the_first_passing_state():
+    model = CouplingMatrixFilter(preset="paper-4")
+    env = TuningEnv(model, S11Db(), {"goal": (1.0, Goal())}, {"num_envs": 64, "max_steps": 200}, seed=2, auto_reset=False)
+    oracle, to_zstar = env.oracle_steps(), env.steps_to_zstar()
+    while not bool(env.finished.all()):
+        env.step(oracle_action(env))
+    # the env ends an episode at the first passing state, so the same moves take exactly the oracle's steps
+    assert torch.equal(env.episode_steps, oracle.clamp_min(1))
+    assert (oracle <= to_zstar).all()
+    assert float(oracle.double().mean()) < float(to_zstar.double().mean())  # the spec holds before z*
+
+
+def test_oracle_steps_are_none_for_a_model_without_tuned_screws():
+    class Unknown(ToyFilter):
+        def tuned_screws(self, units):
+            return None
+
+    assert toy_env(Unknown()).oracle_steps() is None and toy_env(Unknown()).steps_to_zstar() is None
 
 
 # -- rsl-rl ------------------------------------------------------------------------------------------

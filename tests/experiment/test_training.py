@@ -16,7 +16,8 @@ from tunekit.experiment.runfolder import RunFolder
 from tunekit.experiment.training import WALL_CLOCK_KEYS, train_summary
 
 SUMMARY_KEYS = {
-    "eval": ["success_rate", "mean_steps", "median_steps", "episodes", "oracle_ratio"],
+    "eval": ["success_rate", "mean_steps", "median_steps", "episodes", "oracle_ratio", "oracle_steps_mean",
+             "steps_to_zstar", "mean_steps_all", "oracle_ratio_all", "units", "num_units"],
     "train": ["env_steps", "episodes", "seconds", "episodes_to_converge"],
 }
 
@@ -144,7 +145,8 @@ def test_eval_command_re_evaluates_the_trained_policy(finished):
     assert data["eval"]["success_rate"] == summary["eval"]["success_rate"]  # same protocol, same starts
     other = CliRunner().invoke(cli, ["eval", str(folder), "--episodes", "4", "--individual-seed", "7"])
     assert other.exit_code == 0, other.output
-    assert json.loads(_newest_eval(folder).read_text())["settings"]["unit_seeds"] == [7]
+    again = json.loads(_newest_eval(folder).read_text())
+    assert again["settings"]["unit_seeds"] == [7] and again["eval"]["units"] == "held-out"
 
 
 def _newest_eval(folder):

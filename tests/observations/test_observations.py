@@ -7,7 +7,7 @@ import torch
 from tunekit.errors import TunekitError
 from tunekit.filters.base import Spec, Sweep
 from tunekit.filters.coupling_matrix import CouplingMatrixFilter
-from tunekit.observations import PCA, S11Db
+from tunekit.observations import PCA, S11Db, S11TimeDomain
 from tunekit.plugins import registry
 
 FREQ = torch.linspace(100.0, 200.0, 101)  # 1 MHz grid
@@ -160,3 +160,46 @@ def test_observations_are_registered_and_unknown_parameters_are_rejected(fresh_p
     assert {"s11-db", "pca"} <= set(observations.names())
     with pytest.raises(pydantic.ValidationError, match="extra"):
         observations.get("pca").params(components=20)
+
+
+# -- s11-time (Dishal's time domain) ----------------------------------------------------------------
+
+def reflection_at(delays_us: list[float]) -> Sweep:
+    """S11 of one reflection per row, each at its own delay: exp(-j 2 pi (f - f0) tau)."""
+    tau = torch.tensor(delays_us, dtype=torch.float64)[:, None]
+    phase = -2 * torch.pi * (FREQ.double() - 150.0)[None, :] * tau
+    return Sweep(FREQ, 0.5 * torch.polar(torch.ones_like(phase), phase).to(torch.complex64))
+
+
+def test_a_reflection_shows_at_its_own_delay():
+    obs = set_up(S11TimeDomain(band_bandwidths=4.0, num_delays=61, max_delay_bandwidths=6.0))
+    assert obs.index.numel() == 81 and float(obs.delays_us[-1]) == pytest.approx(6.0 / 20.0)  # 20 MHz passband
+    h = obs.response(reflection_at([0.05, 0.15, 0.25])).abs()
+    peaks = obs.delays_us[h.argmax(dim=1)]
+    assert torch.allclose(peaks, torch.tensor([0.05, 0.15, 0.25], dtype=torch.float64), atol=0.006)
+    assert float(h.amax(dim=1).min()) == pytest.approx(0.5, rel=0.02)  # the taper is normalised: level preserved
+
+
+def test_time_domain_features_have_the_documented_layout():
+    s = sweep(3)
+    plain = set_up(S11TimeDomain(num_delays=16, complex_response=False))
+    assert plain.dim == 16 and plain(s, torch.zeros(3, 3)).shape == (3, 16)
+    full = set_up(S11TimeDomain(num_delays=16, sweep="complex", screw_moves=True))
+    out = full(s, torch.ones(3, 3))
+    assert full.dim == out.shape[1] == 16 * 3 + 6 * 101 + 3
+    assert torch.equal(out[:, -3:], torch.ones(3, 3))
+    level = plain(s, torch.zeros(3, 3))
+    assert float(level.min()) >= -80.0 * 0.05  # floored at floor_db
+
+
+def test_time_domain_refuses_a_band_too_narrow_and_runs_in_an_env():
+    with pytest.raises(TunekitError, match="band_bandwidths = 0.1: the band .* holds 3 sweep points"):
+        set_up(S11TimeDomain(band_bandwidths=0.1))
+    from tunekit.env import TuningEnv
+    from tunekit.rewards import Goal
+
+    env = TuningEnv(CouplingMatrixFilter(preset="paper-4"), S11TimeDomain(sweep="complex"), {"goal": (1.0, Goal())},
+                    {"num_envs": 4})
+    obs, *_ = env.step(torch.zeros(4, 4))
+    assert obs["policy"].shape == (4, env.observation.dim) and torch.isfinite(obs["policy"]).all()
+    assert "s11-time" in registry("observation")

@@ -34,6 +34,7 @@ updates_per_step = 0.25
 [env]
 num_envs = 16
 max_steps = 50
+randomize_units = false
 [train]
 env_steps = 6000
 eval_every_episodes = 100000
@@ -41,6 +42,7 @@ checkpoint_every_episodes = 100000
 record_pairs = 1500
 [eval]
 episodes = 20
+units = "training"
 """
 
 TRANSFER = """

@@ -17,6 +17,9 @@ _MIX2 = 0x94D049BB133111EB
 # Streams: independent draws from the same (seed, env, episode) counters.
 STREAM_START = 1
 STREAM_UNIT = 2
+STREAM_HELD_OUT = 3  # units of held-out evaluation, a stream training never draws from
+
+HELD_OUT_LIMIT = 1 << 30  # held-out unit seeds lie below it, randomised training units at or above it
 
 
 def _signed(c: int) -> int:
@@ -55,3 +58,14 @@ def uniform(keys: torch.Tensor, width: int, dtype: torch.dtype) -> torch.Tensor:
 def unit_seeds(keys: torch.Tensor) -> torch.Tensor:
     """``(n,)`` non-negative int64 unit seeds (31 bits, so any filter model can take them)."""
     return _shr(mix(keys), 33)
+
+
+def training_unit_seeds(keys: torch.Tensor) -> torch.Tensor:
+    """``(n,)`` unit seeds of randomised training, in [2**30, 2**31): never a held-out unit."""
+    return unit_seeds(keys) | HELD_OUT_LIMIT
+
+
+def held_out_unit_seeds(seed: int, count: int, device: torch.device | str = "cpu") -> torch.Tensor:
+    """``(count,)`` unit seeds of held-out evaluation, in [0, 2**30), from their own stream of ``seed``."""
+    ids = torch.arange(count, device=device, dtype=torch.int64)
+    return unit_seeds(episode_keys(seed, ids, torch.zeros_like(ids), STREAM_HELD_OUT)) & (HELD_OUT_LIMIT - 1)

@@ -84,7 +84,8 @@ class TuningEnv(VecEnv):
     episode number)`` (``tunekit.env.seeding``): env ``i`` of a batch and a single env with
     ``first_env_id = i`` see the same starts, and so does every agent evaluated on the same seed.
     Each env tunes the unit ``unit_seed``, or, with ``randomize_units``, a new unit per episode
-    drawn from the same counters, or the units of ``unit_seeds``.
+    drawn from the same counters (seeds >= 2**30; held-out units lie below,
+    ``tunekit.env.seeding.held_out_unit_seeds``), or the units of ``unit_seeds``.
 
     Observation groups (TensorDict, batch ``(num_envs,)``, float32):
         ``policy``: ``(n, observation.dim)`` the features; ``s11_db``: ``(n, P)`` the measured
@@ -212,7 +213,7 @@ class TuningEnv(VecEnv):
 
     # -- starts and units ------------------------------------------------------------------------
     def _draw_unit_seeds(self, env_ids: torch.Tensor, episodes: torch.Tensor) -> torch.Tensor:
-        return seeding.unit_seeds(seeding.episode_keys(self.seed, env_ids, episodes, seeding.STREAM_UNIT))
+        return seeding.training_unit_seeds(seeding.episode_keys(self.seed, env_ids, episodes, seeding.STREAM_UNIT))
 
     def _draw_starts(self, env_ids: torch.Tensor, episodes: torch.Tensor) -> torch.Tensor:
         keys = seeding.episode_keys(self.seed, env_ids, episodes, seeding.STREAM_START)
@@ -389,14 +390,43 @@ class TuningEnv(VecEnv):
         """``(n, m)`` each env's unit's tuned screw positions, or None when the model does not know them."""
         return self.filter.tuned_screws(self.units)
 
-    def oracle_steps(self) -> torch.Tensor | None:
-        """``(n,)`` int64 moves a tuner that knows the tuned screws needs from the current starts at full
-        step: ``ceil(max_k |z_k - z*_k| / step_size)``; None when the model does not know ``z*``."""
+    def steps_to_zstar(self) -> torch.Tensor | None:
+        """``(n,)`` int64 full-step moves from the current starts to the tuned screws exactly:
+        ``ceil(max_k |z_k - z*_k| / step_size)``; None when the model does not know ``z*``."""
         tuned = self.tuned_screws()
         if tuned is None:
             return None
         distance = (self.start_screws - tuned.to(self.start_screws)).abs().amax(dim=1) / self.step_size
         return torch.ceil(distance - 1e-6).clamp_min(0).to(torch.int64)
+
+    @torch.no_grad()
+    def oracle_steps(self) -> torch.Tensor | None:
+        """``(n,)`` int64 moves of the z*-aware straight-line tuner from the current starts.
+
+        The oracle knows each unit's tuned screws ``z*``: every step it moves every screw toward
+        ``z*`` by at most ``step_size`` and it stops at the first state where the spec holds (0 when
+        the start passes). It reaches ``z*`` after ``steps_to_zstar`` moves at the latest; a unit
+        whose ``z*`` fails the spec counts ``steps_to_zstar``. One batched sweep per step, at most
+        ``max(steps_to_zstar)`` sweeps. None when the model does not know ``z*``.
+        """
+        tuned = self.tuned_screws()
+        if tuned is None:
+            return None
+        tuned = tuned.to(self.start_screws)
+        limit = self.steps_to_zstar()
+        z = self.start_screws.clone()
+        _, _, margin = self._measure(z, self.units)
+        steps = torch.where(margin >= 0, torch.zeros_like(limit), limit)
+        open_ = margin < 0
+        for t in range(1, int(limit.max()) + 1 if limit.numel() else 1):
+            z = z + (tuned - z).clamp(-self.step_size, self.step_size)
+            _, _, margin = self._measure(z, self.units)
+            passed = open_ & (margin >= 0)
+            steps = torch.where(passed, torch.full_like(steps, t), steps)
+            open_ = open_ & ~passed
+            if t % 8 == 0 and not bool(open_.any()):
+                break
+        return steps
 
     _STATE_TENSORS = (
         "screws", "start_screws", "episode_length_buf", "episode_steps", "finished", "succeeded", "episode_return",

@@ -1,8 +1,10 @@
 """The evaluation protocol every agent is measured by: the same seeded test episodes, side by side.
 
 Episode ``e`` of an evaluation starts from the screws that ``tunekit.env.seeding`` derives from
-``(eval.seed, e, 0)``, on unit ``eval.unit_seeds[e % len]`` (default: the training unit), so two
-agents evaluated with the same ``[eval]`` table face identical starts whatever their batch size.
+``(eval.seed, e, 0)``, on unit ``units[e % len]`` (``evaluation_units``): by default held-out units,
+one per episode, drawn from a stream of ``eval.seed`` that training never draws from (seeds below
+2**30; randomised training draws at or above), so two agents evaluated with the same ``[eval]``
+table face identical starts and units whatever their batch size.
 All episodes of a batch (``eval.num_envs``, default all of them) run side by side in one env; an
 env that finishes stays frozen until the batch is done.
 
@@ -20,6 +22,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
+from tunekit.env import seeding
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.experiment.settings import EvalSettings
 
@@ -46,6 +49,32 @@ def _stats(values: torch.Tensor, prefix: str) -> dict[str, float]:
     }
 
 
+def evaluation_units(env: TuningEnv, settings: EvalSettings) -> tuple[torch.Tensor, str]:
+    """The ``(k,)`` int64 unit seeds an evaluation cycles through, and what they are.
+
+    ``eval.unit_seeds`` when given; otherwise ``eval.num_units`` (default one per episode) drawn as
+    ``eval.units`` says: ``held-out`` from the held-out stream of ``eval.seed`` (never a training
+    unit: a fixed training unit is skipped), ``training`` the training unit, or, for a run over
+    units, the units the first training episodes of envs ``0..k-1`` draw.
+
+    Returns:
+        the seeds (CPU) and the label ``"held-out"`` or ``"training"`` (``eval.units``).
+    """
+    if settings.unit_seeds:
+        return torch.as_tensor(settings.unit_seeds, dtype=torch.int64), settings.units
+    count = settings.num_units or settings.episodes
+    trained_on = env.settings
+    if settings.units == "held-out":
+        seeds = seeding.held_out_unit_seeds(settings.seed, count)
+        if not trained_on.randomize_units:
+            seeds = torch.where(seeds == trained_on.unit_seed, seeds ^ 1, seeds)
+        return seeds, "held-out"
+    if not trained_on.randomize_units:
+        return torch.tensor([trained_on.unit_seed], dtype=torch.int64), "training"
+    ids = torch.arange(count, device=env.device, dtype=torch.int64)
+    return env._draw_unit_seeds(ids, torch.zeros_like(ids)).cpu(), "training"
+
+
 @torch.no_grad()
 def evaluate(
     env: TuningEnv | Callable[[], TuningEnv],
@@ -61,17 +90,20 @@ def evaluate(
         settings: the ``[eval]`` table (``EvalSettings`` or a dict of its fields).
 
     Returns:
-        ``episodes``, ``max_steps``, ``seed``, ``success_rate``;
+        ``episodes``, ``max_steps``, ``seed``, ``unit_seeds`` (the pool), ``units`` (``held-out`` or
+        ``training``), ``num_units`` (distinct units), ``success_rate``;
         ``steps_mean/median/p90``: steps to tune over the successful episodes only (NaN if none);
         ``steps_all_mean/median/p90``: over all episodes, a failure counted as ``max_steps``;
         ``final_return_loss_db_mean/median/p10``: worst in-band return loss at the episode's end, dB;
         ``limit_hits_mean``: refused screw moves per episode; ``limit_hit_rate``: per screw-step;
         ``invalid_actions``: action entries that were NaN or outside [-1, 1] (clipped), in total;
         ``return_mean``: the weighted reward sum per episode;
-        for models that know the tuned screws, ``oracle_steps_mean/median`` and
+        for models that know the tuned screws, ``oracle_steps_mean/median/p90`` (the z*-aware
+        straight-line tuner that stops at the first passing state, ``TuningEnv.oracle_steps``),
+        ``steps_to_zstar_mean`` (full steps to reach z* exactly, the old oracle) and
         ``steps_over_oracle_mean/median/p90`` (successful episodes, steps / max(oracle, 1));
         ``per_episode``: lists ``unit_seed, steps, success, return, final_return_loss_db,
-        limit_hits, oracle_steps`` (None entries when unknown).
+        limit_hits, oracle_steps, steps_to_zstar`` (None entries when unknown).
     """
     if settings is None:
         settings = EvalSettings()
@@ -82,9 +114,9 @@ def evaluate(
     total = settings.episodes
     batch = min(settings.num_envs, total)
     max_steps = settings.max_steps or template.max_episode_length
-    unit_pool = settings.unit_seeds or [template.settings.unit_seed]
-    pool = torch.as_tensor(unit_pool, dtype=torch.int64)
-    rows: dict[str, list[torch.Tensor]] = {k: [] for k in ("unit_seed", "steps", "success", "return", "worst", "hits", "invalid", "oracle")}
+    pool, label = evaluation_units(template, settings)
+    unit_pool = pool.tolist()
+    rows: dict[str, list[torch.Tensor]] = {k: [] for k in ("unit_seed", "steps", "success", "return", "worst", "hits", "invalid", "oracle", "zstar")}
     oracle_known = True
     for first in range(0, total, batch):
         n = min(batch, total - first)
@@ -93,7 +125,7 @@ def evaluate(
             num_envs=n, max_steps=max_steps, randomize_units=False, seed=settings.seed,
             first_env_id=first, unit_seeds=units, auto_reset=False,
         )
-        oracle = run.oracle_steps()
+        oracle, zstar = run.oracle_steps(), run.steps_to_zstar()
         oracle_known = oracle_known and oracle is not None
         if reset is not None:
             reset(torch.arange(n, device=run.device))
@@ -112,6 +144,7 @@ def evaluate(
         rows["invalid"].append(stats["invalid_actions"].cpu())
         if oracle is not None:
             rows["oracle"].append(oracle.cpu())
+            rows["zstar"].append(zstar.cpu())
     cat = {k: torch.cat(v) if v else None for k, v in rows.items()}
     success, steps = cat["success"], cat["steps"]
     m = template.num_actions
@@ -120,6 +153,8 @@ def evaluate(
         "max_steps": max_steps,
         "seed": settings.seed,
         "unit_seeds": unit_pool,
+        "units": label,
+        "num_units": len(set(unit_pool)),
         "success_rate": float(success.to(torch.float64).mean()),
         **_stats(steps[success], "steps"),
         **_stats(torch.where(success, steps, torch.full_like(steps, max_steps)), "steps_all"),
@@ -136,6 +171,8 @@ def evaluate(
         ratio = steps[success].to(torch.float64) / oracle[success].clamp_min(1).to(torch.float64)
         result["oracle_steps_mean"] = float(oracle.to(torch.float64).mean())
         result["oracle_steps_median"] = float(torch.quantile(oracle.to(torch.float64), 0.5))
+        result["oracle_steps_p90"] = float(torch.quantile(oracle.to(torch.float64), 0.9))
+        result["steps_to_zstar_mean"] = float(cat["zstar"].to(torch.float64).mean())
         result.update(_stats(ratio, "steps_over_oracle"))
     result["per_episode"] = {
         "unit_seed": cat["unit_seed"].tolist(),
@@ -145,5 +182,6 @@ def evaluate(
         "final_return_loss_db": cat["worst"].tolist(),
         "limit_hits": cat["hits"].tolist(),
         "oracle_steps": oracle.tolist() if oracle is not None else [None] * total,
+        "steps_to_zstar": cat["zstar"].tolist() if oracle is not None else [None] * total,
     }
     return result

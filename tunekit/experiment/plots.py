@@ -13,6 +13,8 @@ from typing import Any
 
 import torch
 
+from tunekit.experiment.evaluation import evaluation_units
+
 S11_EPISODES = 4
 
 
@@ -94,7 +96,7 @@ def s11_trajectories(built, episodes: int = S11_EPISODES) -> tuple[torch.Tensor,
         end; per episode whether it was tuned.
     """
     settings = built.recipe.eval
-    units = settings.unit_seeds or [built.recipe.env.unit_seed]
+    units = evaluation_units(built.env, settings)[0].tolist()
     env = built.env.spawn(num_envs=episodes, seed=settings.seed, auto_reset=False, randomize_units=False,
                           unit_seeds=[units[i % len(units)] for i in range(episodes)],
                           max_steps=settings.max_steps or built.recipe.env.max_steps)

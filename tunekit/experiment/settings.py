@@ -17,8 +17,11 @@ class EnvSettings(Settings):
     num_envs: Annotated[int, Field(ge=1, description="filters stepped together on one device")] = 1
     max_steps: Annotated[int, Field(ge=1, description="steps per episode before a time-out (the paper's T)")] = 200
     step_size: Annotated[float, Field(gt=0, description="screw move at action 1.0, normalised screw units")] = 0.25
-    unit_seed: Annotated[int, Field(description="seed of the unit (individual) trained on")] = 0
-    randomize_units: Annotated[bool, Field(description="draw a new unit at every reset (domain randomisation)")] = False
+    unit_seed: Annotated[int, Field(description="seed of the unit (individual) trained on when randomize_units "
+                                                "is false")] = 0
+    randomize_units: Annotated[bool, Field(description="draw a new unit of the design's manufacturing spread at every "
+                                                       "reset (seeds >= 2**30, a range held-out units never use); false: "
+                                                       "train on unit_seed only")] = True
     invalid_actions: Annotated[
         Literal["clip", "reject"],
         Field(description="actions outside [-1, 1] or NaN: clip (NaN -> 0) and count, or raise"),
@@ -54,10 +57,40 @@ class EvalSettings(Settings):
     episodes: Annotated[int, Field(ge=1, description="test episodes from seeded random starts")] = 100
     max_steps: Annotated[int | None, Field(ge=1, description="steps per test episode; default [env].max_steps")] = None
     seed: Annotated[int, Field(description="seed of the test starts, shared by every agent")] = 12345
+    units: Annotated[
+        Literal["held-out", "training"],
+        Field(description="test on held-out units (never trained on: drawn from their own stream, or unit_seeds "
+                          "that are not training units) or on training units (the training unit, or draws from "
+                          "the training spread)"),
+    ] = "held-out"
     unit_seeds: Annotated[
-        list[int] | None, Field(description="units to test on (cycled); default the training unit")
+        list[int] | None, Field(description="units to test on (cycled); default num_units drawn as units says")
+    ] = None
+    num_units: Annotated[
+        int | None, Field(ge=1, description="units drawn when unit_seeds is not given (cycled); default one per episode")
     ] = None
     num_envs: Annotated[int, Field(ge=1, description="test episodes run side by side")] = 100
+
+
+HELD_OUT_LIMIT = 1 << 30  # unit seeds below it are never drawn for training (tunekit.env.seeding.HELD_OUT_LIMIT)
+
+
+def held_out_problem(env: EnvSettings, evaluation: EvalSettings) -> str | None:
+    """Why ``evaluation`` cannot be a held-out evaluation of a run trained with ``env``, or None."""
+    if evaluation.units != "held-out" or evaluation.unit_seeds is None:
+        return None
+    if env.randomize_units:
+        trained = [s for s in evaluation.unit_seeds if not 0 <= s < HELD_OUT_LIMIT]
+        reason = (f"training draws its units from seeds {HELD_OUT_LIMIT} to {2 * HELD_OUT_LIMIT - 1} "
+                  f"(env.randomize_units = true)")
+    else:
+        trained = [s for s in evaluation.unit_seeds if s == env.unit_seed]
+        reason = f"the run trains on unit {env.unit_seed} (env.unit_seed, env.randomize_units = false)"
+    if not trained:
+        return None
+    return (f"eval.units = 'held-out' but eval.unit_seeds {evaluation.unit_seeds} has training units {trained}: {reason}; "
+            f"use held-out seeds (0 to {HELD_OUT_LIMIT - 1}, other than a fixed training unit), leave unit_seeds out "
+            f"(held-out units are then drawn from a stream training never uses) or set eval.units = 'training'")
 
 
 class Objective(Settings):

@@ -44,7 +44,11 @@ steps, so a resumed own-loop agent continues from its saved weights (bit for bit
 ``state_dict`` holds everything it needs).
 
 ``summary.json``: ``eval.*`` (``success_rate``, ``mean_steps`` and ``median_steps`` over the
-tuned episodes, ``oracle_ratio`` = their mean steps over the oracle's on the same episodes, ...)
+tuned episodes, ``mean_steps_all`` over every episode with a failure counted at the step limit,
+``oracle_steps_mean`` the z*-aware straight-line tuner that stops at the first passing state,
+``steps_to_zstar`` the full steps to z* exactly (the old oracle), ``oracle_ratio`` = the tuned
+episodes' mean steps over the oracle's on the same episodes, ``oracle_ratio_all`` = ``mean_steps_all``
+over the oracle's mean, ...)
 and ``train.*`` (``env_steps``, ``episodes``, ``seconds``, ``episodes_to_converge``: the training
 episodes before the first test from which every later test succeeded in full, null unless at
 least ``CONVERGE_MIN_TESTS`` such tests end the run; ``env_steps_to_95`` / ``seconds_to_95``:
@@ -69,7 +73,7 @@ from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
 from tunekit.experiment.evaluation import evaluate
 from tunekit.experiment.runfolder import RunFolder
-from tunekit.experiment.settings import EvalSettings
+from tunekit.experiment.settings import EvalSettings, held_out_problem
 from tunekit.recipe import Recipe
 
 CHECKPOINT_FORMAT = 1
@@ -360,7 +364,9 @@ class TrainingLoop:
             episodes=self.settings.eval_episodes,
             max_steps=self.eval_settings.max_steps,
             seed=self.eval_settings.seed + 1 + k,
+            units=self.eval_settings.units,
             unit_seeds=self.eval_settings.unit_seeds,
+            num_units=self.eval_settings.num_units,
             num_envs=min(self.eval_settings.num_envs, self.settings.eval_episodes),
         )
         result = evaluate(self.built.env, self.built.agent, settings)
@@ -699,6 +705,8 @@ def eval_summary(result: dict[str, Any]) -> dict[str, Any]:
         "p90_steps": _finite(result["steps_p90"]),
         "mean_steps_all": result["steps_all_mean"],
         "episodes": result["episodes"],
+        "units": result["units"],
+        "num_units": result["num_units"],
         "max_steps": result["max_steps"],
         "seed": result["seed"],
         "final_return_loss_db_mean": result["final_return_loss_db_mean"],
@@ -709,8 +717,12 @@ def eval_summary(result: dict[str, Any]) -> dict[str, Any]:
         ok = [i for i, s in enumerate(per["success"]) if s]
         oracle_ok = [max(per["oracle_steps"][i], 1) for i in ok]
         out["oracle_steps_mean"] = result["oracle_steps_mean"]
+        out["oracle_steps_p90"] = result["oracle_steps_p90"]
+        out["steps_to_zstar"] = result["steps_to_zstar_mean"]
         # Mean steps of the successful episodes over the oracle's mean on the same episodes.
         out["oracle_ratio"] = (statistics.fmean(per["steps"][i] for i in ok) / statistics.fmean(oracle_ok)) if ok else None
+        # Mean steps of all episodes (a failure counted at the step limit) over the oracle's mean.
+        out["oracle_ratio_all"] = result["steps_all_mean"] / max(result["oracle_steps_mean"], 1e-9)
         out["steps_over_oracle_mean"] = _finite(result["steps_over_oracle_mean"])
         out["steps_over_oracle_median"] = _finite(result["steps_over_oracle_median"])
     return out
@@ -796,7 +808,8 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, individual_se
     Args:
         run_dir: the run folder.
         episodes: test episodes instead of ``eval.episodes``.
-        individual_seed: test on this unit (individual) instead of ``eval.unit_seeds``.
+        individual_seed: test on this unit (individual) instead of ``eval.unit_seeds``; reported as
+            ``units = "held-out"`` unless the run trained on it (or, over units, on its seed range).
         device: torch device.
     """
     from datetime import datetime
@@ -808,7 +821,9 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, individual_se
     if episodes is not None:
         changes["episodes"] = episodes
     if individual_seed is not None:
-        changes["unit_seeds"] = [individual_seed]
+        # the label says what the unit is to this run: a training unit is tested, and reported, as such
+        held_out = held_out_problem(built.recipe.env, EvalSettings(units="held-out", unit_seeds=[individual_seed])) is None
+        changes.update(unit_seeds=[individual_seed], units="held-out" if held_out else "training")
     settings = built.recipe.eval.model_copy(update=changes)
     torch.manual_seed(built.recipe.seed)
     result = evaluate(built.env, built.agent, settings)
