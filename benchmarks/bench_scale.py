@@ -20,6 +20,7 @@ Usage::
     python benchmarks/bench_scale.py --presets chebyshev-6 folded-6-2 --seeds 1
     python benchmarks/bench_scale.py --quick                          # 300k env steps, 40 test episodes
     python benchmarks/bench_scale.py --device cuda --out runs/bench-scale
+    python benchmarks/bench_scale.py --presets chebyshev-6 --seeds 1 --env-steps 4096 --episodes 10  # smoke run
 
 Not a timed test: up to 30 minutes per run on a 2-core CPU (``--quick``: about 2-4 minutes per run).
 """
@@ -144,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--presets", nargs="+", default=PRESETS, help="presets of recipes/scale/ to run")
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     parser.add_argument("--quick", action="store_true", help=f"a short budget: {' '.join(QUICK)}")
+    parser.add_argument("--env-steps", type=int, help="training budget of every learner run (train.env_steps)")
+    parser.add_argument("--episodes", type=int, help="test episodes of the final and periodic tests")
     parser.add_argument("--device", default="cpu", help="torch device of every run (cpu, cuda)")
     parser.add_argument("--out", help="keep the run folders here (default: a temporary folder)")
     parser.add_argument("--json", help="also write the rows to this JSON file")
@@ -152,7 +155,11 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    overrides = QUICK if args.quick else []
+    overrides = list(QUICK) if args.quick else []
+    if args.env_steps:
+        overrides.append(f"train.env_steps={args.env_steps}")
+    if args.episodes:
+        overrides += [f"eval.episodes={args.episodes}", f"train.eval_episodes={args.episodes}"]
     rows: list[dict] = []
     notes: list[str] = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -15,7 +15,7 @@ def random_steps(env, recorder, steps, seed=0):
 
 
 def test_the_recorder_keeps_a_sample_of_visited_states_with_their_sweeps(tmp_path):
-    env = build_env(preset="easy-2", observation="s11-db", num_envs=8, max_steps=10)
+    env = build_env(preset="easy-2", observation="s11-db", num_envs=8, max_steps=10, randomize_units=False)  # pairs of one unit
     recorder = PairRecorder(tmp_path / "pairs.h5", env.filter, max_pairs=50, seed=1)
     before = torch.get_rng_state()
     random_steps(env, recorder, 30)

@@ -120,7 +120,8 @@ class TuningEnv(VecEnv):
         auto_reset: reset finished envs inside ``step``; when false a finished env stays frozen
             (actions ignored, reward 0) until ``reset`` (gymnasium single env, evaluation).
         first_env_id: id of the first env for seeding (env ``i`` has id ``first_env_id + i``).
-        unit_seeds: ``(num_envs,)`` fixed unit seed per env, instead of ``unit_seed``.
+        unit_seeds: ``(num_envs,)`` fixed unit seed per env, instead of ``unit_seed`` or the default
+            draw over units (an explicit ``randomize_units = true`` with them is an error).
     """
 
     def __init__(
@@ -140,6 +141,8 @@ class TuningEnv(VecEnv):
             settings = EnvSettings()
         elif not isinstance(settings, EnvSettings):
             settings = EnvSettings(**dict(settings))
+        if unit_seeds is not None and settings.randomize_units and "randomize_units" not in settings.model_fields_set:
+            settings = settings.model_copy(update={"randomize_units": False})  # named units replace the default draw
         self.settings = settings
         self.filter = filter_model
         self.device = torch.device(filter_model.device)

@@ -283,7 +283,8 @@ class Transfer:
         from tunekit.env.tuning_env import TuningEnv
 
         settings = EnvSettings(num_envs=num_envs, max_steps=self.settings.max_steps,
-                               step_size=step_size or self.move_scale, unit_seed=self.unit_seed)
+                               step_size=step_size or self.move_scale, unit_seed=self.unit_seed,
+                               randomize_units=False)  # the new unit is one unit
         return TuningEnv(self.target, observation, self.source.built.rewards, settings,
                          seed=self.settings.test_seed if seed is None else seed, auto_reset=auto_reset)
 
@@ -294,7 +295,7 @@ class Transfer:
         s = self.settings
         env = self.target_env(observation, s.episodes)
         eval_settings = EvalSettings(episodes=s.episodes, max_steps=s.max_steps, seed=s.test_seed,
-                                     unit_seeds=[self.unit_seed], num_envs=s.episodes)
+                                     unit_seeds=[self.unit_seed], num_envs=s.episodes, units="training")
         result = evaluate(env, policy, eval_settings)
         return self._with_base_oracle(env, result)
 
