@@ -21,6 +21,7 @@ Usage::
     python benchmarks/bench_scale.py --quick                          # 300k env steps, 40 test episodes
     python benchmarks/bench_scale.py --device cuda --out runs/bench-scale
     python benchmarks/bench_scale.py --presets chebyshev-6 --seeds 1 --env-steps 4096 --episodes 10  # smoke run
+    python benchmarks/bench_scale.py --agents coordinate-search                # the yardstick alone
 
 Not a timed test: up to 30 minutes per run on a 2-core CPU (``--quick``: about 2-4 minutes per run).
 """
@@ -145,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--presets", nargs="+", default=PRESETS, help="presets of recipes/scale/ to run")
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     parser.add_argument("--quick", action="store_true", help=f"a short budget: {' '.join(QUICK)}")
+    parser.add_argument("--agents", nargs="+", default=["learner", *YARDSTICKS],
+                        help="which agents: learner (the recipe's), coordinate-search, model-tuner")
     parser.add_argument("--env-steps", type=int, help="training budget of every learner run (train.env_steps)")
     parser.add_argument("--episodes", type=int, help="test episodes of the final and periodic tests")
     parser.add_argument("--device", default="cpu", help="torch device of every run (cpu, cuda)")
@@ -171,12 +174,12 @@ def main(argv: list[str] | None = None) -> int:
                 notes.append(f"skipped {preset}: {reason}")
                 print(notes[-1], file=sys.stderr, flush=True)
                 continue
-            for seed in args.seeds:
+            for seed in args.seeds if "learner" in args.agents else []:
                 start = time.perf_counter()
                 rows.append(train_learner(preset, seed, overrides, root, args.device))
                 print(f"{preset} seed {seed}: {json.dumps(rows[-1])} ({time.perf_counter() - start:.0f} s)",
                       file=sys.stderr, flush=True)
-            for name in YARDSTICKS:
+            for name in [a for a in YARDSTICKS if a in args.agents]:
                 row = run_yardstick(preset, name, overrides, root, args.device)
                 if row is None:
                     notes.append(f"{preset}: agent kind {YARDSTICKS[name]['kind']!r} is not registered; not compared")

@@ -153,7 +153,7 @@ def test_an_environment_and_a_classical_tuner_run_on_the_bench(bench, loop):
     from tunekit.observations.s11 import S11Db
 
     model = bench.filter_model()
-    env = TuningEnv(model, S11Db(), {}, {"num_envs": 1, "max_steps": 6}, auto_reset=False)
+    env = TuningEnv(model, S11Db(), {}, {"num_envs": 1, "max_steps": 6, "randomize_units": False}, auto_reset=False)
     agent = CoordinateSearch()
     agent.setup(EnvSpec(1, 2, env.observation.dim, model.frequencies_mhz.shape[0], 6, 0.25,
                         -torch.ones(2), torch.ones(2), torch.device("cpu")), seed=0)

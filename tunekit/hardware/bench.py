@@ -449,8 +449,9 @@ class BenchFilterModel(FilterModel):
     def units(self, seeds) -> TensorDict:
         seeds = torch.as_tensor(seeds, dtype=torch.int64).reshape(-1)
         if seeds.numel() != 1:
-            raise TunekitError(f"a bench holds one unit; it was asked for {seeds.numel()} (set env.num_envs = 1 and "
-                               "eval.num_envs = 1 for hardware)")
+            raise TunekitError(f"a bench holds one unit; it was asked for {seeds.numel()} (set env.num_envs = 1, "
+                               "eval.num_envs = 1 and env.randomize_units = false for hardware: training over "
+                               "units, the default, draws many simulated units)")
         return TensorDict({"seed": seeds.to(self.device)}, batch_size=[1], device=self.device)
 
     def env_positions(self) -> np.ndarray:
