@@ -34,7 +34,8 @@ from pydantic import BaseModel
 
 from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
 from tunekit.safety import SLUG_RULE, is_slug as _is_slug
-from tunekit.experiment.settings import EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings
+from tunekit.experiment.settings import (EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings,
+                                         held_out_problem)
 from tunekit.registry import Component
 
 COMPONENT_TABLES = ("filter", "observation", "agent", "transfer", "hardware")
@@ -440,6 +441,11 @@ def validate(
                 settings[table] = parsed
             elif table not in OPTIONAL_TABLES:
                 settings[table] = model()
+
+    if isinstance(settings.get("env"), EnvSettings) and isinstance(settings.get("eval"), EvalSettings):
+        message = held_out_problem(settings["env"], settings["eval"])
+        if message:
+            problem("eval.unit_seeds", message)
 
     tune = settings.get("tune")
     if isinstance(tune, TuneSettings):

@@ -17,7 +17,10 @@ _MIX2 = 0x94D049BB133111EB
 # Streams: independent draws from the same (seed, env, episode) counters.
 STREAM_START = 1
 STREAM_UNIT = 2
-STREAM_BENCH = 3
+STREAM_HELD_OUT = 3  # units of held-out evaluation, a stream training never draws from
+STREAM_BENCH = 4  # what a bench adds to each measurement (tunekit.filters.bench)
+
+HELD_OUT_LIMIT = 1 << 30  # held-out unit seeds lie below it, randomised training units at or above it
 
 
 def _signed(c: int) -> int:
@@ -62,3 +65,14 @@ def measurement_keys(seed: int, env_ids: torch.Tensor, episodes: torch.Tensor, m
     """``(n,)`` int64 key of each env's next bench draw (``tunekit.filters.bench``): a pure function of
     ``(seed, env id, episode, measurements made in the episode)``."""
     return mix(episode_keys(seed, env_ids, episodes, STREAM_BENCH) ^ mix(measurements))
+
+
+def training_unit_seeds(keys: torch.Tensor) -> torch.Tensor:
+    """``(n,)`` unit seeds of randomised training, in [2**30, 2**31): never a held-out unit."""
+    return unit_seeds(keys) | HELD_OUT_LIMIT
+
+
+def held_out_unit_seeds(seed: int, count: int, device: torch.device | str = "cpu") -> torch.Tensor:
+    """``(count,)`` unit seeds of held-out evaluation, in [0, 2**30), from their own stream of ``seed``."""
+    ids = torch.arange(count, device=device, dtype=torch.int64)
+    return unit_seeds(episode_keys(seed, ids, torch.zeros_like(ids), STREAM_HELD_OUT)) & (HELD_OUT_LIMIT - 1)

@@ -5,9 +5,10 @@ from tunekit.observations.base import Observation
 from tunekit.observations.coupling import CouplingDeviation
 from tunekit.observations.pca import PCA
 from tunekit.observations.s11 import S11Db
+from tunekit.observations.time_domain import S11TimeDomain
 from tunekit.observations.window import Window, resolve_window
 
-__all__ = ["CouplingDeviation", "Observation", "PCA", "S11Db", "Window", "resolve_window"]
+__all__ = ["CouplingDeviation", "Observation", "PCA", "S11Db", "S11TimeDomain", "Window", "resolve_window"]
 
 
 @hookimpl
@@ -15,3 +16,4 @@ def register_observations(register):
     register(S11Db, "s11-db")
     register(PCA, "pca")
     register(CouplingDeviation, "coupling-deviation")
+    register(S11TimeDomain, "s11-time")
