@@ -112,3 +112,30 @@ def test_a_checkpoint_of_another_shape_or_algorithm_is_refused():
 
 def test_ddpg_is_not_a_td3():
     assert not issubclass(DDPG, TD3) and not issubclass(TD3, DDPG)
+
+
+def test_paper_noise_at_epsilon_one_pulls_the_action_toward_mu():
+    # theta = 1, sigma = 0: at epsilon = 1 the explored action is mu, whatever the actor outputs
+    agent = DDPG(noise="paper", paper_theta=1.0, paper_mu=(0.5, -0.5, 0.0), noise_sigma=0.0)
+    agent.setup(_spec(num_envs=4), seed=0)
+    actions = agent.act(_obs(torch.randn(4, 5)), explore=True)
+    assert torch.allclose(actions, torch.tensor([0.5, -0.5, 0.0]).expand(4, 3), atol=1e-6)
+
+
+def test_output_init_scale_makes_the_untrained_policy_output_about_zero():
+    small, default = DDPG(output_init_scale=1e-4), DDPG()
+    small.setup(_spec(num_envs=8), seed=0)
+    default.setup(_spec(num_envs=8), seed=0)
+    obs = _obs(torch.randn(8, 5))
+    assert float(small.act(obs).abs().max()) < 1e-2
+    assert float(default.act(obs).abs().max()) > 1e-2
+
+
+def test_paper_noise_and_init_options_are_checked():
+    with pytest.raises(TunekitError, match="output_init_scale"):
+        DDPG(output_init_scale=0.0)
+    with pytest.raises(TunekitError, match="noise_sigma"):
+        DDPG(noise_sigma=-0.1)
+    agent = DDPG(noise="paper", paper_theta=(0.6, 0.6))
+    with pytest.raises(TunekitError, match="paper_theta.*one per screw \\(3\\)"):
+        agent.setup(_spec(), seed=0)

@@ -88,3 +88,43 @@ def test_running_normaliser_matches_the_batch_statistics():
     norm.update(x[:50])
     norm.update(x[50:])
     assert torch.allclose(norm.mean, x.mean(0)) and torch.allclose(norm.var, x.var(0, unbiased=False))
+
+
+def test_paper_noise_is_theta_times_mu_minus_the_action_plus_sigma_white_noise():
+    # yanpanlau/DDPG-Keras-Torcs OU.function(x, mu, theta, sigma) = theta * (mu - x) + sigma * randn
+    from tunekit.agents.noise import PaperNoise
+
+    noise = PaperNoise(theta=(0.6, 1.0), mu=(0.0, 0.5), sigma=(0.3, 0.1), num_envs=2, num_actions=2, device="cpu")
+    actions = torch.tensor([[0.5, -1.0], [-0.25, 0.5]])
+    drawn = noise.sample(torch.Generator().manual_seed(3), actions=actions)
+    white = torch.randn(2, 2, generator=torch.Generator().manual_seed(3))
+    by_hand = torch.tensor([
+        [0.6 * (0.0 - 0.5) + 0.3 * white[0, 0], 1.0 * (0.5 + 1.0) + 0.1 * white[0, 1]],
+        [0.6 * (0.0 + 0.25) + 0.3 * white[1, 0], 1.0 * (0.5 - 0.5) + 0.1 * white[1, 1]],
+    ])
+    assert torch.allclose(drawn, by_hand, atol=1e-6)
+
+
+def test_paper_noise_keeps_no_state_and_needs_the_actions():
+    from tunekit.agents.noise import PaperNoise
+
+    noise = PaperNoise(theta=1.0, mu=0.0, sigma=0.0, num_envs=3, num_actions=2, device="cpu")
+    actions = torch.full((3, 2), 0.7)
+    # sigma = 0 and theta = 1: the noise exactly cancels the action, draw after draw
+    for _ in range(3):
+        assert torch.equal(actions + noise.sample(actions=actions), torch.zeros(3, 2))
+    with pytest.raises(ValueError, match="current actions"):
+        noise.sample()
+
+
+def test_output_layer_init_draws_small_weights_and_zero_bias():
+    from tunekit.agents.networks import init_output_layer
+
+    torch.manual_seed(0)
+    net = mlp(20, [300, 600], 4, "relu", "tanh")
+    init_output_layer(net, 1e-4)
+    last = net[-2]
+    assert last.weight.shape == (4, 600)
+    assert 0.8e-4 < float(last.weight.detach().std()) < 1.2e-4
+    assert torch.equal(last.bias, torch.zeros(4))
+    assert float(net[0].weight.detach().std()) > 1e-2  # the hidden layers keep their initialisation

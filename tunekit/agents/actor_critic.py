@@ -22,7 +22,7 @@ from tensordict import TensorDict
 
 from tunekit.agents.actions import ActionBounds
 from tunekit.agents.base import Agent, EnvSpec, check_checkpoint, spec_summary
-from tunekit.agents.networks import adam_options, mlp
+from tunekit.agents.networks import adam_options, init_output_layer, mlp
 from tunekit.agents.noise import LinearSchedule, NoiseKind, make_noise
 from tunekit.agents.normalization import RunningNormalizer
 from tunekit.agents.replay import ReplayBuffer, UpdateRatio, transition_fields
@@ -49,7 +49,7 @@ class ActorCritic(Agent):
         learning_starts: int,
         updates_per_step: float,
         noise: NoiseKind,
-        noise_sigma: float,
+        noise_sigma: float | tuple[float, ...],
         ou_theta: float,
         explore_frames: int,
         epsilon_start: float,
@@ -58,6 +58,9 @@ class ActorCritic(Agent):
         normalize_observations: bool,
         max_grad_norm: float | None,
         device: str,
+        paper_theta: float | tuple[float, ...] = 0.6,
+        paper_mu: float | tuple[float, ...] = 0.0,
+        output_init_scale: float | None = None,
     ):
         if not 0.0 <= gamma <= 1.0:
             raise TunekitError(f"agent.gamma = {gamma}: must lie in [0, 1]")
@@ -65,6 +68,11 @@ class ActorCritic(Agent):
             raise TunekitError(f"agent.tau = {tau}: must lie in (0, 1]")
         if batch_size < 1 or buffer_size < 1:
             raise TunekitError("agent.batch_size and agent.buffer_size must be at least 1")
+        if output_init_scale is not None and not output_init_scale > 0:
+            raise TunekitError(f"agent.output_init_scale = {output_init_scale}: must be > 0 (or left out for "
+                               "PyTorch's default initialisation)")
+        if any(s < 0 for s in _values(noise_sigma)):
+            raise TunekitError(f"agent.noise_sigma = {noise_sigma}: must be >= 0")
         self.hidden = list(hidden)
         self.activation = activation
         self.lr_actor, self.lr_critic = lr_actor, lr_critic
@@ -72,6 +80,8 @@ class ActorCritic(Agent):
         self.buffer_size, self.batch_size = buffer_size, batch_size
         self.update_ratio = UpdateRatio(updates_per_step, learning_starts)
         self.noise_kind, self.noise_sigma, self.ou_theta = noise, noise_sigma, ou_theta
+        self.paper_theta, self.paper_mu = paper_theta, paper_mu
+        self.output_init_scale = output_init_scale
         # With explore_frames = 0 the schedule is constant at epsilon_end.
         self.epsilon = LinearSchedule(epsilon_start, epsilon_end, explore_frames)
         self.random_frames = random_frames
@@ -92,6 +102,8 @@ class ActorCritic(Agent):
         with torch.random.fork_rng(devices=[]):  # initial weights depend on the seed only
             torch.manual_seed(seed)
             self.actor = mlp(obs_dim, self.hidden, m, self.activation, "tanh").to(self.device)
+            if self.output_init_scale is not None:
+                init_output_layer(self.actor, self.output_init_scale)
             for name in self.CRITICS:
                 setattr(self, name, mlp(obs_dim + m, self.hidden, 1, self.activation).to(self.device))
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
@@ -104,8 +116,13 @@ class ActorCritic(Agent):
         # Actions are stored in the actor's [-1, 1] units.
         self.replay = ReplayBuffer(self.buffer_size, transition_fields(obs_dim, m), self.device)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        for key in ("noise_sigma", "paper_theta", "paper_mu"):
+            count = len(_values(getattr(self, key)))
+            if count not in (1, m):
+                raise TunekitError(f"agent.{key} = {getattr(self, key)}: give one value or one per screw ({m}), not {count}")
+        options = {"ou": {"theta": self.ou_theta}, "paper": {"theta": self.paper_theta, "mu": self.paper_mu}}
         self.noise = make_noise(self.noise_kind, self.noise_sigma, spec.num_envs, m, self.device,
-                                **({"theta": self.ou_theta} if self.noise_kind == "ou" else {}))
+                                **options.get(self.noise_kind, {}))
         self.frames = 0  # transitions stored so far
         self.updates = 0
 
@@ -124,7 +141,8 @@ class ActorCritic(Agent):
                 u = torch.rand(u.shape, device=self.device, generator=self.generator) * 2 - 1
             else:
                 epsilon = self.epsilon(self.frames)
-                u = (u + epsilon * self.noise.sample(self.generator, rows=u.shape[0])).clamp(-1.0, 1.0)
+                noise = self.noise.sample(self.generator, rows=u.shape[0], actions=u)
+                u = (u + epsilon * noise).clamp(-1.0, 1.0)
         return self.bounds.to_env(u)
 
     def reset(self, env_ids: torch.Tensor) -> None:
@@ -213,3 +231,8 @@ class ActorCritic(Agent):
         self.noise.load_state_dict(state["noise"])
         self.frames, self.updates = int(state["frames"]), int(state["updates"])
         self.update_ratio.load_state_dict(state["update_ratio"])
+
+
+def _values(value: float | tuple[float, ...] | list[float]) -> tuple[float, ...]:
+    """A scalar-or-per-screw parameter as a tuple."""
+    return tuple(value) if isinstance(value, tuple | list) else (value,)

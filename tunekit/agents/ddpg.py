@@ -7,6 +7,11 @@ ReLU, tanh on the actor's output, learning rates 1e-4 (actor) and 1e-3 (critic),
 of 100,000 transitions, minibatches of 32, exploration noise scaled by an epsilon annealed from 1 to
 0 over 100,000 frames. The paper does not give tau; 0.001 is the DDPG paper's.
 
+Table A1's names (BUFFER_SIZE, EXPLORE, epsilon) and widths are those of the Keras DDPG code
+yanpanlau/DDPG-Keras-Torcs. Its exploration noise (``noise = "paper"``) and its actor's
+output-layer initialisation (``output_init_scale = 1e-4``) are options here; the defaults stay
+Gaussian noise and PyTorch's initialisation, and ``recipes/paper/`` turns both on.
+
 Beyond the paper, the same agent steps many environments at once: ``act`` and ``observe`` take
 batches of ``num_envs`` rows, and ``updates_per_step`` sets the update-to-data ratio, gradient
 updates per stored transition (fractions carry over between vector steps). The paper's single env
@@ -42,15 +47,24 @@ class DDPG(ActorCritic):
         learning_starts: transitions stored before the first update.
         updates_per_step: gradient updates per stored transition (update-to-data ratio); with
             ``num_envs`` envs a vector step runs ``updates_per_step * num_envs`` updates.
-        noise: exploration noise, ``gaussian`` or Ornstein-Uhlenbeck (``ou``).
-        noise_sigma: noise scale at epsilon = 1, as a fraction of each screw's half action range.
+        noise: exploration noise: ``gaussian``, Ornstein-Uhlenbeck (``ou``), or ``paper``, the
+            Keras DDPG code's ``theta * (mu - u) + sigma * N(0, 1)`` drawn from the actor's current
+            action ``u`` (see ``tunekit.agents.noise.PaperNoise``).
+        noise_sigma: noise scale at epsilon = 1, as a fraction of each screw's half action range;
+            one value or one per screw (the Keras code's steering: 0.3).
         ou_theta: mean reversion of the OU noise.
+        paper_theta: the ``paper`` noise's pull toward ``paper_mu``, one value or one per screw
+            (the Keras code's steering, a symmetric tanh action like a screw's: 0.6).
+        paper_mu: the action the ``paper`` noise pulls toward, actor units, one value or one per
+            screw (the Keras code's steering: 0).
         explore_frames: frames (transitions) over which epsilon anneals (the paper: 100,000).
         epsilon_start: epsilon at the first frame (the paper: 1).
         epsilon_end: epsilon after ``explore_frames``.
         random_frames: frames at the start whose actions are uniform random (0: none, as the paper).
         normalize_observations: feed the networks running-normalised features.
         max_grad_norm: clip gradient norms to this (None: no clipping).
+        output_init_scale: draw the actor's output-layer weights from ``N(0, scale^2)`` with a zero
+            bias (the Keras code: 1e-4); None keeps PyTorch's default initialisation.
     """
 
     algorithm = "ddpg"
@@ -69,14 +83,17 @@ class DDPG(ActorCritic):
         learning_starts: int = 32,
         updates_per_step: float = 1.0,
         noise: NoiseKind = "gaussian",
-        noise_sigma: float = 0.3,
+        noise_sigma: float | tuple[float, ...] = 0.3,
         ou_theta: float = 0.15,
+        paper_theta: float | tuple[float, ...] = 0.6,
+        paper_mu: float | tuple[float, ...] = 0.0,
         explore_frames: int = 100_000,
         epsilon_start: float = 1.0,
         epsilon_end: float = 0.0,
         random_frames: int = 0,
         normalize_observations: bool = False,
         max_grad_norm: float | None = None,
+        output_init_scale: float | None = None,
         device: str = "cpu",
     ):
         super().__init__(
@@ -85,7 +102,8 @@ class DDPG(ActorCritic):
             updates_per_step=updates_per_step, noise=noise, noise_sigma=noise_sigma, ou_theta=ou_theta,
             explore_frames=explore_frames, epsilon_start=epsilon_start, epsilon_end=epsilon_end,
             random_frames=random_frames, normalize_observations=normalize_observations,
-            max_grad_norm=max_grad_norm, device=device,
+            max_grad_norm=max_grad_norm, device=device, paper_theta=paper_theta, paper_mu=paper_mu,
+            output_init_scale=output_init_scale,
         )
 
     def update(self) -> dict[str, torch.Tensor]:

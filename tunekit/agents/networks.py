@@ -57,6 +57,19 @@ def mlp(
     return nn.Sequential(*layers)
 
 
+def init_output_layer(net: nn.Sequential, scale: float) -> None:
+    """Draw the last linear layer's weights from ``N(0, scale^2)`` and zero its bias, in place.
+
+    The actor of the Keras DDPG code the paper's Table A1 follows (yanpanlau/DDPG-Keras-Torcs,
+    ``ActorNetwork.py``) initialises its output layer with ``normal(scale=1e-4)`` (Keras' default
+    zero bias), so the untrained policy outputs about 0 rather than PyTorch's default spread.
+    """
+    last = [module for module in net if isinstance(module, nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.normal_(0.0, scale)
+        last.bias.zero_()
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """Polyak averaging ``target <- tau * source + (1 - tau) * target``, in place."""
     with torch.no_grad():
