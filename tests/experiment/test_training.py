@@ -77,6 +77,18 @@ def test_episodes_to_converge_is_the_test_after_which_every_test_succeeded():
     assert short["episodes_to_converge"] is None and short["final_success_streak_tests"] == 2
 
 
+def test_episodes_to_95_is_the_first_test_with_at_least_95_percent_tuned():
+    class Loop:
+        env_steps, episodes, seconds, stopped_early, built = 0, 0, 0.0, False, None
+        tests = [{"episodes": e, "env_steps": 10 * e, "seconds": e, "success_rate": s}
+                 for e, s in ((4, 0.9), (8, 0.94), (12, 0.95), (16, 0.5), (20, 1.0))]
+
+    out = train_summary(Loop())
+    assert (out["episodes_to_95"], out["env_steps_to_95"], out["seconds_to_95"]) == (12, 120, 12)
+    Loop.tests = Loop.tests[:2]
+    assert train_summary(Loop())["episodes_to_95"] is None
+
+
 def test_an_interrupted_and_resumed_run_writes_the_same_metrics(finished, tmp_path):
     reference, summary = finished
     out = tmp_path / "resumed"

@@ -47,8 +47,10 @@ steps, so a resumed own-loop agent continues from its saved weights (bit for bit
 tuned episodes, ``oracle_ratio`` = their mean steps over the oracle's on the same episodes, ...)
 and ``train.*`` (``env_steps``, ``episodes``, ``seconds``, ``episodes_to_converge``: the training
 episodes before the first test from which every later test succeeded in full, null unless at
-least ``CONVERGE_MIN_TESTS`` such tests end the run; ``env_steps_to_95`` / ``seconds_to_95``:
-the first test with 95 % success).
+least ``CONVERGE_MIN_TESTS`` such tests end the run; ``episodes_to_95`` / ``env_steps_to_95`` /
+``seconds_to_95``: the training episodes, env steps and seconds completed before the first periodic
+test, ``train.eval_episodes`` greedy episodes, in which at least 95 % of the episodes were tuned;
+null when no test got there).
 """
 
 from __future__ import annotations
