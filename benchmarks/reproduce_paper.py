@@ -31,7 +31,7 @@ Usage::
     python benchmarks/reproduce_paper.py --rewards direction --variants direction-dip --seeds 1 --out runs/variants
 
 Finished runs (a ``summary.json`` in their folder) are not run again. ``--minutes`` bounds each run's
-wall clock: a run still training then gets SIGTERM (status ``interrupted``), and its figures come from
+wall clock, ``--until HH:MM`` (UTC) all of them: a run still training then gets SIGTERM (status ``interrupted``), and its figures come from
 the rows it wrote and its latest checkpoint (every 8 episodes), which is evaluated with the same
 ``[eval]`` protocol (``tunekit eval``); the table says how many episodes each run reached. Jobs run in
 seed-major order, so each batch of three holds one seed of every reward. Not a timed test: a
@@ -58,18 +58,27 @@ VARIANTS = {
 }
 SATURATION_LEVEL = 0.99  # |action| at or above this counts as at a bound (actor units, bounds +-1)
 TARGET = 0.95
+MIN_RUN_SECONDS = 180  # a run with less time left than this is not started
 
 
 def run_name(setting: str, seed: int) -> str:
     return f"{setting}-seed{seed}"
 
 
-def launch(setting: str, seed: int, episodes: int, out: Path, minutes: float | None = None) -> tuple[str, int, float]:
-    """One ``tunekit run`` in its own niced process, stopped (SIGTERM) after ``minutes``; returns
-    (setting, return code, seconds)."""
+def launch(setting: str, seed: int, episodes: int, out: Path, minutes: float | None = None,
+           until: float | None = None) -> tuple[str, int, float]:
+    """One ``tunekit run`` in its own niced process, stopped (SIGTERM) after ``minutes`` or at the
+    epoch time ``until``, whichever comes first; returns (setting, return code, seconds)."""
     reward, extra = (setting, []) if setting in REWARDS else VARIANTS[setting]
     folder = out / run_name(setting, seed)
     if (folder / "summary.json").exists():
+        return setting, 0, 0.0
+    limits = [minutes * 60] if minutes is not None else []
+    if until is not None:
+        limits.append(until - time.time())
+    timeout = min(limits) if limits else None
+    if timeout is not None and timeout < MIN_RUN_SECONDS:
+        print(f"{run_name(setting, seed)}: not started, {timeout / 60:.1f} minutes left", file=sys.stderr)
         return setting, 0, 0.0
     command = ["nice", "-n", "10", sys.executable, "-m", "tunekit", "run", str(ROOT / f"recipes/paper/ddpg-{reward}.toml"),
                f"seed={seed}", f"train.episodes={episodes}", "train.torch_threads=1", "train.checkpoint_every_episodes=8",
@@ -80,7 +89,7 @@ def launch(setting: str, seed: int, episodes: int, out: Path, minutes: float | N
         process = subprocess.Popen(command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
                                    env={**_environ(), "TUNEKIT_QUIET": "1"})
         try:
-            code = process.wait(timeout=None if minutes is None else minutes * 60)
+            code = process.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             process.terminate()  # the run folder marks itself interrupted; its checkpoints stay
             code = process.wait()
@@ -189,7 +198,7 @@ def table(results: dict[str, dict[int, dict]]) -> str:
                 f"{statistics.median(r['limit_hits'] for r in runs.values()):>10.1f} "
                 f"{statistics.median(r['saturated'] for r in runs.values()):>9.2f}  ({len(reached)}/{len(runs)} seeds reached 95 %)")
     if any(r["cut"] for runs in results.values() for r in runs.values()):
-        lines.append("* stopped by --minutes: the final figures are its latest checkpoint's, trained that many episodes")
+        lines.append("* stopped by --minutes/--until: the final figures are its latest checkpoint's, trained that many episodes")
     return "\n".join(lines)
 
 
@@ -274,6 +283,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=400, help="training episodes per run (the paper: 400)")
     parser.add_argument("--jobs", type=int, default=3, help="runs side by side (one torch thread each)")
     parser.add_argument("--minutes", type=float, help="stop each run after this many minutes (wall clock)")
+    parser.add_argument("--until", help="stop every run at this UTC time of today, HH:MM")
     parser.add_argument("--out", default="runs/reproduction", help="where the run folders go")
     parser.add_argument("--plots", default="docs/reproduction", help="where the PNGs go")
     parser.add_argument("--report-only", action="store_true", help="read the run folders, run nothing")
@@ -281,9 +291,15 @@ def main() -> None:
     out = Path(args.out).resolve()
     settings = [*args.rewards, *args.variants]
     jobs = [(s, seed) for seed in args.seeds for s in settings]
+    until = None
+    if args.until:
+        from datetime import datetime, timezone
+
+        hours, minutes = map(int, args.until.split(":"))
+        until = datetime.now(timezone.utc).replace(hour=hours, minute=minutes, second=0, microsecond=0).timestamp()
     if not args.report_only:
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-            for setting, code, seconds in pool.map(lambda job: launch(job[0], job[1], args.episodes, out, args.minutes), jobs):
+            for setting, code, seconds in pool.map(lambda job: launch(job[0], job[1], args.episodes, out, args.minutes, until), jobs):
                 if code != 0:
                     print(f"{setting}: tunekit run exited {code}; see its log in {out}", file=sys.stderr)
     results: dict[str, dict[int, dict]] = {}
