@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from tunekit.errors import RecipeError, TunekitError
+from tunekit.filters.presets import PRESETS
 from tunekit.hardware.errors import SoftLimitError
 from tunekit.hardware.journal import journal_dataset, read_journal
 
@@ -78,7 +79,8 @@ def test_the_journal_holds_every_move_and_measurement(bench, tmp_path):
     session = journal[0]
     assert session["vna"]["dialect"] == "rohde-schwarz" and session["robot"]["axes"] == ["X", "Y"]
     measure = journal[-1]
-    assert measure["margin_db"] == pytest.approx(measure["worst_return_loss_db"] - 13.0)
+    spec_db = PRESETS["easy-2"]["return_loss_db"]  # the loopback simulates easy-2
+    assert measure["margin_db"] == pytest.approx(measure["worst_return_loss_db"] - spec_db)
     text = (bench.journal.folder / measure["touchstone"]).read_text()
     assert text.startswith("!Parameters = {R1=")
 

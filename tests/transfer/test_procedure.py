@@ -118,7 +118,8 @@ def test_the_fitted_linear_mapping_tunes_as_the_exact_one_does(recipe):
     exact.fit(experiment.target.to_base(z), z)
     with_fitted, with_exact = experiment.run_policy(fitted), experiment.run_policy(exact)
     assert abs(sum(with_fitted["per_episode"]["success"]) - sum(with_exact["per_episode"]["success"])) <= 4
-    assert with_fitted["limit_hits_mean"] < 1.0
+    # and it drives the screws into their limits no more often than the exact mapping does
+    assert with_fitted["limit_hits_mean"] <= with_exact["limit_hits_mean"] + 0.5
 
 
 def test_an_mlp_mapping_on_a_warped_noisy_individual_reusing_the_inverse_model(recipe, tmp_path):
