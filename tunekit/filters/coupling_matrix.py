@@ -315,8 +315,9 @@ class CouplingMatrixFilter(FilterModel):
         )
         corners = torch.as_tensor(np.stack((model.low, model.high)), dtype=torch.float64)
         matrix = screw_matrix(corners, nominal, torch.as_tensor(self.design), screw_basis(model, torch.float64, corners.device))
-        s = response(matrix, self.lam.double().cpu(), self.loss)
-        sweep = Sweep(self.plan.frequencies_mhz(), s.s11, s.s21, s.s22)
+        frequencies = self.plan.frequencies_mhz()
+        s = response(matrix, self.plan.lam(frequencies), self.loss)
+        sweep = Sweep(frequencies, s.s11, s.s21, s.s22)
         low, high = self.spec.worst_return_loss_db(sweep).tolist()
         return low, high
 

@@ -24,6 +24,11 @@ the sources of each target are in ``docs/physics.md``, sections "Screw model" an
   preset       screws  margin   basin, axis  corners nominal (worst)   random       oracle    to z-star greedy
   paper-4      4       +5.1 dB  0.20, 0.25   0.9 (3.0) / 0.3 (1.1)     3.0 dB, 0 %  6/9/12    7/11/14   83 %, 22
   easy-2       2       +7.1 dB  0.89, 1.05   2.7 (5.3) / 1.5 (3.3)     6.0 dB, 11 % 0/5/9     4/9/13    100 %, 6
+  chebyshev-6  11      +4.3 dB  0.20, 0.32   0.2 (0.3) / 0.9 (4.6)     3.3 dB, 0 %  8/10/13   10/13/15  86 %, 53
+  folded-4-2   4       +1.0 dB  0.19, 0.26   1.4 (4.8) / 0.5 (2.1)     6.4 dB, 0.3% 6/9/12    7/11/14   84 %, 20
+  folded-6-2   6       +1.9 dB  0.22, 0.35   0.6 (2.1) / 0.4 (1.1)     5.0 dB, 0 %  6/10/12   9/12/15   87 %, 29
+  chebyshev-8  8       +5.7 dB  0.21, 0.35   0.6 (2.0) / 0.3 (0.5)     3.8 dB, 0 %  7/10/12   10/12/15  98 %, 40
+  cavity-12    23      +5.4 dB  0.19, 0.38   1.0 (1.3) / 1.7 (2.9)     3.6 dB, 0 %  9/11/13   12/14/16  -
 
 How the numbers were reached: a screw's full travel (6 units) moves its resonator by about a
 bandwidth or more (paper-4: sensitivity 0.35 per unit, 2.8 MHz per half turn), leakage onto the
@@ -33,7 +38,17 @@ far out of tune (the old paper-4, sensitivity 0.15 with leakage 0.15, kept 9.8 d
 over units). Designs are synthesised at 30 dB against a 20 dB spec (folded presets: 25 dB, which
 their rejection masks need; easy-2: 20 dB against 11 dB) so the basin stays about 0.2 screw units,
 a bit less than one 0.25 step each way, at the higher sensitivity; the random starts then need
-the paper's "about 10" moves (its Fig. 11).
+the paper's "about 10" moves (its Fig. 11). cavity-12 was measured on 100 units and 300 starts
+(``--units 100 --starts 300 --greedy-starts 2``: the greedy tuner on 23 screws is too slow for a
+shared 2-core machine) and is designed at 35 dB for its resonator loss (Qu 10000 over a 0.31 %
+bandwidth): at 30 dB and Qu 8000 its basin was only 0.08 (resonator screws 0.15, coupling screws
+0.03) or 0.11 (0.10, 0.03); at 35 dB and Qu 10000, 0.10 and 0.02 give 0.19 (0.015: 0.19 too).
+Resonator sensitivities: paper-4 0.35, easy-2 0.55,
+chebyshev-6 0.15 (coupling screws 0.03), folded-4-2 0.16, folded-6-2 0.10, chebyshev-8 0.10: each
+the value whose basin is about 0.2 (folded-4-2: 0.14 gave 0.22 but a 5.9 dB worst-unit corner,
+0.18 a 0.17 basin). The corner check holds for the nominal unit of every preset; a few units tuned
+far towards one end stay above 3 dB there (the worst of 200: easy-2 5.3 and folded-4-2 4.8 dB,
+below their median random starts of 6.0 and 6.4 dB; chebyshev-6 4.6 dB, above its 3.3 dB).
 """
 
 from __future__ import annotations
@@ -154,15 +169,15 @@ PRESETS: dict[str, dict[str, Any]] = {
     # its 12660-12800 MHz sweep, the 12710-12750 MHz passband its units transmit in.
     "cavity-12": {
         "order": 12,
-        "design_return_loss_db": 30.0,
+        "design_return_loss_db": 35.0,
         "return_loss_db": 20.0,
         "passband_mhz": (12710.0, 12750.0),
         "span_mhz": 140.0,
         "num_points": 501,
-        "q_unloaded": 8000.0,
+        "q_unloaded": 10000.0,
         "coupling_screws": True,
-        "sensitivity": 0.15,
-        "coupling_sensitivity": 0.03,
+        "sensitivity": 0.1,
+        "coupling_sensitivity": 0.02,
         "coupling_error": 0.003,
     },
 }
