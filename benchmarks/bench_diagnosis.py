@@ -163,7 +163,7 @@ def section_em(quick: bool, out: Path) -> None:
         print(f"plot ({label}): {path}")
 
 
-def section_tuner(quick: bool) -> None:
+def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -> None:
     from tunekit.agents.model_tuner import ModelTuner
     from tunekit.env.tuning_env import TuningEnv
     from tunekit.experiment.evaluation import evaluate
@@ -174,8 +174,10 @@ def section_tuner(quick: bool) -> None:
     print(f"\n## 3. model tuner: {episodes} episodes per design (eval seed 12345, {len(HELD_OUT_UNITS)} held-out units "
           f"{HELD_OUT_UNITS[0]}..{HELD_OUT_UNITS[-1]}), step 0.25, max 60 steps")
     print(f"{'design':22s} {'screws':>6s} {'success':>8s} {'steps':>6s} {'oracle':>7s} {'ratio':>6s} {'per-ep':>7s} {'s':>6s}")
-    for coupling in (False, True):
+    for coupling in {"both": (False, True), "off": (False,), "on": (True,)}[coupling_screws]:
         for name, model in models(coupling).items():
+            if designs and name not in designs:
+                continue
             env = TuningEnv(model, S11Db(), {}, {"num_envs": episodes, "max_steps": 60})
             agent = ModelTuner()
             agent.setup(env_spec(env), seed=0)
@@ -192,6 +194,9 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="small batches (minutes)")
     parser.add_argument("--sections", default="extraction,em,tuner", help="comma-separated: extraction, em, tuner")
     parser.add_argument("--out", default="benchmarks/out/diagnosis", help="folder for the EM plots")
+    parser.add_argument("--designs", default="", help="tuner: only these designs (comma-separated preset names)")
+    parser.add_argument("--coupling-screws", choices=("both", "off", "on"), default="both",
+                        help="tuner: without coupling screws, with them, or both")
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -203,7 +208,7 @@ def main() -> None:
     if "em" in sections:
         section_em(args.quick, Path(args.out))
     if "tuner" in sections:
-        section_tuner(args.quick)
+        section_tuner(args.quick, {d.strip() for d in args.designs.split(",") if d.strip()} or None, args.coupling_screws)
 
 
 if __name__ == "__main__":
