@@ -44,7 +44,7 @@ def order_12(coupling_screws: bool = False) -> CouplingMatrixFilter:
     if "cavity-12" in PRESETS:
         return CouplingMatrixFilter(preset="cavity-12", coupling_screws=coupling_screws)
     return CouplingMatrixFilter(preset="none", order=12, passband_mhz=(12700.0, 12750.0), span_mhz=100.0, num_points=301,
-                                q_unloaded=12000.0, sensitivity=0.05, coupling_error=0.002, coupling_screws=coupling_screws)
+                                q_unloaded=12000.0, sensitivity=0.05, coupling_error=0.001, coupling_screws=coupling_screws)
 
 
 def models(coupling_screws: bool | None = None) -> dict[str, CouplingMatrixFilter]:
