@@ -26,8 +26,12 @@ def _detuned(model, seed=3):
 def test_the_screw_jacobian_is_the_screw_model_seen_through_autograd():
     model = CouplingMatrixFilter(preset="paper-4", dtype="float64", sensitivity_spread=0.0)
     jacobian = screw_jacobian(model, num_units=4)
-    # at the tuned point d = 0, so dM/dz is the screw shape D_k itself (no sensitivity spread)
-    assert torch.allclose(jacobian, torch.as_tensor(model.screw_model.derivative), atol=1e-12)
+    # a screw bites at the rate D_k (1 + nonlinearity * z_k) (no sensitivity spread), taken at each
+    # unit's tuned position and averaged over the units
+    tuned = model.tuned_screws(model.units(torch.arange(4) + 7_000_000)).to(torch.float64)
+    rate = (1.0 + model.screw_model.nonlinearity * tuned).mean(dim=0)  # (m,)
+    expected = torch.as_tensor(model.screw_model.derivative) * rate[:, None, None]
+    assert torch.allclose(jacobian, expected, atol=1e-12)
 
 
 def test_suggested_moves_bring_a_detuned_unit_back_towards_its_tuned_screws():
@@ -45,7 +49,7 @@ def test_suggested_moves_bring_a_detuned_unit_back_towards_its_tuned_screws():
 def test_diagnose_prints_the_matrix_json_and_a_plot(fresh_plugins, recipe, tmp_path):
     from tunekit.cli import cli
 
-    model = CouplingMatrixFilter(preset="paper-4")
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
     _, _, sweep = _detuned(model)
     path = write_touchstone(sweep, tmp_path / "unit.s2p")
     text = CliRunner().invoke(cli, ["diagnose", str(path), str(recipe), "--out", str(tmp_path / "fit.png")])
@@ -62,13 +66,13 @@ def test_diagnose_prints_the_matrix_json_and_a_plot(fresh_plugins, recipe, tmp_p
 def test_bad_sweeps_are_refused_with_the_reason(fresh_plugins, recipe, tmp_path):
     from tunekit.cli import cli
 
-    model = CouplingMatrixFilter(preset="paper-4")
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
     units = model.units([0])
     sweep = model.measure(model.tuned_screws(units), units)
     one_port = write_touchstone(type(sweep)(sweep.frequencies_mhz, sweep.s11), tmp_path / "r.s1p")
     out = CliRunner().invoke(cli, ["diagnose", str(one_port), str(recipe)])
     assert out.exit_code == 2 and "2-port" in out.output
-    elsewhere = CouplingMatrixFilter(preset="chebyshev-8")
+    elsewhere = CouplingMatrixFilter(preset="chebyshev-8", dtype="float64")
     units8 = elsewhere.units([0])
     far = write_touchstone(elsewhere.measure(elsewhere.tuned_screws(units8), units8), tmp_path / "far.s2p")
     out = CliRunner().invoke(cli, ["diagnose", str(far), str(recipe)])
@@ -80,7 +84,7 @@ def test_bad_sweeps_are_refused_with_the_reason(fresh_plugins, recipe, tmp_path)
 def test_a_sweep_the_topology_cannot_explain_is_no_reliable_fit(fresh_plugins, write, tmp_path):
     from tunekit.cli import cli
 
-    folded = CouplingMatrixFilter(preset="folded-4-2")
+    folded = CouplingMatrixFilter(preset="folded-4-2", dtype="float64")
     units = folded.units([0])
     path = write_touchstone(folded.measure(folded.tuned_screws(units), units), tmp_path / "folded.s2p")
     chain = write("chain.toml", '[filter]\nkind = "coupling-matrix"\npreset = "none"\norder = 4\n'

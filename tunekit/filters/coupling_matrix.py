@@ -106,6 +106,7 @@ def _check_q(q: float | list[float]) -> float | list[float]:
 
 
 PositiveMHz = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+QFactor = Annotated[float, Field(allow_inf_nan=True)]  # inf: lossless; NaN is refused by _check_q
 Band = Annotated[tuple[PositiveMHz, PositiveMHz], AfterValidator(_check_band)]
 
 
@@ -197,7 +198,7 @@ class CouplingMatrixFilter(FilterModel):
         passband_mhz: Band | None = None,
         span_mhz: PositiveMHz | None = None,
         num_points: Annotated[int, Field(ge=2, le=100_000)] | None = None,
-        q_unloaded: Annotated[float | list[float], AfterValidator(_check_q)] | None = None,
+        q_unloaded: Annotated[QFactor | list[QFactor], AfterValidator(_check_q)] | None = None,  # inf: lossless
         transmission_zeros_mhz: list[PositiveMHz] | None = None,
         matrix: Annotated[list[list[float]], AfterValidator(_check_matrix)] | None = None,
         coupling_screws: bool | None = None,
