@@ -219,6 +219,7 @@ def plot_fit(sweep: Sweep, fitted: Sweep, spec, path: str | Path, title: str | N
     import matplotlib.pyplot as plt
 
     from tunekit.filters.base import db
+    from tunekit.filters.export import draw_spec_mask
 
     f = sweep.frequencies_mhz.cpu().double().numpy()
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=120)
@@ -227,12 +228,7 @@ def plot_fit(sweep: Sweep, fitted: Sweep, spec, path: str | Path, title: str | N
         ax.plot(f, db(curve(fitted)).reshape(-1).cpu().numpy(), color="k", linestyle="--", linewidth=0.9,
                 label=f"{name} model" if name == "S11" else None)
     if spec is not None:
-        f1, f2 = spec.passband_mhz
-        ax.axvspan(f1, f2, color="0.92", zorder=0)
-        ax.hlines(-spec.return_loss_db, f1, f2, colors="tab:red", linestyles=":", label=f"RL {spec.return_loss_db:g} dB")
-        for i, mask in enumerate(spec.rejection):
-            ax.hlines(-mask.rejection_db, mask.start_mhz, mask.stop_mhz, colors="tab:purple", linestyles=":",
-                      label="rejection" if i == 0 else None)
+        draw_spec_mask(ax, spec, linestyle=":")
     ax.set_xlabel("frequency (MHz)")
     ax.set_ylabel("dB")
     ax.set_ylim(bottom=max(ax.get_ylim()[0], -120.0), top=2.0)

@@ -65,6 +65,19 @@ def write_touchstone(sweep: Sweep, path: str | Path, index: int = 0, name: str |
     return path
 
 
+def draw_spec_mask(ax, spec, linestyle: str = "--") -> None:
+    """Shade the passband and draw the spec lines (return loss, insertion loss, rejection masks), dB."""
+    f1, f2 = spec.passband_mhz
+    ax.axvspan(f1, f2, color="0.92", zorder=0)
+    ax.hlines(-spec.return_loss_db, f1, f2, colors="tab:red", linestyles=linestyle, label=f"RL {spec.return_loss_db:g} dB")
+    if spec.insertion_loss_db is not None:
+        ax.hlines(-spec.insertion_loss_db, f1, f2, colors="tab:green", linestyles=linestyle,
+                  label=f"IL {spec.insertion_loss_db:g} dB")
+    for i, mask in enumerate(spec.rejection):
+        ax.hlines(-mask.rejection_db, mask.start_mhz, mask.stop_mhz, colors="tab:purple", linestyles=linestyle,
+                  label="rejection" if i == 0 else None)
+
+
 def plot_response(sweep: Sweep, spec: Spec | None, path: str | Path, index: int = 0, title: str | None = None) -> Path:
     """Plot |S11| and |S21| in dB of one unit of a float64 sweep with the spec mask; PNG/PDF/SVG by suffix.
 
@@ -84,14 +97,7 @@ def plot_response(sweep: Sweep, spec: Spec | None, path: str | Path, index: int 
     if one.s21 is not None:
         ax.plot(f, db(one.s21).detach().cpu().reshape(-1).numpy(), label="S21", color="tab:orange")
     if spec is not None:
-        f1, f2 = spec.passband_mhz
-        ax.axvspan(f1, f2, color="0.92", zorder=0)
-        ax.hlines(-spec.return_loss_db, f1, f2, colors="tab:red", linestyles="--", label=f"RL {spec.return_loss_db:g} dB")
-        if spec.insertion_loss_db is not None:
-            ax.hlines(-spec.insertion_loss_db, f1, f2, colors="tab:green", linestyles="--", label=f"IL {spec.insertion_loss_db:g} dB")
-        for i, mask in enumerate(spec.rejection):
-            ax.hlines(-mask.rejection_db, mask.start_mhz, mask.stop_mhz, colors="tab:purple", linestyles="--",
-                      label="rejection" if i == 0 else None)
+        draw_spec_mask(ax, spec)
     ax.set_xlabel("frequency (MHz)")
     ax.set_ylabel("dB")
     ax.set_ylim(bottom=max(ax.get_ylim()[0], -120.0), top=2.0)
