@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from tunekit.filters import CouplingMatrixFilter
+from tunekit.filters.coupling_matrix import FilterParameterError
 from tunekit.filters.extraction import NoiseModel, Topology, extract, measured_response
 from tunekit.filters.presets import PRESETS
 
@@ -47,10 +48,21 @@ def order_12(coupling_screws: bool = False) -> CouplingMatrixFilter:
                                 q_unloaded=12000.0, sensitivity=0.05, coupling_error=0.001, coupling_screws=coupling_screws)
 
 
+# With coupling screws on, the corner check refuses some presets' resonator sensitivity (all screws
+# in would leave them near-tuned); these are the values recipes/scale/ uses for the same switch.
+COUPLING_SCREW_SENSITIVITY = {"folded-6-2": 0.15, "chebyshev-8": 0.15}
+
+
 def models(coupling_screws: bool | None = None) -> dict[str, CouplingMatrixFilter]:
     out = {}
     for name in PRESETS:
-        out[name] = CouplingMatrixFilter(preset=name, **({} if coupling_screws is None else {"coupling_screws": coupling_screws}))
+        params = {} if coupling_screws is None else {"coupling_screws": coupling_screws}
+        if coupling_screws and name in COUPLING_SCREW_SENSITIVITY:
+            params["sensitivity"] = COUPLING_SCREW_SENSITIVITY[name]
+        try:
+            out[name] = CouplingMatrixFilter(preset=name, **params)
+        except FilterParameterError as exc:
+            print(f"skipped {name} with {params}: {exc}")
     if "cavity-12" not in out:
         out["order-12 (explicit)"] = order_12(bool(coupling_screws))
     return out
