@@ -219,7 +219,7 @@ def plot_fit(sweep: Sweep, fitted: Sweep, spec, path: str | Path, title: str | N
     import matplotlib.pyplot as plt
 
     from tunekit.filters.base import db
-    from tunekit.filters.export import draw_spec_mask
+    from tunekit.filters.export import draw_spec_mask, save_db_plot
 
     f = sweep.frequencies_mhz.cpu().double().numpy()
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=120)
@@ -229,19 +229,7 @@ def plot_fit(sweep: Sweep, fitted: Sweep, spec, path: str | Path, title: str | N
                 label=f"{name} model" if name == "S11" else None)
     if spec is not None:
         draw_spec_mask(ax, spec, linestyle=":")
-    ax.set_xlabel("frequency (MHz)")
-    ax.set_ylabel("dB")
-    ax.set_ylim(bottom=max(ax.get_ylim()[0], -120.0), top=2.0)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
-    if title:
-        ax.set_title(title, fontsize=9)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_db_plot(fig, ax, path, title, fontsize=8)
 
 
 def model_sweep(result: Extraction, sweep: Sweep, passband_mhz: tuple[float, float]) -> Sweep:

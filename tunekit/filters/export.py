@@ -65,6 +65,25 @@ def write_touchstone(sweep: Sweep, path: str | Path, index: int = 0, name: str |
     return path
 
 
+def save_db_plot(fig, ax, path: str | Path, title: str | None = None, fontsize: float | None = None) -> Path:
+    """Label a dB-versus-frequency plot (floor -120 dB, top 2 dB), write it to ``path``, close it."""
+    ax.set_xlabel("frequency (MHz)")
+    ax.set_ylabel("dB")
+    ax.set_ylim(bottom=max(ax.get_ylim()[0], -120.0), top=2.0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right", fontsize=fontsize)
+    if title:
+        ax.set_title(title, fontsize=None if fontsize is None else fontsize + 1)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
 def draw_spec_mask(ax, spec, linestyle: str = "--") -> None:
     """Shade the passband and draw the spec lines (return loss, insertion loss, rejection masks), dB."""
     f1, f2 = spec.passband_mhz
@@ -98,16 +117,4 @@ def plot_response(sweep: Sweep, spec: Spec | None, path: str | Path, index: int 
         ax.plot(f, db(one.s21).detach().cpu().reshape(-1).numpy(), label="S21", color="tab:orange")
     if spec is not None:
         draw_spec_mask(ax, spec)
-    ax.set_xlabel("frequency (MHz)")
-    ax.set_ylabel("dB")
-    ax.set_ylim(bottom=max(ax.get_ylim()[0], -120.0), top=2.0)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right")
-    if title:
-        ax.set_title(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_db_plot(fig, ax, path, title)
