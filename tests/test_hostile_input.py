@@ -10,7 +10,7 @@ import json
 import h5py
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from tunekit.data.dataset import DatasetError, read_dataset
@@ -115,6 +115,7 @@ def test_any_override_value_is_valid_or_refused_with_the_key_named(tmp_path, key
 
 @FAST
 @given(content=st.one_of(st.binary(max_size=300), mutations(CSV)))
+@example(content=b"a,b,S11_re@e30,S11_re@740,S11_im@730,S11_im@740\n0,0.5,0.1,0.2,0.0,0.1\n")  # a frequency "e30"
 def test_random_and_mutated_csv_import_or_are_refused_with_a_message(tmp_path, content):
     (tmp_path / "in.csv").write_bytes(content)
     data = refused_cleanly(lambda: import_csv(tmp_path / "in.csv"))

@@ -40,7 +40,7 @@ import numpy as np
 from tunekit.data.dataset import Dataset, DatasetError, find_duplicate_states, write_dataset
 from tunekit.filters.base import Spec
 
-S_COLUMN = re.compile(r"^\s*(S11|S21)_(re|im|dB|db|deg)@\s*([-+0-9.eE]+)\s*(Hz|kHz|MHz|GHz)?\s*$")
+S_COLUMN = re.compile(r"^\s*(S11|S21)_(re|im|dB|db|deg)@\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(Hz|kHz|MHz|GHz)?\s*$")
 _TO_MHZ = {None: 1.0, "Hz": 1e-6, "kHz": 1e-3, "MHz": 1.0, "GHz": 1e3}
 NORMALISED_RANGE = (-3.0, 3.0)
 
