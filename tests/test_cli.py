@@ -85,7 +85,7 @@ def test_list_shows_parameters_with_defaults_and_descriptions(invoke):
     result = invoke("list", "filter", "--json")
     rows = {row["name"]: row for row in json.loads(result.output)}
     q = {p["name"]: p for p in rows["toy-filter"]["parameters"]}["q_unloaded"]
-    assert (q["default"], q["description"]) == (3000.0, "unloaded quality factor, > 0.")
+    assert (q["default"], q["description"]) == (3000.0, "unloaded quality factor, > 0")
     table = invoke("list", "filters")
     assert table.exit_code == 0 and "q_unloaded" in table.output
 

@@ -1,4 +1,4 @@
-"""Registries store component classes with a typed parameter model derived from the constructor."""
+"""Registries store component classes with a typed parameter model: declared (``Params``) or the constructor's."""
 
 from typing import Annotated
 
@@ -7,29 +7,80 @@ import pytest
 from pydantic import Field
 
 from tunekit.errors import DuplicateComponentError, TunekitError, UnknownComponentError
-from tunekit.registry import Registry, params_model
+from tunekit.registry import ComponentParams, Registry, params_model, validate_params
 
 
 class Cavity:
-    """A cavity.
+    """A cavity, as a third-party plugin might write it: no params model, a typed constructor.
 
     Args:
-        q_unloaded: unloaded Q, dimensionless, > 0.
-        centre_mhz: centre frequency in MHz; the long description
-            goes on the next line.
+        q_unloaded: unloaded Q (a docstring the registry does not read).
     """
 
-    def __init__(self, q_unloaded: Annotated[float, Field(gt=0)] = 3000.0, centre_mhz: float = 739.0,
+    def __init__(self, q_unloaded: Annotated[float, Field(gt=0)] = 3000.0,
+                 centre_mhz: Annotated[float, Field(description="centre frequency, MHz")] = 739.0,
                  device: str = "cpu"):
         self.q_unloaded, self.centre_mhz, self.device = q_unloaded, centre_mhz, device
 
 
-def test_params_model_follows_the_constructor_signature():
+def test_params_model_follows_the_constructor_signature_without_a_declared_model():
     model = params_model(Cavity)
     assert list(model.model_fields) == ["q_unloaded", "centre_mhz"]  # device is runtime, not recipe
     assert model().q_unloaded == 3000.0
-    assert model.model_fields["centre_mhz"].description == (
-        "centre frequency in MHz; the long description goes on the next line.")
+    assert model.model_fields["centre_mhz"].description == "centre frequency, MHz"
+    assert model.model_fields["q_unloaded"].description is None
+
+
+CentreMhz = Annotated[float, Field(gt=0, description="centre frequency, MHz")]
+
+
+class ResonatorParams(ComponentParams):
+    q_unloaded: Annotated[float, Field(gt=0)] = Field(3000.0, description="unloaded Q")
+    centre_mhz: CentreMhz = 739.0
+
+
+class SteppedParams(ResonatorParams):
+    centre_mhz: CentreMhz = 1000.0  # a new default, same type: constraint and description stay
+    steps: Annotated[int, Field(ge=1)] = Field(4, description="steps of the tuning screw")
+
+
+class Resonator:
+    Params = ResonatorParams
+
+    def __init__(self, *, device: str = "cpu", **params):
+        self.params = validate_params(self.Params, params, "filter")
+        self.device = device
+
+
+class Stepped(Resonator):
+    Params = SteppedParams
+
+
+def test_a_declared_params_model_is_the_model_and_subclasses_add_only_what_they_change():
+    assert params_model(Resonator) is ResonatorParams
+    model = params_model(Stepped)
+    assert list(model.model_fields) == ["q_unloaded", "centre_mhz", "steps"]
+    assert model().centre_mhz == 1000.0
+    assert model.model_fields["centre_mhz"].description == "centre frequency, MHz"
+    registry = Registry("filter")
+    component = registry.add(Stepped, "stepped", "tunekit")
+    built = component.build({"steps": 2}, device="meta")
+    assert (built.params.steps, built.params.q_unloaded, built.device) == (2, 3000.0, "meta")
+
+
+def test_a_params_model_must_refuse_unknown_keys_and_direct_construction_names_the_key():
+    class Loose(pydantic.BaseModel):
+        gain: float = 1.0
+
+    class Bad:
+        Params = Loose
+
+    with pytest.raises(TunekitError, match="must refuse unknown keys"):
+        Registry("filter").add(Bad, "bad", "someone")
+    with pytest.raises(TunekitError, match=r"filter.q_unloaded = -1.0: Input should be greater than 0"):
+        Resonator(q_unloaded=-1.0)
+    with pytest.raises(TunekitError, match=r"filter.q_unlodaed: Extra inputs are not permitted"):
+        Resonator(q_unlodaed=1.0)
 
 
 def test_params_model_rejects_unknown_keys_and_constraint_violations():

@@ -1,9 +1,16 @@
 """Registries of component classes, one per component kind.
 
-A component is a plain class; its typed constructor parameters *are* its recipe parameters. The
-registry derives a pydantic model from the signature (``extra="forbid"``, defaults kept, argument
-descriptions read from the Google-style ``Args:`` section of the class docstring), so a recipe table
-``[filter] kind = "coupling-matrix" ...`` maps onto the constructor one to one.
+A component is a plain class whose keyword constructor a recipe table maps onto one to one
+(``[filter] kind = "coupling-matrix" ...`` is ``CouplingMatrixFilter(preset=..., ...)``). Its
+parameters are declared once, in one of two ways:
+
+- a ``Params`` class attribute, a ``ComponentParams`` (pydantic) model with a description and the
+  constraints of every field; models inherit, so a variant declares only what it adds or changes
+  (``TD3Params(OffPolicyParams)``); the constructor takes those fields as keywords;
+- otherwise the typed constructor signature itself (descriptions and constraints in
+  ``Annotated[float, Field(gt=0, description=...)]``), from which the registry derives the model.
+
+Either way ``tunekit list``, ``tunekit schema`` and recipe validation read the same model.
 
 Parameters named in ``RUNTIME_PARAMETERS`` (the torch device) are supplied by the runner, never by
 the recipe.
@@ -15,7 +22,7 @@ import inspect
 import re
 import typing
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import pydantic
 from pydantic import BaseModel, ConfigDict
@@ -67,32 +74,59 @@ class Component:
         return self.cls(**kwargs)
 
 
-def argument_descriptions(cls: type) -> dict[str, str]:
-    """``{argument: description}`` from the ``Args:`` section of a Google-style docstring."""
-    doc = inspect.getdoc(cls) or ""
-    match = re.search(r"^Args:\s*\n(.*?)(?:\n\S|\Z)", doc, flags=re.S | re.M)
-    if not match:
-        return {}
-    out: dict[str, str] = {}
-    current = None
-    for line in match.group(1).splitlines():
-        head = re.match(r"^\s{2,4}(\w+)(?:\s*\([^)]*\))?:\s*(.*)$", line)
-        if head:
-            current = head.group(1)
-            out[current] = head.group(2).strip()
-        elif current and line.strip():
-            out[current] += " " + line.strip()
-    return out
+# inf and NaN are refused (a learning rate, a weight, a limit at inf switches a check off); a
+# parameter where inf means something (q_unloaded: lossless) says Field(allow_inf_nan=True).
+PARAMS_CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=True, protected_namespaces=(), allow_inf_nan=False)
+
+
+class ComponentParams(BaseModel):
+    """Base of a component's declared parameter model: unknown keys, inf and NaN are refused.
+
+    Subclass it, one field per recipe parameter, each with a description (and constraints); set it
+    as the component's ``Params`` attribute. A subclass of another component's model inherits its
+    fields and redeclares only those whose default it changes.
+    """
+
+    model_config = PARAMS_CONFIG
+
+
+P = TypeVar("P", bound=BaseModel)
+
+
+def validate_params(model: type[P], values: dict[str, Any], table: str) -> P:
+    """``model(**values)``, a failure as one ``TunekitError`` naming each ``table.key`` and what is wrong."""
+    try:
+        return model(**values)
+    except pydantic.ValidationError as exc:
+        problems = []
+        for error in exc.errors():
+            key = ".".join(str(p) for p in (table, *error["loc"]))
+            got = "" if error["type"] in ("missing", "extra_forbidden") else f" = {error.get('input')!r}"
+            problems.append(f"{key}{got}: {error['msg']}")
+        raise TunekitError("; ".join(problems)) from None
 
 
 def params_model(cls: type) -> type[BaseModel]:
+    """The pydantic model of the recipe parameters of ``cls``: its ``Params``, else its signature's."""
+    declared = cls.__dict__.get("Params", getattr(cls, "Params", None))
+    if declared is not None:
+        if not (inspect.isclass(declared) and issubclass(declared, BaseModel)):
+            raise TunekitError(f"component {cls.__qualname__}: Params must be a pydantic model class "
+                               f"(a tunekit.registry.ComponentParams subclass), got {declared!r}")
+        if declared.model_config.get("extra") != "forbid":
+            raise TunekitError(f"component {cls.__qualname__}: {declared.__qualname__} must refuse unknown keys "
+                               "(subclass tunekit.registry.ComponentParams, or set extra='forbid')")
+        return declared
+    return signature_model(cls)
+
+
+def signature_model(cls: type) -> type[BaseModel]:
     """A pydantic model of the constructor parameters of ``cls`` (runtime parameters excluded)."""
     signature = inspect.signature(cls.__init__)
     try:
         hints = typing.get_type_hints(cls.__init__, include_extras=True)
     except Exception as exc:
         raise TunekitError(f"component {cls.__qualname__}: its constructor annotations do not resolve ({exc})") from exc
-    descriptions = argument_descriptions(cls)
     fields: dict[str, Any] = {}
     for name, parameter in list(signature.parameters.items())[1:]:
         if parameter.kind in (parameter.VAR_POSITIONAL, parameter.VAR_KEYWORD) or name in RUNTIME_PARAMETERS:
@@ -103,14 +137,8 @@ def params_model(cls: type) -> type[BaseModel]:
                 "every recipe parameter needs one so the recipe can be validated"
             )
         default = ... if parameter.default is parameter.empty else parameter.default
-        fields[name] = (hints[name], pydantic.Field(default, description=descriptions.get(name)))
-    return pydantic.create_model(
-        f"{cls.__name__}Params",
-        # inf and NaN are refused (a learning rate, a weight, a limit at inf switches a check off); a
-        # parameter where inf means something (q_unloaded: lossless) says Field(allow_inf_nan=True).
-        __config__=ConfigDict(extra="forbid", arbitrary_types_allowed=True, protected_namespaces=(), allow_inf_nan=False),
-        **fields,
-    )
+        fields[name] = (hints[name], default)
+    return pydantic.create_model(f"{cls.__name__}Params", __config__=PARAMS_CONFIG, **fields)
 
 
 class Registry:

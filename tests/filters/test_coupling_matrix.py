@@ -11,7 +11,7 @@ from tunekit.filters.coupling_matrix import FilterParameterError, NonFiniteRespo
 from tunekit.filters.presets import GENERIC, PRESETS
 from tunekit.filters.response import response
 from tunekit.filters.synthesis import chebyshev_chain_matrix
-from tunekit.registry import argument_descriptions, params_model
+from tunekit.registry import params_model
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))
@@ -181,9 +181,7 @@ def test_screws_of_the_wrong_shape_are_refused_with_the_screw_names():
 
 def test_every_constructor_parameter_is_documented_for_tunekit_list():
     fields = params_model(CouplingMatrixFilter).model_fields
-    described = argument_descriptions(CouplingMatrixFilter)
-    assert set(fields) <= set(described)
-    assert all(described[name] for name in fields)
+    assert fields and all(field.description for field in fields.values())
 
 
 def test_it_registers_as_coupling_matrix_and_a_recipe_validates_its_parameters(fresh_plugins):

@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import copy
 from abc import abstractmethod
-from typing import Any
+from typing import Annotated, Any, ClassVar
 
 import torch
+from pydantic import Field
 from tensordict import TensorDict
 
 from tunekit.agents.actions import ActionBounds
@@ -27,66 +28,98 @@ from tunekit.agents.noise import LinearSchedule, NoiseKind, make_noise
 from tunekit.agents.normalization import RunningNormalizer
 from tunekit.agents.replay import ReplayBuffer, UpdateRatio, transition_fields
 from tunekit.errors import TunekitError
+from tunekit.registry import ComponentParams, validate_params
+
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+UnitFloat = Annotated[float, Field(ge=0, le=1)]
+PerScrew = Annotated[float, Field(ge=0)] | tuple[Annotated[float, Field(ge=0)], ...]
+
+# Field types shared by the models below; a subclass that changes a default redeclares the field
+# with the same type, so constraints and descriptions stay in this one place.
+Hidden = Annotated[tuple[Annotated[int, Field(ge=1)], ...], Field(
+    description="hidden layer widths of the actor and of each critic")]
+LrActor = Annotated[PositiveFloat, Field(description="actor learning rate (Adam)")]
+LrCritic = Annotated[PositiveFloat, Field(description="critic learning rate (Adam), of every critic")]
+Tau = Annotated[float, Field(gt=0, le=1, description=(
+    "soft target update rate, ``target <- tau * online + (1 - tau) * target``"))]
+BatchSize = Annotated[int, Field(ge=1, description="minibatch size")]
+LearningStarts = Annotated[int, Field(ge=0, description="transitions stored before the first update")]
+NoiseSigma = Annotated[PerScrew, Field(description=(
+    "exploration noise scale at epsilon = 1, as a fraction of each screw's half action range; one value "
+    "or one per screw"))]
+ExploreFrames = Annotated[int, Field(ge=0, description=(
+    "frames (transitions) over which epsilon anneals from epsilon_start to epsilon_end (0: constant "
+    "epsilon_end)"))]
+EpsilonEnd = Annotated[UnitFloat, Field(description="epsilon after ``explore_frames``")]
+
+
+class OffPolicyParams(ComponentParams):
+    """Parameters of an off-policy deterministic actor-critic; the defaults are the DDPG paper's."""
+
+    hidden: Hidden = (300, 600)
+    activation: str = Field("relu", description="activation of the hidden layers")
+    lr_actor: LrActor = 1e-4
+    lr_critic: LrCritic = 1e-3
+    gamma: UnitFloat = Field(0.9, description="discount factor")
+    tau: Tau = 0.001
+    buffer_size: Annotated[int, Field(ge=1)] = Field(100_000, description="replay capacity, transitions")
+    batch_size: BatchSize = 32
+    learning_starts: LearningStarts = 32
+    updates_per_step: Annotated[float, Field(ge=0, le=1000)] = Field(1.0, description=(
+        "gradient updates per stored transition (update-to-data ratio); with ``num_envs`` envs a vector "
+        "step runs ``updates_per_step * num_envs`` updates"))
+    noise: NoiseKind = Field("gaussian", description=(
+        "exploration noise: ``gaussian``, Ornstein-Uhlenbeck (``ou``), or ``paper``, the Keras DDPG code's "
+        "``theta * (mu - u) + sigma * N(0, 1)`` drawn from the actor's current action ``u`` (see "
+        "``tunekit.agents.noise.PaperNoise``)"))
+    noise_sigma: NoiseSigma = 0.3
+    ou_theta: Annotated[float, Field(ge=0)] = Field(0.15, description="mean reversion of the OU noise")
+    paper_theta: PerScrew = Field(0.6, description=(
+        "the ``paper`` noise's pull toward ``paper_mu``, one value or one per screw (the Keras code's "
+        "steering, a symmetric tanh action like a screw's: 0.6)"))
+    paper_mu: float | tuple[float, ...] = Field(0.0, description=(
+        "the action the ``paper`` noise pulls toward, actor units, one value or one per screw (the Keras "
+        "code's steering: 0)"))
+    explore_frames: ExploreFrames = 100_000
+    epsilon_start: UnitFloat = Field(1.0, description="epsilon at the first frame")
+    epsilon_end: EpsilonEnd = 0.0
+    random_frames: Annotated[int, Field(ge=0)] = Field(0, description=(
+        "frames at the start whose actions are uniform random (0: none)"))
+    normalize_observations: bool = Field(False, description="feed the networks running-normalised features")
+    max_grad_norm: PositiveFloat | None = Field(None, description="clip gradient norms to this (None: no clipping)")
+    output_init_scale: PositiveFloat | None = Field(None, description=(
+        "draw the actor's output-layer weights from ``N(0, scale^2)`` with a zero bias (the Keras code: "
+        "1e-4); None keeps PyTorch's default initialisation"))
 
 
 class ActorCritic(Agent):
-    """Base of DDPG and TD3; see their docstrings for the parameters."""
+    """Base of DDPG and TD3: keyword parameters are the fields of ``Params`` (an ``OffPolicyParams``).
 
+    A subclass sets ``Params`` to its own model (a subclass of ``OffPolicyParams`` adding its fields),
+    reads what it adds from ``self.params`` and takes one gradient step in ``update``.
+    """
+
+    Params: ClassVar[type[OffPolicyParams]] = OffPolicyParams
     algorithm: str  # the checkpoint's "algorithm" and the name in action-space errors
     CRITICS: tuple[str, ...]  # attribute names of the critics; the first one gives q_values
 
-    def __init__(
-        self,
-        *,
-        hidden: tuple[int, ...],
-        activation: str,
-        lr_actor: float,
-        lr_critic: float,
-        gamma: float,
-        tau: float,
-        buffer_size: int,
-        batch_size: int,
-        learning_starts: int,
-        updates_per_step: float,
-        noise: NoiseKind,
-        noise_sigma: float | tuple[float, ...],
-        ou_theta: float,
-        explore_frames: int,
-        epsilon_start: float,
-        epsilon_end: float,
-        random_frames: int,
-        normalize_observations: bool,
-        max_grad_norm: float | None,
-        device: str,
-        paper_theta: float | tuple[float, ...] = 0.6,
-        paper_mu: float | tuple[float, ...] = 0.0,
-        output_init_scale: float | None = None,
-    ):
-        if not 0.0 <= gamma <= 1.0:
-            raise TunekitError(f"agent.gamma = {gamma}: must lie in [0, 1]")
-        if not 0.0 < tau <= 1.0:
-            raise TunekitError(f"agent.tau = {tau}: must lie in (0, 1]")
-        if batch_size < 1 or buffer_size < 1:
-            raise TunekitError("agent.batch_size and agent.buffer_size must be at least 1")
-        if output_init_scale is not None and not output_init_scale > 0:
-            raise TunekitError(f"agent.output_init_scale = {output_init_scale}: must be > 0 (or left out for "
-                               "PyTorch's default initialisation)")
-        if any(s < 0 for s in _values(noise_sigma)):
-            raise TunekitError(f"agent.noise_sigma = {noise_sigma}: must be >= 0")
-        self.hidden = list(hidden)
-        self.activation = activation
-        self.lr_actor, self.lr_critic = lr_actor, lr_critic
-        self.gamma, self.tau = gamma, tau
-        self.buffer_size, self.batch_size = buffer_size, batch_size
-        self.update_ratio = UpdateRatio(updates_per_step, learning_starts)
-        self.noise_kind, self.noise_sigma, self.ou_theta = noise, noise_sigma, ou_theta
-        self.paper_theta, self.paper_mu = paper_theta, paper_mu
-        self.output_init_scale = output_init_scale
+    def __init__(self, *, device: str = "cpu", **params: Any):
+        self.params = p = validate_params(self.Params, params, "agent")
+        self.hidden = list(p.hidden)
+        self.activation = p.activation
+        self.lr_actor, self.lr_critic = p.lr_actor, p.lr_critic
+        self.gamma, self.tau = p.gamma, p.tau
+        self.buffer_size, self.batch_size = p.buffer_size, p.batch_size
+        self.update_ratio = UpdateRatio(p.updates_per_step, p.learning_starts)
+        self.noise_kind, self.noise_sigma, self.ou_theta = p.noise, p.noise_sigma, p.ou_theta
+        self.paper_theta, self.paper_mu = p.paper_theta, p.paper_mu
+        self.output_init_scale = p.output_init_scale
         # With explore_frames = 0 the schedule is constant at epsilon_end.
-        self.epsilon = LinearSchedule(epsilon_start, epsilon_end, explore_frames)
-        self.random_frames = random_frames
-        self.normalize_observations = normalize_observations
-        self.max_grad_norm = max_grad_norm
+        self.epsilon = LinearSchedule(p.epsilon_start, p.epsilon_end, p.explore_frames)
+        self.random_frames = p.random_frames
+        self.normalize_observations = p.normalize_observations
+        self.max_grad_norm = p.max_grad_norm
         self.device = torch.device(device)
 
     @property

@@ -146,27 +146,25 @@ class CoordinateSearch(_MeasuredSearch):
     if not, undo and try the other way; when neither helps or a run of gains ends, shrink ``h_k``
     (halve it by default) and go to the next screw. When every ``h_k`` has fallen below ``min_move``
     the search sits in a local optimum that fails the spec; it then starts over at ``initial_move``.
-
-    Args:
-        initial_move: first probe of every screw, action units (1.0 = one full step_size).
-        max_move: largest probe, action units; above 1.0 a probe takes several steps.
-        expand: factor on ``h_k`` after a probe that improved the margin.
-        shrink: factor on ``h_k`` when a screw's visit ends (both ways failed or a run ended).
-        min_move: probes below this, action units, are not worth a measurement.
-        objective: what is maximised: ``worst`` in-band margin (``margin_db``), or ``soft-worst``,
-            its log-sum-exp smoothing over the passband (needs the env's passband; falls back to worst).
-        temperature_db: log-sum-exp temperature of ``soft-worst``, dB.
     """
 
     def __init__(
         self,
-        initial_move: Annotated[float, Field(gt=0)] = 1.0,
-        max_move: Annotated[float, Field(gt=0)] = 1.0,
-        expand: Annotated[float, Field(ge=1.0)] = 1.5,
-        shrink: Annotated[float, Field(gt=0, lt=1)] = 0.5,
-        min_move: Annotated[float, Field(gt=0)] = 0.05,
-        objective: Literal["soft-worst", "worst"] = "soft-worst",
-        temperature_db: Annotated[float, Field(gt=0)] = 1.0,
+        initial_move: Annotated[float, Field(gt=0, description=(
+            "first probe of every screw, action units (1.0 = one full step_size)"))] = 1.0,
+        max_move: Annotated[float, Field(gt=0, description=(
+            "largest probe, action units; above 1.0 a probe takes several steps"))] = 1.0,
+        expand: Annotated[float, Field(ge=1.0, description=(
+            "factor on ``h_k`` after a probe that improved the margin"))] = 1.5,
+        shrink: Annotated[float, Field(gt=0, lt=1, description=(
+            "factor on ``h_k`` when a screw's visit ends (both ways failed or a run ended)"))] = 0.5,
+        min_move: Annotated[float, Field(gt=0, description=(
+            "probes below this, action units, are not worth a measurement"))] = 0.05,
+        objective: Annotated[Literal["soft-worst", "worst"], Field(description=(
+            "what is maximised: ``worst`` in-band margin (``margin_db``), or ``soft-worst``, its log-sum-exp "
+            "smoothing over the passband (needs the env's passband; falls back to worst)"))] = "soft-worst",
+        temperature_db: Annotated[float, Field(gt=0, description=(
+            "log-sum-exp temperature of ``soft-worst``, dB"))] = 1.0,
         device: str = "cpu",
     ):
         super().__init__(objective, temperature_db, device)
@@ -228,20 +226,17 @@ class RandomSearch(_MeasuredSearch):
     ``radius`` per screw from the best point seen this episode; a probe that does not improve the
     worst in-band margin is undone (combined with the next probe). No step adaptation: that is what
     makes it random search rather than an evolution strategy.
-
-    Args:
-        mode: ``walk`` or ``keep-best``.
-        radius: largest probe per screw, action units (``keep-best``).
-        objective: ``worst`` in-band margin or its ``soft-worst`` smoothing (see coordinate-search).
-        temperature_db: log-sum-exp temperature of ``soft-worst``, dB.
     """
 
     def __init__(
         self,
-        mode: Literal["walk", "keep-best"] = "keep-best",
-        radius: Annotated[float, Field(gt=0)] = 0.5,
-        objective: Literal["soft-worst", "worst"] = "soft-worst",
-        temperature_db: Annotated[float, Field(gt=0)] = 1.0,
+        mode: Annotated[Literal["walk", "keep-best"], Field(description="``walk`` or ``keep-best``")] = "keep-best",
+        radius: Annotated[float, Field(gt=0, description=(
+            "largest probe per screw, action units (``keep-best``)"))] = 0.5,
+        objective: Annotated[Literal["soft-worst", "worst"], Field(description=(
+            "``worst`` in-band margin or its ``soft-worst`` smoothing (see coordinate-search)"))] = "soft-worst",
+        temperature_db: Annotated[float, Field(gt=0, description=(
+            "log-sum-exp temperature of ``soft-worst``, dB"))] = 1.0,
         device: str = "cpu",
     ):
         super().__init__(objective, temperature_db, device)

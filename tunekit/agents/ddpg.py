@@ -24,90 +24,26 @@ true only where the spec was met, so a transition cut by the 200-step limit stil
 
 from __future__ import annotations
 
-from typing import Annotated
-
 import torch
 import torch.nn.functional as F
-from pydantic import Field
 
-from tunekit.agents.actor_critic import ActorCritic
+from tunekit.agents.actor_critic import ActorCritic, OffPolicyParams
 from tunekit.agents.networks import soft_update
-from tunekit.agents.noise import NoiseKind
+
+
+class DDPGParams(OffPolicyParams):
+    """DDPG's parameters: the off-policy ones, with the paper's defaults (section 4.1, Table A1)."""
 
 
 class DDPG(ActorCritic):
     """Deep Deterministic Policy Gradient with the paper's hyper-parameters as defaults.
 
-    Args:
-        hidden: hidden layer widths of actor and critic (the paper: 300, 600).
-        activation: activation of the hidden layers.
-        lr_actor: actor learning rate (Adam).
-        lr_critic: critic learning rate (Adam).
-        gamma: discount factor.
-        tau: soft target update rate, ``target <- tau * online + (1 - tau) * target``.
-        buffer_size: replay capacity, transitions.
-        batch_size: minibatch size.
-        learning_starts: transitions stored before the first update.
-        updates_per_step: gradient updates per stored transition (update-to-data ratio); with
-            ``num_envs`` envs a vector step runs ``updates_per_step * num_envs`` updates.
-        noise: exploration noise: ``gaussian``, Ornstein-Uhlenbeck (``ou``), or ``paper``, the
-            Keras DDPG code's ``theta * (mu - u) + sigma * N(0, 1)`` drawn from the actor's current
-            action ``u`` (see ``tunekit.agents.noise.PaperNoise``).
-        noise_sigma: noise scale at epsilon = 1, as a fraction of each screw's half action range;
-            one value or one per screw (the Keras code's steering: 0.3).
-        ou_theta: mean reversion of the OU noise.
-        paper_theta: the ``paper`` noise's pull toward ``paper_mu``, one value or one per screw
-            (the Keras code's steering, a symmetric tanh action like a screw's: 0.6).
-        paper_mu: the action the ``paper`` noise pulls toward, actor units, one value or one per
-            screw (the Keras code's steering: 0).
-        explore_frames: frames (transitions) over which epsilon anneals (the paper: 100,000).
-        epsilon_start: epsilon at the first frame (the paper: 1).
-        epsilon_end: epsilon after ``explore_frames``.
-        random_frames: frames at the start whose actions are uniform random (0: none, as the paper).
-        normalize_observations: feed the networks running-normalised features.
-        max_grad_norm: clip gradient norms to this (None: no clipping).
-        output_init_scale: draw the actor's output-layer weights from ``N(0, scale^2)`` with a zero
-            bias (the Keras code: 1e-4); None keeps PyTorch's default initialisation.
+    Keyword parameters: the fields of ``DDPGParams`` (``tunekit list agent`` shows them).
     """
 
+    Params = DDPGParams
     algorithm = "ddpg"
     CRITICS = ("critic",)
-
-    def __init__(
-        self,
-        hidden: tuple[Annotated[int, Field(ge=1)], ...] = (300, 600),
-        activation: str = "relu",
-        lr_actor: Annotated[float, Field(gt=0)] = 1e-4,
-        lr_critic: Annotated[float, Field(gt=0)] = 1e-3,
-        gamma: Annotated[float, Field(ge=0, le=1)] = 0.9,
-        tau: Annotated[float, Field(gt=0, le=1)] = 0.001,
-        buffer_size: Annotated[int, Field(ge=1)] = 100_000,
-        batch_size: Annotated[int, Field(ge=1)] = 32,
-        learning_starts: Annotated[int, Field(ge=0)] = 32,
-        updates_per_step: Annotated[float, Field(ge=0, le=1000)] = 1.0,
-        noise: NoiseKind = "gaussian",
-        noise_sigma: Annotated[float, Field(ge=0)] | tuple[Annotated[float, Field(ge=0)], ...] = 0.3,
-        ou_theta: Annotated[float, Field(ge=0)] = 0.15,
-        paper_theta: Annotated[float, Field(ge=0)] | tuple[Annotated[float, Field(ge=0)], ...] = 0.6,
-        paper_mu: float | tuple[float, ...] = 0.0,
-        explore_frames: Annotated[int, Field(ge=0)] = 100_000,
-        epsilon_start: Annotated[float, Field(ge=0, le=1)] = 1.0,
-        epsilon_end: Annotated[float, Field(ge=0, le=1)] = 0.0,
-        random_frames: Annotated[int, Field(ge=0)] = 0,
-        normalize_observations: bool = False,
-        max_grad_norm: Annotated[float, Field(gt=0)] | None = None,
-        output_init_scale: Annotated[float, Field(gt=0)] | None = None,
-        device: str = "cpu",
-    ):
-        super().__init__(
-            hidden=hidden, activation=activation, lr_actor=lr_actor, lr_critic=lr_critic, gamma=gamma, tau=tau,
-            buffer_size=buffer_size, batch_size=batch_size, learning_starts=learning_starts,
-            updates_per_step=updates_per_step, noise=noise, noise_sigma=noise_sigma, ou_theta=ou_theta,
-            explore_frames=explore_frames, epsilon_start=epsilon_start, epsilon_end=epsilon_end,
-            random_frames=random_frames, normalize_observations=normalize_observations,
-            max_grad_norm=max_grad_norm, device=device, paper_theta=paper_theta, paper_mu=paper_mu,
-            output_init_scale=output_init_scale,
-        )
 
     def update(self) -> dict[str, torch.Tensor]:
         """One gradient step of critic and actor on a minibatch, then the soft target updates."""

@@ -62,50 +62,40 @@ def move_table(num_screws: int, moves: list[float], action_set: str) -> torch.Te
 
 
 class DQN(Agent):
-    """Double DQN with a target network and epsilon-greedy exploration over discretised screw moves.
-
-    Args:
-        action_set: ``single-screw`` (no-op or one screw by +-move: 2m+1 actions per magnitude) or
-            ``grid`` (every screw by one of {0, +-moves} at once).
-        moves: move magnitudes in action units (1.0 = one full step_size), each in (0, 1].
-        hidden: widths of the Q network's hidden layers.
-        activation: activation of the hidden layers.
-        learning_rate: Adam learning rate.
-        gamma: discount factor.
-        buffer_size: replay capacity, transitions.
-        batch_size: transitions per gradient update.
-        learning_starts: transitions collected before the first update.
-        updates_per_step: gradient updates per stored transition (update-to-data ratio; fractions carry over).
-        tau: Polyak factor of the target network after every update (1.0 = hard copy).
-        epsilon_start: exploration rate at frame 0.
-        epsilon_end: exploration rate after ``explore_frames``.
-        explore_frames: frames (transitions, summed over envs) over which epsilon anneals.
-        double: double DQN (online net selects, target net evaluates); False for vanilla DQN.
-        max_grad_norm: gradient norm clip.
-        normalize_observations: scale features by running mean and variance.
-    """
+    """Double DQN with a target network and epsilon-greedy exploration over discretised screw moves."""
 
     discrete = True
 
     def __init__(
         self,
-        action_set: Literal["single-screw", "grid"] = "single-screw",
-        moves: Annotated[list[Annotated[float, Field(gt=0, le=1)]], Field(min_length=1)] = [1.0],  # noqa: B006
-        hidden: list[Annotated[int, Field(ge=1)]] = [128, 128],  # noqa: B006
-        activation: str = "relu",
-        learning_rate: Annotated[float, Field(gt=0)] = 5e-4,
-        gamma: Annotated[float, Field(ge=0, lt=1)] = 0.95,
-        buffer_size: Annotated[int, Field(ge=1)] = 100_000,
-        batch_size: Annotated[int, Field(ge=1)] = 256,
-        learning_starts: Annotated[int, Field(ge=0)] = 1_000,
-        updates_per_step: Annotated[float, Field(ge=0)] = 0.25,
-        tau: Annotated[float, Field(gt=0, le=1)] = 0.005,
-        epsilon_start: Annotated[float, Field(ge=0, le=1)] = 1.0,
-        epsilon_end: Annotated[float, Field(ge=0, le=1)] = 0.05,
-        explore_frames: Annotated[int, Field(ge=0)] = 20_000,
-        double: bool = True,
-        max_grad_norm: Annotated[float, Field(gt=0)] = 10.0,
-        normalize_observations: bool = True,
+        action_set: Annotated[Literal["single-screw", "grid"], Field(description=(
+            "``single-screw`` (no-op or one screw by +-move: 2m+1 actions per magnitude) or ``grid`` (every screw by "
+            "one of {0, +-moves} at once)"))] = "single-screw",
+        moves: Annotated[list[Annotated[float, Field(gt=0, le=1)]], Field(min_length=1, description=(
+            "move magnitudes in action units (1.0 = one full step_size), each in (0, 1]"))] = [1.0],
+        hidden: Annotated[list[Annotated[int, Field(ge=1)]], Field(description=(
+            "widths of the Q network's hidden layers"))] = [128, 128],
+        activation: Annotated[str, Field(description="activation of the hidden layers")] = "relu",
+        learning_rate: Annotated[float, Field(gt=0, description="Adam learning rate")] = 5e-4,
+        gamma: Annotated[float, Field(ge=0, lt=1, description="discount factor")] = 0.95,
+        buffer_size: Annotated[int, Field(ge=1, description="replay capacity, transitions")] = 100_000,
+        batch_size: Annotated[int, Field(ge=1, description="transitions per gradient update")] = 256,
+        learning_starts: Annotated[int, Field(ge=0, description=(
+            "transitions collected before the first update"))] = 1_000,
+        updates_per_step: Annotated[float, Field(ge=0, description=(
+            "gradient updates per stored transition (update-to-data ratio; fractions carry over)"))] = 0.25,
+        tau: Annotated[float, Field(gt=0, le=1, description=(
+            "Polyak factor of the target network after every update (1.0 = hard copy)"))] = 0.005,
+        epsilon_start: Annotated[float, Field(ge=0, le=1, description="exploration rate at frame 0")] = 1.0,
+        epsilon_end: Annotated[float, Field(ge=0, le=1, description=(
+            "exploration rate after ``explore_frames``"))] = 0.05,
+        explore_frames: Annotated[int, Field(ge=0, description=(
+            "frames (transitions, summed over envs) over which epsilon anneals"))] = 20_000,
+        double: Annotated[bool, Field(description=(
+            "double DQN (online net selects, target net evaluates); False for vanilla DQN"))] = True,
+        max_grad_norm: Annotated[float, Field(gt=0, description="gradient norm clip")] = 10.0,
+        normalize_observations: Annotated[bool, Field(description=(
+            "scale features by running mean and variance"))] = True,
         device: str = "cpu",
     ):
         if not moves:

@@ -30,29 +30,24 @@ from tunekit.errors import TunekitError
 
 
 class ModelTuner(Agent):
-    """Computer-aided tuning by coupling-matrix extraction and the screw model's Jacobian.
-
-    Args:
-        gain: fraction of the computed move applied (1.0: all of it, travelled at one action per step).
-        broyden: update the Jacobian after each move from the extracted change (aggressive space mapping).
-        noise_db: trace noise of |S| the extraction judges its residual against, dB.
-        noise_deg: trace noise of the phase, degrees.
-        fit_phase: fit port phase loading (off when the sweep is known to be de-embedded).
-        iterations: LM iterations per stage of each extraction.
-        jacobian_units: seeded units the starting Jacobian is averaged over.
-    """
+    """Computer-aided tuning by coupling-matrix extraction and the screw model's Jacobian."""
 
     learns = False
 
     def __init__(
         self,
-        gain: Annotated[float, Field(gt=0, le=2)] = 1.0,
-        broyden: bool = True,
-        noise_db: Annotated[float, Field(gt=0)] = 0.05,
-        noise_deg: Annotated[float, Field(gt=0)] = 0.5,
-        fit_phase: bool = True,
-        iterations: Annotated[int, Field(ge=1, le=1000)] = 40,
-        jacobian_units: Annotated[int, Field(ge=1, le=4096)] = 32,
+        gain: Annotated[float, Field(gt=0, le=2, description=(
+            "fraction of the computed move applied (1.0: all of it, travelled at one action per step)"))] = 1.0,
+        broyden: Annotated[bool, Field(description=(
+            "update the Jacobian after each move from the extracted change (aggressive space mapping)"))] = True,
+        noise_db: Annotated[float, Field(gt=0, description=(
+            "trace noise of |S| the extraction judges its residual against, dB"))] = 0.05,
+        noise_deg: Annotated[float, Field(gt=0, description="trace noise of the phase, degrees")] = 0.5,
+        fit_phase: Annotated[bool, Field(description=(
+            "fit port phase loading (off when the sweep is known to be de-embedded)"))] = True,
+        iterations: Annotated[int, Field(ge=1, le=1000, description="LM iterations per stage of each extraction")] = 40,
+        jacobian_units: Annotated[int, Field(ge=1, le=4096, description=(
+            "seeded units the starting Jacobian is averaged over"))] = 32,
         device: str = "cpu",
     ):
         self.gain = gain

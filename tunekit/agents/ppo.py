@@ -68,49 +68,37 @@ class RslRlEnv(VecEnv):
 
 
 class PPO(Agent):
-    """Proximal policy optimisation, trained by rsl-rl-lib's ``OnPolicyRunner`` on many envs.
-
-    Args:
-        num_steps_per_env: rollout length per env and iteration (batch = num_envs x this).
-        learning_rate: Adam learning rate (start value with the adaptive schedule).
-        schedule: ``adaptive`` (learning rate follows the KL divergence) or ``fixed``.
-        desired_kl: target KL divergence of the adaptive schedule.
-        entropy_coef: weight of the entropy bonus.
-        clip_param: PPO ratio clip (also the value clip).
-        num_learning_epochs: passes over each rollout.
-        num_mini_batches: mini-batches per pass.
-        gamma: discount factor.
-        lam: GAE lambda.
-        value_loss_coef: weight of the value loss.
-        max_grad_norm: gradient norm clip.
-        actor_hidden_dims: widths of the actor's hidden layers.
-        critic_hidden_dims: widths of the critic's hidden layers.
-        activation: activation of both networks (rsl-rl names: elu, relu, tanh, ...).
-        init_noise_std: initial standard deviation of the Gaussian policy, action units.
-        obs_normalization: normalise observations by running statistics (rsl-rl's).
-        save_interval: iterations between rsl-rl's own model files in the log folder.
-    """
+    """Proximal policy optimisation, trained by rsl-rl-lib's ``OnPolicyRunner`` on many envs."""
 
     def __init__(
         self,
-        num_steps_per_env: Annotated[int, Field(ge=1)] = 16,
-        learning_rate: Annotated[float, Field(gt=0)] = 1e-3,
-        schedule: Literal["adaptive", "fixed"] = "adaptive",
-        desired_kl: Annotated[float, Field(gt=0)] = 0.01,
-        entropy_coef: Annotated[float, Field(ge=0)] = 0.005,
-        clip_param: Annotated[float, Field(gt=0)] = 0.2,
-        num_learning_epochs: Annotated[int, Field(ge=1)] = 5,
-        num_mini_batches: Annotated[int, Field(ge=1)] = 4,
-        gamma: Annotated[float, Field(ge=0, le=1)] = 0.95,
-        lam: Annotated[float, Field(ge=0, le=1)] = 0.95,
-        value_loss_coef: Annotated[float, Field(ge=0)] = 1.0,
-        max_grad_norm: Annotated[float, Field(gt=0)] = 1.0,
-        actor_hidden_dims: list[Annotated[int, Field(ge=1)]] = [128, 128],  # noqa: B006 (pydantic copies it)
-        critic_hidden_dims: list[Annotated[int, Field(ge=1)]] = [128, 128],  # noqa: B006
-        activation: str = "elu",
-        init_noise_std: Annotated[float, Field(gt=0)] = 0.5,
-        obs_normalization: bool = True,
-        save_interval: Annotated[int, Field(ge=1)] = 100,
+        num_steps_per_env: Annotated[int, Field(ge=1, description=(
+            "rollout length per env and iteration (batch = num_envs x this)"))] = 16,
+        learning_rate: Annotated[float, Field(gt=0, description=(
+            "Adam learning rate (start value with the adaptive schedule)"))] = 1e-3,
+        schedule: Annotated[Literal["adaptive", "fixed"], Field(description=(
+            "``adaptive`` (learning rate follows the KL divergence) or ``fixed``"))] = "adaptive",
+        desired_kl: Annotated[float, Field(gt=0, description="target KL divergence of the adaptive schedule")] = 0.01,
+        entropy_coef: Annotated[float, Field(ge=0, description="weight of the entropy bonus")] = 0.005,
+        clip_param: Annotated[float, Field(gt=0, description="PPO ratio clip (also the value clip)")] = 0.2,
+        num_learning_epochs: Annotated[int, Field(ge=1, description="passes over each rollout")] = 5,
+        num_mini_batches: Annotated[int, Field(ge=1, description="mini-batches per pass")] = 4,
+        gamma: Annotated[float, Field(ge=0, le=1, description="discount factor")] = 0.95,
+        lam: Annotated[float, Field(ge=0, le=1, description="GAE lambda")] = 0.95,
+        value_loss_coef: Annotated[float, Field(ge=0, description="weight of the value loss")] = 1.0,
+        max_grad_norm: Annotated[float, Field(gt=0, description="gradient norm clip")] = 1.0,
+        actor_hidden_dims: Annotated[list[Annotated[int, Field(ge=1)]], Field(description=(
+            "widths of the actor's hidden layers"))] = [128, 128],
+        critic_hidden_dims: Annotated[list[Annotated[int, Field(ge=1)]], Field(description=(
+            "widths of the critic's hidden layers"))] = [128, 128],
+        activation: Annotated[str, Field(description=(
+            "activation of both networks (rsl-rl names: elu, relu, tanh, ...)"))] = "elu",
+        init_noise_std: Annotated[float, Field(gt=0, description=(
+            "initial standard deviation of the Gaussian policy, action units"))] = 0.5,
+        obs_normalization: Annotated[bool, Field(description=(
+            "normalise observations by running statistics (rsl-rl's)"))] = True,
+        save_interval: Annotated[int, Field(ge=1, description=(
+            "iterations between rsl-rl's own model files in the log folder"))] = 100,
         device: str = "cpu",
     ):
         self.params = {

@@ -21,82 +21,44 @@ import torch
 import torch.nn.functional as F
 from pydantic import Field
 
-from tunekit.agents.actor_critic import ActorCritic
+from tunekit.agents.actor_critic import (ActorCritic, BatchSize, ExploreFrames, EpsilonEnd, Hidden, LearningStarts,
+                                         LrActor, LrCritic, NoiseSigma, OffPolicyParams, Tau)
 from tunekit.agents.base import EnvSpec
 from tunekit.agents.networks import soft_update
-from tunekit.agents.noise import NoiseKind
-from tunekit.errors import TunekitError
+
+
+class TD3Params(OffPolicyParams):
+    """TD3's parameters: the off-policy ones (the defaults of Fujimoto et al.'s code) plus its three."""
+
+    hidden: Hidden = (256, 256)
+    lr_actor: LrActor = 3e-4
+    lr_critic: LrCritic = 3e-4
+    tau: Tau = 0.005
+    batch_size: BatchSize = 256
+    learning_starts: LearningStarts = 256
+    noise_sigma: NoiseSigma = 0.2
+    explore_frames: ExploreFrames = 0
+    epsilon_end: EpsilonEnd = 1.0
+    policy_delay: Annotated[int, Field(ge=1)] = Field(2, description="critic updates per actor (and target) update")
+    target_noise: Annotated[float, Field(ge=0)] = Field(0.2, description=(
+        "std of the target policy smoothing noise, fraction of the half action range"))
+    target_noise_clip: Annotated[float, Field(ge=0)] = Field(0.5, description="the smoothing noise is clipped to +- this")
 
 
 class TD3(ActorCritic):
     """Twin Delayed DDPG.
 
-    Args:
-        hidden: hidden layer widths of the actor and of each critic.
-        activation: activation of the hidden layers.
-        lr_actor: actor learning rate (Adam).
-        lr_critic: learning rate of both critics (Adam).
-        gamma: discount factor.
-        tau: soft target update rate.
-        buffer_size: replay capacity, transitions.
-        batch_size: minibatch size.
-        learning_starts: transitions stored before the first update.
-        updates_per_step: critic updates per stored transition (update-to-data ratio).
-        policy_delay: critic updates per actor (and target) update.
-        target_noise: std of the target policy smoothing noise, fraction of the half action range.
-        target_noise_clip: the smoothing noise is clipped to +- this.
-        noise: exploration noise, ``gaussian`` or Ornstein-Uhlenbeck (``ou``).
-        noise_sigma: exploration noise scale at epsilon = 1, fraction of the half action range.
-        ou_theta: mean reversion of the OU noise.
-        explore_frames: frames over which epsilon anneals from epsilon_start to epsilon_end.
-        epsilon_start: epsilon at the first frame.
-        epsilon_end: epsilon after explore_frames.
-        random_frames: frames at the start whose actions are uniform random.
-        normalize_observations: feed the networks running-normalised features.
-        max_grad_norm: clip gradient norms to this (None: no clipping).
+    Keyword parameters: the fields of ``TD3Params`` (``tunekit list agent`` shows them).
     """
 
+    Params = TD3Params
     algorithm = "td3"
     CRITICS = ("critic1", "critic2")
 
-    def __init__(
-        self,
-        hidden: tuple[Annotated[int, Field(ge=1)], ...] = (256, 256),
-        activation: str = "relu",
-        lr_actor: Annotated[float, Field(gt=0)] = 3e-4,
-        lr_critic: Annotated[float, Field(gt=0)] = 3e-4,
-        gamma: Annotated[float, Field(ge=0, le=1)] = 0.9,
-        tau: Annotated[float, Field(gt=0, le=1)] = 0.005,
-        buffer_size: Annotated[int, Field(ge=1)] = 100_000,
-        batch_size: Annotated[int, Field(ge=1)] = 256,
-        learning_starts: Annotated[int, Field(ge=0)] = 256,
-        updates_per_step: Annotated[float, Field(ge=0, le=1000)] = 1.0,
-        policy_delay: Annotated[int, Field(ge=1)] = 2,
-        target_noise: Annotated[float, Field(ge=0)] = 0.2,
-        target_noise_clip: Annotated[float, Field(ge=0)] = 0.5,
-        noise: NoiseKind = "gaussian",
-        noise_sigma: Annotated[float, Field(ge=0)] = 0.2,
-        ou_theta: Annotated[float, Field(ge=0)] = 0.15,
-        explore_frames: Annotated[int, Field(ge=0)] = 0,
-        epsilon_start: Annotated[float, Field(ge=0, le=1)] = 1.0,
-        epsilon_end: Annotated[float, Field(ge=0, le=1)] = 1.0,
-        random_frames: Annotated[int, Field(ge=0)] = 0,
-        normalize_observations: bool = False,
-        max_grad_norm: Annotated[float, Field(gt=0)] | None = None,
-        device: str = "cpu",
-    ):
-        if policy_delay < 1:
-            raise TunekitError(f"agent.policy_delay = {policy_delay}: must be at least 1")
-        super().__init__(
-            hidden=hidden, activation=activation, lr_actor=lr_actor, lr_critic=lr_critic, gamma=gamma, tau=tau,
-            buffer_size=buffer_size, batch_size=batch_size, learning_starts=learning_starts,
-            updates_per_step=updates_per_step, noise=noise, noise_sigma=noise_sigma, ou_theta=ou_theta,
-            explore_frames=explore_frames, epsilon_start=epsilon_start, epsilon_end=epsilon_end,
-            random_frames=random_frames, normalize_observations=normalize_observations,
-            max_grad_norm=max_grad_norm, device=device,
-        )
-        self.policy_delay = policy_delay
-        self.target_noise, self.target_noise_clip = target_noise, target_noise_clip
+    def __init__(self, *, device: str = "cpu", **params: Any):
+        super().__init__(device=device, **params)
+        self.policy_delay = self.params.policy_delay
+        self.target_noise, self.target_noise_clip = self.params.target_noise, self.params.target_noise_clip
 
     def setup(self, spec: EnvSpec, seed: int) -> None:
         super().setup(spec, seed)

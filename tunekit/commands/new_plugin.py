@@ -111,33 +111,29 @@ def _uniform(seeds: torch.Tensor) -> torch.Tensor:
 class {cls}(FilterModel):
     """One resonator tuned by one screw (a template: replace with your filter's physics).
 
-    Args:
-        centre_mhz: centre frequency f0 of the passband, MHz.
-        bandwidth_mhz: passband width, MHz.
-        return_loss_db: spec: S11 <= -return_loss_db over the passband, dB.
-        q_loaded: loaded quality factor Q of the resonator.
-        sensitivity: relative shift of the resonance per screw unit (s).
-        tolerance: manufacturing: the resonance of a unit deviates uniformly within +-this fraction (e).
-        screw_limit: the screw turns within [-screw_limit, +screw_limit], normalised units.
-        span_mhz: width of the sweep, centred on f0, MHz: wide enough to see the resonance of any unit
-            at any screw position, so that the observation tells which way to turn.
-        num_points: points of the sweep.
-        dtype: torch dtype of the returned tensors.
-        device: torch device (supplied by the runner).
+    Each constructor parameter is a recipe key; its ``Field`` holds its constraints and the description
+    ``tunekit list filter``, ``tunekit schema`` and the recipe errors show.
     """
 
     def __init__(
         self,
-        centre_mhz: Annotated[float, Field(gt=0)] = 1000.0,
-        bandwidth_mhz: Annotated[float, Field(gt=0)] = 4.0,
-        return_loss_db: Annotated[float, Field(gt=0, lt=60)] = 20.0,
-        q_loaded: Annotated[float, Field(gt=0)] = 20.0,
-        sensitivity: Annotated[float, Field(gt=0, lt=0.1)] = 0.01,
-        tolerance: Annotated[float, Field(ge=0, lt=0.1)] = 0.02,
-        screw_limit: Annotated[float, Field(gt=0)] = 3.0,
-        span_mhz: Annotated[float, Field(gt=0)] = 80.0,
-        num_points: Annotated[int, Field(ge=11, le=10_000)] = 201,
-        dtype: Literal["float32", "float64"] = "float32",
+        centre_mhz: Annotated[float, Field(gt=0, description="centre frequency f0 of the passband, MHz")] = 1000.0,
+        bandwidth_mhz: Annotated[float, Field(gt=0, description="passband width, MHz")] = 4.0,
+        return_loss_db: Annotated[float, Field(gt=0, lt=60, description=(
+            "spec: S11 <= -return_loss_db over the passband, dB"))] = 20.0,
+        q_loaded: Annotated[float, Field(gt=0, description="loaded quality factor Q of the resonator")] = 20.0,
+        sensitivity: Annotated[float, Field(gt=0, lt=0.1, description=(
+            "relative shift of the resonance per screw unit (s)"))] = 0.01,
+        tolerance: Annotated[float, Field(ge=0, lt=0.1, description=(
+            "manufacturing: the resonance of a unit deviates uniformly within +-this fraction (e)"))] = 0.02,
+        screw_limit: Annotated[float, Field(gt=0, description=(
+            "the screw turns within [-screw_limit, +screw_limit], normalised units"))] = 3.0,
+        span_mhz: Annotated[float, Field(gt=0, description=(
+            "width of the sweep, centred on f0, MHz: wide enough to see the resonance of any unit at any "
+            "screw position, so that the observation tells which way to turn"))] = 80.0,
+        num_points: Annotated[int, Field(ge=11, le=10_000, description="points of the sweep")] = 201,
+        dtype: Annotated[Literal["float32", "float64"], Field(description=(
+            "torch dtype of the returned tensors"))] = "float32",
         device: str | torch.device = "cpu",
     ):
         self.device = torch.device(device)

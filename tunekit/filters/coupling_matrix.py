@@ -122,57 +122,6 @@ class CouplingMatrixFilter(FilterModel):
     turns back within its travel, and screws too weak to detune the filter at the ends of their travel
     (all at the low limit, or all at the high limit, must leave the nominal unit's worst in-band
     return loss at most ``CORNER_RETURN_LOSS_DB`` = 3 dB).
-
-    Args:
-        preset: named design: paper-4, easy-2, chebyshev-6, folded-4-2, folded-6-2, chebyshev-8 or cavity-12
-            (see ``tunekit.filters.presets``); "none" builds from the parameters given alone.
-        order: number of resonators N.
-        design_return_loss_db: return loss the matrix is synthesised for, dB (above the spec's, so a
-            tuned unit has margin).
-        return_loss_db: spec: S11 <= -return_loss_db over the passband, dB.
-        insertion_loss_db: spec: |S21| >= -insertion_loss_db over the passband, dB; none for no mask.
-        rejection_masks: spec: stop bands ``[start_mhz, stop_mhz, rejection_db]`` where |S21| must stay
-            at or below -rejection_db.
-        centre_mhz: geometric centre frequency f0 = sqrt(f1 f2) of the passband, MHz.
-        bandwidth_mhz: passband width f2 - f1, MHz.
-        passband_mhz: passband edges ``[f1, f2]``, MHz (instead of centre_mhz and bandwidth_mhz).
-        span_mhz: width of the VNA sweep, centred on the passband, MHz (default twice the bandwidth).
-        num_points: points of the sweep.
-        q_unloaded: unloaded quality factor of every resonator (inf: lossless), or a list of N, one
-            per resonator (the response then takes its complex-eigendecomposition path).
-        transmission_zeros_mhz: finite transmission zeros, MHz, outside the passband, at most order - 1.
-        matrix: explicit (N+2) x (N+2) symmetric coupling matrix, rows S, 1..N, L, normalised to the
-            passband (replaces the synthesis).
-        coupling_screws: also put a screw on every coupling between two resonators.
-        num_screws: expected number of screws; a check against the design, none to skip it.
-        screw_limit: every screw moves within [-screw_limit, +screw_limit], normalised screw units.
-        screw_limits: per-screw ``[low, high]`` limits, normalised units (replaces screw_limit).
-        sensitivity: resonator screw: change of M[k,k] per screw unit (normalised frequency; the
-            passband is 2 wide).
-        leakage: resonator screw: change of each adjacent coupling, as a fraction of its M[k,k] change.
-        coupling_sensitivity: coupling screw: change of its coupling per screw unit.
-        loading: coupling screw: change of M[i,i] and M[j,j], as a fraction of its coupling change.
-        nonlinearity: depth law of every screw: at position z it bites (1 + nonlinearity * z) times as
-            hard as at z = 0 (deeper harder for > 0); refused unless that stays positive over the
-            travel, so every screw is monotonic (|nonlinearity| < 1/3 on [-3, 3]).
-        offset_spread: manufacturing: standard deviation of the tuned positions z*, screw units.
-        sensitivity_spread: manufacturing: log-normal spread of each screw's sensitivity (0.1 = 10 %).
-        coupling_error: manufacturing: relative standard deviation of every coupling of the design.
-        tuned_margin: tuned positions z* stay at least this far inside the screw limits, screw units.
-        non_resonating: 1-based nodes of an explicit ``matrix`` that are non-resonating (``W[k,k] = 0``:
-            M[k,k] is a frequency-independent reactance; its screw, ``N{k}``, moves that reactance).
-        port_coupling_screws: also put a screw on the input and output couplings M[S,1] and M[N,L]
-            (``CS-1``, ``CN-L``, after the others; coupling_sensitivity and loading as coupling screws).
-        parasitic_coupling: manufacturing: standard deviation of the seeded couplings each unit has
-            between resonators the design leaves uncoupled, normalised coupling units (0: none).
-        dispersion_cutoff_mhz: waveguide dispersion: cutoff of the guide's dominant mode, MHz, below
-            the sweep; every coupling then scales as ``sqrt(f^2 - fc^2) / sqrt(f0^2 - fc^2)``
-            (inductive irises, ``tunekit.filters.designer``). None: frequency-independent couplings.
-        bench: what a measurement bench adds (``[filter.bench]``: backlash, hysteresis,
-            positioning_error, drift_mhz, noise_db, noise_deg, port_phase_deg, cable_delay_ns; see
-            ``tunekit.filters.bench``); none (the default) is the plain simulator.
-        dtype: torch dtype of every tensor the model returns.
-        device: torch device (supplied by the runner).
     """
 
     @classmethod
@@ -187,39 +136,82 @@ class CouplingMatrixFilter(FilterModel):
 
     def __init__(
         self,
-        preset: Annotated[str | None, AfterValidator(_check_preset)] = "paper-4",
-        order: Annotated[int, Field(ge=1, le=32)] | None = None,
-        design_return_loss_db: Annotated[float, Field(gt=0, lt=100)] | None = None,
-        return_loss_db: Annotated[float, Field(gt=0, lt=100)] | None = None,
-        insertion_loss_db: Annotated[float, Field(gt=0)] | None = None,
-        rejection_masks: Annotated[list[tuple[PositiveMHz, PositiveMHz, float]], AfterValidator(_check_masks)] | None = None,
-        centre_mhz: PositiveMHz | None = None,
-        bandwidth_mhz: PositiveMHz | None = None,
-        passband_mhz: Band | None = None,
-        span_mhz: PositiveMHz | None = None,
-        num_points: Annotated[int, Field(ge=2, le=100_000)] | None = None,
-        q_unloaded: Annotated[QFactor | list[QFactor], AfterValidator(_check_q)] | None = None,  # inf: lossless
-        transmission_zeros_mhz: list[PositiveMHz] | None = None,
-        matrix: Annotated[list[list[float]], AfterValidator(_check_matrix)] | None = None,
-        coupling_screws: bool | None = None,
-        num_screws: Annotated[int, Field(ge=1)] | None = None,
-        screw_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None,
-        screw_limits: Annotated[list[tuple[float, float]], AfterValidator(_check_limits)] | None = None,
-        sensitivity: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None,
-        leakage: Annotated[float, Field(ge=0, le=1)] | None = None,
-        coupling_sensitivity: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None,
-        loading: Annotated[float, Field(ge=0, le=2)] | None = None,
-        nonlinearity: Annotated[float, Field(ge=-1, le=1)] | None = None,
-        offset_spread: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None,
-        sensitivity_spread: Annotated[float, Field(ge=0, le=2)] | None = None,
-        coupling_error: Annotated[float, Field(ge=0, le=1)] | None = None,
-        tuned_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None,
-        non_resonating: list[Annotated[int, Field(ge=1)]] | None = None,
-        port_coupling_screws: bool | None = None,
-        parasitic_coupling: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = None,
-        dispersion_cutoff_mhz: PositiveMHz | None = None,
-        bench: BenchEffects | None = None,
-        dtype: Literal["float32", "float64"] = "float32",
+        preset: Annotated[Annotated[str | None, AfterValidator(_check_preset)], Field(description=(
+            "named design: paper-4, easy-2, chebyshev-6, folded-4-2, folded-6-2, chebyshev-8 or cavity-12 (see "
+            "``tunekit.filters.presets``); \"none\" builds from the parameters given alone"))] = "paper-4",
+        order: Annotated[Annotated[int, Field(ge=1, le=32)] | None, Field(description="number of resonators N")] = None,
+        design_return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
+            "return loss the matrix is synthesised for, dB (above the spec's, so a tuned unit has margin)"))] = None,
+        return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
+            "spec: S11 <= -return_loss_db over the passband, dB"))] = None,
+        insertion_loss_db: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
+            "spec: |S21| >= -insertion_loss_db over the passband, dB; none for no mask"))] = None,
+        rejection_masks: Annotated[Annotated[list[tuple[PositiveMHz, PositiveMHz, float]], AfterValidator(_check_masks)] | None, Field(description=(
+            "spec: stop bands ``[start_mhz, stop_mhz, rejection_db]`` where |S21| must stay at or below -rejection_db"))] = None,
+        centre_mhz: Annotated[PositiveMHz | None, Field(description=(
+            "geometric centre frequency f0 = sqrt(f1 f2) of the passband, MHz"))] = None,
+        bandwidth_mhz: Annotated[PositiveMHz | None, Field(description="passband width f2 - f1, MHz")] = None,
+        passband_mhz: Annotated[Band | None, Field(description=(
+            "passband edges ``[f1, f2]``, MHz (instead of centre_mhz and bandwidth_mhz)"))] = None,
+        span_mhz: Annotated[PositiveMHz | None, Field(description=(
+            "width of the VNA sweep, centred on the passband, MHz (default twice the bandwidth)"))] = None,
+        num_points: Annotated[Annotated[int, Field(ge=2, le=100_000)] | None, Field(description=(
+            "points of the sweep"))] = None,
+        q_unloaded: Annotated[Annotated[QFactor | list[QFactor], AfterValidator(_check_q)] | None, Field(description=(
+            "unloaded quality factor of every resonator (inf: lossless), or a list of N, one per resonator (the "
+            "response then takes its complex-eigendecomposition path)"))] = None,
+        transmission_zeros_mhz: Annotated[list[PositiveMHz] | None, Field(description=(
+            "finite transmission zeros, MHz, outside the passband, at most order - 1"))] = None,
+        matrix: Annotated[Annotated[list[list[float]], AfterValidator(_check_matrix)] | None, Field(description=(
+            "explicit (N+2) x (N+2) symmetric coupling matrix, rows S, 1..N, L, normalised to the passband (replaces "
+            "the synthesis)"))] = None,
+        coupling_screws: Annotated[bool | None, Field(description=(
+            "also put a screw on every coupling between two resonators"))] = None,
+        num_screws: Annotated[Annotated[int, Field(ge=1)] | None, Field(description=(
+            "expected number of screws; a check against the design, none to skip it"))] = None,
+        screw_limit: Annotated[Annotated[float, Field(gt=0, allow_inf_nan=False)] | None, Field(description=(
+            "every screw moves within [-screw_limit, +screw_limit], normalised screw units"))] = None,
+        screw_limits: Annotated[Annotated[list[tuple[float, float]], AfterValidator(_check_limits)] | None, Field(description=(
+            "per-screw ``[low, high]`` limits, normalised units (replaces screw_limit)"))] = None,
+        sensitivity: Annotated[Annotated[float, Field(gt=0, allow_inf_nan=False)] | None, Field(description=(
+            "resonator screw: change of M[k,k] per screw unit (normalised frequency; the passband is 2 wide)"))] = None,
+        leakage: Annotated[Annotated[float, Field(ge=0, le=1)] | None, Field(description=(
+            "resonator screw: change of each adjacent coupling, as a fraction of its M[k,k] change"))] = None,
+        coupling_sensitivity: Annotated[Annotated[float, Field(gt=0, allow_inf_nan=False)] | None, Field(description=(
+            "coupling screw: change of its coupling per screw unit"))] = None,
+        loading: Annotated[Annotated[float, Field(ge=0, le=2)] | None, Field(description=(
+            "coupling screw: change of M[i,i] and M[j,j], as a fraction of its coupling change"))] = None,
+        nonlinearity: Annotated[Annotated[float, Field(ge=-1, le=1)] | None, Field(description=(
+            "depth law of every screw: at position z it bites (1 + nonlinearity * z) times as hard as at z = 0 "
+            "(deeper harder for > 0); refused unless that stays positive over the travel, so every screw is monotonic"
+            " (|nonlinearity| < 1/3 on [-3, 3])"))] = None,
+        offset_spread: Annotated[Annotated[float, Field(ge=0, allow_inf_nan=False)] | None, Field(description=(
+            "manufacturing: standard deviation of the tuned positions z*, screw units"))] = None,
+        sensitivity_spread: Annotated[Annotated[float, Field(ge=0, le=2)] | None, Field(description=(
+            "manufacturing: log-normal spread of each screw's sensitivity (0.1 = 10 %)"))] = None,
+        coupling_error: Annotated[Annotated[float, Field(ge=0, le=1)] | None, Field(description=(
+            "manufacturing: relative standard deviation of every coupling of the design"))] = None,
+        tuned_margin: Annotated[Annotated[float, Field(ge=0, allow_inf_nan=False)] | None, Field(description=(
+            "tuned positions z* stay at least this far inside the screw limits, screw units"))] = None,
+        non_resonating: Annotated[list[Annotated[int, Field(ge=1)]] | None, Field(description=(
+            "1-based nodes of an explicit ``matrix`` that are non-resonating (``W[k,k] = 0``: M[k,k] is a "
+            "frequency-independent reactance; its screw, ``N{k}``, moves that reactance)"))] = None,
+        port_coupling_screws: Annotated[bool | None, Field(description=(
+            "also put a screw on the input and output couplings M[S,1] and M[N,L] (``CS-1``, ``CN-L``, after the "
+            "others; coupling_sensitivity and loading as coupling screws)"))] = None,
+        parasitic_coupling: Annotated[Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None, Field(description=(
+            "manufacturing: standard deviation of the seeded couplings each unit has between resonators the design "
+            "leaves uncoupled, normalised coupling units (0: none)"))] = None,
+        dispersion_cutoff_mhz: Annotated[PositiveMHz | None, Field(description=(
+            "waveguide dispersion: cutoff of the guide's dominant mode, MHz, below the sweep; every coupling then "
+            "scales as ``sqrt(f^2 - fc^2) / sqrt(f0^2 - fc^2)`` (inductive irises, ``tunekit.filters.designer``). "
+            "None: frequency-independent couplings"))] = None,
+        bench: Annotated[BenchEffects | None, Field(description=(
+            "what a measurement bench adds (``[filter.bench]``: backlash, hysteresis, positioning_error, drift_mhz, "
+            "noise_db, noise_deg, port_phase_deg, cable_delay_ns; see ``tunekit.filters.bench``); none (the default) "
+            "is the plain simulator"))] = None,
+        dtype: Annotated[Literal["float32", "float64"], Field(description=(
+            "torch dtype of every tensor the model returns"))] = "float32",
         device: str | torch.device = "cpu",
     ):
         given = {k: v for k, v in locals().items() if k not in ("self", "device", "__class__") and v is not None}

@@ -40,34 +40,28 @@ class MeasuredFilter(FilterModel):
 
     k-nearest-neighbour inverse-distance weighting on complex S11/S21; exact on measured states;
     refuses states outside the measured hull (see ``tunekit.filters.measured``).
-
-    Args:
-        path: the data set file (``.h5``; ``tunekit dataset sample`` or ``tunekit dataset import``).
-        neighbours: how many nearest measured states are blended (k).
-        power: inverse-distance exponent (weights 1 / d^power).
-        beyond_hull: ``error`` refuses a state outside the measured hull; ``clamp`` projects it onto
-            the bounding box of the measurements, with a warning.
-        max_distance: the farthest a state may be from its nearest measurement, in screw ranges
-            (1.0 = a screw's full range); default twice the largest nearest-neighbour distance of
-            the measurements.
-        num_screws: expected number of screws; the data set must match (none to take its count).
-        passband_mhz: spec passband ``[f1, f2]``, MHz; default the data set's spec.
-        return_loss_db: spec return loss, dB; default the data set's (20 when only passband_mhz is given).
-        dtype: torch dtype the model computes and returns in.
-        device: torch device (supplied by the runner).
     """
 
     def __init__(
         self,
-        path: str,
-        neighbours: Annotated[int, Field(ge=1)] = 8,
-        power: Annotated[float, Field(gt=0)] = 2.0,
-        beyond_hull: Literal["error", "clamp"] = "error",
-        max_distance: Annotated[float, Field(gt=0)] | None = None,
-        num_screws: Annotated[int, Field(ge=1)] | None = None,
-        passband_mhz: tuple[float, float] | None = None,
-        return_loss_db: Annotated[float, Field(gt=0, lt=100)] | None = None,
-        dtype: Literal["float32", "float64"] = "float64",
+        path: Annotated[str, Field(description=(
+            "the data set file (``.h5``; ``tunekit dataset sample`` or ``tunekit dataset import``)"))],
+        neighbours: Annotated[int, Field(ge=1, description="how many nearest measured states are blended (k)")] = 8,
+        power: Annotated[float, Field(gt=0, description="inverse-distance exponent (weights 1 / d^power)")] = 2.0,
+        beyond_hull: Annotated[Literal["error", "clamp"], Field(description=(
+            "``error`` refuses a state outside the measured hull; ``clamp`` projects it onto the bounding box of the "
+            "measurements, with a warning"))] = "error",
+        max_distance: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
+            "the farthest a state may be from its nearest measurement, in screw ranges (1.0 = a screw's full range); "
+            "default twice the largest nearest-neighbour distance of the measurements"))] = None,
+        num_screws: Annotated[Annotated[int, Field(ge=1)] | None, Field(description=(
+            "expected number of screws; the data set must match (none to take its count)"))] = None,
+        passband_mhz: Annotated[tuple[float, float] | None, Field(description=(
+            "spec passband ``[f1, f2]``, MHz; default the data set's spec"))] = None,
+        return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
+            "spec return loss, dB; default the data set's (20 when only passband_mhz is given)"))] = None,
+        dtype: Annotated[Literal["float32", "float64"], Field(description=(
+            "torch dtype the model computes and returns in"))] = "float64",
         device: str | torch.device = "cpu",
     ):
         from tunekit.data.dataset import find_duplicate_states, read_dataset

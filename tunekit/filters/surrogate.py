@@ -136,25 +136,21 @@ class SurrogateFilter(FilterModel):
     All units are one unit: the unit the data were measured on. The network runs batched on the
     device like any filter; screw positions outside the fitted range extrapolate, so keep the
     environment's screws within ``screw_low``/``screw_high`` (the data set's range, as it does).
-
-    Args:
-        path: the surrogate file (``.pt``), relative to the current directory.
-        num_screws: expected number of screws; the file must match (none to take the file's).
-        passband_mhz: spec passband ``[f1, f2]``, MHz; default the spec stored with the data set.
-        return_loss_db: spec return loss, dB; default the stored spec's (20 when only passband_mhz is given).
-        allow_other_version: load a file written by another tunekit version (with a warning).
-        dtype: torch dtype the model computes and returns in.
-        device: torch device (supplied by the runner).
     """
 
     def __init__(
         self,
-        path: str,
-        num_screws: Annotated[int, Field(ge=1)] | None = None,
-        passband_mhz: tuple[float, float] | None = None,
-        return_loss_db: Annotated[float, Field(gt=0, lt=100)] | None = None,
-        allow_other_version: bool = False,
-        dtype: Literal["float32", "float64"] = "float32",
+        path: Annotated[str, Field(description="the surrogate file (``.pt``), relative to the current directory")],
+        num_screws: Annotated[Annotated[int, Field(ge=1)] | None, Field(description=(
+            "expected number of screws; the file must match (none to take the file's)"))] = None,
+        passband_mhz: Annotated[tuple[float, float] | None, Field(description=(
+            "spec passband ``[f1, f2]``, MHz; default the spec stored with the data set"))] = None,
+        return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
+            "spec return loss, dB; default the stored spec's (20 when only passband_mhz is given)"))] = None,
+        allow_other_version: Annotated[bool, Field(description=(
+            "load a file written by another tunekit version (with a warning)"))] = False,
+        dtype: Annotated[Literal["float32", "float64"], Field(description=(
+            "torch dtype the model computes and returns in"))] = "float32",
         device: str | torch.device = "cpu",
     ):
         import tunekit

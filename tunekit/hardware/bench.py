@@ -89,40 +89,35 @@ def build_part(table: dict[str, Any], role: str):
 
 
 class Bench(HardwareBackend):
-    """A VNA and a screw robot behind soft limits, a maximum move per step and a journal.
-
-    Args:
-        vna: the hardware.vna table: kind = "scpi-vna" and its parameters.
-        robot: the hardware.robot table: kind = "serial-robot" and its parameters.
-        screw_low: soft lower limit, one value or one per screw, normalised screw units.
-        screw_high: soft upper limit, one value or one per screw, normalised screw units.
-        max_move: largest move of one screw in one step, normalised units (the paper's step is 0.25).
-        on_limit: a move past a soft limit: clip (cut it at the limit, record the screws cut) or stop
-            (refuse the whole move with SoftLimitError).
-        passband_mhz: spec passband (f1, f2), MHz (none: the trained filter's).
-        return_loss_db: spec return loss, dB (none: the trained filter's).
-        insertion_loss_db: spec insertion loss, dB (none: none, or the trained filter's).
-        dry_run: record and print the moves, send none to the robot.
-        journal: journal folder (none: no journal; ``tunekit apply`` puts one in its output folder).
-        fsync: fsync every journal record (survives a power cut; costs a disk sync per record).
-        touchstone: write a Touchstone snapshot of every measurement into the journal.
-    """
+    """A VNA and a screw robot behind soft limits, a maximum move per step and a journal."""
 
     def __init__(
         self,
-        vna: VnaTable,
-        robot: RobotTable,
-        screw_low: float | list[float] = -3.0,
-        screw_high: float | list[float] = 3.0,
-        max_move: Annotated[float, Field(gt=0)] | list[float] = 0.25,
-        on_limit: Literal["clip", "stop"] = "clip",
-        passband_mhz: tuple[float, float] | None = None,
-        return_loss_db: Annotated[float, Field(gt=0)] | None = None,
-        insertion_loss_db: Annotated[float, Field(gt=0)] | None = None,
-        dry_run: bool = False,
-        journal: str | None = None,
-        fsync: bool = True,
-        touchstone: bool = True,
+        vna: Annotated[VnaTable, Field(description="the hardware.vna table: kind = \"scpi-vna\" and its parameters")],
+        robot: Annotated[RobotTable, Field(description=(
+            "the hardware.robot table: kind = \"serial-robot\" and its parameters"))],
+        screw_low: Annotated[float | list[float], Field(description=(
+            "soft lower limit, one value or one per screw, normalised screw units"))] = -3.0,
+        screw_high: Annotated[float | list[float], Field(description=(
+            "soft upper limit, one value or one per screw, normalised screw units"))] = 3.0,
+        max_move: Annotated[Annotated[float, Field(gt=0)] | list[float], Field(description=(
+            "largest move of one screw in one step, normalised units (the paper's step is 0.25)"))] = 0.25,
+        on_limit: Annotated[Literal["clip", "stop"], Field(description=(
+            "a move past a soft limit: clip (cut it at the limit, record the screws cut) or stop (refuse the whole "
+            "move with SoftLimitError)"))] = "clip",
+        passband_mhz: Annotated[tuple[float, float] | None, Field(description=(
+            "spec passband (f1, f2), MHz (none: the trained filter's)"))] = None,
+        return_loss_db: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
+            "spec return loss, dB (none: the trained filter's)"))] = None,
+        insertion_loss_db: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
+            "spec insertion loss, dB (none: none, or the trained filter's)"))] = None,
+        dry_run: Annotated[bool, Field(description="record and print the moves, send none to the robot")] = False,
+        journal: Annotated[str | None, Field(description=(
+            "journal folder (none: no journal; ``tunekit apply`` puts one in its output folder)"))] = None,
+        fsync: Annotated[bool, Field(description=(
+            "fsync every journal record (survives a power cut; costs a disk sync per record)"))] = True,
+        touchstone: Annotated[bool, Field(description=(
+            "write a Touchstone snapshot of every measurement into the journal"))] = True,
     ):
         self.vna: Vna = vna if isinstance(vna, Vna) else build_part(vna, "vna")
         self.robot: Robot = robot if isinstance(robot, Robot) else build_part(robot, "robot")

@@ -145,45 +145,36 @@ def _catalog_names(reply: str) -> list[str]:
 
 
 class ScpiVna(Vna):
-    """A network analyzer over SCPI (PyVISA): one synchronised single sweep per measurement.
-
-    Args:
-        resource: VISA resource string: a raw socket ``TCPIP::192.168.0.10::5025::SOCKET`` (R&S and
-            Keysight both listen on 5025), or ``TCPIP::host::INSTR`` (VXI-11), ``USB::...``.
-        dialect: command set: rohde-schwarz (ZNB/ZND/ZNA/ZVA), keysight-ena (E5071C) or keysight-pna
-            (PNA, PNA-X, E5080).
-        start_mhz: sweep start, MHz (none: keep the instrument's, or take the filter model's).
-        stop_mhz: sweep stop, MHz.
-        points: sweep points.
-        if_bandwidth_hz: IF bandwidth, Hz (none: leave as set on the instrument).
-        channel: measurement channel number.
-        bits: binary transfer precision: REAL,32 or REAL,64.
-        measure_s21: also read S21 (needed for insertion-loss or rejection specs and for records).
-        timeout_s: reply timeout for every read except the sweep, seconds.
-        sweep_timeout_s: how long one sweep may take before *OPC? counts as lost, seconds.
-        open_timeout_s: connection timeout, seconds.
-        retries: reconnect-and-repeat attempts after a timeout, a dropped connection or a bad block.
-        retry_delay_s: pause before each retry, seconds (doubles each time).
-        visa_library: PyVISA backend: "@py" (pyvisa-py, pure Python) or "" for the system VISA (NI, Keysight).
-    """
+    """A network analyzer over SCPI (PyVISA): one synchronised single sweep per measurement."""
 
     def __init__(
         self,
-        resource: str,
-        dialect: Literal["rohde-schwarz", "keysight-ena", "keysight-pna"] = "rohde-schwarz",
-        start_mhz: Annotated[float, Field(gt=0)] | None = None,
-        stop_mhz: Annotated[float, Field(gt=0)] | None = None,
-        points: Annotated[int, Field(ge=2, le=100_001)] | None = None,
-        if_bandwidth_hz: Annotated[float, Field(gt=0)] | None = None,
-        channel: Annotated[int, Field(ge=1)] = 1,
-        bits: Literal[32, 64] = 32,
-        measure_s21: bool = True,
-        timeout_s: Annotated[float, Field(gt=0)] = 2.0,
-        sweep_timeout_s: Annotated[float, Field(gt=0)] = 30.0,
-        open_timeout_s: Annotated[float, Field(gt=0)] = 3.0,
-        retries: Annotated[int, Field(ge=0, le=10)] = 2,
-        retry_delay_s: Annotated[float, Field(ge=0)] = 0.05,
-        visa_library: str = "@py",
+        resource: Annotated[str, Field(description=(
+            "VISA resource string: a raw socket ``TCPIP::192.168.0.10::5025::SOCKET`` (R&S and Keysight both listen "
+            "on 5025), or ``TCPIP::host::INSTR`` (VXI-11), ``USB::...``"))],
+        dialect: Annotated[Literal["rohde-schwarz", "keysight-ena", "keysight-pna"], Field(description=(
+            "command set: rohde-schwarz (ZNB/ZND/ZNA/ZVA), keysight-ena (E5071C) or keysight-pna (PNA, PNA-X, E5080)"))] = "rohde-schwarz",
+        start_mhz: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
+            "sweep start, MHz (none: keep the instrument's, or take the filter model's)"))] = None,
+        stop_mhz: Annotated[Annotated[float, Field(gt=0)] | None, Field(description="sweep stop, MHz")] = None,
+        points: Annotated[Annotated[int, Field(ge=2, le=100_001)] | None, Field(description="sweep points")] = None,
+        if_bandwidth_hz: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
+            "IF bandwidth, Hz (none: leave as set on the instrument)"))] = None,
+        channel: Annotated[int, Field(ge=1, description="measurement channel number")] = 1,
+        bits: Annotated[Literal[32, 64], Field(description="binary transfer precision: REAL,32 or REAL,64")] = 32,
+        measure_s21: Annotated[bool, Field(description=(
+            "also read S21 (needed for insertion-loss or rejection specs and for records)"))] = True,
+        timeout_s: Annotated[float, Field(gt=0, description=(
+            "reply timeout for every read except the sweep, seconds"))] = 2.0,
+        sweep_timeout_s: Annotated[float, Field(gt=0, description=(
+            "how long one sweep may take before *OPC? counts as lost, seconds"))] = 30.0,
+        open_timeout_s: Annotated[float, Field(gt=0, description="connection timeout, seconds")] = 3.0,
+        retries: Annotated[int, Field(ge=0, le=10, description=(
+            "reconnect-and-repeat attempts after a timeout, a dropped connection or a bad block"))] = 2,
+        retry_delay_s: Annotated[float, Field(ge=0, description=(
+            "pause before each retry, seconds (doubles each time)"))] = 0.05,
+        visa_library: Annotated[str, Field(description=(
+            "PyVISA backend: \"@py\" (pyvisa-py, pure Python) or \"\" for the system VISA (NI, Keysight)"))] = "@py",
     ):
         if start_mhz is not None and stop_mhz is not None and not stop_mhz > start_mhz:
             raise BenchConfigError(f"scpi-vna: stop_mhz {stop_mhz} must exceed start_mhz {start_mhz}")

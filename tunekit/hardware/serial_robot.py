@@ -63,41 +63,36 @@ def parse_status(line: str) -> tuple[str, dict[str, list[float]]] | None:
 
 
 class SerialRobot(Robot):
-    """A GRBL-style screw robot over pyserial: one axis per screw, relative rapid moves.
-
-    Args:
-        url: pyserial URL: ``/dev/ttyUSB0``, ``COM3``, ``socket://127.0.0.1:PORT``, ``rfc2217://host:port``.
-        axes: one axis letter per screw, in screw order (X, Y, Z, A, B, C ...).
-        screw_names: a name per screw (default the axis letters).
-        units_per_screw: machine units (degrees of screw rotation, mm of lead) per normalised screw
-            unit; 180 maps the simulator's +-3 to +-540 degrees, as in the paper.
-        origin: machine position of screw position 0, per axis or one value for all, machine units.
-        travel: (low, high) machine travel the controller enforces, machine units (for reports;
-            the bench's soft limits are the ones that guard).
-        feed_rate: none moves with G0 (rapid); a number moves with G1 at this feed, machine units/min.
-        baudrate: serial speed (ignored by socket:// URLs).
-        timeout_s: how long to wait for a reply to one line, seconds.
-        motion_timeout_s: how long one move may take until Idle, seconds.
-        poll_interval_s: status polling period while a move runs, seconds.
-        startup_s: how long to wait for the banner after opening (GRBL resets when the port opens).
-        home_timeout_s: how long the homing cycle may take, seconds.
-    """
+    """A GRBL-style screw robot over pyserial: one axis per screw, relative rapid moves."""
 
     def __init__(
         self,
-        url: str,
-        axes: list[str] = ["X", "Y", "Z", "A"],  # noqa: B006  (pydantic copies defaults)
-        screw_names: list[str] | None = None,
-        units_per_screw: Annotated[float, Field(gt=0)] = 180.0,
-        origin: float | list[float] = 0.0,
-        travel: tuple[float, float] | None = None,
-        feed_rate: Annotated[float, Field(gt=0)] | None = None,
-        baudrate: Annotated[int, Field(gt=0)] = 115200,
-        timeout_s: Annotated[float, Field(gt=0)] = 2.0,
-        motion_timeout_s: Annotated[float, Field(gt=0)] = 30.0,
-        poll_interval_s: Annotated[float, Field(gt=0)] = 0.002,
-        startup_s: Annotated[float, Field(ge=0)] = 2.0,
-        home_timeout_s: Annotated[float, Field(gt=0)] = 120.0,
+        url: Annotated[str, Field(description=(
+            "pyserial URL: ``/dev/ttyUSB0``, ``COM3``, ``socket://127.0.0.1:PORT``, ``rfc2217://host:port``"))],
+        axes: Annotated[list[str], Field(description=(
+            "one axis letter per screw, in screw order (X, Y, Z, A, B, C ...)"))] = ["X", "Y", "Z", "A"],
+        screw_names: Annotated[list[str] | None, Field(description=(
+            "a name per screw (default the axis letters)"))] = None,
+        units_per_screw: Annotated[float, Field(gt=0, description=(
+            "machine units (degrees of screw rotation, mm of lead) per normalised screw unit; 180 maps the "
+            "simulator's +-3 to +-540 degrees, as in the paper"))] = 180.0,
+        origin: Annotated[float | list[float], Field(description=(
+            "machine position of screw position 0, per axis or one value for all, machine units"))] = 0.0,
+        travel: Annotated[tuple[float, float] | None, Field(description=(
+            "(low, high) machine travel the controller enforces, machine units (for reports; the bench's soft limits "
+            "are the ones that guard)"))] = None,
+        feed_rate: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
+            "none moves with G0 (rapid); a number moves with G1 at this feed, machine units/min"))] = None,
+        baudrate: Annotated[int, Field(gt=0, description="serial speed (ignored by socket:// URLs)")] = 115200,
+        timeout_s: Annotated[float, Field(gt=0, description="how long to wait for a reply to one line, seconds")] = 2.0,
+        motion_timeout_s: Annotated[float, Field(gt=0, description=(
+            "how long one move may take until Idle, seconds"))] = 30.0,
+        poll_interval_s: Annotated[float, Field(gt=0, description=(
+            "status polling period while a move runs, seconds"))] = 0.002,
+        startup_s: Annotated[float, Field(ge=0, description=(
+            "how long to wait for the banner after opening (GRBL resets when the port opens)"))] = 2.0,
+        home_timeout_s: Annotated[float, Field(gt=0, description=(
+            "how long the homing cycle may take, seconds"))] = 120.0,
     ):
         axes = [a.upper() for a in axes]
         bad = [a for a in axes if len(a) != 1 or a not in AXIS_LETTERS]

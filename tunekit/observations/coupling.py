@@ -23,26 +23,18 @@ class CouplingDeviation(Observation):
     shows as one large feature, which a raw S11 curve does not say. With ``residual`` the last
     feature is ``log10`` of the fit's residual in noise units (high: the extraction is not to be
     trusted); with ``screw_moves`` the screw moves since the episode start follow.
-
-    Args:
-        scale: deviation that reads 1.0, normalised coupling units.
-        clip: features are clipped to this magnitude.
-        residual: append the log10 fit residual (noise units).
-        screw_moves: append the screw moves since the episode start.
-        noise_db: trace noise of |S| the residual is measured against, dB.
-        noise_deg: trace noise of the phase, degrees.
-        iterations: LM iterations per extraction stage.
     """
 
     def __init__(
         self,
-        scale: Annotated[float, Field(gt=0)] = 0.05,
-        clip: Annotated[float, Field(gt=0)] = 10.0,
-        residual: bool = True,
-        screw_moves: bool = False,
-        noise_db: Annotated[float, Field(gt=0)] = 0.05,
-        noise_deg: Annotated[float, Field(gt=0)] = 0.5,
-        iterations: Annotated[int, Field(ge=1, le=1000)] = 40,
+        scale: Annotated[float, Field(gt=0, description="deviation that reads 1.0, normalised coupling units")] = 0.05,
+        clip: Annotated[float, Field(gt=0, description="features are clipped to this magnitude")] = 10.0,
+        residual: Annotated[bool, Field(description="append the log10 fit residual (noise units)")] = True,
+        screw_moves: Annotated[bool, Field(description="append the screw moves since the episode start")] = False,
+        noise_db: Annotated[float, Field(gt=0, description=(
+            "trace noise of |S| the residual is measured against, dB"))] = 0.05,
+        noise_deg: Annotated[float, Field(gt=0, description="trace noise of the phase, degrees")] = 0.5,
+        iterations: Annotated[int, Field(ge=1, le=1000, description="LM iterations per extraction stage")] = 40,
     ):
         self.scale = scale
         self.clip = clip

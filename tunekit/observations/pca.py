@@ -22,25 +22,23 @@ class PCA(Observation):
     scale, window frequencies) so a run folder can store it and evaluation or transfer reuse it
     via ``load_state_dict`` instead of refitting. Component signs are fixed (largest entry
     positive), so the same samples give the same features.
-
-    Args:
-        n_components: number of features; at most the window's points and the number of samples.
-        num_samples: random screw states the basis is fitted on.
-        window: ``full`` sweep or the spec's ``passband``; ignored when window_mhz or window_fraction is set.
-        window_mhz: ``[start, stop]`` window in MHz, inside the sweep.
-        window_fraction: ``[start, stop]`` window as fractions of the sweep span.
-        whiten: divide each feature by its standard deviation over the samples (unit variance,
-            which networks prefer); false gives raw projections in dB.
     """
 
     def __init__(
         self,
-        n_components: Annotated[int, Field(ge=1)] = 20,
-        num_samples: Annotated[int, Field(ge=1, le=10_000_000)] = 2000,
-        window: WindowName = "full",
-        window_mhz: tuple[float, float] | None = None,
-        window_fraction: tuple[float, float] | None = None,
-        whiten: bool = True,
+        n_components: Annotated[int, Field(ge=1, description=(
+            "number of features; at most the window's points and the number of samples"))] = 20,
+        num_samples: Annotated[int, Field(ge=1, le=10_000_000, description=(
+            "random screw states the basis is fitted on"))] = 2000,
+        window: Annotated[WindowName, Field(description=(
+            "``full`` sweep or the spec's ``passband``; ignored when window_mhz or window_fraction is set"))] = "full",
+        window_mhz: Annotated[tuple[float, float] | None, Field(description=(
+            "``[start, stop]`` window in MHz, inside the sweep"))] = None,
+        window_fraction: Annotated[tuple[float, float] | None, Field(description=(
+            "``[start, stop]`` window as fractions of the sweep span"))] = None,
+        whiten: Annotated[bool, Field(description=(
+            "divide each feature by its standard deviation over the samples (unit variance, which networks prefer); "
+            "false gives raw projections in dB"))] = True,
     ):
         if n_components < 1:
             raise TunekitError(f"{self.key}.n_components = {n_components}: must be at least 1")

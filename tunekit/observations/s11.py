@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import torch
 from tensordict import TensorDict
+from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep, db
@@ -18,26 +21,23 @@ class S11Db(Observation):
     real and imaginary parts of S11; with ``s21`` the same for S21; with ``screw_moves`` the screw
     positions relative to the episode start (normalised screw units), the only screw knowledge a
     real robot has.
-
-    Args:
-        window: ``full`` sweep or the spec's ``passband``; ignored when window_mhz or window_fraction is set.
-        window_mhz: ``[start, stop]`` window in MHz, inside the sweep.
-        window_fraction: ``[start, stop]`` window as fractions of the sweep span (``[0.25, 0.75]`` is the central half).
-        complex_s11: also give Re and Im of S11 on the window.
-        s21: also give S21 (dB, and Re/Im with complex_s11); the filter model must measure S21.
-        screw_moves: also give the screw moves since the episode start (off by default).
-        db_scale: factor on dB values, so that -20 dB reads -1 at the default 0.05.
     """
 
     def __init__(
         self,
-        window: WindowName = "full",
-        window_mhz: tuple[float, float] | None = None,
-        window_fraction: tuple[float, float] | None = None,
-        complex_s11: bool = False,
-        s21: bool = False,
-        screw_moves: bool = False,
-        db_scale: float = 0.05,
+        window: Annotated[WindowName, Field(description=(
+            "``full`` sweep or the spec's ``passband``; ignored when window_mhz or window_fraction is set"))] = "full",
+        window_mhz: Annotated[tuple[float, float] | None, Field(description=(
+            "``[start, stop]`` window in MHz, inside the sweep"))] = None,
+        window_fraction: Annotated[tuple[float, float] | None, Field(description=(
+            "``[start, stop]`` window as fractions of the sweep span (``[0.25, 0.75]`` is the central half)"))] = None,
+        complex_s11: Annotated[bool, Field(description="also give Re and Im of S11 on the window")] = False,
+        s21: Annotated[bool, Field(description=(
+            "also give S21 (dB, and Re/Im with complex_s11); the filter model must measure S21"))] = False,
+        screw_moves: Annotated[bool, Field(description=(
+            "also give the screw moves since the episode start (off by default)"))] = False,
+        db_scale: Annotated[float, Field(description=(
+            "factor on dB values, so that -20 dB reads -1 at the default 0.05"))] = 0.05,
     ):
         self.window_name = window
         self.window_mhz = window_mhz

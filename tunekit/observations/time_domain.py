@@ -12,10 +12,11 @@ screw into every point.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
 from tensordict import TensorDict
+from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep, db
@@ -35,32 +36,26 @@ class S11TimeDomain(Observation):
     delays (the phase between nulls); with ``sweep`` also the measured sweep as ``s11-db`` gives
     it with ``complex_s11`` and ``s21`` (``none``: only the time domain); with ``screw_moves`` the
     screw moves since the episode start.
-
-    Args:
-        band_bandwidths: transformed band as a multiple of the passband width (2: twice it).
-        num_delays: delays the response is read at.
-        max_delay_bandwidths: last delay, in units of 1/B (B in MHz gives microseconds); the default
-            covers the reflections of a filter of up to ~12 resonators at the default band.
-        taper: window over the band (``kaiser``: beta 6, the VNA's "normal" window; ``hann``; ``none``).
-        complex_response: also give Re and Im of the normalised response.
-        sweep: also give the frequency-domain sweep: ``s11-db`` (|S11| dB), ``complex`` (dB, Re, Im of
-            S11 and of S21, what ``s11-db`` gives with ``complex_s11`` and ``s21``) or ``none``.
-        screw_moves: also give the screw moves since the episode start.
-        db_scale: factor on dB values (-20 dB reads -1 at 0.05).
-        floor_db: lowest level of the time response, dB (deep nulls would read -300).
     """
 
     def __init__(
         self,
-        band_bandwidths: float = 2.0,
-        num_delays: int = 64,
-        max_delay_bandwidths: float = 6.0,
-        taper: Literal["kaiser", "hann", "none"] = "kaiser",
-        complex_response: bool = True,
-        sweep: Literal["none", "s11-db", "complex"] = "none",
-        screw_moves: bool = False,
-        db_scale: float = 0.05,
-        floor_db: float = -80.0,
+        band_bandwidths: Annotated[float, Field(description=(
+            "transformed band as a multiple of the passband width (2: twice it)"))] = 2.0,
+        num_delays: Annotated[int, Field(description="delays the response is read at")] = 64,
+        max_delay_bandwidths: Annotated[float, Field(description=(
+            "last delay, in units of 1/B (B in MHz gives microseconds); the default covers the reflections of a "
+            "filter of up to ~12 resonators at the default band"))] = 6.0,
+        taper: Annotated[Literal["kaiser", "hann", "none"], Field(description=(
+            "window over the band (``kaiser``: beta 6, the VNA's \"normal\" window; ``hann``; ``none``)"))] = "kaiser",
+        complex_response: Annotated[bool, Field(description="also give Re and Im of the normalised response")] = True,
+        sweep: Annotated[Literal["none", "s11-db", "complex"], Field(description=(
+            "also give the frequency-domain sweep: ``s11-db`` (|S11| dB), ``complex`` (dB, Re, Im of S11 and of S21, "
+            "what ``s11-db`` gives with ``complex_s11`` and ``s21``) or ``none``"))] = "none",
+        screw_moves: Annotated[bool, Field(description="also give the screw moves since the episode start")] = False,
+        db_scale: Annotated[float, Field(description="factor on dB values (-20 dB reads -1 at 0.05)")] = 0.05,
+        floor_db: Annotated[float, Field(description=(
+            "lowest level of the time response, dB (deep nulls would read -300)"))] = -80.0,
     ):
         if band_bandwidths <= 0:
             raise TunekitError(f"{self.key}.band_bandwidths = {band_bandwidths}: must be > 0 (the band is this many passband widths)")

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 import torch
+from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel
@@ -56,34 +57,30 @@ class Direction(RewardTerm):
     **Horizontal shifts.** With the dip core, shifting the curve toward the passband gives
     horizontal ``v_j`` aligned with the horizontal part of ``t_j``: positive reward; away from it:
     negative. This is the case the paper's Figure 9 shows the Euclidean distance getting wrong.
-
-    Args:
-        variant: ``weighted`` (the paper's formula as we read it), ``share`` (its exact form, no
-            reward for going back and forth), ``cosine`` or ``projection``.
-        num_points: points each curve is resampled to (the paper's n).
-        core: ``dip`` (the core follows the curve's dip) or ``window`` (a fixed frequency window).
-        core_depth: for the dip core, the level that bounds it as a fraction of the curve's depth
-            below its maximum (0.5: half way between the curve's highest and lowest point).
-        window: search window (dip core) or the core itself (window core): ``full`` or ``passband``;
-            default full for the dip core, passband for the window core.
-        window_mhz: ``[start, stop]`` window in MHz instead, inside the sweep.
-        window_fraction: ``[start, stop]`` window as fractions of the sweep span instead.
-        db_per_mhz: axis scaling, how many dB one MHz of horizontal movement counts as; default
-            the spec's return loss divided by the passband width.
-        clip: clip each point's share to [-1, 1] (weighted variant only).
     """
 
     def __init__(
         self,
-        variant: Variant = "weighted",
-        num_points: int = 50,
-        core: Core = "dip",
-        core_depth: float = 0.5,
-        window: WindowName | None = None,
-        window_mhz: tuple[float, float] | None = None,
-        window_fraction: tuple[float, float] | None = None,
-        db_per_mhz: float | None = None,
-        clip: bool = True,
+        variant: Annotated[Variant, Field(description=(
+            "``weighted`` (the paper's formula as we read it), ``share`` (its exact form, no reward for going back "
+            "and forth), ``cosine`` or ``projection``"))] = "weighted",
+        num_points: Annotated[int, Field(description="points each curve is resampled to (the paper's n)")] = 50,
+        core: Annotated[Core, Field(description=(
+            "``dip`` (the core follows the curve's dip) or ``window`` (a fixed frequency window)"))] = "dip",
+        core_depth: Annotated[float, Field(description=(
+            "for the dip core, the level that bounds it as a fraction of the curve's depth below its maximum (0.5: "
+            "half way between the curve's highest and lowest point)"))] = 0.5,
+        window: Annotated[WindowName | None, Field(description=(
+            "search window (dip core) or the core itself (window core): ``full`` or ``passband``; default full for "
+            "the dip core, passband for the window core"))] = None,
+        window_mhz: Annotated[tuple[float, float] | None, Field(description=(
+            "``[start, stop]`` window in MHz instead, inside the sweep"))] = None,
+        window_fraction: Annotated[tuple[float, float] | None, Field(description=(
+            "``[start, stop]`` window as fractions of the sweep span instead"))] = None,
+        db_per_mhz: Annotated[float | None, Field(description=(
+            "axis scaling, how many dB one MHz of horizontal movement counts as; default the spec's return loss "
+            "divided by the passband width"))] = None,
+        clip: Annotated[bool, Field(description="clip each point's share to [-1, 1] (weighted variant only)")] = True,
     ):
         if num_points < 2:
             raise TunekitError(f"{self.key}.num_points = {num_points}: need at least 2 points")

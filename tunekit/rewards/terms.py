@@ -2,21 +2,24 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import torch
+from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.rewards.base import RewardTerm, Transition
 
 
 class Goal(RewardTerm):
-    """``target`` on the move that meets the spec, ``penalty`` on every other move (the paper's r_goal).
+    """``target`` on the move that meets the spec, ``penalty`` on every other move (the paper's r_goal)."""
 
-    Args:
-        target: reward for reaching the spec (the paper: +10).
-        penalty: reward for every move that does not (the paper: -0.01, a cost per step).
-    """
-
-    def __init__(self, target: float = 10.0, penalty: float = -0.01):
+    def __init__(
+        self,
+        target: Annotated[float, Field(description="reward for reaching the spec (the paper: +10)")] = 10.0,
+        penalty: Annotated[float, Field(description=(
+            "reward for every move that does not (the paper: -0.01, a cost per step)"))] = -0.01,
+    ):
         self.target = target
         self.penalty = penalty
 
@@ -29,12 +32,13 @@ class Limit(RewardTerm):
     """``penalty / m`` for each of the m screws whose move was refused at its range limit (the paper's r_limit).
 
     With all screws at a limit the term gives ``penalty`` in total.
-
-    Args:
-        penalty: total reward when every screw hits a limit (the paper: -0.1).
     """
 
-    def __init__(self, penalty: float = -0.1):
+    def __init__(
+        self,
+        penalty: Annotated[float, Field(description=(
+            "total reward when every screw hits a limit (the paper: -0.1)"))] = -0.1,
+    ):
         self.penalty = penalty
 
     def __call__(self, transition: Transition) -> torch.Tensor:
@@ -48,13 +52,13 @@ class Distance(RewardTerm):
     ``delta = sqrt(sum over passband points with S11 above the line of (S11_dB + RL)^2)``, with RL
     the spec's return loss; a tuned curve has delta 0, and a move that keeps it at 0 is not an
     improvement.
-
-    Args:
-        improved: reward when delta decreased (the paper: 1).
-        otherwise: reward when it did not (the paper: 0).
     """
 
-    def __init__(self, improved: float = 1.0, otherwise: float = 0.0):
+    def __init__(
+        self,
+        improved: Annotated[float, Field(description="reward when delta decreased (the paper: 1)")] = 1.0,
+        otherwise: Annotated[float, Field(description="reward when it did not (the paper: 0)")] = 0.0,
+    ):
         self.improved = improved
         self.otherwise = otherwise
 
@@ -79,14 +83,14 @@ class ReturnLossShaping(RewardTerm):
     (Ng, Harada & Russell 1999) leaves the optimal policy unchanged when ``gamma`` is the agent's
     discount; the potential of the terminal (spec met) state is 0, which the form gives by itself.
     A time-out is no terminal state: there ``phi(s')`` is the real next state's potential.
-
-    Args:
-        gamma: the agent's discount factor (the paper's DDPG: 0.9).
-        scale_db: dB per unit of potential; default the spec's return loss, so phi lies in [-1, 0]
-            for passive filters.
     """
 
-    def __init__(self, gamma: float = 0.9, scale_db: float | None = None):
+    def __init__(
+        self,
+        gamma: Annotated[float, Field(description="the agent's discount factor (the paper's DDPG: 0.9)")] = 0.9,
+        scale_db: Annotated[float | None, Field(description=(
+            "dB per unit of potential; default the spec's return loss, so phi lies in [-1, 0] for passive filters"))] = None,
+    ):
         if not 0.0 <= gamma <= 1.0:
             raise TunekitError(f"{self.key}.gamma = {gamma}: must lie in [0, 1]")
         if scale_db is not None and scale_db <= 0:

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import Any
+from typing import Annotated, Any
 
 import torch
+from pydantic import Field
 
 from tunekit.agents.networks import mlp
 from tunekit.errors import TunekitError
@@ -87,12 +88,13 @@ class LinearMapping(TransferStrategy):
     placements' design matrix ``[z, 1]`` (columns scaled to unit norm), singular when k < m + 1 or
     when a screw hardly varied, and ``A``, singular when the old-equivalent positions do not follow
     some new screw. Either condition number above ``max_condition`` is an error naming it.
-
-    Args:
-        max_condition: largest condition number accepted for the placements' design matrix and for A.
     """
 
-    def __init__(self, max_condition: float = 1e4):
+    def __init__(
+        self,
+        max_condition: Annotated[float, Field(description=(
+            "largest condition number accepted for the placements' design matrix and for A"))] = 1e4,
+    ):
         if not max_condition > 1:
             raise TunekitError(f"transfer.max_condition = {max_condition}: must be > 1")
         self.max_condition = float(max_condition)
@@ -167,26 +169,18 @@ class MLPMapping(TransferStrategy):
     zero and is trained full-batch on the pairs (Adam, weight decay, inputs and outputs scaled by
     the screw ranges), stopped early on a held-out share, so on a unit that is affine it stays
     close to the linear map and elsewhere it learns the bend. A move is ``h(x + dx) - h(x)``.
-
-    Args:
-        hidden: hidden layer widths of the residual network.
-        epochs: most full-batch training steps.
-        lr: Adam learning rate.
-        weight_decay: L2 penalty on the weights (AdamW).
-        validation_fraction: share of the pairs held out for early stopping (at least 2 pairs).
-        patience: stop after this many steps without a better held-out error.
-        max_condition: as for the linear map.
     """
 
     def __init__(
         self,
-        hidden: tuple[int, ...] = (64, 64),
-        epochs: int = 3000,
-        lr: float = 3e-3,
-        weight_decay: float = 1e-4,
-        validation_fraction: float = 0.2,
-        patience: int = 300,
-        max_condition: float = 1e4,
+        hidden: Annotated[tuple[int, ...], Field(description="hidden layer widths of the residual network")] = (64, 64),
+        epochs: Annotated[int, Field(description="most full-batch training steps")] = 3000,
+        lr: Annotated[float, Field(description="Adam learning rate")] = 3e-3,
+        weight_decay: Annotated[float, Field(description="L2 penalty on the weights (AdamW)")] = 1e-4,
+        validation_fraction: Annotated[float, Field(description=(
+            "share of the pairs held out for early stopping (at least 2 pairs)"))] = 0.2,
+        patience: Annotated[int, Field(description="stop after this many steps without a better held-out error")] = 300,
+        max_condition: Annotated[float, Field(description="as for the linear map")] = 1e4,
     ):
         if not 0 < validation_fraction < 1:
             raise TunekitError(f"transfer.validation_fraction = {validation_fraction}: must lie in (0, 1)")

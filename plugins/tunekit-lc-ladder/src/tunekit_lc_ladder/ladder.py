@@ -62,43 +62,37 @@ class LCLadderFilter(FilterModel):
     Shunt parallel-LC and series-LC resonators alternate; the response comes from ABCD cascades,
     exact at any bandwidth. Each unit (seed) has its own capacitor and inductor errors and trimmer
     sensitivities; it is tuned where every resonator resonates at the centre frequency again.
-
-    Args:
-        order: number of resonators N (= number of trimmer screws).
-        centre_mhz: geometric centre frequency f0 = sqrt(f1 f2) of the passband, MHz.
-        bandwidth_mhz: passband width f2 - f1, MHz.
-        design_return_loss_db: return loss the prototype is designed for, dB (above the spec's).
-        return_loss_db: spec: S11 <= -return_loss_db over the passband, dB.
-        span_mhz: width of the sweep, centred on the passband, MHz (default twice the bandwidth).
-        num_points: points of the sweep.
-        impedance_ohm: source impedance Z0, ohm.
-        q_inductor: quality factor of every inductor (inf: lossless).
-        trimmer_sensitivity: relative capacitance change per screw unit.
-        cap_tolerance: manufacturing: capacitors deviate uniformly within +-this fraction.
-        inductor_tolerance: manufacturing: inductors deviate uniformly within +-this fraction.
-        sensitivity_spread: manufacturing: log-normal spread of each trimmer's sensitivity.
-        screw_limit: every trimmer turns within [-screw_limit, +screw_limit], normalised units.
-        dtype: torch dtype of the returned tensors (the cascade runs in float64).
-        device: torch device (supplied by the runner).
     """
 
     def __init__(
         self,
-        order: Annotated[int, Field(ge=1, le=15)] = 3,
-        centre_mhz: Annotated[float, Field(gt=0)] = 100.0,
-        bandwidth_mhz: Annotated[float, Field(gt=0)] = 20.0,
-        design_return_loss_db: Annotated[float, Field(gt=0, lt=60)] = 26.0,
-        return_loss_db: Annotated[float, Field(gt=0, lt=60)] = 20.0,
-        span_mhz: Annotated[float, Field(gt=0)] | None = None,
-        num_points: Annotated[int, Field(ge=2, le=100_000)] = 201,
-        impedance_ohm: Annotated[float, Field(gt=0)] = 50.0,
-        q_inductor: Annotated[float, Field(gt=0, allow_inf_nan=True)] = 200.0,  # inf: lossless; NaN fails gt=0
-        trimmer_sensitivity: Annotated[float, Field(gt=0, lt=0.3)] = 0.06,
-        cap_tolerance: Annotated[float, Field(ge=0, lt=0.5)] = 0.03,
-        inductor_tolerance: Annotated[float, Field(ge=0, lt=0.5)] = 0.01,
-        sensitivity_spread: Annotated[float, Field(ge=0, le=1)] = 0.1,
-        screw_limit: Annotated[float, Field(gt=0)] = 3.0,
-        dtype: Literal["float32", "float64"] = "float32",
+        order: Annotated[int, Field(ge=1, le=15, description=(
+            "number of resonators N (= number of trimmer screws)"))] = 3,
+        centre_mhz: Annotated[float, Field(gt=0, description=(
+            "geometric centre frequency f0 = sqrt(f1 f2) of the passband, MHz"))] = 100.0,
+        bandwidth_mhz: Annotated[float, Field(gt=0, description="passband width f2 - f1, MHz")] = 20.0,
+        design_return_loss_db: Annotated[float, Field(gt=0, lt=60, description=(
+            "return loss the prototype is designed for, dB (above the spec's)"))] = 26.0,
+        return_loss_db: Annotated[float, Field(gt=0, lt=60, description=(
+            "spec: S11 <= -return_loss_db over the passband, dB"))] = 20.0,
+        span_mhz: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
+            "width of the sweep, centred on the passband, MHz (default twice the bandwidth)"))] = None,
+        num_points: Annotated[int, Field(ge=2, le=100_000, description="points of the sweep")] = 201,
+        impedance_ohm: Annotated[float, Field(gt=0, description="source impedance Z0, ohm")] = 50.0,
+        q_inductor: Annotated[float, Field(gt=0, allow_inf_nan=True, description=(
+            "quality factor of every inductor (inf: lossless)"))] = 200.0,
+        trimmer_sensitivity: Annotated[float, Field(gt=0, lt=0.3, description=(
+            "relative capacitance change per screw unit"))] = 0.06,
+        cap_tolerance: Annotated[float, Field(ge=0, lt=0.5, description=(
+            "manufacturing: capacitors deviate uniformly within +-this fraction"))] = 0.03,
+        inductor_tolerance: Annotated[float, Field(ge=0, lt=0.5, description=(
+            "manufacturing: inductors deviate uniformly within +-this fraction"))] = 0.01,
+        sensitivity_spread: Annotated[float, Field(ge=0, le=1, description=(
+            "manufacturing: log-normal spread of each trimmer's sensitivity"))] = 0.1,
+        screw_limit: Annotated[float, Field(gt=0, description=(
+            "every trimmer turns within [-screw_limit, +screw_limit], normalised units"))] = 3.0,
+        dtype: Annotated[Literal["float32", "float64"], Field(description=(
+            "torch dtype of the returned tensors (the cascade runs in float64)"))] = "float32",
         device: str | torch.device = "cpu",
     ):
         if return_loss_db > design_return_loss_db:
