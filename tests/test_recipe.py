@@ -2,7 +2,7 @@
 
 import pytest
 
-from tunekit.errors import RecipeError
+from tunekit.errors import RecipeError, TunekitError
 from tunekit.recipe import load_recipe
 
 BASE = """
@@ -51,6 +51,33 @@ def test_resolved_recipe_round_trips_with_defaults_filled(toy_plugins, write, tm
     again = load_recipe(resolved)
     assert again.resolved() == recipe.resolved()
     assert again.resolved()["filter"]["q_unloaded"] == 3000.0
+
+
+def test_the_recipe_supplies_the_default_observation_and_rewards_resolved_like_its_own_tables(write):
+    recipe = load_recipe(write("bare.toml", '[filter]\nkind = "coupling-matrix"\npreset = "easy-2"\n'))
+    assert recipe.component("observation").component.name == "pca"
+    assert {name: spec.weight for name, spec in recipe.rewards.items()} == {"goal": 1.0, "limit": 1.0, "direction": 10.0}
+    resolved = recipe.resolved()
+    assert resolved["observation"]["n_components"] == 20 and resolved["observation"]["whiten"] is True
+    params = recipe.rewards["direction"].params.model_dump(mode="json")
+    assert resolved["reward"]["direction"] == {"kind": "direction", "weight": 10.0,
+                                               **{k: v for k, v in params.items() if v is not None}}
+    dropped = load_recipe(write("one.toml", '[filter]\nkind = "coupling-matrix"\n[reward.goal]\n'))
+    assert list(dropped.rewards) == ["goal"] and dropped.rewards["goal"].weight == 1.0
+
+
+@pytest.mark.parametrize("weight", ["inf", "nan", "true", '"ten"'])
+def test_a_reward_weight_is_checked_by_one_rule_in_a_recipe_and_in_build_rewards(write, weight):
+    from tunekit.env import build_rewards
+
+    with pytest.raises(RecipeError) as info:
+        load_recipe(write("w.toml", f'[filter]\nkind = "coupling-matrix"\n[reward.goal]\nweight = {weight}\n'))
+    assert problems(info)[0].startswith("reward.goal.weight (w.toml line 4): ")
+    import tomllib
+
+    value = tomllib.loads(f"v = {weight}")["v"]
+    with pytest.raises(TunekitError, match="reward.goal.weight"):
+        build_rewards({"goal": {"weight": value}})
 
 
 def test_every_error_is_reported_at_once_with_path_and_line(toy_plugins, write):

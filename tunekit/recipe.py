@@ -11,6 +11,11 @@ tables. Component tables carry ``kind`` (a registered name) and that component's
     kind = "direction"
     weight = 10
 
+A recipe without an ``[observation]`` table observes ``DEFAULT_OBSERVATION`` (the paper's PCA
+features), one without reward tables is rewarded by ``DEFAULT_REWARDS`` (the paper's goal + limit +
+10 x direction); both are validated and resolved like tables the file has, so the resolved recipe a
+run folder keeps holds every parameter that shaped the run.
+
 ``extends = "base.toml"`` starts from another recipe (a path relative to the extending file, or
 ``"tunekit:agents/td3.toml"``, a built-in recipe shipped with the package; tables merge key by key; a table whose
 ``kind`` changes is replaced whole; ``reward.<name> = false`` drops an inherited reward term).
@@ -22,7 +27,6 @@ line before anything is built. A recipe never names code: components come only f
 from __future__ import annotations
 
 import copy
-import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -30,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import pydantic
-from pydantic import BaseModel
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
 from tunekit.safety import SLUG_RULE, is_slug as _is_slug
@@ -50,6 +54,30 @@ COMPONENT_SETTINGS: dict[str, type[BaseModel]] = {"transfer": TransferSettings}
 SCALARS: dict[str, type] = {"seed": int, "name": str, "device": str, "description": str, "extends": str}
 TABLES = (*COMPONENT_TABLES, "reward", *SETTINGS_TABLES)
 DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
+
+#: the observation of a recipe without an [observation] table: the paper's 20 PCA features
+DEFAULT_OBSERVATION: dict[str, Any] = {"kind": "pca"}
+#: the reward of a recipe without reward tables, the paper's r = 1 * r_goal + 1 * r_limit + 10 * r_direction
+DEFAULT_REWARDS: dict[str, dict[str, Any]] = {
+    "goal": {"kind": "goal", "weight": 1.0},
+    "limit": {"kind": "limit", "weight": 1.0},
+    "direction": {"kind": "direction", "weight": 10.0},
+}
+
+
+class RewardWeight(BaseModel):
+    """The key a reward term's table holds besides the term's parameters: its weight in the sum."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    weight: float = Field(1.0, description="the term's weight in the reward sum (a finite number)")
+
+    @field_validator("weight", mode="before")
+    @classmethod
+    def _a_number(cls, value: Any) -> Any:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError("must be a number (a finite integer or float)")
+        return value
 
 
 @dataclass
@@ -401,9 +429,13 @@ def validate(
 
     components: dict[str, ComponentSpec] = {}
     settings: dict[str, BaseModel] = {}
+    tables = {**data}
+    tables.setdefault("observation", DEFAULT_OBSERVATION)
+    if not tables.get("reward"):
+        tables["reward"] = DEFAULT_REWARDS
     for table in COMPONENT_TABLES:
-        if isinstance(data.get(table), dict):
-            raw, also = dict(data[table]), []
+        if isinstance(tables.get(table), dict):
+            raw, also = dict(tables[table]), []
             if table in COMPONENT_SETTINGS:
                 model = COMPONENT_SETTINGS[table]
                 also = list(model.model_fields)
@@ -413,7 +445,7 @@ def validate(
             spec = _validate_component(table, table, raw, plugins, problem, also)
             if spec:
                 components[table] = spec
-    rewards = data.get("reward")
+    rewards = tables.get("reward")
     if isinstance(rewards, dict):
         for term, table in rewards.items():
             dotted = f"reward.{term}"
@@ -421,14 +453,12 @@ def validate(
                 problem(dotted, f"must be a table ([reward.{term}] with kind and weight), got {table!r}")
                 continue
             table = dict(table)
-            weight = table.pop("weight", 1.0)
-            if isinstance(weight, bool) or not isinstance(weight, int | float) or not math.isfinite(weight):
-                problem(f"{dotted}.weight", f"must be a finite number, got {weight!r}")
-                weight = 1.0
+            weight = _validate_model(RewardWeight, {k: table.pop(k) for k in RewardWeight.model_fields if k in table},
+                                     dotted, problem)
             table.setdefault("kind", term)
-            spec = _validate_component("reward", dotted, table, plugins, problem)
-            if spec:
-                spec.weight = float(weight)
+            spec = _validate_component("reward", dotted, table, plugins, problem, list(RewardWeight.model_fields))
+            if spec and weight is not None:
+                spec.weight = weight.weight
                 components[dotted] = spec
 
     for table, model in SETTINGS_TABLES.items():

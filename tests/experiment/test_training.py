@@ -193,3 +193,56 @@ def test_a_checkpoint_saved_before_a_filter_parameter_existed_still_loads(finish
     torch.save(state, path)
     refused = CliRunner().invoke(cli, ["eval", str(copy), "--episodes", "8"])
     assert refused.exit_code == 2 and "does not fit this recipe" in refused.output
+
+
+MAIN_RUN = __import__("pathlib").Path(__file__).parent / "data" / "run-main-0ab3356"
+
+
+def test_a_run_written_before_the_recipe_resolved_observation_and_rewards_still_evaluates(tmp_path):
+    # written by tunekit at commit 0ab3356 (source-recipe.toml): its recipe.toml and fingerprint have no
+    # observation and reward tables, the recipe's defaults now supply the same ones
+    copy = tmp_path / "old"
+    shutil.copytree(MAIN_RUN, copy)
+    state = torch.load(copy / "checkpoints" / "final.pt", weights_only=False)
+    assert "observation" not in state["fingerprint"] and "[observation]" not in (copy / "recipe.toml").read_text()
+    result = CliRunner().invoke(cli, ["eval", str(copy), "--episodes", "2"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+
+
+def test_the_run_folder_and_the_fingerprint_hold_the_resolved_observation_and_rewards(finished):
+    folder, _ = finished
+    written = RunFolder(folder).recipe_path.read_text()
+    assert "[observation]" in written and "window = " in written and "[reward.direction]" in written
+    fingerprint = torch.load(folder / "checkpoints" / "final.pt", weights_only=False)["fingerprint"]
+    assert fingerprint["observation"]["n_components"] == 8 and fingerprint["observation"]["whiten"] is True
+    assert fingerprint["rewards"]["direction"]["weight"] == 10.0 and "variant" in fingerprint["rewards"]["direction"]
+
+
+def test_a_checkpoint_of_another_observation_is_refused_naming_what_changed(finished, tmp_path):
+    folder, _ = finished
+    copy = tmp_path / "other-observation"
+    shutil.copytree(folder, copy)
+    path = copy / "checkpoints" / "final.pt"
+    state = torch.load(path, weights_only=False)
+    state["fingerprint"]["observation"]["whiten"] = False
+    torch.save(state, path)
+    refused = CliRunner().invoke(cli, ["eval", str(copy), "--episodes", "2"])
+    assert refused.exit_code == 2 and "another observation (whiten: False -> True)" in refused.output
+
+
+def test_resume_with_a_checkpoint_of_other_reward_terms_is_refused_naming_them(finished, tmp_path):
+    source, _ = finished
+    out = tmp_path / "other-reward"
+
+    def interrupt(progress, metrics):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt), listening(interrupt):
+        runner.run(tiny(), out=out)
+    state = torch.load(source / "checkpoints" / "final.pt", weights_only=False)
+    state["fingerprint"]["rewards"]["direction"]["weight"] = 5.0
+    del state["fingerprint"]["rewards"]["limit"]
+    torch.save(state, out / "checkpoints" / "final.pt")
+    (out / "checkpoints" / "LATEST").write_text("final.pt\n")
+    with pytest.raises(TunekitError, match=r"other reward terms .*\(reward.direction: weight: 5.0 -> 10.0; reward.limit: added\)"):
+        runner.resume(out)

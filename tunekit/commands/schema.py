@@ -56,7 +56,7 @@ def _component_table(registry, defs: dict[str, Any], extra: dict[str, Any] | Non
 def recipe_schema(plugins=None) -> dict[str, Any]:
     """The JSON Schema (draft 2020-12) of a recipe file with the installed plugins' kinds and parameters."""
     from tunekit.plugins import get_plugins
-    from tunekit.recipe import COMPONENT_SETTINGS, COMPONENT_TABLES, SCALARS, SETTINGS_TABLES
+    from tunekit.recipe import COMPONENT_SETTINGS, COMPONENT_TABLES, SCALARS, SETTINGS_TABLES, RewardWeight
 
     plugins = plugins or get_plugins()
     defs: dict[str, Any] = {}
@@ -67,8 +67,7 @@ def recipe_schema(plugins=None) -> dict[str, Any]:
     for table in COMPONENT_TABLES:
         extra = _model_schema(COMPONENT_SETTINGS[table], defs) if table in COMPONENT_SETTINGS else None
         properties[table] = _component_table(plugins.registry(table), defs, extra)
-    reward = _component_table(plugins.registry("reward"), defs,
-                              {"weight": {"type": "number", "description": "the term's weight in the reward sum"}})
+    reward = _component_table(plugins.registry("reward"), defs, _model_schema(RewardWeight, defs))
     reward["description"] = "a reward term; kind defaults to the table's name; false drops an inherited term"
     properties["reward"] = {"type": "object",
                             "additionalProperties": {"if": {"type": "boolean"}, "then": {"const": False}, "else": reward}}

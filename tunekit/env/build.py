@@ -10,13 +10,10 @@ import torch
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
 from tunekit.experiment.settings import EnvSettings
+from tunekit.recipe import DEFAULT_OBSERVATION, DEFAULT_REWARDS, RewardWeight
+from tunekit.registry import validate_params
 
-# The paper's reward: r = 1 * r_goal + 1 * r_limit + 10 * r_direction.
-PAPER_REWARDS: dict[str, dict[str, Any]] = {
-    "goal": {"kind": "goal", "weight": 1.0},
-    "limit": {"kind": "limit", "weight": 1.0},
-    "direction": {"kind": "direction", "weight": 10.0},
-}
+PAPER_REWARDS = DEFAULT_REWARDS  # the name this module exported before the recipe held the default
 
 
 def _build(kind: str, name: str, params: Mapping[str, Any] | None, key: str, **runtime: Any):
@@ -34,20 +31,21 @@ def _build(kind: str, name: str, params: Mapping[str, Any] | None, key: str, **r
 
 def build_rewards(rewards: Mapping[str, Mapping[str, Any]] | None, device: str | torch.device = "cpu") -> dict:
     """``{name: (weight, term)}`` from recipe-style tables ``{name: {"kind": ..., "weight": ..., **params}}``
-    (``kind`` defaults to the name, ``weight`` to 1)."""
+    (``kind`` defaults to the name, ``weight`` as in a recipe; None: ``tunekit.recipe.DEFAULT_REWARDS``)."""
     out = {}
-    for name, table in (PAPER_REWARDS if rewards is None else rewards).items():
+    for name, table in (DEFAULT_REWARDS if rewards is None else rewards).items():
         table = dict(table)
         kind = table.pop("kind", name)
-        weight = table.pop("weight", 1.0)
-        out[name] = (float(weight), _build("reward", kind, table, f"reward.{name}", device=device))
+        weight = validate_params(RewardWeight, {k: table.pop(k) for k in RewardWeight.model_fields if k in table},
+                                 f"reward.{name}")
+        out[name] = (weight.weight, _build("reward", kind, table, f"reward.{name}", device=device))
     return out
 
 
 def build_env(
     filter: str = "coupling-matrix",
     filter_params: Mapping[str, Any] | None = None,
-    observation: str = "pca",
+    observation: str = DEFAULT_OBSERVATION["kind"],
     observation_params: Mapping[str, Any] | None = None,
     rewards: Mapping[str, Mapping[str, Any]] | None = None,
     settings: EnvSettings | Mapping[str, Any] | None = None,
@@ -89,25 +87,17 @@ def build_env(
 
 
 def env_from_recipe(recipe, device: str | torch.device = "cpu", observation_state: Mapping[str, Any] | None = None, **changes: Any) -> TuningEnv:
-    """The training env of a validated ``tunekit.recipe.Recipe``.
+    """The training env of a validated ``tunekit.recipe.Recipe`` (whose observation and reward terms
+    the recipe defaults where the file has none).
 
-    ``[observation]`` defaults to the paper's 20 PCA features and the reward to the paper's three
-    terms when the recipe has no such tables. ``changes`` override ``[env]`` fields or
-    ``TuningEnv`` keywords (``seed``, ``auto_reset``, ``first_env_id``, ``unit_seeds``).
+    ``changes`` override ``[env]`` fields or ``TuningEnv`` keywords (``seed``, ``auto_reset``,
+    ``first_env_id``, ``unit_seeds``).
     """
-    from tunekit.observations import PCA
-
     model = recipe.build("filter", device=device)
-    obs = recipe.build("observation", device=device) if recipe.has("observation") else PCA()
+    obs = recipe.build("observation", device=device)
     if observation_state:
         obs.load_state_dict(dict(observation_state))
-    if recipe.rewards:
-        rewards = {
-            name: (1.0 if spec.weight is None else float(spec.weight), spec.build(device=device))
-            for name, spec in recipe.rewards.items()
-        }
-    else:
-        rewards = build_rewards(None, device)
+    rewards = {name: (spec.weight, spec.build(device=device)) for name, spec in recipe.rewards.items()}
     fields = set(EnvSettings.model_fields)
     settings = EnvSettings(**{**recipe.env.model_dump(), **{k: v for k, v in changes.items() if k in fields}})
     kwargs = {"seed": recipe.seed, **{k: v for k, v in changes.items() if k not in fields}}

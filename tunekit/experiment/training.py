@@ -167,7 +167,26 @@ def fingerprint(built: Built) -> dict[str, Any]:
         "observation_dim": built.spec.observation_dim,
         "num_points": built.spec.num_points,
         "frequencies_mhz": [float(f[0]), float(f[-1])],
+        **resolved_tables(built.recipe),
     }
+
+
+def resolved_tables(recipe: Recipe) -> dict[str, Any]:
+    """The observation and reward tables a run used, every parameter resolved (defaults filled in).
+
+    Checkpoints written before they were recorded lack these keys; ``check_fingerprint`` and
+    ``check_resumable`` then compare what those checkpoints hold and nothing more.
+    """
+    return {"observation": recipe.component("observation").resolved(),
+            "rewards": {name: spec.resolved() for name, spec in recipe.rewards.items()}}
+
+
+def table_changes(saved: dict[str, Any], now: dict[str, Any]) -> str:
+    """``key: saved -> now`` for each key in which two resolved tables differ (unset keys ignored)."""
+    saved, now = _parameters_set(saved), _parameters_set(now)
+    keys = [*saved, *(k for k in now if k not in saved)]
+    return ", ".join(f"{k}: {saved.get(k, '(none)')!r} -> {now.get(k, '(none)')!r}" for k in keys
+                     if saved.get(k) != now.get(k))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -539,6 +558,15 @@ def check_resumable(recipe: Recipe, folder: RunFolder) -> Path:
     agent_now = recipe.component("agent").component.name
     if saved["agent"] != agent_now:
         raise TunekitError(f"checkpoint {str(path)!r} holds a {saved['agent']!r} agent, this run's recipe a {agent_now!r} agent")
+    rewards_now = resolved_tables(recipe)["rewards"]
+    if "rewards" in saved and saved["rewards"] != rewards_now:
+        names = [*saved["rewards"], *(n for n in rewards_now if n not in saved["rewards"])]
+        changes = "; ".join(f"reward.{n}: " + (table_changes(saved["rewards"][n], rewards_now[n])
+                                               if n in saved["rewards"] and n in rewards_now
+                                               else ("added" if n in rewards_now else "dropped"))
+                            for n in names if saved["rewards"].get(n) != rewards_now.get(n))
+        raise TunekitError(f"checkpoint {str(path)!r} was trained with other reward terms than this run's recipe "
+                           f"({changes}); it cannot continue this run")
     return path
 
 
@@ -574,6 +602,9 @@ def check_fingerprint(path: Path | str, saved: dict[str, Any], built: Built) -> 
                 f"checkpoint {str(path)!r} does not fit this recipe: its {label} {saved.get(key)!r} differ from "
                 f"{now[key]!r}; it was trained on another filter or observation"
             )
+    if "observation" in saved and _parameters_set(saved["observation"]) != _parameters_set(now["observation"]):
+        raise TunekitError(f"checkpoint {str(path)!r} does not fit this recipe: it was trained on another observation "
+                           f"({table_changes(saved['observation'], now['observation'])})")
 
 
 def train(recipe: Recipe, folder: RunFolder, device: str = "cpu", console=None, resume: bool = False,

@@ -83,7 +83,6 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> Policy:
     """The recipe, agent (state not loaded yet: it needs the env), observation (fit loaded) of a run."""
     from tunekit.experiment.runfolder import RunFolder
     from tunekit.experiment.training import _load_checkpoint, _stored_observation
-    from tunekit.observations import PCA
     from tunekit.recipe import load_recipe
 
     folder = RunFolder.open(run_dir)
@@ -97,7 +96,7 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> Policy:
     if state is None and getattr(agent, "learns", True):
         raise TunekitError(f"run {str(run_dir)!r} has no checkpoint (checkpoints/final.pt or LATEST); its "
                            f"{agent_spec.component.name!r} agent must be trained first: tunekit run {folder.recipe_path}")
-    observation = recipe.build("observation", device=device) if recipe.has("observation") else PCA()
+    observation = recipe.build("observation", device=device)
     observation_state = state.get("observation") if state else _stored_observation(folder)
     if observation_state:
         observation.load_state_dict(dict(observation_state))
