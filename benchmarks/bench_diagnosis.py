@@ -179,7 +179,7 @@ def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -
     from tunekit.agents.model_tuner import ModelTuner
     from tunekit.env.tuning_env import TuningEnv
     from tunekit.experiment.evaluation import evaluate
-    from tunekit.experiment.training import env_spec
+    from tunekit.experiment.training import env_info_of
     from tunekit.observations import S11Db
 
     episodes = 20 if quick else 100
@@ -192,7 +192,7 @@ def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -
                 continue
             env = TuningEnv(model, S11Db(), {}, {"num_envs": episodes, "max_steps": 60})
             agent = ModelTuner()
-            agent.setup(env_spec(env), seed=0)
+            agent.setup(env_info_of(env), seed=0)
             start = time.perf_counter()
             result = evaluate(env, agent, {"episodes": episodes, "num_envs": episodes, "unit_seeds": HELD_OUT_UNITS})
             seconds = time.perf_counter() - start

@@ -81,7 +81,7 @@ class RewardWeight(BaseModel):
 
 
 @dataclass
-class ComponentSpec:
+class ComponentTable:
     """A validated component table: which class, with which parameters.
 
     Attributes:
@@ -108,6 +108,9 @@ class ComponentSpec:
         return table
 
 
+ComponentSpec = ComponentTable  # the former name ("spec" also named the filter's spec), deprecated
+
+
 @dataclass
 class Recipe:
     """A validated recipe.
@@ -127,21 +130,21 @@ class Recipe:
     path: Path | None
     seed: int
     device: str
-    components: dict[str, ComponentSpec]
+    components: dict[str, ComponentTable]
     settings: dict[str, BaseModel]
     overrides: list[str] = field(default_factory=list)
     data: dict[str, Any] = field(default_factory=dict)
     description: str = ""
 
     @property
-    def rewards(self) -> dict[str, ComponentSpec]:
+    def rewards(self) -> dict[str, ComponentTable]:
         """Reward terms by name, in recipe order."""
         return {p.split(".", 1)[1]: c for p, c in self.components.items() if p.startswith("reward.")}
 
     def has(self, table: str) -> bool:
         return table in self.components
 
-    def component(self, table: str) -> ComponentSpec:
+    def component(self, table: str) -> ComponentTable:
         try:
             return self.components[table]
         except KeyError:
@@ -427,7 +430,7 @@ def validate(
     if isinstance(device, str) and not DEVICE_PATTERN.match(device):
         problem("device", f"{device!r} is not a torch device; use 'cpu', 'cuda', 'cuda:N' or 'mps'")
 
-    components: dict[str, ComponentSpec] = {}
+    components: dict[str, ComponentTable] = {}
     settings: dict[str, BaseModel] = {}
     tables = {**data}
     tables.setdefault("observation", DEFAULT_OBSERVATION)
@@ -504,7 +507,7 @@ def validate(
 
 
 def _validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem,
-                        also: list[str] = ()) -> ComponentSpec | None:
+                        also: list[str] = ()) -> ComponentTable | None:
     registry = plugins.registry(kind)
     name = table.pop("kind", None)
     if name is None:
@@ -533,7 +536,7 @@ def _validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, 
                 problem(dotted + head[len(kind):], rest)
             else:
                 problem(dotted, str(message))
-    return ComponentSpec(dotted, component, params)
+    return ComponentTable(dotted, component, params)
 
 
 def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, problem,
@@ -572,7 +575,7 @@ def _nested_fields(model: type[BaseModel], loc: tuple) -> list[str]:
     return list(model.model_fields)
 
 
-def field_problem(key: str, components: dict[str, ComponentSpec], settings: dict[str, BaseModel],
+def field_problem(key: str, components: dict[str, ComponentTable], settings: dict[str, BaseModel],
                   data: dict[str, Any]) -> str | None:
     """Why the dotted recipe path ``key`` names no field that an override could set (None if it does)."""
     parts = key.split(".")

@@ -8,10 +8,10 @@ import torch
 from tensordict import TensorDict
 
 from tunekit.agents import CoordinateSearch, RandomSearch
-from tunekit.agents.base import EnvSpec
+from tunekit.agents.base import EnvInfo
 from tunekit.env.build import build_env
 from tunekit.experiment.evaluation import evaluate
-from tunekit.experiment.training import env_spec
+from tunekit.experiment.training import env_info_of
 
 STEP = 0.25
 
@@ -25,7 +25,7 @@ def easy_env(num_envs=50):
                          ids=["coordinate-search", "random-search"])
 def test_solves_the_easy_preset_through_the_evaluation_protocol(agent, at_least):
     env = easy_env()
-    agent.setup(env_spec(env), seed=0)
+    agent.setup(env_info_of(env), seed=0)
     result = evaluate(env, agent, {"episodes": 50, "num_envs": 50})
     assert result["success_rate"] >= at_least
     assert result["steps_mean"] < 60
@@ -34,7 +34,7 @@ def test_solves_the_easy_preset_through_the_evaluation_protocol(agent, at_least)
 def test_coordinate_search_is_within_a_few_times_the_oracle_on_the_easy_preset():
     env = easy_env()
     agent = CoordinateSearch()
-    agent.setup(env_spec(env), seed=0)
+    agent.setup(env_info_of(env), seed=0)
     result = evaluate(env, agent, {"episodes": 50, "num_envs": 50})
     # 2.2x the oracle that stops at the first passing state (1.6x the old steps-to-z* count)
     assert result["steps_over_oracle_mean"] < 3.0
@@ -62,7 +62,7 @@ class Bowl:
 
 
 def spec(n, m):
-    return EnvSpec(num_envs=n, num_screws=m, observation_dim=m, num_points=m, max_steps=500, step_size=STEP,
+    return EnvInfo(num_envs=n, num_screws=m, observation_dim=m, num_points=m, max_steps=500, step_size=STEP,
                    action_low=-torch.ones(m), action_high=torch.ones(m), device=torch.device("cpu"))
 
 
@@ -126,7 +126,7 @@ def test_state_follows_the_batch_it_is_given():
     # Evaluation batches differently from training: a tuner set up for 8 envs tunes 3 as well.
     agent = CoordinateSearch()
     env = easy_env(num_envs=8)
-    agent.setup(env_spec(env), seed=0)
+    agent.setup(env_info_of(env), seed=0)
     small = easy_env(num_envs=3)
     actions = agent.act(small.get_observations())
     assert actions.shape == (3, small.num_actions)
@@ -139,6 +139,6 @@ def test_classical_tuners_do_not_learn_and_say_so():
 def test_random_walk_moves_every_screw_within_bounds():
     agent = RandomSearch(mode="walk")
     env = easy_env(num_envs=5)
-    agent.setup(env_spec(env), seed=0)
+    agent.setup(env_info_of(env), seed=0)
     a = agent.act(env.get_observations())
     assert a.shape == (5, env.num_actions) and float(a.abs().max()) <= 1.0 and not math.isclose(float(a.abs().sum()), 0.0)

@@ -4,14 +4,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from tunekit.agents import DDPG, TD3, EnvSpec
+from tunekit.agents import DDPG, TD3, EnvInfo
 from tunekit.errors import TunekitError
 
 
 def _spec(num_envs=2, m=3, obs_dim=5, low=None, high=None):
     low = -torch.ones(m) if low is None else low
     high = torch.ones(m) if high is None else high
-    return EnvSpec(num_envs, m, obs_dim, 10, 20, 0.25, low, high, torch.device("cpu"))
+    return EnvInfo(num_envs, m, obs_dim, 10, 20, 0.25, low, high, torch.device("cpu"))
 
 
 def _obs(x):
@@ -139,3 +139,27 @@ def test_paper_noise_and_init_options_are_checked():
     agent = DDPG(noise="paper", paper_theta=(0.6, 0.6))
     with pytest.raises(TunekitError, match="paper_theta.*one per screw \\(3\\)"):
         agent.setup(_spec(), seed=0)
+
+
+def test_the_former_names_still_import_for_plugins_written_against_them():
+    from tunekit.agents import EnvInfo, EnvSpec
+    from tunekit.agents.actor_critic import ActorCritic
+    from tunekit.agents.off_policy import OffPolicyAgent
+
+    assert ActorCritic is OffPolicyAgent and EnvSpec is EnvInfo and issubclass(TD3, OffPolicyAgent)
+    agent = DDPG(hidden=(8,))
+    agent.setup(_spec(), seed=0)
+    assert agent.spec is agent.env_info and agent.spec.num_screws == 3
+
+
+def test_td3_params_inherit_the_off_policy_fields_and_change_only_their_defaults():
+    from tunekit.agents.ddpg import DDPGParams
+    from tunekit.agents.off_policy import OffPolicyParams
+    from tunekit.agents.td3 import TD3Params
+
+    shared, td3 = OffPolicyParams.model_fields, TD3Params.model_fields
+    assert set(td3) - set(shared) == {"policy_delay", "target_noise", "target_noise_clip"}
+    assert DDPGParams.model_fields.keys() == shared.keys() and DDPGParams().hidden == (300, 600)
+    assert td3["hidden"].description == shared["hidden"].description and TD3Params().hidden == (256, 256)
+    with pytest.raises(TunekitError, match=r"agent.tau = 0.0: Input should be greater than 0"):
+        TD3(tau=0.0)

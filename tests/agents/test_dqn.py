@@ -7,7 +7,7 @@ from tunekit.agents import DQN
 from tunekit.agents.dqn import move_table
 from tunekit.errors import TunekitError
 from tunekit.experiment.runner import run
-from tunekit.experiment.training import env_spec
+from tunekit.experiment.training import env_info_of
 from tunekit.env.build import build_env
 from tunekit.recipe import recipe_from_dict
 
@@ -43,7 +43,7 @@ def test_a_grid_too_large_to_enumerate_is_refused_with_the_way_out():
 def test_actions_are_rows_of_the_table_and_map_back_to_their_index():
     env = build_env(preset="easy-2", observation="s11-db", rewards={"goal": {"kind": "goal"}}, num_envs=6, seed=0)
     agent = DQN(learning_starts=1)
-    agent.setup(env_spec(env), seed=0)
+    agent.setup(env_info_of(env), seed=0)
     actions = agent.act(env.get_observations(), explore=True)
     assert actions.shape == (6, env.num_actions)
     assert float(actions.abs().max()) <= 1.0
@@ -55,7 +55,7 @@ def test_actions_are_rows_of_the_table_and_map_back_to_their_index():
 def test_greedy_choice_is_deterministic_and_exploring_follows_epsilon():
     env = build_env(preset="easy-2", observation="s11-db", rewards={"goal": {"kind": "goal"}}, num_envs=64, seed=0)
     agent = DQN(epsilon_start=1.0, epsilon_end=1.0)
-    agent.setup(env_spec(env), seed=0)
+    agent.setup(env_info_of(env), seed=0)
     obs = env.get_observations()
     assert torch.equal(agent.act(obs), agent.act(obs))
     greedy = agent.choose(obs)
@@ -65,7 +65,7 @@ def test_greedy_choice_is_deterministic_and_exploring_follows_epsilon():
 
 def test_checkpoint_round_trip_gives_the_same_q_values():
     env = build_env(preset="easy-2", observation="s11-db", rewards={"goal": {"kind": "goal"}}, num_envs=8, seed=0)
-    spec = env_spec(env)
+    spec = env_info_of(env)
     agent = DQN(learning_starts=8, batch_size=8, updates_per_step=1.0)
     agent.setup(spec, seed=0)
     obs = env.get_observations()

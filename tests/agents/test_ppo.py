@@ -8,7 +8,7 @@ from tunekit.agents.ppo import LOG_FOLDER, RslRlEnv
 from tunekit.env.build import build_env
 from tunekit.errors import TunekitError
 from tunekit.experiment.runner import run
-from tunekit.experiment.training import env_spec
+from tunekit.experiment.training import env_info_of
 from tunekit.recipe import recipe_from_dict
 
 
@@ -76,7 +76,7 @@ def test_learns_the_easy_preset_with_rsl_rl_and_its_logs_land_in_the_run_folder(
 def test_evaluation_is_deterministic_and_within_bounds():
     env = build_env(preset="easy-2", num_envs=8, seed=0)
     agent = PPO()
-    agent.setup(env_spec(env), seed=0)
+    agent.setup(env_info_of(env), seed=0)
     obs = env.get_observations()
     first, second = agent.act(obs), agent.act(obs)
     assert torch.equal(first, second)

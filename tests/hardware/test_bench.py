@@ -149,7 +149,7 @@ def test_a_reset_starts_where_the_unit_stands_or_drives_there(bench, loop):
 
 
 def test_an_environment_and_a_classical_tuner_run_on_the_bench(bench, loop):
-    from tunekit.agents.base import EnvSpec
+    from tunekit.agents.base import EnvInfo
     from tunekit.agents.classical import CoordinateSearch
     from tunekit.env.tuning_env import TuningEnv
     from tunekit.observations.s11 import S11Db
@@ -157,7 +157,7 @@ def test_an_environment_and_a_classical_tuner_run_on_the_bench(bench, loop):
     model = bench.filter_model()
     env = TuningEnv(model, S11Db(), {}, {"num_envs": 1, "max_steps": 6, "randomize_units": False}, auto_reset=False)
     agent = CoordinateSearch()
-    agent.setup(EnvSpec(1, 2, env.observation.dim, model.frequencies_mhz.shape[0], 6, 0.25,
+    agent.setup(EnvInfo(1, 2, env.observation.dim, model.frequencies_mhz.shape[0], 6, 0.25,
                         -torch.ones(2), torch.ones(2), torch.device("cpu")), seed=0)
     agent.reset(torch.tensor([0]))
     obs = env.get_observations()

@@ -11,7 +11,7 @@ from tunekit.cli import main
 from tunekit.errors import RecipeError, TunekitError
 from tunekit.experiment import runner
 from tunekit.recipe import load_recipe
-from tunekit.transfer.procedure import Transfer, run_transfer
+from tunekit.transfer.procedure import TransferExperiment, run_transfer
 from tunekit.transfer.strategies import LinearMapping
 
 SOURCE = """
@@ -112,7 +112,7 @@ def test_transfer_fits_evaluates_and_writes_its_run_folder(recipe, tmp_path, cap
 
 def test_the_fitted_linear_mapping_tunes_as_the_exact_one_does(recipe):
     """On the scaled unit the exact mapping replays the old unit's behaviour; the fitted one must match it."""
-    experiment = Transfer(load_recipe(recipe(), ["transfer.episodes=40"]))
+    experiment = TransferExperiment(load_recipe(recipe(), ["transfer.episodes=40"]))
     experiment.fit_inverse()
     z, x = experiment.measure_placements(60)
     fitted, exact = LinearMapping(), LinearMapping()

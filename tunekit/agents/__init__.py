@@ -1,6 +1,6 @@
 """Agents: learners and classical tuners that move screws."""
 
-from tunekit.agents.base import Agent, EnvSpec
+from tunekit.agents.base import Agent, EnvInfo, EnvSpec
 from tunekit.agents.classical import CoordinateSearch, RandomSearch
 from tunekit.agents.ddpg import DDPG
 from tunekit.agents.dqn import DQN
@@ -9,7 +9,7 @@ from tunekit.agents.ppo import PPO
 from tunekit.agents.td3 import TD3
 from tunekit.hookspecs import hookimpl
 
-__all__ = ["Agent", "EnvSpec", "DDPG", "TD3", "DQN", "PPO", "CoordinateSearch", "RandomSearch", "ModelTuner"]
+__all__ = ["Agent", "EnvInfo", "EnvSpec", "DDPG", "TD3", "DQN", "PPO", "CoordinateSearch", "RandomSearch", "ModelTuner"]
 
 
 @hookimpl

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from tunekit.agents.base import EnvSpec
+from tunekit.agents.base import EnvInfo
 from tunekit.errors import TunekitError
 
 
@@ -19,10 +19,10 @@ class ActionBounds:
         agent: agent name, for error messages.
     """
 
-    def __init__(self, spec: EnvSpec, device: torch.device, agent: str):
-        low = torch.as_tensor(spec.action_low).to(device, torch.float32)
-        high = torch.as_tensor(spec.action_high).to(device, torch.float32)
-        m = spec.num_screws
+    def __init__(self, env_info: EnvInfo, device: torch.device, agent: str):
+        low = torch.as_tensor(env_info.action_low).to(device, torch.float32)
+        high = torch.as_tensor(env_info.action_high).to(device, torch.float32)
+        m = env_info.num_screws
         if low.shape != (m,) or high.shape != (m,):
             raise TunekitError(
                 f"{agent}: the environment's action bounds have shapes {tuple(low.shape)} and {tuple(high.shape)}; "

@@ -21,7 +21,7 @@ from tensordict import TensorDict
 
 
 @dataclass
-class EnvSpec:
+class EnvInfo:
     """What an agent needs to know of the environment to build its networks.
 
     Attributes:
@@ -53,19 +53,30 @@ class EnvSpec:
     filter_model: Any = None
 
 
+#: the former name of ``EnvInfo`` ("spec" also named the filter's spec and a recipe's component
+#: table); kept for plugins that import it, deprecated
+EnvSpec = EnvInfo
+
+
 class Agent(ABC):
     """An agent component. Constructor parameters are its recipe parameters (see registry)."""
 
     learns: bool = True
     """False for tuners that only search (no training phase)."""
 
-    discrete: bool = False
-    """True when the agent drives a discretised action set (it still emits continuous moves)."""
-
-    def setup(self, spec: EnvSpec, seed: int) -> None:
+    def setup(self, env_info: EnvInfo, seed: int) -> None:
         """Build networks and buffers for this environment; called once before training."""
-        self.spec = spec
+        self.env_info = env_info
         self.seed = seed
+
+    @property
+    def spec(self) -> EnvInfo:
+        """Deprecated name of ``env_info`` (plugins written against it keep working)."""
+        return self.env_info
+
+    @spec.setter
+    def spec(self, value: EnvInfo) -> None:
+        self.env_info = value
 
     @abstractmethod
     def act(self, observations: TensorDict, explore: bool = False) -> torch.Tensor:
@@ -127,18 +138,18 @@ class Agent(ABC):
         """Restore what ``state_dict`` returned."""
 
 
-def check_checkpoint(algorithm: str, state: dict[str, Any], spec: EnvSpec) -> None:
+def check_checkpoint(algorithm: str, state: dict[str, Any], env_info: EnvInfo) -> None:
     """Refuse an agent checkpoint saved by another algorithm, or for another observation or screw count.
 
-    Agents store ``{"algorithm": ..., "spec": {"observation_dim": ..., "num_screws": ...}}`` in their
-    ``state_dict`` and call this first in ``load_state_dict``.
+    Agents store ``{"algorithm": ..., "spec": env_info_summary(env_info)}`` in their ``state_dict``
+    (the key keeps its old name: checkpoints on disk hold it) and call this first in ``load_state_dict``.
     """
     from tunekit.errors import TunekitError
 
     if state.get("algorithm") != algorithm:
         raise TunekitError(f"{algorithm}: the checkpoint was saved by {state.get('algorithm')!r}, not by {algorithm!r}")
     saved = state.get("spec", {})
-    for key, now in (("observation_dim", spec.observation_dim), ("num_screws", spec.num_screws)):
+    for key, now in (("observation_dim", env_info.observation_dim), ("num_screws", env_info.num_screws)):
         if saved.get(key) != now:
             raise TunekitError(
                 f"{algorithm}: the checkpoint was trained with {key} = {saved.get(key)}, this environment has {now}; "
@@ -146,6 +157,9 @@ def check_checkpoint(algorithm: str, state: dict[str, Any], spec: EnvSpec) -> No
             )
 
 
-def spec_summary(spec: EnvSpec) -> dict[str, int]:
+def env_info_summary(env_info: EnvInfo) -> dict[str, int]:
     """What ``check_checkpoint`` compares, for an agent's ``state_dict``."""
-    return {"observation_dim": spec.observation_dim, "num_screws": spec.num_screws, "num_envs": spec.num_envs}
+    return {"observation_dim": env_info.observation_dim, "num_screws": env_info.num_screws, "num_envs": env_info.num_envs}
+
+
+spec_summary = env_info_summary  # the former name, deprecated

@@ -23,7 +23,7 @@ import torch
 from pydantic import Field
 from tensordict import TensorDict
 
-from tunekit.agents.base import Agent, EnvSpec
+from tunekit.agents.base import Agent, EnvInfo
 
 # A move that changes nothing measurable, dB: the env refused it (screw limit).
 _UNCHANGED_DB = 1e-7
@@ -41,27 +41,27 @@ class _MeasuredSearch(Agent):
         self.temperature_db = temperature_db
         self.device = torch.device(device)
 
-    def setup(self, spec: EnvSpec, seed: int) -> None:
-        super().setup(spec, seed)
-        self.device = torch.device(spec.device)
-        self._low = spec.action_low.to(self.device, torch.float32)
-        self._high = spec.action_high.to(self.device, torch.float32)
+    def setup(self, env_info: EnvInfo, seed: int) -> None:
+        super().setup(env_info, seed)
+        self.device = torch.device(env_info.device)
+        self._low = env_info.action_low.to(self.device, torch.float32)
+        self._high = env_info.action_high.to(self.device, torch.float32)
         self._generator = torch.Generator(device="cpu").manual_seed(int(seed))
-        passband = spec.passband
+        passband = env_info.passband
         self._passband = None if passband is None else passband.to(self.device).nonzero().squeeze(1)
         if self.objective == "soft-worst" and (self._passband is None or self._passband.numel() == 0):
             self.objective = "worst"  # the env did not say where the passband lies
-        self._allocate(spec.num_envs)
+        self._allocate(env_info.num_envs)
 
     def _allocate(self, n: int) -> None:
         """Per-env state for ``n`` envs, all at the start of an episode (evaluation may batch
         differently from training, so this also happens when a batch of another size arrives)."""
-        m = self.spec.num_screws
+        m = self.env_info.num_screws
         self._pending = torch.zeros(n, m, device=self.device)
         self._probe = torch.zeros(n, m, device=self.device)  # offset of the current point from the base
         self._fresh = torch.ones(n, dtype=torch.bool, device=self.device)
         self._best = torch.full((n,), -math.inf, device=self.device)
-        self._base_curve = torch.zeros(n, self.spec.num_points, device=self.device)
+        self._base_curve = torch.zeros(n, self.env_info.num_points, device=self.device)
         self._setup_search(n, m)
 
     def _setup_search(self, n: int, m: int) -> None:
@@ -245,7 +245,7 @@ class RandomSearch(_MeasuredSearch):
 
     def act(self, observations: TensorDict, explore: bool = False) -> torch.Tensor:
         if self.mode == "walk":
-            n, m = observations["margin_db"].shape[0], self.spec.num_screws
+            n, m = observations["margin_db"].shape[0], self.env_info.num_screws
             return self._low + (self._high - self._low) * self._uniform(n, m)
         return super().act(observations, explore)
 

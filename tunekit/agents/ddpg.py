@@ -27,7 +27,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from tunekit.agents.actor_critic import ActorCritic, OffPolicyParams
+from tunekit.agents.off_policy import OffPolicyAgent, OffPolicyParams
 from tunekit.agents.networks import soft_update
 
 
@@ -35,7 +35,7 @@ class DDPGParams(OffPolicyParams):
     """DDPG's parameters: the off-policy ones, with the paper's defaults (section 4.1, Table A1)."""
 
 
-class DDPG(ActorCritic):
+class DDPG(OffPolicyAgent):
     """Deep Deterministic Policy Gradient with the paper's hyper-parameters as defaults.
 
     Keyword parameters: the fields of ``DDPGParams`` (``tunekit list agent`` shows them).

@@ -22,7 +22,7 @@ from pydantic import Field
 from tensordict import TensorDict
 from torch import nn
 
-from tunekit.agents.base import Agent, EnvSpec, check_checkpoint, spec_summary
+from tunekit.agents.base import Agent, EnvInfo, check_checkpoint, env_info_summary
 from tunekit.agents.networks import mlp, soft_update
 from tunekit.agents.noise import LinearSchedule
 from tunekit.agents.normalization import RunningNormalizer
@@ -64,7 +64,6 @@ def move_table(num_screws: int, moves: list[float], action_set: str) -> torch.Te
 class DQN(Agent):
     """Double DQN with a target network and epsilon-greedy exploration over discretised screw moves."""
 
-    discrete = True
 
     def __init__(
         self,
@@ -117,28 +116,28 @@ class DQN(Agent):
         self.normalize_observations = normalize_observations
         self.device = torch.device(device)
 
-    def setup(self, spec: EnvSpec, seed: int) -> None:
-        super().setup(spec, seed)
-        self.device = torch.device(spec.device)
-        low = spec.action_low.to(self.device, torch.float32)
-        high = spec.action_high.to(self.device, torch.float32)
-        table = move_table(spec.num_screws, self.moves, self.action_set).to(self.device)
+    def setup(self, env_info: EnvInfo, seed: int) -> None:
+        super().setup(env_info, seed)
+        self.device = torch.device(env_info.device)
+        low = env_info.action_low.to(self.device, torch.float32)
+        high = env_info.action_high.to(self.device, torch.float32)
+        table = move_table(env_info.num_screws, self.moves, self.action_set).to(self.device)
         self.table = torch.maximum(torch.minimum(table, high), low)
         self.num_actions = self.table.shape[0]
         with torch.random.fork_rng(devices=[]):  # seeded weights without touching the global RNG
             torch.manual_seed(seed)
-            self.q = mlp(spec.observation_dim, self.hidden, self.num_actions, self.activation)
+            self.q = mlp(env_info.observation_dim, self.hidden, self.num_actions, self.activation)
         self.q = self.q.to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=self.learning_rate)
-        self.normalizer = RunningNormalizer(spec.observation_dim).to(self.device)
+        self.normalizer = RunningNormalizer(env_info.observation_dim).to(self.device)
         self.replay = ReplayBuffer(
             self.buffer_size,
             {
-                "observations": ((spec.observation_dim,), torch.float32),
+                "observations": ((env_info.observation_dim,), torch.float32),
                 "actions": ((), torch.long),
                 "rewards": ((), torch.float32),
-                "next_observations": ((spec.observation_dim,), torch.float32),
+                "next_observations": ((env_info.observation_dim,), torch.float32),
                 "terminated": ((), torch.bool),
             },
             self.device,
@@ -223,7 +222,7 @@ class DQN(Agent):
     def state_dict(self) -> dict[str, Any]:
         return {
             "algorithm": "dqn",
-            "spec": spec_summary(self.spec),
+            "spec": env_info_summary(self.env_info),
             "q": self.q.state_dict(),
             "q_target": self.q_target.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -238,7 +237,7 @@ class DQN(Agent):
 
     def load_state_dict(self, state: dict[str, Any], weights_only: bool = False) -> None:
         """Restore a checkpoint; ``weights_only`` (re-evaluation) skips the replay and optimiser."""
-        check_checkpoint("dqn", state, self.spec)
+        check_checkpoint("dqn", state, self.env_info)
         if int(state["num_actions"]) != self.num_actions:
             raise TunekitError(
                 f"DQN checkpoint has {state['num_actions']} discrete actions, this agent {self.num_actions} "

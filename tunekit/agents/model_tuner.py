@@ -13,7 +13,7 @@ extracted (aggressive space mapping). Each screw moves at most one action per st
 larger than ``step_size`` is travelled over several steps, re-aimed at every measurement.
 Every measurement is one env step: its step counts compare one to one with any other agent's.
 
-It needs the recipe's filter model (``EnvSpec.filter_model``: design, plan, screw model) and a
+It needs the recipe's filter model (``EnvInfo.filter_model``: design, plan, screw model) and a
 2-port sweep; on a bench the screws it turns are the bench's, the model is the recipe's simulator.
 """
 
@@ -25,7 +25,7 @@ import torch
 from pydantic import Field
 from tensordict import TensorDict
 
-from tunekit.agents.base import Agent, EnvSpec
+from tunekit.agents.base import Agent, EnvInfo
 from tunekit.errors import TunekitError
 
 
@@ -58,20 +58,20 @@ class ModelTuner(Agent):
         self.jacobian_units = jacobian_units
         self.device = torch.device(device)
 
-    def setup(self, spec: EnvSpec, seed: int) -> None:
+    def setup(self, env_info: EnvInfo, seed: int) -> None:
         from tunekit.filters.diagnose import require_coupling_model, screw_jacobian, target_rows
         from tunekit.filters.extraction import NoiseModel, Topology
 
-        super().setup(spec, seed)
-        if spec.filter_model is None:
+        super().setup(env_info, seed)
+        if env_info.filter_model is None:
             raise TunekitError("model-tuner needs the recipe's filter model (its design and screw model); "
                                "this environment gives none")
-        model = require_coupling_model(spec.filter_model, "model-tuner")
-        if model.num_screws != spec.num_screws:
+        model = require_coupling_model(env_info.filter_model, "model-tuner")
+        if model.num_screws != env_info.num_screws:
             raise TunekitError(f"model-tuner: the filter model has {model.num_screws} screws, the environment "
                                f"{spec.num_screws}")
         self.model = model
-        self.device = torch.device(spec.device)
+        self.device = torch.device(env_info.device)
         dev = self.device
         self._design = torch.as_tensor(model.design, dtype=torch.float64, device=dev)
         self._topology = Topology.of_design(model.design)
@@ -83,10 +83,10 @@ class ModelTuner(Agent):
         self._frequencies = model.frequencies_mhz.detach().to(dev, torch.float64)
         self._passband = (model.plan.f1_mhz, model.plan.f2_mhz)
         self._q = float(getattr(model, "values", {}).get("q_unloaded", float("inf")))
-        self._allocate(spec.num_envs)
+        self._allocate(env_info.num_envs)
 
     def _allocate(self, n: int) -> None:
-        m, size = self.spec.num_screws, self._design.shape[0]
+        m, size = self.env_info.num_screws, self._design.shape[0]
         self._fresh = torch.ones(n, dtype=torch.bool, device=self.device)
         self._matrix = self._design.expand(n, size, size).clone()
         self._moves = torch.zeros(n, m, dtype=torch.float64, device=self.device)  # screw moves since the start at the last measurement
@@ -135,7 +135,7 @@ class ModelTuner(Agent):
         self._matrix = extracted
         self._moves = moves
         self._fresh[:] = False
-        action = (dz / self.spec.step_size).clamp(-1.0, 1.0)
-        low, high = self.spec.action_low.to(self.device).double(), self.spec.action_high.to(self.device).double()
+        action = (dz / self.env_info.step_size).clamp(-1.0, 1.0)
+        low, high = self.env_info.action_low.to(self.device).double(), self.env_info.action_high.to(self.device).double()
         action = torch.maximum(torch.minimum(action, high), low)
         return action.to(torch.float32)

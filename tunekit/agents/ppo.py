@@ -23,7 +23,7 @@ from pydantic import Field
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from tunekit.agents.base import Agent, EnvSpec, check_checkpoint, spec_summary
+from tunekit.agents.base import Agent, EnvInfo, check_checkpoint, env_info_summary
 from tunekit.errors import TunekitError
 
 LOG_FOLDER = "rsl_rl"
@@ -174,21 +174,21 @@ class PPO(Agent):
             },
         }
 
-    def setup(self, spec: EnvSpec, seed: int) -> None:
+    def setup(self, env_info: EnvInfo, seed: int) -> None:
         # One env is fine here (re-evaluating a trained policy); training checks the batch.
-        super().setup(spec, seed)
-        self.device = torch.device(spec.device)
-        self._low = spec.action_low.to(self.device, torch.float32)
-        self._high = spec.action_high.to(self.device, torch.float32)
+        super().setup(env_info, seed)
+        self.device = torch.device(env_info.device)
+        self._low = env_info.action_low.to(self.device, torch.float32)
+        self._high = env_info.action_high.to(self.device, torch.float32)
         # A stand-alone actor of the same shape, for evaluating a loaded checkpoint without training.
         from rsl_rl.utils import resolve_class
 
         cfg = self.rsl_rl_config()
         actor_class, actor_cfg = resolve_class(cfg["actor"])
-        sample = TensorDict({"policy": torch.zeros(1, spec.observation_dim)}, batch_size=[1])
+        sample = TensorDict({"policy": torch.zeros(1, env_info.observation_dim)}, batch_size=[1])
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self._actor = actor_class(sample, cfg["obs_groups"], "actor", spec.num_screws, **actor_cfg).to(self.device)
+            self._actor = actor_class(sample, cfg["obs_groups"], "actor", env_info.num_screws, **actor_cfg).to(self.device)
         self._actor.eval()
 
     # -- training: rsl-rl's runner drives the env ----------------------------------------------------
@@ -274,10 +274,10 @@ class PPO(Agent):
             saved["learning_rate"] = self.runner.alg.learning_rate
         else:
             saved = {"actor_state_dict": self._actor.state_dict(), "iteration": 0}
-        return {"algorithm": "ppo", "spec": spec_summary(self.spec), **saved}
+        return {"algorithm": "ppo", "spec": env_info_summary(self.env_info), **saved}
 
     def load_state_dict(self, state: dict[str, Any], weights_only: bool = False) -> None:
-        check_checkpoint("ppo", state, self.spec)
+        check_checkpoint("ppo", state, self.env_info)
         self._actor.load_state_dict(state["actor_state_dict"])
         if weights_only:
             return

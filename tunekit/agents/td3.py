@@ -21,9 +21,9 @@ import torch
 import torch.nn.functional as F
 from pydantic import Field
 
-from tunekit.agents.actor_critic import (ActorCritic, BatchSize, ExploreFrames, EpsilonEnd, Hidden, LearningStarts,
-                                         LrActor, LrCritic, NoiseSigma, OffPolicyParams, Tau)
-from tunekit.agents.base import EnvSpec
+from tunekit.agents.off_policy import (BatchSize, EpsilonEnd, ExploreFrames, Hidden, LearningStarts, LrActor, LrCritic,
+                                       NoiseSigma, OffPolicyAgent, OffPolicyParams, Tau)
+from tunekit.agents.base import EnvInfo
 from tunekit.agents.networks import soft_update
 
 
@@ -45,7 +45,7 @@ class TD3Params(OffPolicyParams):
     target_noise_clip: Annotated[float, Field(ge=0)] = Field(0.5, description="the smoothing noise is clipped to +- this")
 
 
-class TD3(ActorCritic):
+class TD3(OffPolicyAgent):
     """Twin Delayed DDPG.
 
     Keyword parameters: the fields of ``TD3Params`` (``tunekit list agent`` shows them).
@@ -60,8 +60,8 @@ class TD3(ActorCritic):
         self.policy_delay = self.params.policy_delay
         self.target_noise, self.target_noise_clip = self.params.target_noise, self.params.target_noise_clip
 
-    def setup(self, spec: EnvSpec, seed: int) -> None:
-        super().setup(spec, seed)
+    def setup(self, env_info: EnvInfo, seed: int) -> None:
+        super().setup(env_info, seed)
         self._last_actor_loss = torch.zeros((), device=self.device)  # reported between actor updates
 
     def update(self) -> dict[str, torch.Tensor]:

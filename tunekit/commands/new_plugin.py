@@ -211,7 +211,7 @@ max_steps = 30
 learning_starts = 500
 
 [train]
-env_steps = 40000                # stops early at 95 % test success (seed 1: about 20,000)
+env_steps = 40000                # stops early at 95 % test success (seed 1 does not: 46 % eval success at 40,000)
 eval_every_episodes = 100
 eval_episodes = 50
 stop_at_success_rate = 0.95

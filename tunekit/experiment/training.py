@@ -4,7 +4,7 @@
 
 1. build the filter model (on the device), the observation (a PCA basis is fitted here and stored as
    ``observation.pt`` in the run folder), the weighted reward terms and the ``TuningEnv``;
-2. set up the agent for the env (``Agent.setup(EnvSpec, seed)``); an agent that cannot drive the
+2. set up the agent for the env (``Agent.setup(EnvInfo, seed)``); an agent that cannot drive the
    env's action space raises a ``TunekitError`` there, before anything is trained;
 3. train within the ``[train]`` budget (episodes and/or env steps, whichever ends first):
 
@@ -69,7 +69,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
-from tunekit.agents.base import Agent, EnvSpec
+from tunekit.agents.base import Agent, EnvInfo
 from tunekit.env.build import env_from_recipe
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
@@ -105,7 +105,7 @@ class Built:
     rewards: dict[str, tuple[float, Any]]
     env: TuningEnv
     agent: Agent
-    spec: EnvSpec
+    env_info: EnvInfo
     device: torch.device
 
 
@@ -127,22 +127,22 @@ def build(recipe: Recipe, device: str, observation_state: dict[str, Any] | None 
     except (KeyError, ValueError) as exc:  # a stored observation state that does not fit
         raise TunekitError(f"observation: the stored observation state does not fit this observation ({exc})") from None
     filter_model, observation, rewards = env.filter, env.observation, env.rewards
-    spec = env_spec(env)
-    agent_spec = recipe.component("agent")
-    agent = agent_spec.build(device=device)
+    env_info = env_info_of(env)
+    agent_table = recipe.component("agent")
+    agent = agent_table.build(device=device)
     if not isinstance(agent, Agent):
-        raise TunekitError(f"[agent] kind = {agent_spec.component.name!r}: {type(agent).__name__} is not a tunekit Agent")
+        raise TunekitError(f"[agent] kind = {agent_table.component.name!r}: {type(agent).__name__} is not a tunekit Agent")
     try:
-        agent.setup(spec, recipe.seed)
+        agent.setup(env_info, recipe.seed)
     except TunekitError as exc:
-        raise TunekitError(f"[agent] kind = {agent_spec.component.name!r} cannot drive this environment: {exc}") from None
-    return Built(recipe, filter_model, observation, rewards, env, agent, spec, torch.device(device))
+        raise TunekitError(f"[agent] kind = {agent_table.component.name!r} cannot drive this environment: {exc}") from None
+    return Built(recipe, filter_model, observation, rewards, env, agent, env_info, torch.device(device))
 
 
-def env_spec(env: TuningEnv) -> EnvSpec:
+def env_info_of(env: TuningEnv) -> EnvInfo:
     """What an agent needs to know of ``env``: batch, screws, feature length, per-screw action bounds."""
     m = env.num_actions
-    return EnvSpec(
+    return EnvInfo(
         num_envs=env.num_envs,
         num_screws=m,
         observation_dim=int(env.observation.dim),
@@ -163,9 +163,9 @@ def fingerprint(built: Built) -> dict[str, Any]:
     return {
         "filter": built.recipe.component("filter").resolved(),
         "agent": built.recipe.component("agent").component.name,
-        "num_screws": built.spec.num_screws,
-        "observation_dim": built.spec.observation_dim,
-        "num_points": built.spec.num_points,
+        "num_screws": built.env_info.num_screws,
+        "observation_dim": built.env_info.observation_dim,
+        "num_points": built.env_info.num_points,
         "frequencies_mhz": [float(f[0]), float(f[-1])],
         **resolved_tables(built.recipe),
     }
@@ -240,7 +240,6 @@ class TrainingLoop:
         self.budget_episodes, self.budget_env_steps = budget_episodes, budget_steps
         self.env_steps = 0
         self.episodes = 0
-        self.vector_steps = 0
         self.metrics_rows = 0
         self.seconds_before = 0.0  # training time of earlier sessions (resume)
         self.tests: list[dict[str, Any]] = []  # {test, episodes, env_steps, seconds, success_rate}
@@ -305,7 +304,6 @@ class TrainingLoop:
         """Account for one vector step."""
         n = int(dones.shape[0])
         self.env_steps += n
-        self.vector_steps += 1
         if self.pairs is not None:
             self.pairs.record(self.built.env)
         if losses:
@@ -448,7 +446,7 @@ class TrainingLoop:
     # -- checkpoints --------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
-            "env_steps": self.env_steps, "episodes": self.episodes, "vector_steps": self.vector_steps,
+            "env_steps": self.env_steps, "episodes": self.episodes,
             "metrics_rows": self.metrics_rows, "seconds": self.seconds, "tests": list(self.tests),
             "next_test_at": self.next_test_at, "next_checkpoint_at": self.next_checkpoint_at,
             "stopped_early": self.stopped_early,
@@ -458,7 +456,7 @@ class TrainingLoop:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.env_steps, self.episodes = int(state["env_steps"]), int(state["episodes"])
-        self.vector_steps, self.metrics_rows = int(state["vector_steps"]), int(state["metrics_rows"])
+        self.metrics_rows = int(state["metrics_rows"])
         self.seconds_before = float(state["seconds"])
         self._session_start = time.perf_counter()
         self._rate_mark = (self._session_start, self.env_steps)

@@ -200,7 +200,6 @@ class _Model:
     def __init__(self, topology: Topology, lam: torch.Tensor, x: torch.Tensor, per_resonator_q: bool, ports: int):
         self.topology = topology
         self.lam, self.x = lam, x
-        self.per_resonator_q = per_resonator_q
         self.ports = ports  # 1: S11 only; 2: S11, S21; 3: S11, S21, S22
         self.num_entries = len(topology.entries)
         self.num_loss = topology.order if per_resonator_q else 1

@@ -119,7 +119,7 @@ def load_bench(bench_path: str | Path, overrides=(), **changes):
 
 
 @dataclass
-class Transfer:
+class FittedTransfer:
     """A fitted transfer mapping (and inverse model) from a ``tunekit transfer`` run folder."""
 
     folder: Path
@@ -129,7 +129,7 @@ class Transfer:
     settings: Any
 
 
-def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | None = None) -> Transfer:
+def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | None = None) -> FittedTransfer:
     """The mapping ``mapping`` (default: the one fitted on the most pairs) of a transfer run."""
     from tunekit.experiment.runfolder import RunFolder
     from tunekit.recipe import load_recipe
@@ -148,7 +148,7 @@ def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | 
     strategy = spec.build()
     kind = spec.component.name
     if not strategy.needs_pairs:
-        return Transfer(folder.path, kind, strategy, None, settings)
+        return FittedTransfer(folder.path, kind, strategy, None, settings)
     mappings_path, inverse_path = folder.path / "mappings.pt", folder.path / "inverse_model.pt"
     for path in (mappings_path, inverse_path):
         if not path.exists():
@@ -165,7 +165,7 @@ def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | 
     strategy.load_state_dict(mappings[label])
     inverse = InverseModel.from_state_dict(load_tensors(inverse_path, "inverse model"),
                                            where=f"{inverse_path}")
-    return Transfer(folder.path, label, strategy, inverse, settings)
+    return FittedTransfer(folder.path, label, strategy, inverse, settings)
 
 
 def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Path | None = None, mapping: str | None = None,
@@ -176,7 +176,7 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
 
     from tunekit.env.tuning_env import TuningEnv
     from tunekit.experiment.settings import EnvSettings
-    from tunekit.experiment.training import env_spec
+    from tunekit.experiment.training import env_info_of
 
     console = console or Console(stderr=True)
     policy = load_policy(run_dir)
@@ -236,7 +236,7 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
             report["transfer"] = {"folder": str(transfer.folder), "mapping": transfer.label, "move_scale": move_scale}
         env = bench_env(TuningEnv)(model, observation, {}, EnvSettings(**env_settings), seed=recipe.seed, auto_reset=False)
         agent = policy.agent
-        spec_for_agent = dataclasses.replace(env_spec(env), filter_model=sim)  # the design, not the bench
+        spec_for_agent = dataclasses.replace(env_info_of(env), filter_model=sim)  # the design, not the bench
         if transfer is not None:  # the old agent sees the old observation and moves at the old step
             spec_for_agent = dataclasses.replace(spec_for_agent, observation_dim=int(observation.source_dim),
                                                  step_size=float(recipe.env.step_size))

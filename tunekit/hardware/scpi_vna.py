@@ -192,7 +192,6 @@ class ScpiVna(Vna):
         self._rm = None
         self._res = None
         self._frequencies_mhz: np.ndarray | None = None
-        self.reconnects = 0
 
     def use_grid(self, start_mhz: float, stop_mhz: float, points: int) -> None:
         """Sweep this grid (a bench takes its filter model's grid when the recipe gives none)."""
@@ -297,7 +296,6 @@ class ScpiVna(Vna):
 
     def reconnect(self) -> None:
         self._discard()
-        self.reconnects += 1
         self.connect()
 
     @property
@@ -322,7 +320,6 @@ class ScpiVna(Vna):
         for attempt in range(1, self.retries + 2):
             try:
                 if self._res is None:
-                    self.reconnects += attempt > 1
                     self.connect()
                 sweep = self._measure_once()
                 sweep.attempts = attempt

@@ -116,11 +116,9 @@ class SerialRobot(Robot):
         self.poll_interval_s, self.startup_s, self.home_timeout_s = poll_interval_s, startup_s, home_timeout_s
         self.banner: str | None = None
         self.alarm_code: int | None = None
-        self.last_state: str | None = None
         self.messages: list[str] = []
         self._port = None
         self._buffer = bytearray()
-        self._last_positions: np.ndarray | None = None
 
     # -- connection -----------------------------------------------------------------------------
     def connect(self) -> None:
@@ -309,7 +307,6 @@ class SerialRobot(Robot):
             if parsed is None:
                 continue
             state, fields = parsed
-            self.last_state = state
             machine = fields.get("MPos")
             if machine is None and "WPos" in fields:
                 machine = fields["WPos"]
@@ -320,7 +317,6 @@ class SerialRobot(Robot):
                 order = [AXIS_LETTERS.index(a) for a in self.axes]
                 machine_positions = np.asarray([machine[i] for i in order], dtype=np.float64)
                 positions = (machine_positions - self.origin) / self.units_per_screw
-                self._last_positions = positions
             return state, positions
 
     # -- Robot ----------------------------------------------------------------------------------

@@ -86,7 +86,6 @@ class TransferredPolicy:
         self.inverse = observation.inverse
         self.step_size, self.move_scale = float(step_size), float(move_scale)
         self.old_low, self.old_high = old_low, old_high
-        self.last_old_positions: torch.Tensor | None = None  # (n, m) g(S) of the last step, for diagnostics
 
     def reset(self, env_ids: torch.Tensor) -> None:
         self.agent.reset(env_ids)
@@ -111,5 +110,4 @@ class TransferredPolicy:
             leaving = ((target < low) & (old_move < 0)) | ((target > high) & (old_move > 0))
             old_move = torch.where(leaving, torch.zeros_like(old_move), old_move)
             new_move = self.strategy.move(old, old_move)
-            self.last_old_positions = old
         return new_move / self.move_scale

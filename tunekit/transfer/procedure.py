@@ -207,7 +207,7 @@ def placements(target: TargetFilter, count: int, seed: int) -> torch.Tensor:
 # ---------------------------------------------------------------------------------------------
 
 
-class Transfer:
+class TransferExperiment:
     """One transfer experiment: source, target, inverse model, then each mapping evaluated.
 
     Args:
@@ -221,7 +221,7 @@ class Transfer:
             raise TunekitError(f"recipe {recipe.name!r} has no [transfer] table; tunekit transfer needs one")
         self.recipe, self.device, self.console = recipe, device, console
         self.settings: TransferSettings = recipe.settings["transfer"]
-        self.spec = recipe.component("transfer")
+        self.strategy_table = recipe.component("transfer")
         self.source = load_source(self.settings.source, device)
         self.target, self.unit_seed = build_target(recipe, self.source, self.settings, device)
         self.inverse: InverseModel | None = None
@@ -240,7 +240,7 @@ class Transfer:
             self.console.print(f"[tunekit transfer] {text}", highlight=False)
 
     def strategy(self) -> TransferStrategy:
-        return self.spec.build(device=self.device)
+        return self.strategy_table.build(device=self.device)
 
     # -- learning phase --------------------------------------------------------------------------
     def fit_inverse(self) -> dict[str, Any]:
@@ -376,7 +376,7 @@ class Transfer:
     def run(self, folder: RunFolder | None = None) -> dict[str, Any]:
         started = time.monotonic()
         s = self.settings
-        kind = self.spec.component.name
+        kind = self.strategy_table.component.name
         summary: dict[str, Any] = {
             "strategy": kind,
             "source": self._source_info(),
@@ -518,7 +518,7 @@ def run_transfer(recipe: Recipe, out: str | Path | None = None, runs_root: str |
         torch.set_num_threads(threads)
     try:
         torch.manual_seed(recipe.seed)
-        experiment = Transfer(recipe, device=device, console=console)  # bad input fails before a folder exists
+        experiment = TransferExperiment(recipe, device=device, console=console)  # bad input fails before a folder exists
         folder = RunFolder.create(recipe.name, root=runs_root, out=out)
         folder.start(recipe, get_plugins().versions(), device)
         with folder.recording():

@@ -57,7 +57,6 @@ class TcpServer(ABC):
         self._connections: set[socket.socket] = set()
         self._lock = threading.RLock()
         self._deadline: float | None = None
-        self.connections_served = 0
 
     # -- life -----------------------------------------------------------------------------------
     def start(self) -> "TcpServer":
@@ -134,7 +133,6 @@ class TcpServer(ABC):
                     _close(conn)
                     continue
                 self._connections.add(conn)
-                self.connections_served += 1
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             conn.settimeout(POLL_S)
             thread = threading.Thread(target=self._serve, args=(conn,), name=f"tunekit-{self.name}-conn", daemon=True)
