@@ -23,7 +23,7 @@ import torch
 from pydantic import Field
 from tensordict import TensorDict
 
-from tunekit.agents.base import Agent, EnvSpec
+from tunekit.agents.base import Agent, EnvInfo
 
 # A move that changes nothing measurable, dB: the env refused it (screw limit).
 _UNCHANGED_DB = 1e-7
@@ -41,27 +41,27 @@ class _MeasuredSearch(Agent):
         self.temperature_db = temperature_db
         self.device = torch.device(device)
 
-    def setup(self, spec: EnvSpec, seed: int) -> None:
-        super().setup(spec, seed)
-        self.device = torch.device(spec.device)
-        self._low = spec.action_low.to(self.device, torch.float32)
-        self._high = spec.action_high.to(self.device, torch.float32)
+    def setup(self, env_info: EnvInfo, seed: int) -> None:
+        super().setup(env_info, seed)
+        self.device = torch.device(env_info.device)
+        self._low = env_info.action_low.to(self.device, torch.float32)
+        self._high = env_info.action_high.to(self.device, torch.float32)
         self._generator = torch.Generator(device="cpu").manual_seed(int(seed))
-        passband = spec.passband
+        passband = env_info.passband
         self._passband = None if passband is None else passband.to(self.device).nonzero().squeeze(1)
         if self.objective == "soft-worst" and (self._passband is None or self._passband.numel() == 0):
             self.objective = "worst"  # the env did not say where the passband lies
-        self._allocate(spec.num_envs)
+        self._allocate(env_info.num_envs)
 
     def _allocate(self, n: int) -> None:
         """Per-env state for ``n`` envs, all at the start of an episode (evaluation may batch
         differently from training, so this also happens when a batch of another size arrives)."""
-        m = self.spec.num_screws
+        m = self.env_info.num_screws
         self._pending = torch.zeros(n, m, device=self.device)
         self._probe = torch.zeros(n, m, device=self.device)  # offset of the current point from the base
         self._fresh = torch.ones(n, dtype=torch.bool, device=self.device)
         self._best = torch.full((n,), -math.inf, device=self.device)
-        self._base_curve = torch.zeros(n, self.spec.num_points, device=self.device)
+        self._base_curve = torch.zeros(n, self.env_info.num_points, device=self.device)
         self._setup_search(n, m)
 
     def _setup_search(self, n: int, m: int) -> None:
@@ -146,27 +146,25 @@ class CoordinateSearch(_MeasuredSearch):
     if not, undo and try the other way; when neither helps or a run of gains ends, shrink ``h_k``
     (halve it by default) and go to the next screw. When every ``h_k`` has fallen below ``min_move``
     the search sits in a local optimum that fails the spec; it then starts over at ``initial_move``.
-
-    Args:
-        initial_move: first probe of every screw, action units (1.0 = one full step_size).
-        max_move: largest probe, action units; above 1.0 a probe takes several steps.
-        expand: factor on ``h_k`` after a probe that improved the margin.
-        shrink: factor on ``h_k`` when a screw's visit ends (both ways failed or a run ended).
-        min_move: probes below this, action units, are not worth a measurement.
-        objective: what is maximised: ``worst`` in-band margin (``margin_db``), or ``soft-worst``,
-            its log-sum-exp smoothing over the passband (needs the env's passband; falls back to worst).
-        temperature_db: log-sum-exp temperature of ``soft-worst``, dB.
     """
 
     def __init__(
         self,
-        initial_move: Annotated[float, Field(gt=0)] = 1.0,
-        max_move: Annotated[float, Field(gt=0)] = 1.0,
-        expand: Annotated[float, Field(ge=1.0)] = 1.5,
-        shrink: Annotated[float, Field(gt=0, lt=1)] = 0.5,
-        min_move: Annotated[float, Field(gt=0)] = 0.05,
-        objective: Literal["soft-worst", "worst"] = "soft-worst",
-        temperature_db: Annotated[float, Field(gt=0)] = 1.0,
+        initial_move: Annotated[float, Field(gt=0, description=(
+            "first probe of every screw, action units (1.0 = one full step_size)"))] = 1.0,
+        max_move: Annotated[float, Field(gt=0, description=(
+            "largest probe, action units; above 1.0 a probe takes several steps"))] = 1.0,
+        expand: Annotated[float, Field(ge=1.0, description=(
+            "factor on ``h_k`` after a probe that improved the margin"))] = 1.5,
+        shrink: Annotated[float, Field(gt=0, lt=1, description=(
+            "factor on ``h_k`` when a screw's visit ends (both ways failed or a run ended)"))] = 0.5,
+        min_move: Annotated[float, Field(gt=0, description=(
+            "probes below this, action units, are not worth a measurement"))] = 0.05,
+        objective: Annotated[Literal["soft-worst", "worst"], Field(description=(
+            "what is maximised: ``worst`` in-band margin (``margin_db``), or ``soft-worst``, its log-sum-exp "
+            "smoothing over the passband (needs the env's passband; falls back to worst)"))] = "soft-worst",
+        temperature_db: Annotated[float, Field(gt=0, description=(
+            "log-sum-exp temperature of ``soft-worst``, dB"))] = 1.0,
         device: str = "cpu",
     ):
         super().__init__(objective, temperature_db, device)
@@ -228,20 +226,17 @@ class RandomSearch(_MeasuredSearch):
     ``radius`` per screw from the best point seen this episode; a probe that does not improve the
     worst in-band margin is undone (combined with the next probe). No step adaptation: that is what
     makes it random search rather than an evolution strategy.
-
-    Args:
-        mode: ``walk`` or ``keep-best``.
-        radius: largest probe per screw, action units (``keep-best``).
-        objective: ``worst`` in-band margin or its ``soft-worst`` smoothing (see coordinate-search).
-        temperature_db: log-sum-exp temperature of ``soft-worst``, dB.
     """
 
     def __init__(
         self,
-        mode: Literal["walk", "keep-best"] = "keep-best",
-        radius: Annotated[float, Field(gt=0)] = 0.5,
-        objective: Literal["soft-worst", "worst"] = "soft-worst",
-        temperature_db: Annotated[float, Field(gt=0)] = 1.0,
+        mode: Annotated[Literal["walk", "keep-best"], Field(description="``walk`` or ``keep-best``")] = "keep-best",
+        radius: Annotated[float, Field(gt=0, description=(
+            "largest probe per screw, action units (``keep-best``)"))] = 0.5,
+        objective: Annotated[Literal["soft-worst", "worst"], Field(description=(
+            "``worst`` in-band margin or its ``soft-worst`` smoothing (see coordinate-search)"))] = "soft-worst",
+        temperature_db: Annotated[float, Field(gt=0, description=(
+            "log-sum-exp temperature of ``soft-worst``, dB"))] = 1.0,
         device: str = "cpu",
     ):
         super().__init__(objective, temperature_db, device)
@@ -250,7 +245,7 @@ class RandomSearch(_MeasuredSearch):
 
     def act(self, observations: TensorDict, explore: bool = False) -> torch.Tensor:
         if self.mode == "walk":
-            n, m = observations["margin_db"].shape[0], self.spec.num_screws
+            n, m = observations["margin_db"].shape[0], self.env_info.num_screws
             return self._low + (self._high - self._low) * self._uniform(n, m)
         return super().act(observations, explore)
 

@@ -23,7 +23,7 @@ from pydantic import Field
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from tunekit.agents.base import Agent, EnvSpec, check_checkpoint, spec_summary
+from tunekit.agents.base import Agent, EnvInfo, check_checkpoint, env_info_summary
 from tunekit.errors import TunekitError
 
 LOG_FOLDER = "rsl_rl"
@@ -68,49 +68,37 @@ class RslRlEnv(VecEnv):
 
 
 class PPO(Agent):
-    """Proximal policy optimisation, trained by rsl-rl-lib's ``OnPolicyRunner`` on many envs.
-
-    Args:
-        num_steps_per_env: rollout length per env and iteration (batch = num_envs x this).
-        learning_rate: Adam learning rate (start value with the adaptive schedule).
-        schedule: ``adaptive`` (learning rate follows the KL divergence) or ``fixed``.
-        desired_kl: target KL divergence of the adaptive schedule.
-        entropy_coef: weight of the entropy bonus.
-        clip_param: PPO ratio clip (also the value clip).
-        num_learning_epochs: passes over each rollout.
-        num_mini_batches: mini-batches per pass.
-        gamma: discount factor.
-        lam: GAE lambda.
-        value_loss_coef: weight of the value loss.
-        max_grad_norm: gradient norm clip.
-        actor_hidden_dims: widths of the actor's hidden layers.
-        critic_hidden_dims: widths of the critic's hidden layers.
-        activation: activation of both networks (rsl-rl names: elu, relu, tanh, ...).
-        init_noise_std: initial standard deviation of the Gaussian policy, action units.
-        obs_normalization: normalise observations by running statistics (rsl-rl's).
-        save_interval: iterations between rsl-rl's own model files in the log folder.
-    """
+    """Proximal policy optimisation, trained by rsl-rl-lib's ``OnPolicyRunner`` on many envs."""
 
     def __init__(
         self,
-        num_steps_per_env: Annotated[int, Field(ge=1)] = 16,
-        learning_rate: Annotated[float, Field(gt=0)] = 1e-3,
-        schedule: Literal["adaptive", "fixed"] = "adaptive",
-        desired_kl: Annotated[float, Field(gt=0)] = 0.01,
-        entropy_coef: Annotated[float, Field(ge=0)] = 0.005,
-        clip_param: Annotated[float, Field(gt=0)] = 0.2,
-        num_learning_epochs: Annotated[int, Field(ge=1)] = 5,
-        num_mini_batches: Annotated[int, Field(ge=1)] = 4,
-        gamma: Annotated[float, Field(ge=0, le=1)] = 0.95,
-        lam: Annotated[float, Field(ge=0, le=1)] = 0.95,
-        value_loss_coef: Annotated[float, Field(ge=0)] = 1.0,
-        max_grad_norm: Annotated[float, Field(gt=0)] = 1.0,
-        actor_hidden_dims: list[Annotated[int, Field(ge=1)]] = [128, 128],  # noqa: B006 (pydantic copies it)
-        critic_hidden_dims: list[Annotated[int, Field(ge=1)]] = [128, 128],  # noqa: B006
-        activation: str = "elu",
-        init_noise_std: Annotated[float, Field(gt=0)] = 0.5,
-        obs_normalization: bool = True,
-        save_interval: Annotated[int, Field(ge=1)] = 100,
+        num_steps_per_env: Annotated[int, Field(ge=1, description=(
+            "rollout length per env and iteration (batch = num_envs x this)"))] = 16,
+        learning_rate: Annotated[float, Field(gt=0, description=(
+            "Adam learning rate (start value with the adaptive schedule)"))] = 1e-3,
+        schedule: Annotated[Literal["adaptive", "fixed"], Field(description=(
+            "``adaptive`` (learning rate follows the KL divergence) or ``fixed``"))] = "adaptive",
+        desired_kl: Annotated[float, Field(gt=0, description="target KL divergence of the adaptive schedule")] = 0.01,
+        entropy_coef: Annotated[float, Field(ge=0, description="weight of the entropy bonus")] = 0.005,
+        clip_param: Annotated[float, Field(gt=0, description="PPO ratio clip (also the value clip)")] = 0.2,
+        num_learning_epochs: Annotated[int, Field(ge=1, description="passes over each rollout")] = 5,
+        num_mini_batches: Annotated[int, Field(ge=1, description="mini-batches per pass")] = 4,
+        gamma: Annotated[float, Field(ge=0, le=1, description="discount factor")] = 0.95,
+        lam: Annotated[float, Field(ge=0, le=1, description="GAE lambda")] = 0.95,
+        value_loss_coef: Annotated[float, Field(ge=0, description="weight of the value loss")] = 1.0,
+        max_grad_norm: Annotated[float, Field(gt=0, description="gradient norm clip")] = 1.0,
+        actor_hidden_dims: Annotated[list[Annotated[int, Field(ge=1)]], Field(description=(
+            "widths of the actor's hidden layers"))] = [128, 128],
+        critic_hidden_dims: Annotated[list[Annotated[int, Field(ge=1)]], Field(description=(
+            "widths of the critic's hidden layers"))] = [128, 128],
+        activation: Annotated[str, Field(description=(
+            "activation of both networks (rsl-rl names: elu, relu, tanh, ...)"))] = "elu",
+        init_noise_std: Annotated[float, Field(gt=0, description=(
+            "initial standard deviation of the Gaussian policy, action units"))] = 0.5,
+        obs_normalization: Annotated[bool, Field(description=(
+            "normalise observations by running statistics (rsl-rl's)"))] = True,
+        save_interval: Annotated[int, Field(ge=1, description=(
+            "iterations between rsl-rl's own model files in the log folder"))] = 100,
         device: str = "cpu",
     ):
         self.params = {
@@ -186,21 +174,21 @@ class PPO(Agent):
             },
         }
 
-    def setup(self, spec: EnvSpec, seed: int) -> None:
+    def setup(self, env_info: EnvInfo, seed: int) -> None:
         # One env is fine here (re-evaluating a trained policy); training checks the batch.
-        super().setup(spec, seed)
-        self.device = torch.device(spec.device)
-        self._low = spec.action_low.to(self.device, torch.float32)
-        self._high = spec.action_high.to(self.device, torch.float32)
+        super().setup(env_info, seed)
+        self.device = torch.device(env_info.device)
+        self._low = env_info.action_low.to(self.device, torch.float32)
+        self._high = env_info.action_high.to(self.device, torch.float32)
         # A stand-alone actor of the same shape, for evaluating a loaded checkpoint without training.
         from rsl_rl.utils import resolve_class
 
         cfg = self.rsl_rl_config()
         actor_class, actor_cfg = resolve_class(cfg["actor"])
-        sample = TensorDict({"policy": torch.zeros(1, spec.observation_dim)}, batch_size=[1])
+        sample = TensorDict({"policy": torch.zeros(1, env_info.observation_dim)}, batch_size=[1])
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self._actor = actor_class(sample, cfg["obs_groups"], "actor", spec.num_screws, **actor_cfg).to(self.device)
+            self._actor = actor_class(sample, cfg["obs_groups"], "actor", env_info.num_screws, **actor_cfg).to(self.device)
         self._actor.eval()
 
     # -- training: rsl-rl's runner drives the env ----------------------------------------------------
@@ -286,10 +274,10 @@ class PPO(Agent):
             saved["learning_rate"] = self.runner.alg.learning_rate
         else:
             saved = {"actor_state_dict": self._actor.state_dict(), "iteration": 0}
-        return {"algorithm": "ppo", "spec": spec_summary(self.spec), **saved}
+        return {"algorithm": "ppo", "spec": env_info_summary(self.env_info), **saved}
 
     def load_state_dict(self, state: dict[str, Any], weights_only: bool = False) -> None:
-        check_checkpoint("ppo", state, self.spec)
+        check_checkpoint("ppo", state, self.env_info)
         self._actor.load_state_dict(state["actor_state_dict"])
         if weights_only:
             return
