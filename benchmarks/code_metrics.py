@@ -24,10 +24,12 @@ from pathlib import Path
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("core", ("tunekit", "tunekit.errors", "tunekit.safety", "tunekit.settings", "tunekit.contracts",
               "tunekit.hookspecs", "tunekit.registry", "tunekit.plugins", "tunekit.recipe", "tunekit.runfolder")),
-    ("components", ("tunekit.filters", "tunekit.observations", "tunekit.rewards")),
+    # data: the data-set format and its samplers/importers, read by measured and surrogate filters
+    ("components", ("tunekit.filters", "tunekit.observations", "tunekit.rewards", "tunekit.data")),
     ("env", ("tunekit.env",)),
     ("agents", ("tunekit.agents",)),
-    ("applications", ("tunekit.transfer", "tunekit.hardware", "tunekit.data")),
+    ("runs", ("tunekit.runs",)),  # a trained run: build, checkpoint, load, the step loop
+    ("applications", ("tunekit.transfer", "tunekit.hardware")),
     ("experiment", ("tunekit.experiment",)),
     ("commands", ("tunekit.commands", "tunekit.cli", "tunekit.__main__", "tunekit.testing")),
 ]

@@ -438,7 +438,7 @@ def _dead_pid() -> int:
 
 
 def _read_observation(tmp: pathlib.Path) -> None:
-    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.runfolder import RunFolder
     from tunekit.experiment.training import _stored_observation
 
     _stored_observation(RunFolder.open(tmp / "run"))

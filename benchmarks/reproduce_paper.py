@@ -149,7 +149,7 @@ def read_run(folder: Path) -> dict | None:
     else:
         import torch
 
-        from tunekit.experiment.runfolder import RunFolder
+        from tunekit.runfolder import RunFolder
         from tunekit.experiment.training import evaluate_run
 
         checkpoint = RunFolder.open(folder).policy_checkpoint() if (folder / "checkpoints").exists() else None

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from tunekit.errors import TunekitError
-from tunekit.experiment.runfolder import RunFolder
+from tunekit.runfolder import RunFolder
 from tunekit.recipe import load_recipe
 from tests.test_recipe import BASE
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from tunekit.errors import TunekitError
-from tunekit.experiment.runfolder import RunFolder
+from tunekit.runfolder import RunFolder
 from tunekit.safety import UnsafeFileError, check_slug, confined, load_tensors, redact_argv, redact_text, redact_url
 
 

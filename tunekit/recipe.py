@@ -34,7 +34,7 @@ from pydantic import BaseModel
 
 from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
 from tunekit.safety import SLUG_RULE, is_slug as _is_slug
-from tunekit.experiment.settings import (EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings,
+from tunekit.settings import (EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings,
                                          held_out_problem)
 from tunekit.registry import Component
 

@@ -98,7 +98,7 @@ def test_an_interrupted_run_resumes_from_its_checkpoint_and_completes(tmp_path, 
     # rsl-rl's rollout under way is not checkpointed, so this is a resume, not a bit-for-bit replay.
     import json
 
-    from tunekit.experiment.events import listening
+    from tunekit.events import listening
     from tunekit.experiment.runner import resume
 
     recipe = easy_recipe(env={"num_envs": 64}, train={"env_steps": 64 * 16 * 6, "eval_every_episodes": 100,

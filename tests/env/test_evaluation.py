@@ -8,7 +8,7 @@ import torch
 from tests.env.toy_filter import ToyFilter
 from tunekit.env import TuningEnv, seeding
 from tunekit.experiment.evaluation import evaluate, evaluation_units
-from tunekit.experiment.settings import HELD_OUT_LIMIT, EvalSettings
+from tunekit.settings import HELD_OUT_LIMIT, EvalSettings
 from tunekit.observations import S11Db
 from tunekit.rewards import Goal
 

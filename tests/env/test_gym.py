@@ -49,7 +49,7 @@ def test_registered_ids_make_single_and_vector_envs():
 
 
 def test_one_id_per_preset_with_the_episode_limit():
-    from tunekit.experiment.settings import EnvSettings
+    from tunekit.settings import EnvSettings
     from tunekit.filters.presets import PRESETS
 
     for preset in PRESETS:

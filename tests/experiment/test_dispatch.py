@@ -9,7 +9,7 @@ from tests.experiment.conftest import tiny
 from tunekit import hookimpl
 from tunekit.agents.base import Agent
 from tunekit.experiment import runner
-from tunekit.experiment.runfolder import RunFolder
+from tunekit.runfolder import RunFolder
 from tunekit.recipe import recipe_from_dict
 
 

@@ -15,7 +15,7 @@ from tests.experiment import tune_recipes
 from tests.experiment.conftest import tiny
 from tunekit.errors import RunError, TunekitError
 from tunekit.experiment.preflight import estimate_memory, preflight
-from tunekit.experiment.runfolder import RunFolder
+from tunekit.runfolder import RunFolder
 from tunekit.experiment.runner import run
 
 ROOT = Path(__file__).resolve().parents[2]

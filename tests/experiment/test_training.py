@@ -11,8 +11,8 @@ from tests.experiment.conftest import tiny
 from tunekit.cli import cli
 from tunekit.errors import TunekitError
 from tunekit.experiment import runner
-from tunekit.experiment.events import listening
-from tunekit.experiment.runfolder import RunFolder
+from tunekit.events import listening
+from tunekit.runfolder import RunFolder
 from tunekit.experiment.training import WALL_CLOCK_KEYS, train_summary
 
 SUMMARY_KEYS = {

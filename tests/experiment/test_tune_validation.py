@@ -5,7 +5,7 @@ import pytest
 
 from tunekit.errors import RecipeError, TunekitError
 from tunekit.experiment import tune as tuning
-from tunekit.experiment.settings import TuneSettings
+from tunekit.settings import TuneSettings
 from tunekit.recipe import load_recipe
 
 RECIPE = """

@@ -38,7 +38,7 @@ def plugins(fresh_plugins):
 @pytest.fixture
 def run_dir(plugins, tmp_path):
     """A run folder whose agent is a classical tuner (no checkpoint needed) on easy-2."""
-    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.runfolder import RunFolder
     from tunekit.recipe import recipe_from_dict
 
     recipe = recipe_from_dict({
@@ -114,7 +114,7 @@ def test_a_fault_stops_the_apply_and_resume_finishes_it(run_dir, bench_file, loo
 def test_apply_through_a_transfer_run(run_dir, bench_file, plugins, tmp_path):
     """--transfer: the old policy acts through the transfer run's mapping (here: none, the identity)."""
     from tunekit.errors import TunekitError
-    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.runfolder import RunFolder
     from tunekit.hardware.apply import apply
     from tunekit.recipe import recipe_from_dict
 
@@ -138,7 +138,7 @@ def test_chart_marks_the_spec_line():
 
 def test_apply_loads_a_trained_checkpoint(plugins, bench_file, tmp_path):
     """A learner's run folder: the agent state and the PCA fit come from checkpoints/final.pt."""
-    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.runfolder import RunFolder
     from tunekit.experiment.training import CHECKPOINT_FORMAT, build, fingerprint
     from tunekit.hardware.apply import apply
     from tunekit.recipe import recipe_from_dict

@@ -10,7 +10,7 @@ from .test_apply import bench_file, loop  # noqa: F401  (fixtures)
 
 @pytest.fixture
 def model_tuner_run(fresh_plugins, tmp_path):
-    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.runfolder import RunFolder
     from tunekit.recipe import recipe_from_dict
 
     recipe = recipe_from_dict({

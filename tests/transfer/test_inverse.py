@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from tunekit.errors import TunekitError
-from tunekit.experiment.settings import InverseSettings
+from tunekit.settings import InverseSettings
 from tunekit.filters import CouplingMatrixFilter
 from tunekit.transfer.inverse import InverseModel, curve_inputs
 

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from tunekit.experiment.settings import TransferSettings
+from tunekit.settings import TransferSettings
 from tunekit.transfer.strategies import LinearMapping, MappingError, MLPMapping, NoTransfer
 
 

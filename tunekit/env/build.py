@@ -9,7 +9,7 @@ import torch
 
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
-from tunekit.experiment.settings import EnvSettings
+from tunekit.settings import EnvSettings
 
 # The paper's reward: r = 1 * r_goal + 1 * r_limit + 10 * r_direction.
 PAPER_REWARDS: dict[str, dict[str, Any]] = {

@@ -60,7 +60,7 @@ BUILD_KWARGS = ("filter", "filter_params", "preset", "observation", "observation
 
 def gym_kwargs() -> list[str]:
     """Every keyword argument the ``tunekit/*`` gymnasium ids take."""
-    from tunekit.experiment.settings import EnvSettings
+    from tunekit.settings import EnvSettings
 
     return sorted({*BUILD_KWARGS, *EnvSettings.model_fields, "env", "render_mode", "max_episode_steps"})
 
@@ -249,7 +249,7 @@ def make_env(**kwargs: Any) -> TuningGymEnv:
 
 def register_envs() -> None:
     """Register the ``tunekit/*`` ids with gymnasium (idempotent)."""
-    from tunekit.experiment.settings import EnvSettings
+    from tunekit.settings import EnvSettings
 
     for env_id, kwargs in ENV_IDS.items():
         if env_id in gymnasium.registry:

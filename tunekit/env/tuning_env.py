@@ -17,7 +17,7 @@ from tensordict import TensorDict
 from tunekit.env import seeding
 from tunekit.filters import bench
 from tunekit.errors import TunekitError
-from tunekit.experiment.settings import EnvSettings
+from tunekit.settings import EnvSettings
 from tunekit.filters.base import FilterModel, Sweep
 from tunekit.observations.base import Observation
 from tunekit.rewards.base import RewardTerm, Transition, passband_index, worst_return_loss_db

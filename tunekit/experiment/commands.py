@@ -16,7 +16,7 @@ from rich.table import Table
 def eval_command(run_dir, episodes, individual_seed, device):
     """Evaluate the trained policy of RUN_DIR with its [eval] protocol; writes RUN_DIR/eval-<time>.json."""
     from tunekit.experiment.runner import resolve_device
-    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.runfolder import RunFolder
     from tunekit.experiment.training import evaluate_run
 
     note = RunFolder.open(run_dir).stale_note()

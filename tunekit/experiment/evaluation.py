@@ -24,7 +24,7 @@ from tensordict import TensorDict
 
 from tunekit.env import seeding
 from tunekit.env.tuning_env import TuningEnv
-from tunekit.experiment.settings import EvalSettings
+from tunekit.settings import EvalSettings
 
 Policy = Callable[[TensorDict], torch.Tensor]
 

@@ -14,7 +14,7 @@ import torch
 from rich.markup import escape
 
 from tunekit.errors import TunekitError
-from tunekit.experiment.runfolder import STATUS_COMPLETED, RunFolder
+from tunekit.runfolder import STATUS_COMPLETED, RunFolder
 from tunekit.recipe import Recipe, load_recipe
 
 

@@ -23,7 +23,7 @@
 5. evaluate the trained agent with the ``[eval]`` protocol, draw the plots, return the summary.
 
 After each test the result is published to in-process listeners
-(``tunekit.experiment.events.publish_test``; optuna prunes there) and training stops early when
+(``tunekit.events.publish_test``; optuna prunes there) and training stops early when
 ``train.stop_at_success_rate`` is reached.
 
 What a run folder receives: ``metrics.jsonl`` rows (``type`` = ``episode``: steps, return,
@@ -74,8 +74,8 @@ from tunekit.env.build import env_from_recipe
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
 from tunekit.experiment.evaluation import evaluate
-from tunekit.experiment.runfolder import RunFolder
-from tunekit.experiment.settings import EvalSettings, held_out_problem
+from tunekit.runfolder import RunFolder
+from tunekit.settings import EvalSettings, held_out_problem
 from tunekit.recipe import Recipe
 
 CHECKPOINT_FORMAT = 1
@@ -396,7 +396,7 @@ class TrainingLoop:
             self.writer.add_scalar("test/mean_steps", row["mean_steps"], step)
         self.writer.add_scalar("test/success_rate_by_episode", result["success_rate"], self.episodes)
         self._stats = {"success_rate": result["success_rate"], "mean_steps": result["steps_all_mean"]}
-        from tunekit.experiment.events import publish_test
+        from tunekit.events import publish_test
 
         publish_test(self.completed, {"success_rate": result["success_rate"], "mean_steps": result["steps_all_mean"],
                                       "episodes": self.episodes, "env_steps": self.env_steps})
@@ -834,7 +834,7 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, individual_se
     """
     from datetime import datetime
 
-    from tunekit.experiment.runfolder import write_json_atomic
+    from tunekit.runfolder import write_json_atomic
 
     built, checkpoint = load_trained(run_dir, device)
     changes: dict[str, Any] = {}

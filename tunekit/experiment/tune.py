@@ -37,9 +37,9 @@ from typing import Any
 import optuna
 
 from tunekit.errors import RunError, TunekitError
-from tunekit.experiment import events
-from tunekit.experiment.runfolder import write_json_atomic
-from tunekit.experiment.settings import ParameterRange, TuneSettings
+from tunekit import events
+from tunekit.runfolder import write_json_atomic
+from tunekit.settings import ParameterRange, TuneSettings
 from tunekit.recipe import Recipe, load_recipe
 from tunekit.safety import check_slug, confined, redact_text, redact_url
 

@@ -81,7 +81,7 @@ class Policy:
 
 def load_policy(run_dir: str | Path, device: str = "cpu") -> Policy:
     """The recipe, agent (state not loaded yet: it needs the env), observation (fit loaded) of a run."""
-    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.runfolder import RunFolder
     from tunekit.experiment.training import _load_checkpoint, _stored_observation
     from tunekit.observations import PCA
     from tunekit.recipe import load_recipe
@@ -132,7 +132,7 @@ class Transfer:
 
 def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | None = None) -> Transfer:
     """The mapping ``mapping`` (default: the one fitted on the most pairs) of a transfer run."""
-    from tunekit.experiment.runfolder import RunFolder
+    from tunekit.runfolder import RunFolder
     from tunekit.recipe import load_recipe
     from tunekit.transfer.inverse import InverseModel
 
@@ -176,7 +176,7 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     from rich.console import Console
 
     from tunekit.env.tuning_env import TuningEnv
-    from tunekit.experiment.settings import EnvSettings
+    from tunekit.settings import EnvSettings
     from tunekit.experiment.training import env_spec
 
     console = console or Console(stderr=True)

@@ -22,7 +22,7 @@ from torch import nn
 
 from tunekit.agents.networks import mlp
 from tunekit.errors import TunekitError
-from tunekit.experiment.settings import InverseSettings
+from tunekit.settings import InverseSettings
 from tunekit.filters.base import Sweep, db
 
 FORMAT = "tunekit-inverse-model"

@@ -43,8 +43,8 @@ import torch
 
 from tunekit.errors import TunekitError
 from tunekit.safety import load_tensors
-from tunekit.experiment.runfolder import RunFolder
-from tunekit.experiment.settings import EnvSettings, EvalSettings, TransferSettings
+from tunekit.runfolder import RunFolder
+from tunekit.settings import EnvSettings, EvalSettings, TransferSettings
 from tunekit.recipe import Recipe, load_recipe
 from tunekit.transfer.inverse import InverseModel, dataset_tensors, sweep_inputs
 from tunekit.transfer.policy import TransferObservation, TransferredPolicy

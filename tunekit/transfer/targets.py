@@ -26,7 +26,7 @@ import torch
 from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
-from tunekit.experiment.settings import TargetSettings
+from tunekit.settings import TargetSettings
 from tunekit.filters.base import FilterModel, Sweep
 
 
