@@ -12,7 +12,7 @@
    cross couplings 2-11, 3-10, 4-9, 5-8): the extracted model's S11 and S21 against the EM data
    over the whole sweep (rms and worst dB error, both on the full 1001-point grid), plots for a few files.
 3. **tuner**: the model tuner on every preset with and without coupling screws, through
-   ``tunekit.experiment.evaluation.evaluate`` (the protocol's seeded starts, held-out units):
+   ``tunekit.env.evaluation.evaluate`` (the protocol's seeded starts, held-out units):
    success rate and mean steps against the oracle's.
 
 Everything is seeded; torch runs on one thread.
@@ -178,7 +178,7 @@ def section_em(quick: bool, out: Path) -> None:
 def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -> None:
     from tunekit.agents.model_tuner import ModelTuner
     from tunekit.env.tuning_env import TuningEnv
-    from tunekit.experiment.evaluation import evaluate
+    from tunekit.env.evaluation import evaluate
     from tunekit.experiment.training import env_spec
     from tunekit.observations import S11Db
 
@@ -196,9 +196,9 @@ def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -
             start = time.perf_counter()
             result = evaluate(env, agent, {"episodes": episodes, "num_envs": episodes, "unit_seeds": HELD_OUT_UNITS})
             seconds = time.perf_counter() - start
-            ratio = result["steps_all_mean"] / result["oracle_steps_mean"]
-            print(f"{name:22s} {model.num_screws:6d} {result['success_rate']:8.1%} {result['steps_all_mean']:6.2f} "
-                  f"{result['oracle_steps_mean']:7.2f} {ratio:6.2f} {result['steps_over_oracle_mean']:7.2f} {seconds:6.0f}")
+            ratio = result.steps_all_mean / result.oracle_steps_mean
+            print(f"{name:22s} {model.num_screws:6d} {result.success_rate:8.1%} {result.steps_all_mean:6.2f} "
+                  f"{result.oracle_steps_mean:7.2f} {ratio:6.2f} {result.steps_over_oracle_mean:7.2f} {seconds:6.0f}")
 
 
 def main() -> None:

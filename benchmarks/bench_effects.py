@@ -16,8 +16,8 @@ import argparse
 import torch
 
 from tunekit.env import TuningEnv
-from tunekit.experiment.evaluation import evaluate
-from tunekit.experiment.training import load_trained
+from tunekit.env.evaluation import evaluate
+from tunekit.runs import load_trained
 
 # The bench of recipes/bench-like/td3.toml.
 BENCH_LIKE = {
@@ -35,7 +35,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    built, _ = load_trained(args.run_dir)
+    built = load_trained(args.run_dir).built
     spec = built.recipe.component("filter")
     params = {name: getattr(spec.params, name) for name in type(spec.params).model_fields}
     settings = built.recipe.eval if args.episodes is None else built.recipe.eval.model_copy(update={"episodes": args.episodes})
@@ -47,8 +47,9 @@ def main() -> None:
         env = TuningEnv(model, built.env.observation, built.env.rewards, built.env.settings, seed=built.recipe.seed)
         torch.manual_seed(built.recipe.seed)
         result = evaluate(env, built.agent, settings)
-        print(f"{label:<22} {result['success_rate']:>8.0%} {result['steps_mean']:>7.1f} {result['steps_all_mean']:>9.1f} "
-              f"{result.get('oracle_steps_mean', float('nan')):>7.1f}")
+        oracle = float("nan") if result.oracle_steps_mean is None else result.oracle_steps_mean
+        print(f"{label:<22} {result.success_rate:>8.0%} {result.steps_mean:>7.1f} {result.steps_all_mean:>9.1f} "
+              f"{oracle:>7.1f}")
 
 
 if __name__ == "__main__":

@@ -91,7 +91,7 @@ def sb3_time(preset: str, seed: int, max_steps: int, budget_s: float, test_every
     from stable_baselines3.common.noise import NormalActionNoise
 
     from tunekit.env.gym import TuningGymEnv
-    from tunekit.experiment.evaluation import evaluate
+    from tunekit.env.evaluation import evaluate
 
     env = TuningGymEnv(preset=preset, observation="pca", rewards=REWARDS, max_steps=max_steps, seed=seed)
     m = env.action_space.shape[0]
@@ -113,7 +113,7 @@ def sb3_time(preset: str, seed: int, max_steps: int, budget_s: float, test_every
         def _on_step(self) -> bool:
             elapsed = time.perf_counter() - self.start
             if self.num_timesteps % test_every == 0:
-                success = evaluate(env.core, policy, EVAL)["success_rate"]
+                success = evaluate(env.core, policy, EVAL).success_rate
                 elapsed = time.perf_counter() - self.start
                 self.tests.append((self.num_timesteps, elapsed, success, time.process_time() - self.cpu_start))
                 print(f"  sb3 td3: {self.num_timesteps} steps, {elapsed:.0f} s, test success {success:.2f}", flush=True)

@@ -439,9 +439,9 @@ def _dead_pid() -> int:
 
 def _read_observation(tmp: pathlib.Path) -> None:
     from tunekit.runfolder import RunFolder
-    from tunekit.experiment.training import _stored_observation
+    from tunekit.runs.checkpoint import stored_observation
 
-    _stored_observation(RunFolder.open(tmp / "run"))
+    stored_observation(RunFolder.open(tmp / "run"))
 
 
 def secret_cases() -> list[Case]:

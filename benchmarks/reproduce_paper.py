@@ -107,10 +107,10 @@ def saturation_share(folder: Path) -> float:
     """Share of the trained policy's greedy action components at a bound, over the eval starts."""
     import torch
 
-    from tunekit.experiment.training import load_trained
+    from tunekit.runs import load_trained
 
     torch.set_num_threads(1)
-    built, _ = load_trained(folder)
+    built = load_trained(folder).built
     settings = built.recipe.eval
     env = built.env.spawn(num_envs=settings.episodes, seed=settings.seed, auto_reset=False, randomize_units=False,
                           max_steps=settings.max_steps or built.recipe.env.max_steps)

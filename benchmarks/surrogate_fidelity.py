@@ -73,8 +73,9 @@ def train_and_evaluate(args, filter_table: dict, truth: dict, folder: Path) -> d
     """Train the agent recipe on ``filter_table``; evaluate the policy there and on ``truth``."""
     from tunekit.env.build import build_env
     from tunekit.experiment import runner
-    from tunekit.experiment.evaluation import evaluate
-    from tunekit.experiment.training import eval_summary, load_trained
+    from tunekit.env.evaluation import evaluate
+    from tunekit.experiment.summary import eval_summary
+    from tunekit.runs import load_trained
     from tunekit.recipe import recipe_from_dict
 
     data = tomllib.loads(Path(args.agent_recipe).read_text(encoding="utf-8"))
@@ -85,7 +86,7 @@ def train_and_evaluate(args, filter_table: dict, truth: dict, folder: Path) -> d
     if not (folder / "summary.json").exists():
         runner.run(recipe, out=folder)
     seconds = time.monotonic() - started
-    built, _ = load_trained(folder)
+    built = load_trained(folder).built
     trained_on = eval_summary(evaluate(built.env, built.agent, built.recipe.eval))
     true_env = build_env(truth["kind"], {k: v for k, v in truth.items() if k != "kind"},
                          built.recipe.component("observation").component.name,

@@ -58,14 +58,14 @@ def test_a_damaged_file_is_a_clean_error(tmp_path, content):
 
 
 def test_a_run_folders_checkpoint_and_observation_fit_are_read_without_running_code(hostile_pt, tmp_path):
-    from tunekit.experiment.training import _load_checkpoint, _stored_observation
+    from tunekit.runs.checkpoint import load_checkpoint, stored_observation
 
     folder = RunFolder.create("evil", out=tmp_path / "run")
     with pytest.raises(UnsafeFileError):
-        _load_checkpoint(hostile_pt(folder.checkpoints_dir / "final.pt"))
+        load_checkpoint(hostile_pt(folder.checkpoints_dir / "final.pt"))
     hostile_pt(folder.path / "observation.pt", wrap=lambda payload: payload)
     with pytest.raises(UnsafeFileError):
-        _stored_observation(folder)
+        stored_observation(folder)
     assert not hostile_pt.marker.exists()
 
 

@@ -26,7 +26,8 @@ KIND_ALIASES = {"filters": "filter", "observations": "observation", "rewards": "
 """Other names ``tunekit list`` accepts for a kind (besides the kinds themselves)."""
 
 
-def _plugins():
+def loaded_plugins():
+    """The installed plugins, each one that failed to load warned about on stderr."""
     from tunekit.plugins import get_plugins
 
     plugins = get_plugins()
@@ -45,8 +46,8 @@ def error_text(error: BaseException | str) -> str:
 # A new built-in command is one line here; its module imports torch only inside the command body
 # (tests/test_cli_fast.py checks that `tunekit NAME --help` does not import torch).
 BUILTIN_COMMANDS = {
-    "apply": "tunekit.hardware.cli:apply_command",
-    "bench": "tunekit.hardware.cli:bench_group",
+    "apply": "tunekit.commands.bench:apply_command",
+    "bench": "tunekit.commands.bench:bench_group",
     "dataset": "tunekit.commands.data:dataset",
     "diagnose": "tunekit.commands.diagnose:diagnose_command",
     "eval": "tunekit.experiment.commands:eval_command",
@@ -125,10 +126,11 @@ def cli():
     """tunekit: train agents that tune microwave cavity filters."""
 
 
-def _load(recipe: str, overrides: tuple[str, ...]):
+def load_command_recipe(recipe: str, overrides: tuple[str, ...]):
+    """A command's RECIPE argument with its dotted ``key=value`` overrides, validated (plugins warned about)."""
     from tunekit.recipe import load_recipe
 
-    return load_recipe(recipe, list(overrides), plugins=_plugins())
+    return load_recipe(recipe, list(overrides), plugins=loaded_plugins())
 
 
 @cli.command()
@@ -141,7 +143,7 @@ def validate(recipe, overrides, device):
     from tunekit.experiment.preflight import preflight
     from tunekit.experiment.runner import resolve_device
 
-    loaded = _load(recipe, overrides)
+    loaded = load_command_recipe(recipe, overrides)
     if not loaded.has("transfer"):  # a transfer recipe is built against its source run by 'tunekit transfer'
         wanted = device or loaded.device
         try:
@@ -177,17 +179,18 @@ def run(recipe, overrides, out, runs_root, resume_dir, device):
     if resume_dir:
         if recipe or overrides:
             raise click.UsageError("--resume continues a run with its own recipe; give no RECIPE or overrides")
-        _plugins()
+        loaded_plugins()
         result = runner.resume(resume_dir, device=device, console=err_console)
     else:
         if not recipe:
             raise click.UsageError("give a RECIPE file, or --resume RUN_DIR")
-        loaded = _load(recipe, overrides)
+        loaded = load_command_recipe(recipe, overrides)
         result = runner.run(loaded, out=out, runs_root=runs_root, device=device, console=err_console)
-    _print_summary(result.summary, result.folder.path)
+    print_summary(result.summary, result.folder.path)
 
 
-def _print_summary(summary: dict, path: Path) -> None:
+def print_summary(summary: dict, path: Path) -> None:
+    """A run's summary as a flat key/value table, and where its folder is."""
     flat = _flatten(summary)
     table = Table(title="result", show_header=False)
     for key, value in flat.items():
@@ -241,7 +244,7 @@ def tune(recipe, rest, trials, storage, study_name, workers, study_dir, device):
     """
     from tunekit.experiment import tune as tuning
 
-    _plugins()
+    loaded_plugins()
     study, folder = tuning.tune(recipe, list(rest), trials=trials, storage=storage, study=study_name,
                                 workers=workers, study_dir=study_dir, device=device)
     _show_study(str(folder), storage if storage else None, study=study)
@@ -293,7 +296,7 @@ def _show_study(target: str, storage: str | None, study=None) -> None:
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
 def plugins(as_json):
     """Installed plugins, their distributions, versions and components."""
-    loaded = _plugins()
+    loaded = loaded_plugins()
     infos = loaded.info()
     if as_json:
         data = {
@@ -329,7 +332,7 @@ def list_components(kind, as_json):
 
     if kind not in KINDS and kind not in KIND_ALIASES:
         raise TunekitError(unknown_name_message("component kind", kind, KINDS))
-    registry = _plugins().registry(KIND_ALIASES.get(kind, kind))
+    registry = loaded_plugins().registry(KIND_ALIASES.get(kind, kind))
     rows = []
     for component in registry:
         params = []

@@ -410,7 +410,7 @@ def validate(
                 parsed = _validate_model(model, {k: raw.pop(k) for k in also if k in raw}, table, problem)
                 if parsed is not None:
                     settings[table] = parsed
-            spec = _validate_component(table, table, raw, plugins, problem, also)
+            spec = validate_component(table, table, raw, plugins, problem, also)
             if spec:
                 components[table] = spec
     rewards = data.get("reward")
@@ -426,7 +426,7 @@ def validate(
                 problem(f"{dotted}.weight", f"must be a finite number, got {weight!r}")
                 weight = 1.0
             table.setdefault("kind", term)
-            spec = _validate_component("reward", dotted, table, plugins, problem)
+            spec = validate_component("reward", dotted, table, plugins, problem)
             if spec:
                 spec.weight = float(weight)
                 components[dotted] = spec
@@ -473,8 +473,10 @@ def validate(
     )
 
 
-def _validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem,
-                        also: list[str] = ()) -> ComponentSpec | None:
+def validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem,
+                       also: list[str] = ()) -> ComponentSpec | None:
+    """The ``ComponentSpec`` of the component table ``table`` at ``dotted`` (its ``kind`` popped), or None
+    after reporting each problem through ``problem(path, message)``."""
     registry = plugins.registry(kind)
     name = table.pop("kind", None)
     if name is None:

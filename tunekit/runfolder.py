@@ -31,7 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from tunekit.errors import TunekitError
-from tunekit.safety import redact_argv, redact_text
+from tunekit.events import StopRun
+from tunekit.safety import check_slug, confined, redact_argv, redact_text
 
 STATUS_RUNNING, STATUS_COMPLETED = "running", "completed"
 STATUS_INTERRUPTED, STATUS_FAILED, STATUS_STOPPED = "interrupted", "failed", "stopped"
@@ -107,8 +108,6 @@ class RunFolder:
                     f"or continue it with: tunekit run --resume {path}"
                 )
         else:
-            from tunekit.safety import check_slug, confined
-
             check_slug(name, "run name")
             stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
             path = confined(root, f"{name}-{stamp}", "run folder")
@@ -247,8 +246,6 @@ class RunFolder:
         return target
 
     def latest_checkpoint(self) -> Path | None:
-        from tunekit.safety import confined
-
         pointer = self.checkpoints_dir / "LATEST"
         if pointer.is_file():
             try:
@@ -307,8 +304,6 @@ class RunFolder:
     @contextmanager
     def recording(self):
         """Mark the run completed, interrupted (Ctrl-C, SIGTERM), stopped (``StopRun``) or failed."""
-        from tunekit.events import StopRun
-
         previous = signal.getsignal(signal.SIGTERM)
 
         def _terminate(signum, frame):

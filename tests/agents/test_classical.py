@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from tunekit.agents import CoordinateSearch, RandomSearch
 from tunekit.agents.base import EnvSpec
 from tunekit.env.build import build_env
-from tunekit.experiment.evaluation import evaluate
+from tunekit.env.evaluation import evaluate
 from tunekit.experiment.training import env_spec
 
 STEP = 0.25
@@ -27,8 +27,8 @@ def test_solves_the_easy_preset_through_the_evaluation_protocol(agent, at_least)
     env = easy_env()
     agent.setup(env_spec(env), seed=0)
     result = evaluate(env, agent, {"episodes": 50, "num_envs": 50})
-    assert result["success_rate"] >= at_least
-    assert result["steps_mean"] < 60
+    assert result.success_rate >= at_least
+    assert result.steps_mean < 60
 
 
 def test_coordinate_search_is_within_a_few_times_the_oracle_on_the_easy_preset():
@@ -37,7 +37,7 @@ def test_coordinate_search_is_within_a_few_times_the_oracle_on_the_easy_preset()
     agent.setup(env_spec(env), seed=0)
     result = evaluate(env, agent, {"episodes": 50, "num_envs": 50})
     # 2.2x the oracle that stops at the first passing state (1.6x the old steps-to-z* count)
-    assert result["steps_over_oracle_mean"] < 3.0
+    assert result.steps_over_oracle_mean < 3.0
 
 
 # -- the search itself, on a toy bench where the objective is known ----------------------------------

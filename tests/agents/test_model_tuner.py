@@ -6,7 +6,7 @@ import torch
 from tunekit.agents.model_tuner import ModelTuner
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
-from tunekit.experiment.evaluation import evaluate
+from tunekit.env.evaluation import evaluate
 from tunekit.experiment.training import env_spec
 from tunekit.filters import CouplingMatrixFilter
 from tunekit.observations import S11Db
@@ -19,8 +19,8 @@ def test_it_tunes_every_start_in_about_the_oracle_steps(preset, coupling_screws)
     agent = ModelTuner()
     agent.setup(env_spec(env), seed=0)
     result = evaluate(env, agent, {"episodes": 6, "num_envs": 6, "unit_seeds": [11, 12, 13]})
-    assert result["success_rate"] == 1.0
-    assert result["steps_mean"] <= 1.5 * result["oracle_steps_mean"]
+    assert result.success_rate == 1.0
+    assert result.steps_mean <= 1.5 * result.oracle_steps_mean
 
 
 def test_it_needs_a_coupling_matrix_model():

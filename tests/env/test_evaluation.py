@@ -7,7 +7,7 @@ import torch
 
 from tests.env.toy_filter import ToyFilter
 from tunekit.env import TuningEnv, seeding
-from tunekit.experiment.evaluation import evaluate, evaluation_units
+from tunekit.env.evaluation import evaluate, evaluation_units
 from tunekit.settings import HELD_OUT_LIMIT, EvalSettings
 from tunekit.observations import S11Db
 from tunekit.rewards import Goal
@@ -37,14 +37,14 @@ def zero(obs):
 
 def test_zero_policy_fails_everywhere_and_steps_count_as_max_steps():
     result = evaluate(template(), zero, {"episodes": 12, "num_envs": 12, "max_steps": 5})
-    starts_passing = sum(result["per_episode"]["success"])
-    assert result["episodes"] == 12 and result["max_steps"] == 5
-    assert result["success_rate"] == pytest.approx(starts_passing / 12)
+    starts_passing = sum(result.per_episode.success)
+    assert result.episodes == 12 and result.max_steps == 5
+    assert result.success_rate == pytest.approx(starts_passing / 12)
     if starts_passing == 0:
-        assert math.isnan(result["steps_mean"])
-        assert result["steps_all_mean"] == 5.0 and result["steps_all_p90"] == 5.0
-    assert result["limit_hits_mean"] == 0.0 and result["invalid_actions"] == 0
-    assert len(result["per_episode"]["oracle_steps"]) == 12
+        assert math.isnan(result.steps_mean)
+        assert result.steps_all_mean == 5.0 and result.steps_all_p90 == 5.0
+    assert result.limit_hits_mean == 0.0 and result.invalid_actions == 0
+    assert len(result.per_episode.oracle_steps) == 12
 
 
 def test_results_do_not_depend_on_the_batch_size_or_the_template_seed():
@@ -54,22 +54,22 @@ def test_results_do_not_depend_on_the_batch_size_or_the_template_seed():
     for num_envs, env in ((10, template()), (3, template()), (4, TuningEnv(ToyFilter(), S11Db(), {}, {"num_envs": 7}, seed=1))):
         g = gen()
         policy = lambda obs, g=g: torch.zeros(obs.batch_size[0], 3)  # noqa: E731
-        runs.append(evaluate(env, policy, {**settings, "num_envs": num_envs})["per_episode"])
-    assert runs[0]["oracle_steps"] == runs[1]["oracle_steps"] == runs[2]["oracle_steps"]
-    assert runs[0]["final_return_loss_db"] == runs[1]["final_return_loss_db"]
+        runs.append(evaluate(env, policy, {**settings, "num_envs": num_envs}).per_episode)
+    assert runs[0].oracle_steps == runs[1].oracle_steps == runs[2].oracle_steps
+    assert runs[0].final_return_loss_db == runs[1].final_return_loss_db
 
 
 def test_same_seed_gives_every_agent_the_same_starts_and_another_seed_others():
     a = evaluate(template(), zero, {"episodes": 8, "max_steps": 2, "seed": 1})
     b = evaluate(template(), lambda obs: torch.ones(obs.batch_size[0], 3), {"episodes": 8, "max_steps": 2, "seed": 1})
     c = evaluate(template(), zero, {"episodes": 8, "max_steps": 2, "seed": 2})
-    assert a["per_episode"]["oracle_steps"] == b["per_episode"]["oracle_steps"]
-    assert a["per_episode"]["oracle_steps"] != c["per_episode"]["oracle_steps"]
+    assert a.per_episode.oracle_steps == b.per_episode.oracle_steps
+    assert a.per_episode.oracle_steps != c.per_episode.oracle_steps
 
 
 def test_unit_seeds_are_cycled_over_the_episodes():
     result = evaluate(template(), zero, {"episodes": 5, "max_steps": 1, "unit_seeds": [3, 4]})
-    assert result["per_episode"]["unit_seed"] == [3, 4, 3, 4, 3]
+    assert result.per_episode.unit_seed == [3, 4, 3, 4, 3]
 
 
 def test_a_good_policy_reports_steps_and_the_ratio_to_the_oracle():
@@ -88,16 +88,16 @@ def test_a_good_policy_reports_steps_and_the_ratio_to_the_oracle():
 
     env.spawn = spawn
     result = evaluate(env, toward_tuned, {"episodes": 20, "max_steps": 30, "units": "training"})
-    assert result["success_rate"] == 1.0 and result["units"] == "training" and result["num_units"] == 1
-    oracle = torch.tensor(result["per_episode"]["oracle_steps"], dtype=torch.float64)
-    steps = torch.tensor(result["per_episode"]["steps"], dtype=torch.float64)
-    to_zstar = torch.tensor(result["per_episode"]["steps_to_zstar"], dtype=torch.float64)
+    assert result.success_rate == 1.0 and result.units == "training" and result.num_units == 1
+    oracle = torch.tensor(result.per_episode.oracle_steps, dtype=torch.float64)
+    steps = torch.tensor(result.per_episode.steps, dtype=torch.float64)
+    to_zstar = torch.tensor(result.per_episode.steps_to_zstar, dtype=torch.float64)
     # a straight line to z* is the oracle's own path: it stops where the oracle stops, before z*
     assert torch.equal(steps, oracle.clamp_min(1))
-    assert (oracle <= to_zstar).all() and result["oracle_steps_mean"] < result["steps_to_zstar_mean"]
-    assert result["steps_over_oracle_median"] == pytest.approx(1.0)
-    assert result["steps_mean"] == pytest.approx(float(steps.mean()))
-    assert result["steps_all_mean"] == result["steps_mean"]
+    assert (oracle <= to_zstar).all() and result.oracle_steps_mean < result.steps_to_zstar_mean
+    assert result.steps_over_oracle_median == pytest.approx(1.0)
+    assert result.steps_mean == pytest.approx(float(steps.mean()))
+    assert result.steps_all_mean == result.steps_mean
 
 
 def test_an_agent_object_is_driven_through_act_and_reset():
@@ -110,11 +110,11 @@ def test_an_agent_object_is_driven_through_act_and_reset():
 
 def test_by_default_every_episode_runs_on_its_own_held_out_unit():
     result = evaluate(template(), zero, {"episodes": 12, "max_steps": 1, "seed": 5})
-    units = result["per_episode"]["unit_seed"]
-    assert result["units"] == "held-out" and result["num_units"] == len(set(units)) == 12
+    units = result.per_episode.unit_seed
+    assert result.units == "held-out" and result.num_units == len(set(units)) == 12
     assert all(0 <= u < HELD_OUT_LIMIT for u in units) and 0 not in units  # 0: the training unit
     assert units == seeding.held_out_unit_seeds(5, 12).tolist()
-    other = evaluate(template(), zero, {"episodes": 12, "max_steps": 1, "seed": 6})["per_episode"]["unit_seed"]
+    other = evaluate(template(), zero, {"episodes": 12, "max_steps": 1, "seed": 6}).per_episode.unit_seed
     assert set(units).isdisjoint(other)
 
 
@@ -145,8 +145,8 @@ def test_training_units_are_the_training_unit_or_the_first_training_draws():
 
 def test_num_units_cycles_fewer_units_over_the_episodes():
     result = evaluate(template(), zero, {"episodes": 6, "max_steps": 1, "num_units": 2})
-    units = result["per_episode"]["unit_seed"]
-    assert result["num_units"] == 2 and units[:2] == units[2:4] == units[4:]
+    units = result.per_episode.unit_seed
+    assert result.num_units == 2 and units[:2] == units[2:4] == units[4:]
 
 
 def test_the_held_out_limit_is_one_number_in_settings_and_seeding():

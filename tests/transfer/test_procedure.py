@@ -11,7 +11,8 @@ from tunekit.cli import main
 from tunekit.errors import RecipeError, TunekitError
 from tunekit.experiment import runner
 from tunekit.recipe import load_recipe
-from tunekit.transfer.procedure import Transfer, run_transfer
+from tunekit.experiment.runner import run_transfer
+from tunekit.transfer.procedure import Transfer
 from tunekit.transfer.strategies import LinearMapping
 
 SOURCE = """
@@ -119,9 +120,9 @@ def test_the_fitted_linear_mapping_tunes_as_the_exact_one_does(recipe):
     fitted.fit(x, z)
     exact.fit(experiment.target.to_base(z), z)
     with_fitted, with_exact = experiment.run_policy(fitted), experiment.run_policy(exact)
-    assert abs(sum(with_fitted["per_episode"]["success"]) - sum(with_exact["per_episode"]["success"])) <= 4
+    assert abs(sum(with_fitted.per_episode.success) - sum(with_exact.per_episode.success)) <= 4
     # and it drives the screws into their limits no more often than the exact mapping does
-    assert with_fitted["limit_hits_mean"] <= with_exact["limit_hits_mean"] + 0.5
+    assert with_fitted.limit_hits_mean <= with_exact.limit_hits_mean + 0.5
 
 
 def test_an_mlp_mapping_on_a_warped_noisy_individual_reusing_the_inverse_model(recipe, tmp_path):

@@ -13,44 +13,12 @@ Three families share this interface and the same evaluation protocol:
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
 from typing import Any
 
 import torch
 from tensordict import TensorDict
 
-
-@dataclass
-class EnvSpec:
-    """What an agent needs to know of the environment to build its networks.
-
-    Attributes:
-        num_envs: environments stepped together.
-        num_screws: action dimension m.
-        observation_dim: length of ``observations["policy"]``.
-        num_points: length of the measured curve ``observations["s11_db"]``.
-        max_steps: steps per episode before a time-out.
-        step_size: screw move at action 1.0, normalised screw units.
-        action_low: ``(m,)`` lower action bound (-1 unless narrowed per screw).
-        action_high: ``(m,)`` upper action bound.
-        device: torch device of every tensor exchanged.
-        passband: ``(P,)`` bool, the points of ``observations["s11_db"]`` inside the spec's
-            passband (what a technician reads off the VNA's limit lines); None when unknown.
-        filter_model: the recipe's simulated filter (its design and screw model), for tuners that
-            work from a model of the filter; on a bench this is the simulator, not the bench.
-    """
-
-    num_envs: int
-    num_screws: int
-    observation_dim: int
-    num_points: int
-    max_steps: int
-    step_size: float
-    action_low: torch.Tensor
-    action_high: torch.Tensor
-    device: torch.device
-    passband: torch.Tensor | None = None
-    filter_model: Any = None
+from tunekit.contracts import EnvSpec  # noqa: F401  (agents import it from here)
 
 
 class Agent(ABC):

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 from rich.table import Table
 
-from tunekit.cli import _load, console, err_console
+from tunekit.cli import load_command_recipe, console, err_console
 
 
 def _floats(text: str | None, what: str) -> list[float] | None:
@@ -49,7 +49,7 @@ def sample(recipe, overrides, pairs, out, chunk_pairs, seed, device):
     from tunekit.data.sampling import sample_dataset
     from tunekit.experiment.runner import resolve_device
 
-    loaded = _load(recipe, overrides)
+    loaded = load_command_recipe(recipe, overrides)
     result = sample_dataset(loaded, pairs, out, device=resolve_device(device or loaded.device), seed=seed,
                             chunk_pairs=chunk_pairs, console=err_console)
     console.print(f"{result['path']}: {result['num_pairs']} pairs ({result['added']} added in {result['seconds']:.1f} s)",

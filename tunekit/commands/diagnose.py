@@ -32,7 +32,7 @@ def diagnose_command(sweep, recipe, overrides, as_json, out, noise_db, noise_deg
     from rich.console import Console
     from rich.table import Table
 
-    from tunekit.cli import _load
+    from tunekit.cli import load_command_recipe
     from tunekit.filters.diagnose import (
         NoReliableFitError, diagnose, model_sweep, parse_couplings, plot_fit, print_diagnosis, read_touchstone,
         require_coupling_model,
@@ -41,7 +41,7 @@ def diagnose_command(sweep, recipe, overrides, as_json, out, noise_db, noise_deg
 
     if out is not None and Path(out).suffix.lower() not in (".png", ".pdf", ".svg"):
         raise TunekitError(f"--out {out!r}: unknown plot type; use .png, .pdf or .svg")
-    loaded = _load(recipe, overrides)
+    loaded = load_command_recipe(recipe, overrides)
     model = require_coupling_model(loaded.build("filter", device="cpu"), f"recipe {recipe!r}")
     measured = read_touchstone(sweep)
     extra = parse_couplings(couplings, model.design.shape[0])

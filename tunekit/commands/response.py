@@ -25,7 +25,7 @@ def response_command(recipe, overrides, screws, unit, outs):
     from rich.console import Console
     from rich.table import Table
 
-    from tunekit.cli import _load
+    from tunekit.cli import load_command_recipe
     from tunekit.filters.commands import response_of_recipe
     from tunekit.filters.export import plot_response, write_touchstone
 
@@ -34,7 +34,7 @@ def response_command(recipe, overrides, screws, unit, outs):
             raise TunekitError(
                 f"--out {out!r}: unknown file type; use .s2p (Touchstone) or .png, .pdf, .svg (plot)"
             )
-    loaded = _load(recipe, overrides)
+    loaded = load_command_recipe(recipe, overrides)
     model, units, positions, sweep = response_of_recipe(loaded, screws, unit)
     spec = model.spec
     margin = float(spec.margin_db(sweep)[0])

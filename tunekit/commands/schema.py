@@ -94,9 +94,9 @@ def schema(out):
     Even Better TOML / taplo: put  #:schema ./recipe.schema.json  on a recipe's first line, or map
     recipes to the file in .taplo.toml ([[rule]] with schema.path).
     """
-    from tunekit.cli import _plugins
+    from tunekit.cli import loaded_plugins
 
-    text = json.dumps(recipe_schema(_plugins()), indent=2, default=str)
+    text = json.dumps(recipe_schema(loaded_plugins()), indent=2, default=str)
     if out:
         Path(out).write_text(text + "\n", encoding="utf-8")
         click.echo(f"written: {out}")

@@ -19,13 +19,13 @@ def transfer(recipe, rest, out, runs_root, device):
     [transfer].pairs from k random placements of the new unit, evaluates the old policy through
     each (and the baselines) and writes a run folder with summary.json and plots/fig12_transfer.png.
     """
-    from tunekit.cli import _load, _print_summary, err_console
-    from tunekit.transfer.procedure import run_transfer
+    from tunekit.cli import load_command_recipe, print_summary, err_console
+    from tunekit.experiment.runner import run_transfer
 
-    loaded = _load(recipe, rest)
+    loaded = load_command_recipe(recipe, rest)
     result = run_transfer(loaded, out=out, runs_root=runs_root, device=device, console=err_console)
     _print_table(result.summary)
-    _print_summary({k: v for k, v in result.summary.items() if k in ("strategy", "inverse_model", "seconds")},
+    print_summary({k: v for k, v in result.summary.items() if k in ("strategy", "inverse_model", "seconds")},
                    result.folder.path)
 
 

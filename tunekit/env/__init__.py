@@ -3,7 +3,7 @@
 Importing this package registers the gymnasium ids (``tunekit/CouplingMatrix-v0``).
 """
 
-from tunekit.env.build import PAPER_REWARDS, build_env, build_rewards, env_from_recipe
+from tunekit.env.build import PAPER_REWARDS, build_env, build_rewards, env_from_recipe, env_spec
 from tunekit.env.gym import TuningGymEnv, TuningVectorEnv, register_envs
 from tunekit.env.tuning_env import TuningEnv
 
@@ -17,5 +17,6 @@ __all__ = [
     "build_env",
     "build_rewards",
     "env_from_recipe",
+    "env_spec",
     "register_envs",
 ]

@@ -7,6 +7,7 @@ from typing import Any
 
 import torch
 
+from tunekit.contracts import EnvSpec
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
 from tunekit.settings import EnvSettings
@@ -112,3 +113,21 @@ def env_from_recipe(recipe, device: str | torch.device = "cpu", observation_stat
     settings = EnvSettings(**{**recipe.env.model_dump(), **{k: v for k, v in changes.items() if k in fields}})
     kwargs = {"seed": recipe.seed, **{k: v for k, v in changes.items() if k not in fields}}
     return TuningEnv(model, obs, rewards, settings, device=device, **kwargs)
+
+
+def env_spec(env: TuningEnv) -> EnvSpec:
+    """What an agent needs to know of ``env``: batch, screws, feature length, per-screw action bounds."""
+    m = env.num_actions
+    return EnvSpec(
+        num_envs=env.num_envs,
+        num_screws=m,
+        observation_dim=int(env.observation.dim),
+        num_points=int(env.filter.frequencies_mhz.numel()),
+        max_steps=env.max_episode_length,
+        step_size=float(env.step_size),
+        action_low=-torch.ones(m, device=env.device),
+        action_high=torch.ones(m, device=env.device),
+        device=env.device,
+        passband=env.spec.passband_mask(env.filter.frequencies_mhz.to(env.device)),
+        filter_model=env.filter,
+    )

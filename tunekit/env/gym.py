@@ -33,18 +33,20 @@ from typing import Any
 
 import gymnasium
 import numpy as np
+import pydantic
 import torch
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from tunekit.env.build import build_env
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError, closest
+from tunekit.filters.presets import PRESETS
+from tunekit.settings import EnvSettings
 
 
 def _env_ids() -> dict[str, dict[str, Any]]:
-    from tunekit.filters.presets import PRESETS
-
     # The paper's MDP on the coupling-matrix simulator: 20 PCA features, goal + limit + 10 * direction.
     ids = {"tunekit/CouplingMatrix-v0": {"filter": "coupling-matrix", "preset": "paper-4"}}
     ids.update({f"tunekit/CouplingMatrix-{name}-v0": {"filter": "coupling-matrix", "preset": name} for name in PRESETS})
@@ -60,8 +62,6 @@ BUILD_KWARGS = ("filter", "filter_params", "preset", "observation", "observation
 
 def gym_kwargs() -> list[str]:
     """Every keyword argument the ``tunekit/*`` gymnasium ids take."""
-    from tunekit.settings import EnvSettings
-
     return sorted({*BUILD_KWARGS, *EnvSettings.model_fields, "env", "render_mode", "max_episode_steps"})
 
 
@@ -88,10 +88,6 @@ def _core(env: TuningEnv | None, num_envs: int, auto_reset: bool, kwargs: dict[s
         if env.num_envs != num_envs or env.auto_reset != auto_reset:
             raise ValueError(f"env has num_envs={env.num_envs}, auto_reset={env.auto_reset}; need {num_envs}, {auto_reset}")
         return env
-    import pydantic
-
-    from tunekit.env.build import build_env
-
     if "max_episode_steps" in kwargs:  # gymnasium's name (make_vec passes the id's) for the env's own limit
         limit = kwargs.pop("max_episode_steps")
         kwargs.setdefault("max_steps", limit)
@@ -249,8 +245,6 @@ def make_env(**kwargs: Any) -> TuningGymEnv:
 
 def register_envs() -> None:
     """Register the ``tunekit/*`` ids with gymnasium (idempotent)."""
-    from tunekit.settings import EnvSettings
-
     for env_id, kwargs in ENV_IDS.items():
         if env_id in gymnasium.registry:
             continue

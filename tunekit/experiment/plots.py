@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from tunekit.experiment.evaluation import evaluation_units
+from tunekit.env.evaluation import evaluation_units
 
 S11_EPISODES = 4
 

@@ -15,7 +15,9 @@ from typing import Any
 import torch
 
 from tunekit.errors import TunekitError
+from tunekit.filters.base import FilterModel
 from tunekit.recipe import Recipe
+from tunekit.runs.build import build
 
 #: a run may plan to use at most this share of the machine's (or the GPU's) memory
 MEMORY_SHARE = 0.6
@@ -105,8 +107,6 @@ def preflight(recipe: Recipe, device: str) -> Any:
         where = f" {str(recipe.path)!r}" if recipe.path else ""
         raise TunekitError(f"recipe{where} has no [filter] table, so there is nothing to tune; add one, e.g. "
                            '[filter] kind = "coupling-matrix" preset = "paper-4" (tunekit list filter shows the kinds)')
-    from tunekit.filters.base import FilterModel
-
     model = _guarded("[filter]", lambda: recipe.build("filter", device=device))
     if not isinstance(model, FilterModel):
         raise TunekitError(f"[filter] kind = {recipe.component('filter').component.name!r}: {type(model).__name__} is not a "
@@ -120,8 +120,6 @@ def preflight(recipe: Recipe, device: str) -> Any:
         if recipe.has("observation"):
             _guarded("[observation]", lambda: recipe.build("observation", device=device))
         return None
-    from tunekit.experiment.training import build
-
     torch.manual_seed(recipe.seed)
     threads, previous = recipe.train.torch_threads, torch.get_num_threads()
     if threads is not None:

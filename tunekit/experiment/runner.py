@@ -14,8 +14,13 @@ import torch
 from rich.markup import escape
 
 from tunekit.errors import TunekitError
-from tunekit.runfolder import STATUS_COMPLETED, RunFolder
+from tunekit.experiment.preflight import preflight
+from tunekit.experiment.training import train
+from tunekit.plugins import get_plugins
 from tunekit.recipe import Recipe, load_recipe
+from tunekit.runfolder import STATUS_COMPLETED, RunFolder
+from tunekit.runs.checkpoint import check_resumable
+from tunekit.transfer.procedure import Transfer
 
 
 @dataclass
@@ -44,9 +49,6 @@ def run(
     console=None,
 ) -> RunResult:
     """Run a validated recipe into a new run folder, created once the preflight has built everything."""
-    from tunekit.experiment.preflight import preflight
-    from tunekit.plugins import get_plugins
-
     device = resolve_device(device or recipe.device)
     built = preflight(recipe, device)
     folder = RunFolder.create(recipe.name, root=runs_root, out=out)
@@ -59,8 +61,6 @@ def run(
 
 def resume(run_dir: str | Path, device: str | None = None, console=None) -> RunResult:
     """Continue an interrupted run from its last checkpoint."""
-    from tunekit.plugins import get_plugins
-
     folder = RunFolder.open(run_dir)
     info = folder.read_info()
     if info.get("status") == STATUS_COMPLETED:
@@ -79,8 +79,6 @@ def resume(run_dir: str | Path, device: str | None = None, console=None) -> RunR
     recipe = load_recipe(folder.recipe_path)
     device = resolve_device(device or info.get("device") or recipe.device)
     if recipe.has("agent"):  # refuse before run.json or metrics are touched
-        from tunekit.experiment.training import check_resumable
-
         check_resumable(recipe, folder)
     folder.start(recipe, get_plugins().versions(), device, resumed=True)
     with folder.recording():
@@ -91,8 +89,6 @@ def resume(run_dir: str | Path, device: str | None = None, console=None) -> RunR
 
 def _execute(recipe: Recipe, folder: RunFolder, device: str, console, resume: bool, built=None) -> dict[str, Any]:
     if recipe.has("agent"):
-        from tunekit.experiment.training import train
-
         return train(recipe, folder, device=device, console=console, resume=resume, built=built)
     return _without_agent(recipe, folder, device)
 
@@ -122,3 +118,24 @@ def _without_agent(recipe: Recipe, folder: RunFolder, device: str) -> dict[str, 
             summary["filter"]["tuned_worst_return_loss_db"] = float(model.spec.worst_return_loss_db(sweep)[0])
             summary["filter"]["tuned_passes_spec"] = bool(model.spec.passes(sweep)[0])
     return summary
+
+
+def run_transfer(recipe: Recipe, out: str | Path | None = None, runs_root: str | Path = "runs",
+                 device: str | None = None, console=None) -> RunResult:
+    """Run the transfer procedure of ``recipe`` (``tunekit.transfer.procedure``) into a new run folder."""
+    device = resolve_device(device or recipe.device)
+    threads = recipe.train.torch_threads if hasattr(recipe.train, "torch_threads") else None
+    previous = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        torch.manual_seed(recipe.seed)
+        experiment = Transfer(recipe, device=device, console=console)  # bad input fails before a folder exists
+        folder = RunFolder.create(recipe.name, root=runs_root, out=out)
+        folder.start(recipe, get_plugins().versions(), device)
+        with folder.recording():
+            summary = experiment.run(folder)
+            folder.write_summary(summary)
+        return RunResult(folder, summary)
+    finally:
+        torch.set_num_threads(previous)

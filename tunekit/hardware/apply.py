@@ -1,7 +1,7 @@
 """``tunekit apply``: tune one unit on a bench with the policy of a trained run.
 
-1. Read the run folder: ``recipe.toml``, the newest checkpoint (``checkpoints/final.pt``, else the
-   one ``LATEST`` names: agent state, observation fit, fingerprint) or, for a classical tuner
+1. Read the run folder with ``tunekit.runs.load_trained``: ``recipe.toml``, the newest checkpoint
+   (``checkpoints/final.pt``, else the one ``LATEST`` names: agent state, observation fit, fingerprint) or, for a classical tuner
    (``learns = False``), no checkpoint at all; ``observation.pt`` when the checkpoint has no fit.
 2. Build the bench from the bench file's ``[hardware]`` table. Where the bench leaves them out,
    the sweep grid and the spec are the trained filter's, so the observation sees what it was
@@ -38,11 +38,19 @@ from typing import Any
 import numpy as np
 import torch
 
-from tunekit.errors import TunekitError
-from tunekit.safety import load_tensors
+from tunekit.env.build import env_spec
+from tunekit.env.tuning_env import TuningEnv
+from tunekit.errors import TunekitError, unknown_name_message
 from tunekit.hardware.errors import BenchConfigError, HardwareError
 from tunekit.hardware.journal import last_positions as journal_positions
-from tunekit.hardware.journal import read_journal, write_touchstone
+from tunekit.hardware.journal import plain_json, read_journal, write_touchstone
+from tunekit.recipe import load_recipe
+from tunekit.runfolder import RunFolder
+from tunekit.runs.loading import TrainedRun, load_trained
+from tunekit.safety import load_tensors
+from tunekit.settings import EnvSettings
+from tunekit.transfer.inverse import InverseModel
+from tunekit.transfer.policy import TransferObservation, TransferredPolicy
 
 REPORT = "report.json"
 
@@ -66,50 +74,8 @@ class ApplyResult:
     report: dict[str, Any] = field(default_factory=dict)
 
 
-@dataclass
-class Policy:
-    """A trained run's policy, ready to act."""
-
-    recipe: Any
-    agent: Any
-    observation: Any
-    filter_model: Any
-    checkpoint: Path | None
-    fingerprint: dict[str, Any] | None
-    agent_state: dict[str, Any] | None
-
-
-def load_policy(run_dir: str | Path, device: str = "cpu") -> Policy:
-    """The recipe, agent (state not loaded yet: it needs the env), observation (fit loaded) of a run."""
-    from tunekit.runfolder import RunFolder
-    from tunekit.experiment.training import _load_checkpoint, _stored_observation
-    from tunekit.observations import PCA
-    from tunekit.recipe import load_recipe
-
-    folder = RunFolder.open(run_dir)
-    if not folder.recipe_path.exists():
-        raise TunekitError(f"run folder {str(run_dir)!r} has no recipe.toml; is it a tunekit run folder?")
-    recipe = load_recipe(folder.recipe_path)
-    agent_spec = recipe.component("agent")
-    checkpoint = folder.policy_checkpoint()
-    state = _load_checkpoint(checkpoint) if checkpoint is not None else None
-    agent = agent_spec.build(device=device)
-    if state is None and getattr(agent, "learns", True):
-        raise TunekitError(f"run {str(run_dir)!r} has no checkpoint (checkpoints/final.pt or LATEST); its "
-                           f"{agent_spec.component.name!r} agent must be trained first: tunekit run {folder.recipe_path}")
-    observation = recipe.build("observation", device=device) if recipe.has("observation") else PCA()
-    observation_state = state.get("observation") if state else _stored_observation(folder)
-    if observation_state:
-        observation.load_state_dict(dict(observation_state))
-    filter_model = recipe.build("filter", device=device)
-    return Policy(recipe, agent, observation, filter_model, checkpoint, state.get("fingerprint") if state else None,
-                  state.get("agent") if state else None)
-
-
 def load_bench(bench_path: str | Path, overrides=(), **changes):
     """The ``Bench`` of a bench file (a recipe with a ``[hardware]`` table of kind ``bench``)."""
-    from tunekit.recipe import load_recipe
-
     recipe = load_recipe(bench_path, list(overrides))
     spec = recipe.component("hardware")
     if spec.component.name != "bench":
@@ -132,10 +98,6 @@ class Transfer:
 
 def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | None = None) -> Transfer:
     """The mapping ``mapping`` (default: the one fitted on the most pairs) of a transfer run."""
-    from tunekit.runfolder import RunFolder
-    from tunekit.recipe import load_recipe
-    from tunekit.transfer.inverse import InverseModel
-
     folder = RunFolder.open(transfer_dir)
     recipe = load_recipe(folder.recipe_path)
     if "transfer" not in recipe.settings or not recipe.has("transfer"):
@@ -160,8 +122,6 @@ def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | 
                            "not the mapping table tunekit writes")
     label = mapping or f"{kind}-{max(settings.pairs)}"
     if label not in mappings:
-        from tunekit.errors import unknown_name_message
-
         raise TunekitError(f"--transfer {str(transfer_dir)!r}: " + unknown_name_message("mapping", label, mappings))
     strategy.load_state_dict(mappings[label])
     inverse = InverseModel.from_state_dict(load_tensors(inverse_path, "inverse model"),
@@ -175,14 +135,11 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     """Tune one unit (module docstring). Raises the bench's ``HardwareError`` after writing the report."""
     from rich.console import Console
 
-    from tunekit.env.tuning_env import TuningEnv
-    from tunekit.settings import EnvSettings
-    from tunekit.experiment.training import env_spec
-
     console = console or Console(stderr=True)
-    policy = load_policy(run_dir)
+    policy = load_trained(run_dir)
     transfer = load_transfer(transfer_dir, run_dir, mapping) if transfer_dir is not None else None
     recipe = policy.recipe
+    sim, agent, observation = policy.built.filter_model, policy.built.agent, policy.built.observation
     out = Path(out) if out is not None else Path(run_dir) / "apply" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     previous = _previous_report(out, resume)
     budget = max_steps or (recipe.eval.max_steps or recipe.env.max_steps)
@@ -193,7 +150,6 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
                            "give a larger --steps to go on")
 
     bench = load_bench(bench_path, overrides, **({"dry_run": True} if dry_run else {}))
-    sim = policy.filter_model
     f = sim.frequencies_mhz.detach().cpu().double().numpy()
     if hasattr(bench.vna, "use_grid"):
         bench.vna.use_grid(float(f[0]), float(f[-1]), int(f.shape[0]))
@@ -227,16 +183,12 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
         positions_trusted = True
         model = bench.filter_model(spec=spec, dtype=sim.dtype, reset_to="current")
         env_settings = {**recipe.env.model_dump(), "num_envs": 1, "max_steps": remaining, "randomize_units": False}
-        observation = policy.observation
         if transfer is not None:
-            from tunekit.transfer.policy import TransferObservation
-
-            observation = TransferObservation(policy.observation, transfer.inverse)
+            observation = TransferObservation(observation, transfer.inverse)
             move_scale = transfer.settings.max_move or float(np.max(bench.max_move))
             env_settings["step_size"] = move_scale
             report["transfer"] = {"folder": str(transfer.folder), "mapping": transfer.label, "move_scale": move_scale}
         env = bench_env(TuningEnv)(model, observation, {}, EnvSettings(**env_settings), seed=recipe.seed, auto_reset=False)
-        agent = policy.agent
         spec_for_agent = dataclasses.replace(env_spec(env), filter_model=sim)  # the design, not the bench
         if transfer is not None:  # the old agent sees the old observation and moves at the old step
             spec_for_agent = dataclasses.replace(spec_for_agent, observation_dim=int(observation.source_dim),
@@ -246,8 +198,6 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
             _check_fingerprint(policy, spec_for_agent)
             agent.load_state_dict(policy.agent_state)
         if transfer is not None:
-            from tunekit.transfer.policy import TransferredPolicy
-
             agent = TransferredPolicy(agent, transfer.strategy, observation, step_size=float(recipe.env.step_size),
                                       old_low=sim.screw_low.float(), old_high=sim.screw_high.float(),
                                       move_scale=env_settings["step_size"])
@@ -327,7 +277,7 @@ def bench_env(base):
     return BenchEnv
 
 
-def _check_fingerprint(policy: Policy, spec) -> None:
+def _check_fingerprint(policy: TrainedRun, spec) -> None:
     saved = policy.fingerprint or {}
     now = {"num_screws": spec.num_screws, "observation_dim": spec.observation_dim, "num_points": spec.num_points}
     for key, label in (("num_screws", "screws"), ("observation_dim", "observation features"), ("num_points", "sweep points")):
@@ -356,8 +306,6 @@ def _previous_report(out: Path, resume: bool) -> dict[str, Any] | None:
 
 
 def _write_report(out: Path, report: dict[str, Any]) -> None:
-    from tunekit.hardware.journal import plain_json
-
     tmp = out / ".report.json.tmp"
     tmp.write_text(json.dumps(plain_json(report), indent=2, allow_nan=False), encoding="utf-8")
     tmp.replace(out / REPORT)

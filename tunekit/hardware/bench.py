@@ -53,7 +53,7 @@ def _check_table(role: str):
 
     def check(table: dict[str, Any]) -> dict[str, Any]:
         from tunekit.plugins import registry
-        from tunekit.recipe import _validate_component
+        from tunekit.recipe import validate_component
 
         problems: list[str] = []
         hardware = registry("hardware")
@@ -61,7 +61,7 @@ def _check_table(role: str):
         if isinstance(kind, str) and kind in hardware and getattr(hardware.get(kind).cls, "role", None) != role:
             fitting = [c.name for c in hardware if getattr(c.cls, "role", None) == role]
             raise ValueError(f"kind {kind!r} is not a {role}; {role}s installed: {', '.join(fitting) or 'none'}")
-        spec = _validate_component("hardware", role, dict(table), _Plugins(), lambda path, msg: problems.append(f"{path}: {msg}"))
+        spec = validate_component("hardware", role, dict(table), _Plugins(), lambda path, msg: problems.append(f"{path}: {msg}"))
         if problems:
             raise ValueError("; ".join(problems))
         return {"kind": spec.component.name, **spec.params.model_dump()}

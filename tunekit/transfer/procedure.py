@@ -16,7 +16,7 @@ The procedure (Wang & Ou 2022, section 3.4 and Fig. 5; each step is recorded in 
    the strategy's mapping on the k pairs.
 5. **Transferring phase**: the old policy acts on the new unit through g and the mapping
    (``tunekit.transfer.policy``), evaluated with the shared protocol
-   (``tunekit.experiment.evaluation``): ``[transfer].episodes`` seeded starts (``test_seed``),
+   (``tunekit.env.evaluation``): ``[transfer].episodes`` seeded starts (``test_seed``),
    at most ``max_steps`` steps each, success when the spec holds.
 6. **Baselines** with the same budget: the old policy as is (``none``), the old agent trained
    on for k steps of the new unit (``fine-tune``), and a policy trained with domain randomisation
@@ -33,19 +33,24 @@ dropped.
 
 from __future__ import annotations
 
-import math
+import os
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from tunekit.contracts import ORACLE_FIELDS, EvalResult, finite_or_none
+from tunekit.data.dataset import read_dataset
+from tunekit.env.evaluation import evaluate
+from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
-from tunekit.safety import load_tensors
+from tunekit.recipe import Recipe
 from tunekit.runfolder import RunFolder
+from tunekit.runs.loading import TrainedRun, load_trained
+from tunekit.runs.loop import step_loop
+from tunekit.safety import load_tensors
 from tunekit.settings import EnvSettings, EvalSettings, TransferSettings
-from tunekit.recipe import Recipe, load_recipe
 from tunekit.transfer.inverse import InverseModel, dataset_tensors, sweep_inputs
 from tunekit.transfer.policy import TransferObservation, TransferredPolicy
 from tunekit.transfer.recorder import PAIRS_FILE
@@ -55,98 +60,8 @@ from tunekit.transfer.targets import TargetFilter
 FIGURE = "fig12_transfer.png"
 
 
-# ---------------------------------------------------------------------------------------------
-# the source run
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class Source:
-    """A trained run, loaded for transfer.
-
-    Attributes:
-        folder: the run folder.
-        recipe: its resolved recipe.
-        built: filter, observation (stored fit), rewards, env (1 env) and agent with trained weights.
-        checkpoint: the checkpoint file the agent came from.
-        state: the checkpoint's content.
-    """
-
-    folder: RunFolder
-    recipe: Recipe
-    built: Any
-    checkpoint: Path
-    state: dict[str, Any]
-
-    @property
-    def step_size(self) -> float:
-        return float(self.recipe.env.step_size)
-
-    @property
-    def unit_seed(self) -> int:
-        return int(self.recipe.env.unit_seed)
-
-    def fresh_agent(self, **param_changes: Any):
-        """A new agent of the source's kind with the trained state loaded in full (optimisers, replay, RNG)."""
-        from tunekit.experiment.training import build
-
-        recipe = self.recipe
-        if param_changes:
-            spec = recipe.component("agent")
-            known = {k: v for k, v in param_changes.items() if k in spec.component.params.model_fields}
-            spec = type(spec)(spec.path, spec.component, spec.params.model_copy(update=known))
-            recipe = _with_component(recipe, "agent", spec)
-        built = build(recipe, str(self.built.device), observation_state=self.state["observation"], num_envs=1)
-        built.agent.load_state_dict(self.state["agent"])
-        return built.agent
-
-
-def _with_component(recipe: Recipe, table: str, spec) -> Recipe:
-    import copy
-
-    out = copy.copy(recipe)
-    out.components = {**recipe.components, table: spec}
-    return out
-
-
-def load_source(path: str | Path, device: str = "cpu", key: str = "transfer.source") -> Source:
-    """Open a trained run folder and load its policy.
-
-    Raises:
-        TunekitError: not a run folder, no recipe, no agent, or no saved policy.
-    """
-    from tunekit.experiment.training import _load_checkpoint, build, check_fingerprint, load_policy_weights
-
-    path = Path(path)
-    if not path.is_dir():
-        raise TunekitError(f"{key} = {str(path)!r}: no such run folder (give the folder `tunekit run` wrote, e.g. runs/<name>-<time>)")
-    folder = RunFolder.open(path)
-    if not folder.recipe_path.is_file():
-        raise TunekitError(f"{key} = {str(path)!r}: the run folder has no recipe.toml, so its policy cannot be rebuilt")
-    recipe = load_recipe(folder.recipe_path)
-    if not recipe.has("agent"):
-        raise TunekitError(f"{key} = {str(path)!r}: the run trained no policy (its recipe has no [agent]); nothing to transfer")
-    checkpoint = folder.policy_checkpoint()
-    if checkpoint is None:
-        status = folder.read_info().get("status", "?")
-        raise TunekitError(
-            f"{key} = {str(path)!r}: the run holds no saved policy (no checkpoints/final.pt nor a periodic checkpoint; "
-            f"run status {status!r}). Let the training finish (tunekit run --resume {path}) or train anew"
-        )
-    state = _load_checkpoint(checkpoint)
-    built = build(recipe, device, observation_state=state["observation"], num_envs=1)
-    if not built.agent.learns:
-        raise TunekitError(f"{key} = {str(path)!r}: its agent {recipe.component('agent').component.name!r} is a tuner "
-                           "that does not learn a policy; there is nothing to transfer")
-    check_fingerprint(checkpoint, state["fingerprint"], built)
-    load_policy_weights(built.agent, state["agent"])
-    return Source(folder, recipe, built, checkpoint, state)
-
-
-def load_pairs(source: Source, pairs_file: str | None):
+def load_pairs(source: TrainedRun, pairs_file: str | None):
     """The inverse model's training pairs: ``pairs_file`` or ``<source>/pairs.h5``."""
-    from tunekit.data.dataset import read_dataset
-
     path = Path(pairs_file) if pairs_file else source.folder.path / PAIRS_FILE
     if not path.is_file():
         where = f"transfer.pairs_file = {str(path)!r} does not exist" if pairs_file else (
@@ -172,7 +87,7 @@ def load_pairs(source: Source, pairs_file: str | None):
 # ---------------------------------------------------------------------------------------------
 
 
-def build_target(recipe: Recipe, source: Source, settings: TransferSettings, device: str) -> tuple[TargetFilter, int]:
+def build_target(recipe: Recipe, source: TrainedRun, settings: TransferSettings, device: str) -> tuple[TargetFilter, int]:
     """The target filter model and its unit seed; another screw count or sweep is an error."""
     base = recipe.build("filter", device=device) if recipe.has("filter") else source.built.filter_model
     old = source.built.filter_model
@@ -222,7 +137,7 @@ class Transfer:
         self.recipe, self.device, self.console = recipe, device, console
         self.settings: TransferSettings = recipe.settings["transfer"]
         self.spec = recipe.component("transfer")
-        self.source = load_source(self.settings.source, device)
+        self.source = load_trained(self.settings.source, device, key="transfer.source", require_learned=True)
         self.target, self.unit_seed = build_target(recipe, self.source, self.settings, device)
         self.inverse: InverseModel | None = None
         # Read the pairs now, so that a source without them fails before a run folder exists.
@@ -281,18 +196,14 @@ class Transfer:
     def target_env(self, observation, num_envs: int, step_size: float | None = None, seed: int | None = None,
                    auto_reset: bool = False):
         """A ``TuningEnv`` on the new unit (default: the transfer env, step ``move_scale``, test seed)."""
-        from tunekit.env.tuning_env import TuningEnv
-
         settings = EnvSettings(num_envs=num_envs, max_steps=self.settings.max_steps,
                                step_size=step_size or self.move_scale, unit_seed=self.unit_seed,
                                randomize_units=False)  # the new unit is one unit
         return TuningEnv(self.target, observation, self.source.built.rewards, settings,
                          seed=self.settings.test_seed if seed is None else seed, auto_reset=auto_reset)
 
-    def evaluate(self, policy: TransferredPolicy, observation) -> dict[str, Any]:
+    def evaluate(self, policy: TransferredPolicy, observation) -> EvalResult:
         """The shared evaluation protocol on the new unit, plus the base-scale oracle."""
-        from tunekit.experiment.evaluation import evaluate
-
         s = self.settings
         env = self.target_env(observation, s.episodes)
         eval_settings = EvalSettings(episodes=s.episodes, max_steps=s.max_steps, seed=s.test_seed,
@@ -300,24 +211,25 @@ class Transfer:
         result = evaluate(env, policy, eval_settings)
         return self._with_base_oracle(env, result)
 
-    def _with_base_oracle(self, env, result: dict[str, Any]) -> dict[str, Any]:
-        for key in [k for k in result if k.startswith(("oracle_steps", "steps_over_oracle"))]:
-            del result[key]
+    def _with_base_oracle(self, env, result: EvalResult) -> EvalResult:
+        """``result`` with the evaluation's own oracle (new-unit steps) replaced by the base-scale one."""
+        for name in ORACLE_FIELDS:
+            setattr(result, name, None)
         tuned = self.target.base.tuned_screws(env.units)
-        per = result["per_episode"]
+        per = result.per_episode
         if tuned is None:
-            per["oracle_steps"] = [None] * len(per["steps"])
+            per.oracle_steps = [None] * len(per.steps)
             return result
         starts = self.target.to_base(env.start_screws).double()
         distance = (starts - tuned.double()).abs().amax(dim=1) / self.source.step_size
         oracle = torch.ceil(distance - 1e-6).clamp_min(0).to(torch.int64)
-        per["oracle_steps"] = oracle.tolist()
-        ok = [i for i, s in enumerate(per["success"]) if s]
-        result["oracle_steps_mean"] = float(oracle.double().mean())
+        per.oracle_steps = oracle.tolist()
+        ok = [i for i, s in enumerate(per.success) if s]
+        result.oracle_steps_mean = float(oracle.double().mean())
         if ok:
-            ratios = torch.tensor([per["steps"][i] / max(per["oracle_steps"][i], 1) for i in ok], dtype=torch.float64)
-            result["steps_over_oracle_mean"] = float(ratios.mean())
-            result["steps_over_oracle_median"] = float(ratios.median())
+            ratios = torch.tensor([per.steps[i] / max(per.oracle_steps[i], 1) for i in ok], dtype=torch.float64)
+            result.steps_over_oracle_mean = float(ratios.mean())
+            result.steps_over_oracle_median = float(ratios.median())
         return result
 
     def transferred(self, strategy: TransferStrategy, agent=None, observation=None) -> TransferredPolicy:
@@ -328,7 +240,7 @@ class Transfer:
                                  TransferObservation(source_obs, inverse), step_size=self.source.step_size,
                                  old_low=self.old_low, old_high=self.old_high, move_scale=self.move_scale)
 
-    def run_policy(self, strategy: TransferStrategy, agent=None, observation=None) -> dict[str, Any]:
+    def run_policy(self, strategy: TransferStrategy, agent=None, observation=None) -> EvalResult:
         policy = self.transferred(strategy, agent, observation)
         return self.evaluate(policy, policy.observation)
 
@@ -343,23 +255,23 @@ class Transfer:
             raise TunekitError("fine-tune needs an agent stepped by the loop (observe); this one drives its own loop")
         env = self.target_env(self.source.built.observation, 1, step_size=self.source.step_size,
                               seed=self.recipe.seed, auto_reset=True)
-        obs = env.get_observations()
-        episodes = successes = 0
-        for _ in range(steps):
-            actions = agent.act(obs, explore=True)
-            next_obs, rewards, dones, extras = env.step(actions)
-            agent.observe(obs, actions, rewards, extras["final_observation"], extras["terminated"] & dones, dones)
+        counts = {"steps": 0, "episodes": 0, "successes": 0}
+
+        def record(rewards, dones, extras, losses) -> None:
+            counts["steps"] += 1
             if dones.any():
-                agent.reset(dones.nonzero().squeeze(1))
-                episodes += int(dones.sum())
-                successes += int((extras["terminated"] & dones).sum())
-            obs = next_obs
+                counts["episodes"] += int(dones.sum())
+                counts["successes"] += int((extras["terminated"] & dones).sum())
+
+        step_loop(env, agent, lambda: counts["steps"] >= steps, record)
+        episodes, successes = counts["episodes"], counts["successes"]
         return agent, {"steps": steps, "episodes_finished": episodes, "episodes_tuned": successes,
                        "updates_per_step": changes.get("updates_per_step")}
 
     def randomized(self) -> tuple[Any, Any, dict[str, Any]]:
         """The domain-randomised policy of ``randomized_source`` and its observation, checked against the target."""
-        other = load_source(self.settings.randomized_source, self.device, key="transfer.randomized_source")
+        other = load_trained(self.settings.randomized_source, self.device, key="transfer.randomized_source",
+                             require_learned=True)
         if not other.recipe.env.randomize_units:
             raise TunekitError(f"transfer.randomized_source = {self.settings.randomized_source!r} was trained without "
                                "[env] randomize_units = true; the randomized baseline needs a domain-randomised policy")
@@ -467,19 +379,19 @@ class Transfer:
             "eval": {k: summary.get("eval", {}).get(k) for k in ("success_rate", "mean_steps", "episodes", "max_steps")},
         }
 
-    def _row(self, label: str, strategy: str, pairs: int, result: dict[str, Any], fit: dict | None = None) -> dict[str, Any]:
-        per = result["per_episode"]
+    def _row(self, label: str, strategy: str, pairs: int, result: EvalResult, fit: dict | None = None) -> dict[str, Any]:
+        per = result.per_episode
         row = {
             "mapping": label, "strategy": strategy, "pairs": pairs,
-            "success_rate": result["success_rate"], "successes": int(sum(per["success"])), "episodes": result["episodes"],
-            "mean_steps": _finite(result["steps_mean"]), "median_steps": _finite(result["steps_median"]),
-            "p90_steps": _finite(result["steps_p90"]), "mean_steps_all": result["steps_all_mean"],
-            "final_return_loss_db_mean": result["final_return_loss_db_mean"],
-            "limit_hits_mean": result["limit_hits_mean"], "clipped_moves": result["invalid_actions"],
-            "oracle_steps_mean": result.get("oracle_steps_mean"),
-            "steps_over_oracle_mean": result.get("steps_over_oracle_mean"),
-            "steps_over_oracle_median": result.get("steps_over_oracle_median"),
-            "steps": per["steps"], "success": per["success"],
+            "success_rate": result.success_rate, "successes": result.successes, "episodes": result.episodes,
+            "mean_steps": finite_or_none(result.steps_mean), "median_steps": finite_or_none(result.steps_median),
+            "p90_steps": finite_or_none(result.steps_p90), "mean_steps_all": result.steps_all_mean,
+            "final_return_loss_db_mean": result.final_return_loss_db_mean,
+            "limit_hits_mean": result.limit_hits_mean, "clipped_moves": result.invalid_actions,
+            "oracle_steps_mean": result.oracle_steps_mean,
+            "steps_over_oracle_mean": result.steps_over_oracle_mean,
+            "steps_over_oracle_median": result.steps_over_oracle_median,
+            "steps": per.steps, "success": per.success,
         }
         if fit is not None:
             row["fit"] = fit
@@ -488,42 +400,7 @@ class Transfer:
         return row
 
 
-def _finite(value: float | None) -> float | None:
-    return None if value is None or not math.isfinite(value) else value
-
-
 def _save(path: Path, state: Any) -> None:
-    import os
-
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save(state, tmp)
     os.replace(tmp, path)
-
-
-# ---------------------------------------------------------------------------------------------
-# the run
-# ---------------------------------------------------------------------------------------------
-
-
-def run_transfer(recipe: Recipe, out: str | Path | None = None, runs_root: str | Path = "runs",
-                 device: str | None = None, console=None):
-    """Run the transfer procedure of ``recipe`` into a new run folder; returns a ``RunResult``."""
-    from tunekit.experiment.runner import RunResult, resolve_device
-    from tunekit.plugins import get_plugins
-
-    device = resolve_device(device or recipe.device)
-    threads = recipe.train.torch_threads if hasattr(recipe.train, "torch_threads") else None
-    previous = torch.get_num_threads()
-    if threads is not None:
-        torch.set_num_threads(threads)
-    try:
-        torch.manual_seed(recipe.seed)
-        experiment = Transfer(recipe, device=device, console=console)  # bad input fails before a folder exists
-        folder = RunFolder.create(recipe.name, root=runs_root, out=out)
-        folder.start(recipe, get_plugins().versions(), device)
-        with folder.recording():
-            summary = experiment.run(folder)
-            folder.write_summary(summary)
-        return RunResult(folder, summary)
-    finally:
-        torch.set_num_threads(previous)

@@ -1,0 +1,149 @@
+"""Checkpoints of a training run: what they hold, how they are checked against a recipe, the stored
+observation fit, and the RNG and env state that make a resume continue bit for bit.
+
+A checkpoint (``checkpoints/last.pt``, ``checkpoints/final.pt``) is a dict: ``format``
+(``CHECKPOINT_FORMAT``), ``fingerprint`` (``tunekit.runs.build.fingerprint``), ``agent``,
+``observation``, ``env``, ``loop`` (``TrainingLoop.state_dict``) and ``rng``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from tunekit.contracts import AgentProtocol
+from tunekit.env.tuning_env import TuningEnv
+from tunekit.errors import TunekitError
+from tunekit.recipe import Recipe
+from tunekit.runfolder import RunFolder
+from tunekit.runs.build import Built, fingerprint
+from tunekit.safety import load_tensors
+
+CHECKPOINT_FORMAT = 1
+OBSERVATION_FILE = "observation.pt"  # the observation fit of a run, next to its checkpoints
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """The content of the training checkpoint ``path``; a clear error for any other file."""
+    state = load_tensors(path, "checkpoint")
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or "fingerprint" not in state:
+        raise TunekitError(f"{str(path)!r} is not a tunekit training checkpoint (format {CHECKPOINT_FORMAT})")
+    return state
+
+
+def describe_table(table: dict[str, Any]) -> str:
+    """``kind = 'coupling-matrix', preset = 'paper-4'``: a component table in a message or summary."""
+    head = [f"kind = {table.get('kind')!r}"]
+    if "preset" in table:
+        head.append(f"preset = {table['preset']!r}")
+    return ", ".join(head)
+
+
+def _parameters_set(value: Any) -> Any:
+    """A table less its unset (None) parameters, so a parameter added since a checkpoint was saved,
+    left at its default, does not make the checkpoint look like another filter's."""
+    return {k: v for k, v in value.items() if v is not None} if isinstance(value, dict) else value
+
+
+def check_fingerprint(path: Path | str, saved: dict[str, Any], built: Built) -> None:
+    """Refuse a checkpoint whose filter, agent or observation shape differs from ``built``."""
+    now = fingerprint(built)
+    for key, label in (("num_screws", "screws"), ("observation_dim", "observation features"),
+                       ("num_points", "sweep points"), ("agent", "agent kind"), ("filter", "filter")):
+        if _parameters_set(saved.get(key)) != _parameters_set(now[key]):
+            raise TunekitError(
+                f"checkpoint {str(path)!r} does not fit this recipe: its {label} {saved.get(key)!r} differ from "
+                f"{now[key]!r}; it was trained on another filter or observation"
+            )
+
+
+def check_resumable(recipe: Recipe, folder: RunFolder) -> Path:
+    """The checkpoint to resume from, or a ``TunekitError`` saying why this run cannot be resumed.
+
+    Runs before anything in the folder is touched.
+    """
+    if not recipe.has("agent"):
+        raise TunekitError(f"run {str(folder.path)!r} trains no agent (its recipe has no [agent]); there is nothing to resume")
+    path = folder.latest_checkpoint()
+    if path is None:
+        raise TunekitError(
+            f"run {str(folder.path)!r} has no checkpoint to resume from (it stopped before the first one, "
+            f"every train.checkpoint_every_episodes = {recipe.train.checkpoint_every_episodes} episodes); "
+            f"start it anew with: tunekit run {folder.recipe_path}"
+        )
+    state = load_checkpoint(path)
+    saved = state["fingerprint"]
+    filter_now = recipe.component("filter").resolved()
+    if saved["filter"] != filter_now:
+        raise TunekitError(
+            f"checkpoint {str(path)!r} was trained on another filter ({describe_table(saved['filter'])}) than this "
+            f"run's recipe ({describe_table(filter_now)}); it cannot continue this run"
+        )
+    agent_now = recipe.component("agent").component.name
+    if saved["agent"] != agent_now:
+        raise TunekitError(f"checkpoint {str(path)!r} holds a {saved['agent']!r} agent, this run's recipe a {agent_now!r} agent")
+    return path
+
+
+def load_policy_weights(agent: AgentProtocol, agent_state: dict[str, Any]) -> None:
+    """Load a checkpoint's networks into ``agent`` for acting: without replay and optimisers where the
+    agent can leave them out (``load_state_dict(..., weights_only=True)``)."""
+    if "weights_only" in inspect.signature(agent.load_state_dict).parameters:
+        agent.load_state_dict(agent_state, weights_only=True)
+    else:
+        agent.load_state_dict(agent_state)
+
+
+# -- the observation fit ------------------------------------------------------------------------
+
+
+def stored_observation(folder: RunFolder) -> dict[str, Any] | None:
+    """The observation fit a run stored (``observation.pt``), or None when it has none."""
+    path = folder.path / OBSERVATION_FILE
+    if not path.exists():
+        return None
+    state = load_tensors(path, "observation fit")
+    if not isinstance(state, dict):
+        raise TunekitError(f"observation fit {str(path)!r} holds a {type(state).__name__}, not the dict tunekit writes")
+    return state
+
+
+def store_observation(folder: RunFolder, observation) -> None:
+    """Write ``observation``'s fit into the run folder (atomically)."""
+    state = observation.state_dict()
+    path = folder.path / OBSERVATION_FILE
+    tmp = path.with_name(f".{OBSERVATION_FILE}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+# -- env and RNG state (for bit-for-bit resume) -----------------------------------------------------
+
+
+def env_state(env: TuningEnv) -> dict[str, Any]:
+    """The mutable state of a ``TuningEnv`` (CPU tensors)."""
+    return env.state_dict()
+
+
+def load_env_state(env: TuningEnv, state: dict[str, Any]) -> None:
+    """Restore what ``env_state`` returned into an env built from the same recipe."""
+    env.load_state_dict(state)
+
+
+def rng_state() -> dict[str, Any]:
+    """torch's CPU (and, once initialised, CUDA) RNG states."""
+    out = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        out["cuda"] = torch.cuda.get_rng_state_all()
+    return out
+
+
+def load_rng_state(state: dict[str, Any]) -> None:
+    """Restore what ``rng_state`` returned."""
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
