@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -62,6 +63,28 @@ def test_metrics_rows_tensorboard_and_plots_are_written(finished):
         assert (folder / "plots" / name).stat().st_size > 1000, name
     assert (folder / "observation.pt").exists()
     assert (folder / "checkpoints" / "final.pt").exists()
+
+
+PINNED = Path(__file__).with_name("pinned_tiny_run.json")  # written by main's code before the issue-16 split
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, float) or isinstance(b, float):
+        return b == pytest.approx(a, rel=1e-5, abs=1e-7)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def test_the_tiny_seeded_run_writes_the_pinned_metrics(finished):
+    """Refactoring must not change what a seeded run does: every row, key order and value, as pinned."""
+    folder, _ = finished
+    pinned, rows = json.loads(PINNED.read_text())["rows"], _rows(folder)
+    assert len(rows) == len(pinned)
+    for i, (want, got) in enumerate(zip(pinned, rows)):
+        assert list(got) == list(want), f"row {i}: keys {list(got)} differ from the pinned {list(want)}"
+        changed = {k: (want[k], got[k]) for k in want if not _close(want[k], got[k])}
+        assert not changed, f"row {i} ({want['type']}): pinned -> now {changed}"
 
 
 def test_episodes_to_converge_is_the_test_after_which_every_test_succeeded():
