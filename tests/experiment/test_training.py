@@ -14,7 +14,9 @@ from tunekit.errors import TunekitError
 from tunekit.experiment import runner
 from tunekit.events import listening
 from tunekit.runfolder import RunFolder
+from tunekit.env.evaluation import evaluate
 from tunekit.experiment.training import WALL_CLOCK_KEYS, train_summary
+from tunekit.runs import load_trained
 
 SUMMARY_KEYS = {
     "eval": ["success_rate", "mean_steps", "median_steps", "episodes", "oracle_ratio", "oracle_steps_mean",
@@ -85,6 +87,22 @@ def test_the_tiny_seeded_run_writes_the_pinned_metrics(finished):
         assert list(got) == list(want), f"row {i}: keys {list(got)} differ from the pinned {list(want)}"
         changed = {k: (want[k], got[k]) for k in want if not _close(want[k], got[k])}
         assert not changed, f"row {i} ({want['type']}): pinned -> now {changed}"
+
+
+def test_load_trained_gives_back_the_policy_the_run_evaluated(finished, tmp_path):
+    folder, summary = finished
+    trained = load_trained(folder)
+    assert trained.checkpoint.name == "final.pt" and trained.built.env.num_envs == 1
+    assert trained.fingerprint["agent"] == "td3" and trained.step_size == trained.recipe.env.step_size
+    torch.manual_seed(trained.recipe.seed)
+    assert evaluate(trained.built.env, trained.built.agent, trained.recipe.eval).summary() == summary["eval"]
+    bare = tmp_path / "bare"
+    shutil.copytree(folder, bare)
+    shutil.rmtree(bare / "checkpoints")
+    with pytest.raises(TunekitError, match="the run holds no saved policy"):
+        load_trained(bare)
+    with pytest.raises(TunekitError, match="transfer.source = .*: no such run folder"):
+        load_trained(tmp_path / "nowhere", key="transfer.source")
 
 
 def test_episodes_to_converge_is_the_test_after_which_every_test_succeeded():
