@@ -438,10 +438,10 @@ def _dead_pid() -> int:
 
 
 def _read_observation(tmp: pathlib.Path) -> None:
-    from tunekit.experiment.runfolder import RunFolder
-    from tunekit.experiment.training import _stored_observation
+    from tunekit.runfolder import RunFolder
+    from tunekit.runs.checkpoint import stored_observation
 
-    _stored_observation(RunFolder.open(tmp / "run"))
+    stored_observation(RunFolder.open(tmp / "run"))
 
 
 def secret_cases() -> list[Case]:

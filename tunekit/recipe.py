@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
 from tunekit.safety import SLUG_RULE, is_slug as _is_slug
-from tunekit.experiment.settings import (EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings,
+from tunekit.settings import (EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings,
                                          held_out_problem)
 from tunekit.registry import Component
 
@@ -445,7 +445,7 @@ def validate(
                 parsed = _validate_model(model, {k: raw.pop(k) for k in also if k in raw}, table, problem)
                 if parsed is not None:
                     settings[table] = parsed
-            spec = _validate_component(table, table, raw, plugins, problem, also)
+            spec = validate_component(table, table, raw, plugins, problem, also)
             if spec:
                 components[table] = spec
     rewards = tables.get("reward")
@@ -459,7 +459,7 @@ def validate(
             weight = _validate_model(RewardWeight, {k: table.pop(k) for k in RewardWeight.model_fields if k in table},
                                      dotted, problem)
             table.setdefault("kind", term)
-            spec = _validate_component("reward", dotted, table, plugins, problem, list(RewardWeight.model_fields))
+            spec = validate_component("reward", dotted, table, plugins, problem, list(RewardWeight.model_fields))
             if spec and weight is not None:
                 spec.weight = weight.weight
                 components[dotted] = spec
@@ -506,8 +506,10 @@ def validate(
     )
 
 
-def _validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem,
-                        also: list[str] = ()) -> ComponentTable | None:
+def validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem,
+                       also: list[str] = ()) -> ComponentTable | None:
+    """The ``ComponentTable`` of the component table ``table`` at ``dotted`` (its ``kind`` popped), or None
+    after reporting each problem through ``problem(path, message)``."""
     registry = plugins.registry(kind)
     name = table.pop("kind", None)
     if name is None:
