@@ -22,6 +22,7 @@ Usage::
     python benchmarks/bench_scale.py --device cuda --out runs/bench-scale
     python benchmarks/bench_scale.py --presets chebyshev-6 --seeds 1 --env-steps 4096 --episodes 10  # smoke run
     python benchmarks/bench_scale.py --agents coordinate-search                # the yardstick alone
+    python benchmarks/bench_scale.py --learner dagger                 # the DAgger recipes (<preset>-dagger.toml)
 
 Not a timed test: up to 30 minutes per run on a 2-core CPU (``--quick``: about 2-4 minutes per run).
 """
@@ -47,17 +48,19 @@ YARDSTICKS = {
 YARDSTICK_MAX_STEPS = 200  # classical tuners get twice a learner's 100 moves, as in recipes/agents/
 
 
-def recipe_path(preset: str) -> Path:
-    return ROOT / "recipes" / "scale" / f"{preset}.toml"
+def recipe_path(preset: str, learner: str = "ppo") -> Path:
+    """``recipes/scale/<preset>.toml`` (PPO) or ``recipes/scale/<preset>-<learner>.toml`` (e.g. dagger)."""
+    suffix = "" if learner == "ppo" else f"-{learner}"
+    return ROOT / "recipes" / "scale" / f"{preset}{suffix}.toml"
 
 
-def skip_reason(preset: str) -> str | None:
+def skip_reason(preset: str, learner: str = "ppo") -> str | None:
     """Why ``preset`` cannot be benchmarked here, or None."""
     from tunekit.errors import TunekitError
     from tunekit.filters.presets import PRESETS as REGISTERED
     from tunekit.recipe import load_recipe
 
-    path = recipe_path(preset)
+    path = recipe_path(preset, learner)
     if not path.exists():
         return f"no recipe {path.relative_to(ROOT)}"
     if preset not in REGISTERED:
@@ -82,16 +85,17 @@ def summary_row(preset: str, agent: str, seed: int | None, summary: dict) -> dic
     }
 
 
-def train_learner(preset: str, seed: int, overrides: list[str], root: Path, device: str) -> dict:
+def train_learner(preset: str, seed: int, overrides: list[str], root: Path, device: str, learner: str = "ppo") -> dict:
     from tunekit.experiment.runner import run
     from tunekit.recipe import load_recipe
 
-    recipe = load_recipe(recipe_path(preset), [f"seed={seed}", *overrides])
-    result = run(recipe, out=root / f"{preset}-seed{seed}", device=device)
+    recipe = load_recipe(recipe_path(preset, learner), [f"seed={seed}", *overrides])
+    result = run(recipe, out=root / f"{preset}-{learner}-seed{seed}", device=device)
     return summary_row(preset, recipe.component("agent").component.name, seed, result.summary)
 
 
-def run_yardstick(preset: str, name: str, overrides: list[str], root: Path, device: str) -> dict | None:
+def run_yardstick(preset: str, name: str, overrides: list[str], root: Path, device: str,
+                  learner: str = "ppo") -> dict | None:
     """A classical tuner on the recipe's filter and ``[eval]`` (same units and starts); None if not registered."""
     from tunekit.experiment.runner import run
     from tunekit.plugins import registry
@@ -99,11 +103,11 @@ def run_yardstick(preset: str, name: str, overrides: list[str], root: Path, devi
 
     if YARDSTICKS[name]["kind"] not in registry("agent"):
         return None
-    learner = load_recipe(recipe_path(preset), overrides)
-    data = {key: value for key, value in learner.data.items() if key not in ("train", "tune")}
+    recipe = load_recipe(recipe_path(preset, learner), overrides)
+    data = {key: value for key, value in recipe.data.items() if key not in ("train", "tune")}
     data["agent"] = dict(YARDSTICKS[name])
     data["observation"] = {"kind": "s11-db"}  # classical tuners read the measured groups, not the features
-    data["env"] = {**data.get("env", {}), "num_envs": learner.eval.num_envs, "max_steps": YARDSTICK_MAX_STEPS}
+    data["env"] = {**data.get("env", {}), "num_envs": recipe.eval.num_envs, "max_steps": YARDSTICK_MAX_STEPS}
     data["eval"] = {**data.get("eval", {}), "max_steps": YARDSTICK_MAX_STEPS}
     data["name"] = f"{preset}-{name}"
     result = run(recipe_from_dict(data), out=root / f"{preset}-{name}", device=device)
@@ -148,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help=f"a short budget: {' '.join(QUICK)}")
     parser.add_argument("--agents", nargs="+", default=["learner", *YARDSTICKS],
                         help="which agents: learner (the recipe's), coordinate-search, model-tuner")
+    parser.add_argument("--learner", default="ppo",
+                        help="which scale recipes train the learner: ppo (recipes/scale/<preset>.toml) or "
+                             "dagger (recipes/scale/<preset>-dagger.toml)")
     parser.add_argument("--env-steps", type=int, help="training budget of every learner run (train.env_steps)")
     parser.add_argument("--episodes", type=int, help="test episodes of the final and periodic tests")
     parser.add_argument("--device", default="cpu", help="torch device of every run (cpu, cuda)")
@@ -169,18 +176,18 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(args.out or tmp)
         root.mkdir(parents=True, exist_ok=True)
         for preset in args.presets:
-            reason = skip_reason(preset)
+            reason = skip_reason(preset, args.learner)
             if reason:
                 notes.append(f"skipped {preset}: {reason}")
                 print(notes[-1], file=sys.stderr, flush=True)
                 continue
             for seed in args.seeds if "learner" in args.agents else []:
                 start = time.perf_counter()
-                rows.append(train_learner(preset, seed, overrides, root, args.device))
+                rows.append(train_learner(preset, seed, overrides, root, args.device, args.learner))
                 print(f"{preset} seed {seed}: {json.dumps(rows[-1])} ({time.perf_counter() - start:.0f} s)",
                       file=sys.stderr, flush=True)
             for name in [a for a in YARDSTICKS if a in args.agents]:
-                row = run_yardstick(preset, name, overrides, root, args.device)
+                row = run_yardstick(preset, name, overrides, root, args.device, args.learner)
                 if row is None:
                     notes.append(f"{preset}: agent kind {YARDSTICKS[name]['kind']!r} is not registered; not compared")
                     continue

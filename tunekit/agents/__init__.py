@@ -2,6 +2,7 @@
 
 from tunekit.agents.base import Agent, EnvSpec
 from tunekit.agents.classical import CoordinateSearch, RandomSearch
+from tunekit.agents.dagger import DAgger
 from tunekit.agents.ddpg import DDPG
 from tunekit.agents.dqn import DQN
 from tunekit.agents.model_tuner import ModelTuner
@@ -9,7 +10,7 @@ from tunekit.agents.ppo import PPO
 from tunekit.agents.td3 import TD3
 from tunekit.hookspecs import hookimpl
 
-__all__ = ["Agent", "EnvSpec", "DDPG", "TD3", "DQN", "PPO", "CoordinateSearch", "RandomSearch", "ModelTuner"]
+__all__ = ["Agent", "EnvSpec", "DDPG", "TD3", "DQN", "PPO", "CoordinateSearch", "RandomSearch", "ModelTuner", "DAgger"]
 
 
 @hookimpl
@@ -21,3 +22,4 @@ def register_agents(register):
     register(CoordinateSearch, "coordinate-search")
     register(RandomSearch, "random-search")
     register(ModelTuner, "model-tuner")
+    register(DAgger, "dagger")

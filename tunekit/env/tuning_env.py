@@ -463,6 +463,20 @@ class TuningEnv(VecEnv):
         return torch.ceil(distance - 1e-6).clamp_min(0).to(torch.int64)
 
     @torch.no_grad()
+    def oracle_action(self) -> torch.Tensor | None:
+        """``(n, m)`` the z*-aware oracle's next move from the current screws, in action units.
+
+        Every screw toward its unit's tuned position ``z*`` by at most one ``step_size``:
+        ``clamp((z* - z) / step_size, -1, 1)``, the move ``oracle_steps`` makes. A privileged
+        teacher for learners trained in simulation (``tunekit.agents.dagger``); it is never part of
+        an observation. None when the model does not know ``z*`` (measured data, a bench).
+        """
+        tuned = self.tuned_screws()
+        if tuned is None:
+            return None
+        return ((tuned.to(self.screws) - self.screws) / self.step_size).clamp(-1.0, 1.0)
+
+    @torch.no_grad()
     def oracle_steps(self) -> torch.Tensor | None:
         """``(n,)`` int64 moves of the z*-aware straight-line tuner from the current starts.
 
