@@ -1,7 +1,7 @@
 """Tuning every unit of the designs that are built: the scale recipes, 3 seeds, held-out units.
 
-Trains each ``recipes/scale/<preset>.toml`` once per seed (``tunekit run`` in-process) and, in the
-same run, evaluates the classical yardstick (``coordinate-search``) and, when its kind is
+Trains each ``recipes/scale/<preset>-dagger.toml`` (``--learner ppo``: ``<preset>.toml``) once per
+seed (``tunekit run`` in-process) and, in the same run, evaluates the classical yardstick (``coordinate-search``) and, when its kind is
 registered, the diagnosis-based ``model-tuner`` with the recipe's own ``[eval]`` table: the same
 held-out units (drawn from a stream training never uses) and the same starts for every agent.
 
@@ -22,7 +22,7 @@ Usage::
     python benchmarks/bench_scale.py --device cuda --out runs/bench-scale
     python benchmarks/bench_scale.py --presets chebyshev-6 --seeds 1 --env-steps 4096 --episodes 10  # smoke run
     python benchmarks/bench_scale.py --agents coordinate-search                # the yardstick alone
-    python benchmarks/bench_scale.py --learner dagger                 # the DAgger recipes (<preset>-dagger.toml)
+    python benchmarks/bench_scale.py --learner ppo                    # the PPO recipes (<preset>.toml)
 
 Not a timed test: up to 30 minutes per run on a 2-core CPU (``--quick``: about 2-4 minutes per run).
 """
@@ -152,9 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help=f"a short budget: {' '.join(QUICK)}")
     parser.add_argument("--agents", nargs="+", default=["learner", *YARDSTICKS],
                         help="which agents: learner (the recipe's), coordinate-search, model-tuner")
-    parser.add_argument("--learner", default="ppo",
-                        help="which scale recipes train the learner: ppo (recipes/scale/<preset>.toml) or "
-                             "dagger (recipes/scale/<preset>-dagger.toml)")
+    parser.add_argument("--learner", default="dagger",
+                        help="which scale recipes train the learner: dagger (recipes/scale/<preset>-dagger.toml, "
+                             "the default) or ppo (recipes/scale/<preset>.toml)")
     parser.add_argument("--env-steps", type=int, help="training budget of every learner run (train.env_steps)")
     parser.add_argument("--episodes", type=int, help="test episodes of the final and periodic tests")
     parser.add_argument("--device", default="cpu", help="torch device of every run (cpu, cuda)")
