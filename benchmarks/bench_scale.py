@@ -1,6 +1,6 @@
 """Tuning every unit of the designs that are built: the scale recipes, 3 seeds, held-out units.
 
-Trains each ``recipes/scale/<preset>-dagger.toml`` (``--learner ppo``: ``<preset>.toml``) once per
+Trains each ``recipes/scale/<preset>.toml`` (the DAgger student; ``--learner ppo``: ``<preset>-ppo.toml``) once per
 seed (``tunekit run`` in-process) and, in the same run, evaluates the classical yardstick (``coordinate-search``) and, when its kind is
 registered, the diagnosis-based ``model-tuner`` with the recipe's own ``[eval]`` table: the same
 held-out units (drawn from a stream training never uses) and the same starts for every agent.
@@ -48,13 +48,13 @@ YARDSTICKS = {
 YARDSTICK_MAX_STEPS = 200  # classical tuners get twice a learner's 100 moves, as in recipes/agents/
 
 
-def recipe_path(preset: str, learner: str = "ppo") -> Path:
-    """``recipes/scale/<preset>.toml`` (PPO) or ``recipes/scale/<preset>-<learner>.toml`` (e.g. dagger)."""
-    suffix = "" if learner == "ppo" else f"-{learner}"
+def recipe_path(preset: str, learner: str = "dagger") -> Path:
+    """``recipes/scale/<preset>.toml`` (the DAgger student) or ``recipes/scale/<preset>-<learner>.toml`` (e.g. ppo)."""
+    suffix = "" if learner == "dagger" else f"-{learner}"
     return ROOT / "recipes" / "scale" / f"{preset}{suffix}.toml"
 
 
-def skip_reason(preset: str, learner: str = "ppo") -> str | None:
+def skip_reason(preset: str, learner: str = "dagger") -> str | None:
     """Why ``preset`` cannot be benchmarked here, or None."""
     from tunekit.errors import TunekitError
     from tunekit.filters.presets import PRESETS as REGISTERED
@@ -85,7 +85,7 @@ def summary_row(preset: str, agent: str, seed: int | None, summary: dict) -> dic
     }
 
 
-def train_learner(preset: str, seed: int, overrides: list[str], root: Path, device: str, learner: str = "ppo") -> dict:
+def train_learner(preset: str, seed: int, overrides: list[str], root: Path, device: str, learner: str = "dagger") -> dict:
     from tunekit.experiment.runner import run
     from tunekit.recipe import load_recipe
 
@@ -95,7 +95,7 @@ def train_learner(preset: str, seed: int, overrides: list[str], root: Path, devi
 
 
 def run_yardstick(preset: str, name: str, overrides: list[str], root: Path, device: str,
-                  learner: str = "ppo") -> dict | None:
+                  learner: str = "dagger") -> dict | None:
     """A classical tuner on the recipe's filter and ``[eval]`` (same units and starts); None if not registered."""
     from tunekit.experiment.runner import run
     from tunekit.plugins import registry
@@ -153,8 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--agents", nargs="+", default=["learner", *YARDSTICKS],
                         help="which agents: learner (the recipe's), coordinate-search, model-tuner")
     parser.add_argument("--learner", default="dagger",
-                        help="which scale recipes train the learner: dagger (recipes/scale/<preset>-dagger.toml, "
-                             "the default) or ppo (recipes/scale/<preset>.toml)")
+                        help="which scale recipes train the learner: dagger (recipes/scale/<preset>.toml, "
+                             "the default) or ppo (recipes/scale/<preset>-ppo.toml)")
     parser.add_argument("--env-steps", type=int, help="training budget of every learner run (train.env_steps)")
     parser.add_argument("--episodes", type=int, help="test episodes of the final and periodic tests")
     parser.add_argument("--device", default="cpu", help="torch device of every run (cpu, cuda)")
