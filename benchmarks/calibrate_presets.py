@@ -6,7 +6,8 @@
 For each preset, in float64:
   units pass at z*   share of seeded units whose tuned positions meet the spec, and the worst margin
   corners            worst in-band return loss with every screw at its low limit, and at its high
-                     limit: the nominal unit, and median / max over the seeded units
+                     limit: the nominal unit, and median / max over the seeded units (and the unit
+                     2 standard deviations of the spread out that the constructor checks)
   random starts      median worst in-band return loss at the random starts
   basin              half-width h of the cube z* +- h where 95 % of sampled points pass (nominal unit)
   axis basin         smallest over screws of how far one screw alone may move and still pass
@@ -132,9 +133,12 @@ def main():
         start_pass = model.spec.passes(start_sweep).double().mean().item()
         start_rl = model.spec.worst_return_loss_db(start_sweep).median().item()
         corner_text = []
-        for label, corner, nominal_rl in zip(("low", "high"), (model.screw_low, model.screw_high), model.corner_return_loss_db()):
+        corners = zip(("low", "high"), (model.screw_low, model.screw_high), model.corner_return_loss_db(),
+                      model.corner_spread_return_loss_db())
+        for label, corner, nominal_rl, spread_rl in corners:
             rl = model.spec.worst_return_loss_db(model.measure(corner.expand(args.units, -1), units))
-            corner_text.append(f"{label} {nominal_rl:.2f} / {rl.median().item():.2f} / {rl.max().item():.2f}")
+            corner_text.append(f"{label} {nominal_rl:.2f} / {rl.median().item():.2f} / {rl.max().item():.2f} "
+                               f"(2-sigma unit {spread_rl:.2f})")
         oracle = torch.ceil((start - target).abs().max(dim=1).values / STEP)
         z, to_spec = start.clone(), torch.zeros(args.starts)
         done = passes(model, z, start_units)

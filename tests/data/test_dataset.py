@@ -61,7 +61,7 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
     path = tmp_path / "pairs.h5"
     sample_easy(path, 10)
     with pytest.raises(DatasetError, match="cannot be resumed.*filter"):
-        sample_easy(path, 20, sensitivity=0.6)
+        sample_easy(path, 20, sensitivity=0.8)
     with pytest.raises(DatasetError, match="chunk_pairs"):
         sample_easy(path, 20, chunk_pairs=32)
     assert read_dataset(path).num_pairs == 10

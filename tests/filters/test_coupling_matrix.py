@@ -39,12 +39,35 @@ def test_every_preset_is_far_out_of_tune_with_all_screws_at_one_end_of_their_tra
     for corner, reported in zip((model.screw_low, model.screw_high), model.corner_return_loss_db()):
         measured = float(nominal.spec.worst_return_loss_db(nominal.measure(corner[None], unit))[0])
         assert measured == pytest.approx(reported, abs=1e-9) and measured <= 3.0
+        # ... and so is every one of 200 manufactured units, not only the nominal one
+        units = model.units(torch.arange(200))
+        corner_rl = model.spec.worst_return_loss_db(model.measure(corner.expand(200, -1), units))
+        assert corner_rl.max() <= 3.0
         # a screw set pushed to one end is worse than a typical random start, never a near-tuned trap
-        units = model.units(torch.arange(64))
-        corner_rl = model.spec.worst_return_loss_db(model.measure(corner.expand(64, -1), units))
-        starts = model.sample_screws(64, torch.Generator().manual_seed(1))
+        starts = model.sample_screws(200, torch.Generator().manual_seed(1))
         start_rl = model.spec.worst_return_loss_db(model.measure(starts, units))
         assert corner_rl.median() < start_rl.median()
+
+
+def test_the_corner_check_covers_the_manufacturing_spread_not_only_the_nominal_unit():
+    # the old easy-2 (sensitivity 0.55, offset spread 0.5): the nominal unit is at 2.7 dB at the low
+    # corner, but units tuned nearer that end stay up to 5.3 dB there (the worst of 200): refused ...
+    old = {"preset": "easy-2", "offset_spread": 0.5, "sensitivity_spread": 0.1, "nonlinearity": 0.05}
+    with pytest.raises(FilterParameterError) as info:
+        CouplingMatrixFilter(**old, sensitivity=0.55)
+    text = str(info.value)
+    assert "filter.sensitivity: 0.55" in text and "2 standard deviations" in text and "2.73 dB for the nominal" in text
+    needed = float(text.split("valid range is sensitivity >= ")[1].split(",")[0])
+    assert 0.6 < needed < 0.8
+    # ... and the range it names is the one that holds
+    CouplingMatrixFilter(**old, sensitivity=needed * 1.01)
+    # without a spread, only the nominal unit is checked
+    model = CouplingMatrixFilter(preset="easy-2", sensitivity=0.55, offset_spread=0, sensitivity_spread=0)
+    assert model.corner_spread_return_loss_db() == pytest.approx(model.corner_return_loss_db(), abs=1e-12)
+    # the spread unit is at least as near tuned as the nominal one at both corners
+    paper = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    for spread, nominal in zip(paper.corner_spread_return_loss_db(), paper.corner_return_loss_db()):
+        assert spread >= nominal
 
 
 def test_cavity_12_follows_the_ku_band_waveguide_filter():
@@ -105,7 +128,8 @@ def test_without_a_preset_the_parameters_alone_build_a_filter():
 
 def test_an_explicit_matrix_replaces_the_synthesis():
     matrix = chebyshev_chain_matrix(3, 26.0).tolist()
-    model = CouplingMatrixFilter(matrix=matrix, dtype="float64")
+    # paper-4's screws (sensitivity 0.35) leave 3-pole units near-tuned at the low corner: bite harder
+    model = CouplingMatrixFilter(matrix=matrix, sensitivity=0.5, dtype="float64")
     assert model.order == 3 and model.num_screws == 3
     assert torch.equal(model.ideal_matrix, torch.tensor(matrix, dtype=torch.float64))
 

@@ -68,7 +68,10 @@ def test_per_resonator_loss_matches_a_numpy_solve_and_the_direct_path():
 def test_equal_per_resonator_q_is_the_uniform_q_and_a_poor_resonator_costs_insertion_loss():
     uniform = CouplingMatrixFilter(dtype="float64")
     listed = CouplingMatrixFilter(q_unloaded=[3000.0] * 4, dtype="float64")
-    poor = CouplingMatrixFilter(q_unloaded=[3000.0, 500.0, 3000.0, 3000.0], return_loss_db=15.0, dtype="float64")
+    # a lossy resonator absorbs, so a detuned corner reflects less: its screws must bite a little harder
+    poor = CouplingMatrixFilter(
+        q_unloaded=[3000.0, 500.0, 3000.0, 3000.0], return_loss_db=15.0, sensitivity=0.4, dtype="float64"
+    )
     design = uniform.ideal_matrix[None]
     a, b, c = uniform.sweep(design), listed.sweep(design), poor.sweep(design)
     torch.testing.assert_close(a.s21, b.s21, rtol=0, atol=1e-12)
@@ -132,7 +135,8 @@ def test_non_resonating_nodes_need_an_explicit_matrix_and_must_exist():
 
 
 def test_port_coupling_screws_move_the_input_and_output_couplings():
-    model = CouplingMatrixFilter(port_coupling_screws=True, dtype="float64", sensitivity_spread=0.0)
+    # sensitivity 0.4: at paper-4's 0.35 a unit 2 sigma out stays at 3.06 dB at the low corner
+    model = CouplingMatrixFilter(port_coupling_screws=True, dtype="float64", sensitivity_spread=0.0, sensitivity=0.4)
     assert model.screw_names == ["R1", "R2", "R3", "R4", "CS-1", "C4-L"]
     units = model.units([3])
     tuned = model.tuned_screws(units)

@@ -39,6 +39,9 @@ from tunekit.filters.synthesis import generalised_chebyshev_matrix, matrix_probl
 # A screw set pushed to one end of its travel must leave the filter far out of tune: its worst
 # in-band return loss at most this, dB (a real detuned filter reflects almost everything in band).
 CORNER_RETURN_LOSS_DB = 3.0
+# ... and not only for the nominal unit: also for a unit this many standard deviations of the
+# manufacturing spread out in the direction that brings the corner nearest to tune.
+CORNER_SPREAD_SIGMAS = 2.0
 
 
 class FilterParameterError(TunekitError):
@@ -372,50 +375,110 @@ class CouplingMatrixFilter(FilterModel):
     def corner_return_loss_db(self, sensitivity: float | None = None) -> tuple[float, float]:
         """Worst in-band return loss (dB) of the nominal unit with every screw at its low limit,
         and with every screw at its high limit; at another resonator ``sensitivity`` if given."""
+        low, high = self._corner_return_loss_db(sensitivity, 0.0)
+        return low, high
+
+    def corner_spread_return_loss_db(
+        self, sensitivity: float | None = None, sigmas: float = CORNER_SPREAD_SIGMAS
+    ) -> tuple[float, float]:
+        """Worst in-band return loss (dB) at the low and the high corner of the unit ``sigmas``
+        standard deviations of the manufacturing spread out in the direction that most un-detunes
+        that corner (its tuned positions nearer the corner, its screws biting less).
+
+        The corner's return loss is nearly linear in the unit's standardised draws ``x`` (tuned
+        positions ``z* = offset_spread * x``, log sensitivities ``sensitivity_spread * x``): with
+        gradient ``g`` (forward differences), a unit's corner has standard deviation ``|g|`` over
+        units, and the point ``x = sigmas * g / |g|`` (tuned positions kept inside ``tuned_margin``)
+        is the most likely unit at which it reaches ``sigmas`` of them. With no spread this is the
+        nominal unit (``corner_return_loss_db``).
+        """
+        low, high = self._corner_return_loss_db(sensitivity, sigmas)
+        return low, high
+
+    def _corner_return_loss_db(self, sensitivity: float | None, sigmas: float) -> tuple[float, float]:
         model = self.screw_model
         if sensitivity is not None:
             values = {**self.values, "sensitivity": sensitivity}
             model = _screws(values, {}, self.design, [])
         v = self.values
-        nominal = manufacture(
-            torch.zeros(1, dtype=torch.int64), self.design, model, offset_spread=0.0, sensitivity_spread=0.0,
-            coupling_error=0.0, tuned_margin=float(v["tuned_margin"]), dtype=torch.float64, device=torch.device("cpu"),
-        )
-        corners = torch.as_tensor(np.stack((model.low, model.high)), dtype=torch.float64)
-        matrix = screw_matrix(corners, nominal, torch.as_tensor(self.design), screw_basis(model, torch.float64, corners.device))
+        m = model.num_screws
+        middle = 0.5 * (model.low + model.high)
+        tuned_low = np.minimum(model.low + float(v["tuned_margin"]), middle)
+        tuned_high = np.maximum(model.high - float(v["tuned_margin"]), middle)
+        nominal_tuned = np.clip(np.zeros(m), tuned_low, tuned_high)
+        spreads = np.concatenate((np.full(m, float(v["offset_spread"])), np.full(m, float(v["sensitivity_spread"]))))
+        basis = screw_basis(model, torch.float64, torch.device("cpu"))
         frequencies = self.plan.frequencies_mhz()
-        s = self._response(matrix, self.plan.lam(frequencies))
-        sweep = Sweep(frequencies, s.s11, s.s21, s.s22)
-        low, high = self.spec.worst_return_loss_db(sweep).tolist()
-        return low, high
+        lam = self.plan.lam(frequencies)
+
+        def corner_rl(corner: np.ndarray, draws: np.ndarray) -> np.ndarray:
+            """``(k,)`` corner return loss of the units at ``(k, 2m)`` standardised draws."""
+            shift = draws * spreads
+            tuned = np.clip(nominal_tuned + shift[:, :m], tuned_low, tuned_high)
+            units = TensorDict(
+                {
+                    "tuned_screws": torch.as_tensor(tuned),
+                    "sensitivity": torch.as_tensor(np.exp(shift[:, m:])),
+                    "coupling_error": torch.zeros(len(draws), *self.design.shape, dtype=torch.float64),
+                },
+                batch_size=[len(draws)],
+            )
+            screws = torch.as_tensor(np.broadcast_to(corner, (len(draws), m)).copy())
+            s = self._response(screw_matrix(screws, units, torch.as_tensor(self.design), basis), lam)
+            return self.spec.worst_return_loss_db(Sweep(frequencies, s.s11, s.s21, s.s22)).numpy()
+
+        result = []
+        for corner in (model.low, model.high):
+            if sigmas == 0.0 or not spreads.any():
+                result.append(float(corner_rl(corner, np.zeros((1, 2 * m)))[0]))
+                continue
+            step = 0.25
+            probes = np.concatenate((np.zeros((1, 2 * m)), step * np.eye(2 * m)))
+            rl = corner_rl(corner, probes)
+            gradient = (rl[1:] - rl[0]) / step * (spreads > 0)
+            norm = float(np.linalg.norm(gradient))
+            draws = np.zeros((1, 2 * m)) if norm == 0.0 else sigmas * gradient[None] / norm
+            result.append(float(max(corner_rl(corner, draws)[0], rl[0])))
+        return result[0], result[1]
 
     def _check_corners(self) -> None:
-        """Screws that cannot detune the filter make a corner of the screw box a near-tuned trap."""
-        low, high = self.corner_return_loss_db()
+        """Screws that cannot detune the filter make a corner of the screw box a near-tuned trap.
+
+        Checked at the nominal unit and at ``CORNER_SPREAD_SIGMAS`` of the manufacturing spread
+        (``corner_spread_return_loss_db``), so the corners hold over the units, not only the nominal.
+        """
+        low, high = self.corner_spread_return_loss_db()
         if max(low, high) <= CORNER_RETURN_LOSS_DB:
             return
         which = "low (all screws at their low limit)" if low > high else "high (all screws at their high limit)"
         sensitivity = float(self.values["sensitivity"])
+
+        def holds(value: float) -> bool:
+            return max(self.corner_spread_return_loss_db(value)) <= CORNER_RETURN_LOSS_DB
+
         needed = None
         for factor in 1.25 ** np.arange(1, 32):
-            if max(self.corner_return_loss_db(sensitivity * factor)) <= CORNER_RETURN_LOSS_DB:
+            if holds(sensitivity * factor):
                 lo, hi = sensitivity * factor / 1.25, sensitivity * factor
                 for _ in range(12):
                     mid = 0.5 * (lo + hi)
-                    lo, hi = (lo, mid) if max(self.corner_return_loss_db(mid)) <= CORNER_RETURN_LOSS_DB else (mid, hi)
+                    lo, hi = (lo, mid) if holds(mid) else (mid, hi)
                 needed = hi
                 break
         valid = (
-            f"with these screw limits, leakage and nonlinearity the valid range is sensitivity >= {needed:.4g}"
+            f"with these screw limits, leakage, nonlinearity and spreads the valid range is sensitivity >= {needed:.4g}"
             if needed is not None
             else "no sensitivity up to 800 times this one does it; lower filter.leakage or filter.nonlinearity"
         )
+        nominal = max(self.corner_return_loss_db())
         raise FilterParameterError(
             [
-                f"filter.sensitivity: {sensitivity:g} leaves the nominal unit near-tuned at the {which} corner of "
-                f"the screw travel: worst in-band return loss {max(low, high):.2f} dB, but a screw set pushed to "
-                f"one end must leave the filter far out of tune (<= {CORNER_RETURN_LOSS_DB:g} dB); {valid}, or "
-                "widen filter.screw_limit / filter.screw_limits"
+                f"filter.sensitivity: {sensitivity:g} leaves units near-tuned at the {which} corner of the screw "
+                f"travel: worst in-band return loss {max(low, high):.2f} dB for a unit {CORNER_SPREAD_SIGMAS:g} standard "
+                f"deviations out in filter.offset_spread / filter.sensitivity_spread ({nominal:.2f} dB for the nominal "
+                f"unit), but a screw set pushed to one end must leave the filter far out of tune "
+                f"(<= {CORNER_RETURN_LOSS_DB:g} dB); {valid}, or lower filter.offset_spread / "
+                "filter.sensitivity_spread, or widen filter.screw_limit / filter.screw_limits"
             ]
         )
 

@@ -12,7 +12,8 @@ the sources of each target are in ``docs/physics.md``, sections "Screw model" an
 - *basin*: half-width h (screw units) of the cube z* +- h in which 95 % of sampled points pass,
   for the nominal unit; *axis*: how far one screw alone may move and still pass;
 - *corners*: worst in-band return loss (dB) with every screw at its low limit / at its high
-  limit: the nominal unit (checked at construction, <= 3 dB) and the worst of the 200 units;
+  limit: the nominal unit, the median and the worst of the 200 units (all <= 3 dB), and the
+  2-sigma unit the constructor checks (<= 3 dB);
 - *random*: median worst in-band return loss at the random starts (dB), share already passing;
 - *oracle steps*: moves of a tuner that knows z*, moves every screw straight at it by at most 0.25
   per step and stops at the first passing state (p10 / median / p90);
@@ -21,14 +22,17 @@ the sources of each target are in ``docs/physics.md``, sections "Screw model" an
   most reduces the paper's distance to the spec line, halves the step when none helps): share that
   reaches the spec within 200 moves, median moves when it does.
 
-  preset       screws  margin   basin, axis  corners nominal (worst)   random       oracle    to z-star greedy
-  paper-4      4       +5.1 dB  0.20, 0.25   0.9 (3.0) / 0.3 (1.1)     3.0 dB, 0 %  6/9/12    7/11/14   83 %, 22
-  easy-2       2       +7.1 dB  0.89, 1.05   2.7 (5.3) / 1.5 (3.3)     6.0 dB, 11 % 0/5/9     4/9/13    100 %, 6
-  chebyshev-6  11      +4.3 dB  0.20, 0.32   0.2 (0.3) / 0.9 (4.6)     3.3 dB, 0 %  8/10/13   10/13/15  86 %, 53
-  folded-4-2   4       +1.0 dB  0.19, 0.26   1.4 (4.8) / 0.5 (2.1)     6.4 dB, 0.3% 6/9/12    7/11/14   84 %, 20
-  folded-6-2   6       +1.9 dB  0.22, 0.35   0.6 (2.1) / 0.4 (1.1)     5.0 dB, 0 %  6/10/12   9/12/15   87 %, 29
-  chebyshev-8  8       +5.7 dB  0.21, 0.35   0.6 (2.0) / 0.3 (0.5)     3.8 dB, 0 %  7/10/12   10/12/15  98 %, 40
-  cavity-12    23      +5.4 dB  0.19, 0.38   1.0 (1.3) / 1.7 (2.9)     3.6 dB, 0 %  9/11/13   12/14/16  -
+  preset       screws  margin   basin, axis  corners low / high: nominal/median/max  random       oracle    to z-star greedy
+  paper-4      4       +5.1 dB  0.20, 0.25   0.9/0.9/3.0 (2.5)  0.3/0.3/1.1 (0.8)    3.0 dB, 0 %  6/9/12    7/11/14   83 %, 22
+  easy-2       2       +7.1 dB  0.90, 1.08   2.4/2.4/2.9 (2.8)  1.8/1.8/2.3 (2.2)    6.1 dB, 11 % 0/5/8     4/9/12    100 %, 6
+  chebyshev-6  11      +4.3 dB  0.20, 0.32   0.2/0.2/0.3 (0.3)  0.9/0.9/2.8 (2.0)    3.3 dB, 0 %  7/10/12   10/12/14  86 %, 50
+  folded-4-2   4       +1.0 dB  0.17, 0.23   0.9/0.9/2.6 (2.2)  0.3/0.3/0.9 (0.7)    5.7 dB, 0.2% 6/9/12    7/11/13   79 %, 20
+  folded-6-2   6       +1.9 dB  0.22, 0.35   0.6/0.6/2.1 (1.7)  0.4/0.4/1.1 (0.9)    5.0 dB, 0 %  6/10/12   9/12/15   87 %, 29
+  chebyshev-8  8       +5.7 dB  0.21, 0.35   0.6/0.7/2.0 (1.2)  0.3/0.3/0.5 (0.5)    3.8 dB, 0 %  7/10/12   10/12/15  98 %, 40
+  cavity-12    23      +5.4 dB  0.19, 0.38   1.0/1.0/1.3 (1.2)  1.7/1.7/2.6 (2.4)    3.6 dB, 0 %  9/10/12   12/13/15  -
+
+  (in brackets: the unit 2 standard deviations of the spread out that the constructor checks;
+  cavity-12 over 100 units, its worst of 200 is 1.3 / 2.8 dB)
 
 How the numbers were reached: a screw's full travel (6 units) moves its resonator by about a
 bandwidth or more (paper-4: sensitivity 0.35 per unit, 2.8 MHz per half turn), leakage onto the
@@ -44,11 +48,22 @@ shared 2-core machine) and is designed at 35 dB for its resonator loss (Qu 10000
 bandwidth): at 30 dB and Qu 8000 its basin was only 0.08 (resonator screws 0.15, coupling screws
 0.03) or 0.11 (0.10, 0.03); at 35 dB and Qu 10000, 0.10 and 0.02 give 0.19 (0.015: 0.19 too).
 Resonator sensitivities: paper-4 0.35, easy-2 0.55,
-chebyshev-6 0.15 (coupling screws 0.03), folded-4-2 0.16, folded-6-2 0.10, chebyshev-8 0.10: each
-the value whose basin is about 0.2 (folded-4-2: 0.14 gave 0.22 but a 5.9 dB worst-unit corner,
-0.18 a 0.17 basin). The corner check holds for the nominal unit of every preset; a few units tuned
-far towards one end stay above 3 dB there (the worst of 200: easy-2 5.3 and folded-4-2 4.8 dB,
-below their median random starts of 6.0 and 6.4 dB; chebyshev-6 4.6 dB, above its 3.3 dB).
+chebyshev-6 0.15 (coupling screws 0.03), folded-4-2 0.18, folded-6-2 0.10, chebyshev-8 0.10: each
+the value whose basin is about 0.2.
+
+Corners over the units (``docs/physics.md``, "The ends of travel are far out of tune"): the
+constructor checks the nominal unit and the unit 2 standard deviations of the spread out towards
+each corner, and every preset holds 3 dB at both corners for all 200 units. Before, a few units
+tuned far towards one end stayed above 3 dB (the worst of 200: easy-2 5.3 dB low, folded-4-2
+4.8 dB low, chebyshev-6 4.6 dB high, cavity-12 3.1 dB high, paper-4 with coupling screws 3.3 dB
+high). The changes, each the smallest that holds: easy-2 linear screws (nonlinearity 0, which
+weakened the retracted end) and a tight manufacturing spread (offset_spread 0.1, sensitivity_spread
+0.05; a higher sensitivity, 0.7 to 0.85, widened the far-detuned part of its screw box and
+broke its seeded learning tests); folded-4-2
+sensitivity 0.16 -> 0.18 and offset_spread 0.4; chebyshev-6 offset_spread 0.4; cavity-12
+offset_spread 0.5; paper-4's coupling screws (off by default) coupling_sensitivity 0.04. paper-4
+itself is unchanged. GENERIC's sensitivity is 0.7 (was 0.5) so that ``preset = "none"`` builds
+from three resonators up (order 1 and 2 need their own sensitivity; the error names it).
 """
 
 from __future__ import annotations
@@ -73,7 +88,7 @@ GENERIC: dict[str, Any] = {
     "num_screws": None,
     "screw_limit": 3.0,
     "screw_limits": None,
-    "sensitivity": 0.5,
+    "sensitivity": 0.7,
     "leakage": 0.02,
     "coupling_sensitivity": 0.05,
     "loading": 0.3,
@@ -98,6 +113,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "q_unloaded": 3000.0,
         "sensitivity": 0.35,
         "offset_spread": 0.6,
+        # with coupling screws (off here): at the generic 0.05, units whose iris screws are tuned
+        # low keep up to 3.3 dB at the all-in corner (the band widens); 0.04 gives 2.7 dB
+        "coupling_sensitivity": 0.04,
     },
     # Two resonators and a loose spec: a smoke test an RL agent learns in seconds.
     "easy-2": {
@@ -109,7 +127,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "num_points": 101,
         "q_unloaded": 3000.0,
         "sensitivity": 0.55,
-        "offset_spread": 0.5,
+        "nonlinearity": 0.0,
+        "offset_spread": 0.1,
+        "sensitivity_spread": 0.05,
     },
     # Six resonators with coupling screws on the five inter-resonator irises (11 screws).
     "chebyshev-6": {
@@ -124,6 +144,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "sensitivity": 0.15,
         "coupling_sensitivity": 0.03,
         "coupling_error": 0.003,
+        "offset_spread": 0.4,
     },
     # Folded quartet, one cross coupling M14 < 0: a transmission zero on each side of the band.
     "folded-4-2": {
@@ -136,7 +157,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "span_mhz": 240.0,
         "num_points": 201,
         "q_unloaded": 4000.0,
-        "sensitivity": 0.16,
+        "sensitivity": 0.18,
+        "offset_spread": 0.4,
     },
     # Six poles, asymmetric zeros at 915 and 975 MHz guarding a 925-960 MHz downlink band.
     "folded-6-2": {
@@ -179,6 +201,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "sensitivity": 0.1,
         "coupling_sensitivity": 0.02,
         "coupling_error": 0.003,
+        "offset_spread": 0.5,
     },
 }
 
