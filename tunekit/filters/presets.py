@@ -62,7 +62,12 @@ weakened the retracted end) and a tight manufacturing spread (offset_spread 0.1,
 broke its seeded learning tests); folded-4-2
 sensitivity 0.16 -> 0.18 and offset_spread 0.4; chebyshev-6 offset_spread 0.4; cavity-12
 offset_spread 0.5; paper-4's coupling screws (off by default) coupling_sensitivity 0.04. paper-4
-itself is unchanged. GENERIC's sensitivity is 0.7 (was 0.5) so that ``preset = "none"`` builds
+itself is unchanged. With the coupling screws switched (worst of 200 units, low / high corner, dB):
+paper-4 with 1.1 / 2.7, easy-2 with 2.1 / 2.9, folded-4-2 with 0.2 / 1.6, chebyshev-6 without
+2.1 / 0.6, cavity-12 without 2.7 / 1.6; folded-6-2 and chebyshev-8 with coupling screws are refused
+at their resonator sensitivity (as before) and hold at recipes/scale's 0.15 (0.2 / 2.5 and
+0.1 / 2.2). ``port_coupling_screws = true`` on paper-4 is refused (its 2-sigma unit keeps 3.1 dB
+at the low corner, the worst of 200 3.9 dB); it needs sensitivity >= about 0.36. GENERIC's sensitivity is 0.7 (was 0.5) so that ``preset = "none"`` builds
 from three resonators up (order 1 and 2 need their own sensitivity; the error names it).
 """
 
