@@ -1,8 +1,8 @@
 """DDPG and TD3 each learn the easy preset (2 screws, 11 dB spec) from scratch within a small seeded budget.
 
-Four envs, small networks, one update per transition; training stops once a 20-episode test
-(DDPG: 50) reaches 90 %, and the final 50-episode evaluation on other starts must reach 80 % (a random
-policy tunes about a third of these starts).
+Four envs, small networks, one update per transition (TD3 reads complex S11, DDPG the PCA
+features); training stops once a 20-episode test (DDPG: 50) reaches 90 %, and the final 50-episode
+evaluation on other starts must reach 80 % (a random policy tunes about a third of these starts).
 """
 
 import pytest
@@ -32,11 +32,13 @@ FAST = {
     "seed": 1,
 }
 
+# TD3 reads the quick start's complex S11 (dB, Re, Im): on easy-2 recalibrated so its screw ends are
+# far out of tune, the 8 PCA features of |S11| left TD3 seed-sensitive on this budget (seed 1 66 %,
+# seed 3 32 %); with the phase, seeds 1-3 all tuned 100 % and stopped after 788-2,356 env steps.
+COMPLEX_S11 = {"kind": "s11-db", "complex_s11": True}
+
 AGENTS = {
-    # Seed 2: on easy-2 recalibrated so its screw ends are far out of tune, seed 1 ends at 66 % and
-    # seed 3 at 32 % after the full budget (seed 2: 96 %, stopping at 3148 steps). TD3 on this
-    # budget is seed-sensitive; the preset's basin and random-start share did not change.
-    "td3": {"agent.kind": "td3", "seed": 2},
+    "td3": {"agent.kind": "td3"},
     # DDPG explores with constant noise here (sigma 0.15 of the half range); the paper's annealing
     # from epsilon = 1 over 100,000 frames is far longer than this budget.
     # Its periodic test takes 50 episodes: on 20, DDPG stopped at a lucky 95 % and then scored 66 %
@@ -49,7 +51,10 @@ AGENTS = {
 
 @pytest.mark.parametrize("kind", list(AGENTS))
 def test_agent_learns_the_easy_preset(kind, tmp_path):
-    recipe = tiny(**{**FAST, **AGENTS[kind]})
+    changes = {**FAST, **AGENTS[kind]}
+    if kind == "td3":
+        changes = {k: v for k, v in changes.items() if not k.startswith("observation.")}
+    recipe = tiny(observation=COMPLEX_S11 if kind == "td3" else None, **changes)
     summary = runner.run(recipe, out=tmp_path / kind).summary
     assert summary["train"]["env_steps"] <= 5000
     assert summary["eval"]["success_rate"] >= 0.8, summary

@@ -21,9 +21,12 @@ TINY = {
 }
 
 
-def tiny(**changes):
-    """The tiny recipe with dotted changes: ``tiny(**{"agent.kind": "ddpg"})``."""
+def tiny(observation=None, **changes):
+    """The tiny recipe with dotted changes: ``tiny(**{"agent.kind": "ddpg"})``; ``observation``
+    replaces the whole ``[observation]`` table."""
     data = copy.deepcopy(TINY)
+    if observation is not None:
+        data["observation"] = dict(observation)
     overrides = [f"{key}={_toml(value)}" for key, value in changes.items()]
     return recipe_from_dict(data, overrides)
 

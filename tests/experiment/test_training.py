@@ -67,7 +67,7 @@ def test_metrics_rows_tensorboard_and_plots_are_written(finished):
     assert (folder / "checkpoints" / "final.pt").exists()
 
 
-PINNED = Path(__file__).with_name("pinned_tiny_run.json")  # written by main's code before the issue-16 split
+PINNED = Path(__file__).with_name("pinned_tiny_run.json")  # written by the code before the issue-16 split, re-pinned when easy-2 was recalibrated (corners over units)
 
 
 def _close(a, b) -> bool:
