@@ -71,6 +71,37 @@ def test_port_phase_loading_and_per_resonator_q_are_de_embedded():
     assert torch.allclose(s11, s.s11 * e11, atol=1e-4) and torch.allclose(s21, s.s21 * e21, atol=1e-4)
 
 
+def test_the_residual_is_weighed_by_the_magnitude_noise_along_s_and_the_phase_noise_across_it():
+    noise = NoiseModel(magnitude_db=0.05, phase_deg=0.5, floor_db=-200.0)
+    data = torch.tensor([[[0.5 * complex(math.cos(1.0), math.sin(1.0))]]], dtype=torch.complex128)
+    weight = noise.weight(data)
+    magnitude, phase = 0.05 * math.log(10.0) / 20.0, math.radians(0.5)
+    # a magnitude error of one noise standard deviation, then a phase error of one, each read as 1
+    along = data * (math.exp(magnitude) - 1.0)
+    across = data * (complex(math.cos(phase), math.sin(phase)) - 1.0)
+    assert abs(abs(weight(along)[0, 0, 0]) - 1.0) < 1e-2 and abs(weight(along)[0, 0, 0].imag) < 1e-12
+    assert abs(abs(weight(across)[0, 0, 0]) - 1.0) < 1e-2 and abs(weight(across)[0, 0, 0].real) < 1e-2
+
+
+def test_sweeps_through_one_fixture_share_its_phase_loading_and_pin_the_end_resonators():
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    truth, sweep = _random_units(model, 16, seed=3)
+    g = torch.Generator().manual_seed(0)
+    x = (model.frequencies_mhz.double() - model.plan.centre_mhz) / model.plan.bandwidth_mhz
+    a1, b1, a2, b2 = 0.6, 1.5, -0.4, 1.0
+    e11, e22 = torch.exp(-1j * (a1 + b1 * x)), torch.exp(-1j * (a2 + b2 * x))
+    e21 = torch.exp(-0.5j * ((a1 + a2) + (b1 + b2) * x))
+    curves = [_noisy(s, g) * e for s, e in ((sweep.s11, e11), (sweep.s21, e21), (sweep.s22, e22))]
+    noisy = type(sweep)(sweep.frequencies_mhz, *curves)
+    topology = Topology.of_design(model.design)
+    alone, shared = (_fit(model, noisy, shared_phase=flag) for flag in (False, True))
+    rms = lambda fit: float((topology.values(fit.matrix) - topology.values(truth)).pow(2).mean().sqrt())  # noqa: E731
+    assert torch.allclose(shared.extra["shared_phase"], torch.tensor([a1, b1, a2, b2], dtype=torch.float64), atol=2e-3)
+    assert bool(shared.reliable.all()) and torch.allclose(shared.phase, shared.extra["shared_phase"].expand(16, 4))
+    # each sweep alone cannot tell its port delays from its end resonators' tuning as well as 16 together
+    assert rms(shared) < 0.7 * rms(alone) and rms(shared) < 1e-3
+
+
 def test_a_sweep_that_covers_part_of_the_passband_still_fits():
     model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
     truth, sweep = _random_units(model, 3)

@@ -15,10 +15,13 @@ not a separate unknown: it is read off the fitted diagonal (``frequency_offset_m
 Method: Levenberg-Marquardt on the complex residual with the closed-form Jacobian
 ``d(A^-1) = -A^-1 dA A^-1`` (one (N+2) x (N+2) solve per frequency point gives the two port columns
 of ``A^-1``, and every derivative is a product of two of their entries). A first stage weighs every
-point alike (robust far from the solution); a second weighs each point by the trace noise
-``1 / (sigma_rel |S| + floor)`` so the normalised residual reads in units of the noise: about 1 for a
-model that explains the sweep, and a fit whose residual exceeds ``reliable_residual`` is flagged as
-not reliable. Several starts (the design, then the design with random resonator detunings) run side
+point alike (robust far from the solution); a second weighs each point by the trace noise (the
+residual's component along ``S`` by the magnitude noise ``|S| sigma_dB``, the one across it by the
+phase noise ``|S| sigma_deg``, each plus the floor) so the normalised residual reads in units of the
+noise: about 1 for a model that explains the sweep, and a fit whose residual exceeds
+``reliable_residual`` is flagged as not reliable. Sweeps measured through one fixture may share one
+port phase loading (``shared_phase``): each sweep alone trades its port delays off against its end
+resonators' tuning. Several starts (the design, then the design with random resonator detunings) run side
 by side and the best is kept. Everything is batched: ``(n, P)`` sweeps in, ``(n, N+2, N+2)`` out.
 """
 
@@ -121,6 +124,41 @@ class NoiseModel:
     @property
     def floor(self) -> float:
         return 10.0 ** (self.floor_db / 20.0)
+
+    def weight(self, data: torch.Tensor) -> "_Weight":
+        """The weight that reads a residual against ``data`` in units of this noise: its component along
+        ``data`` (magnitude) over ``magnitude_db``'s share of ``|S|``, the one across it (phase) over
+        ``phase_deg``'s, each plus the floor."""
+        magnitude = self.magnitude_db * math.log(10.0) / 20.0
+        phase = math.radians(self.phase_deg)
+        size = data.abs()
+        rotation = torch.where(size > 0, data.conj() / size.clamp_min(1e-300), torch.ones_like(data))
+        return _Weight(rotation, 1.0 / (magnitude * size + self.floor), 1.0 / (phase * size + self.floor))
+
+
+@dataclass
+class _Weight:
+    """A real-linear weight on complex residuals: ``z -> w_r Re(u z) + j w_t Im(u z)``, all ``(n, C, P)``.
+
+    With ``u = conj(S)/|S|`` the real part is the residual along ``S`` (its magnitude error) and the
+    imaginary part the one across it (its phase error), each weighed by its own noise.
+    """
+
+    rotation: torch.Tensor
+    radial: torch.Tensor
+    tangential: torch.Tensor
+
+    @classmethod
+    def uniform(cls, data: torch.Tensor) -> "_Weight":
+        ones = torch.ones(data.shape, dtype=data.real.dtype, device=data.device)
+        return cls(torch.ones_like(data), ones, ones)
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        """``z`` ``(n, C, P)`` or ``(n, C, P, q)`` (a Jacobian: each column weighed alike)."""
+        extra = z.dim() - self.rotation.dim()
+        pad = lambda t: t.reshape(t.shape + (1,) * extra)  # noqa: E731
+        rotated = pad(self.rotation) * z
+        return torch.complex(pad(self.radial) * rotated.real, pad(self.tangential) * rotated.imag)
 
 
 @dataclass
@@ -270,9 +308,9 @@ class _Model:
         return out, torch.stack(parts, dim=1)
 
 
-def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, weight: torch.Tensor,
+def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, weight: _Weight,
                          iterations: int, good_enough: float, tolerance: float = 1e-7):
-    """Batched LM on ``sum |weight (S(p) - data)|^2``; ``p`` ``(n, q)``, ``data``/``weight`` ``(n, C, P)``.
+    """Batched LM on ``sum |weight(S(p) - data)|^2``; ``p`` ``(n, q)``, ``data`` ``(n, C, P)``.
 
     A row stops when its rms weighted residual is below ``good_enough``, when an accepted step gains
     less than ``tolerance`` of the cost, or when its steps shrink to nothing.
@@ -280,14 +318,14 @@ def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, wei
     n, q = p.shape
     damping = torch.full((n,), 1e-3, dtype=p.dtype, device=p.device)
     curves, jac = model(p, True)
-    r = weight * (curves - data)
+    r = weight(curves - data)
     cost = (r.abs() ** 2).sum(dim=(1, 2))
     eye = torch.eye(q, dtype=p.dtype, device=p.device)
     floor = good_enough**2 * data[0].numel()
     done = cost < floor
     used = 0
     for used in range(1, iterations + 1):
-        jw = (weight[..., None] * jac).reshape(n, -1, q)
+        jw = weight(jac).reshape(n, -1, q)
         jtj = (jw.conj().transpose(1, 2) @ jw).real
         jtr = (jw.conj().transpose(1, 2) @ r.reshape(n, -1, 1)).real[..., 0]
         diag = torch.diagonal(jtj, dim1=1, dim2=2).clamp_min(1e-12)
@@ -296,7 +334,7 @@ def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, wei
         step = torch.where(done[:, None], torch.zeros_like(step), step)
         trial = p + step
         trial_curves, trial_jac = model(trial, True)
-        trial_r = weight * (trial_curves - data)
+        trial_r = weight(trial_curves - data)
         trial_cost = (trial_r.abs() ** 2).sum(dim=(1, 2))
         better = (trial_cost < cost) & torch.isfinite(trial_cost) & ~done & model.valid(trial)
         gain = (cost - trial_cost) / cost.clamp_min(1e-300)
@@ -332,6 +370,7 @@ def extract(
     start_spread: float = 0.3,
     iterations: int = 60,
     reliable_residual: float = 3.0,
+    shared_phase: bool = False,
     seed: int = 0,
 ) -> Extraction:
     """Fit the coupling matrix, resonator loss and port phase loading to measured sweeps.
@@ -358,6 +397,12 @@ def extract(
         start_spread: standard deviation of the extra starts' detunings, normalised frequency.
         iterations: LM iterations per stage.
         reliable_residual: a fit whose rms residual exceeds this many noise units is not reliable.
+        shared_phase: the sweeps were measured through one fixture (same cables and reference planes),
+            so they share one port phase loading: it is estimated from every reliable fit together
+            (each sweep's estimate weighed by its information, the joint fit to first order) and each
+            sweep is fitted again with it held. On a narrow sweep the delays trade off with the end
+            resonators' self couplings, so this is what brings those to the noise of a known fixture.
+            A sweep the shared loading does not explain keeps its own fit.
         seed: seed of the extra starts.
 
     Returns:
@@ -429,7 +474,36 @@ def extract(
         fitted, _ = model(p, False)
         result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used + used_rep, fbw)
         result.extra["restarted"] = int(k)
+    if shared_phase and fit_phase and n > 1 and int(result.reliable.sum()) >= 2:
+        p, shared = _share_phase(model, frozen, p, data, noise, iterations, result.reliable, reliable_residual)
+        extra = result.extra
+        matrix, loss, phase = model.split(p)
+        fitted, _ = model(p, False)
+        result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, result.iterations, fbw)
+        result.extra.update(extra, shared_phase=shared)
     return result
+
+
+def _share_phase(model: _Model, frozen: "_Masked", p: torch.Tensor, data: torch.Tensor, noise: NoiseModel,
+                 iterations: int, use: torch.Tensor, reliable_residual: float):
+    """One phase loading for every sweep: the information-weighted mean of the ``use`` rows' estimates,
+    then every sweep fitted again with it held. Returns the new ``p`` and the ``(4,)`` shared loading."""
+    _, jac = model(p, True)
+    q = p.shape[1]
+    jw = noise.weight(data)(jac).reshape(p.shape[0], -1, q)
+    info = (jw.conj().transpose(1, 2) @ jw).real
+    ridge = 1e-12 * torch.diag_embed(torch.diagonal(info, dim1=1, dim2=2).clamp_min(1e-12))
+    covariance = torch.linalg.inv(info + ridge)
+    # the information the sweep has about the phase loading once its own couplings and loss are free
+    phase_info = torch.linalg.inv(covariance[:, -4:, -4:])[use]
+    theta = torch.linalg.solve(phase_info.sum(dim=0), (phase_info @ p[use, -4:, None]).sum(dim=0))[:, 0]
+    held = p.clone()
+    held[:, -4:] = theta
+    held, _, _ = _levenberg_marquardt(frozen, held, data, noise.weight(data), iterations, good_enough=1e-3)
+    fitted, _ = model(held, False)
+    residual = torch.sqrt((noise.weight(data)(fitted - data).abs() ** 2).mean(dim=(1, 2)) / 2.0)
+    keep = torch.isfinite(residual) & (residual <= reliable_residual)
+    return torch.where(keep[:, None], held, p), theta
 
 
 class _Masked:
@@ -451,11 +525,9 @@ class _Masked:
 def _fit(frozen, model, p0: torch.Tensor, data: torch.Tensor, noise: NoiseModel, iterations: int):
     """Two LM stages: every point weighed alike with the phase loading held (``frozen``), then
     everything free and weighed by the trace noise. Returns ``p, cost, iterations``."""
-    uniform = torch.ones(data.shape, dtype=p0.dtype, device=p0.device)
     # stage one only has to come near: within a tenth of the noise of a full-reflection point
-    p, _, used1 = _levenberg_marquardt(frozen, p0, data, uniform, iterations, good_enough=0.1 * noise.relative)
-    weight = 1.0 / (noise.relative * data.abs() + noise.floor)
-    p, cost, used2 = _levenberg_marquardt(model, p, data, weight, iterations, good_enough=1e-3)
+    p, _, used1 = _levenberg_marquardt(frozen, p0, data, _Weight.uniform(data), iterations, good_enough=0.1 * noise.relative)
+    p, cost, used2 = _levenberg_marquardt(model, p, data, noise.weight(data), iterations, good_enough=1e-3)
     return p, cost, used1 + used2
 
 
@@ -484,8 +556,7 @@ def _initial_phase(model: _Model, p0: torch.Tensor, data: torch.Tensor, x: torch
 
 
 def _summary(matrix, loss, phase, fitted, data, noise: NoiseModel, reliable_residual, iterations, fbw) -> Extraction:
-    weight = 1.0 / (noise.relative * data.abs() + noise.floor)
-    normalised = (weight * (fitted - data)).abs()
+    normalised = noise.weight(data)(fitted - data).abs()
     # each complex point carries two real components of unit variance under the noise model
     residual = torch.sqrt((normalised**2).mean(dim=(1, 2)) / 2.0)
     residual_abs = torch.sqrt(((fitted - data).abs() ** 2).mean(dim=(1, 2)))
