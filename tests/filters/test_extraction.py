@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tunekit.filters import CouplingMatrixFilter
-from tunekit.filters.extraction import ExtractionError, NoiseModel, Topology, extract, measured_response
+from tunekit.filters.extraction import ExtractionError, NoiseModel, Topology, cramer_rao_bound, extract, measured_response
 from tunekit.filters.response import response
 
 
@@ -21,6 +21,12 @@ def _random_units(model, n, seed=1):
     units = model.units(torch.arange(n) + 100)
     screws = model.sample_screws(n, torch.Generator().manual_seed(seed))
     return model.matrix(screws, units), model.measure(screws, units)
+
+
+def _fixture(model, a1, b1, a2, b2):
+    """``(e11, e21, e22)`` ``(P,)`` the phase loading of a fixture (``docs/diagnosis.md``'s model)."""
+    x = (model.frequencies_mhz.double() - model.plan.centre_mhz) / model.plan.bandwidth_mhz
+    return (torch.exp(-1j * (a1 + b1 * x)), torch.exp(-0.5j * ((a1 + a2) + (b1 + b2) * x)), torch.exp(-1j * (a2 + b2 * x)))
 
 
 def _fit(model, sweep, **kw):
@@ -129,3 +135,26 @@ def test_reflection_alone_is_refused():
     sweep = model.measure(model.tuned_screws(units), units)
     with pytest.raises(ExtractionError, match="needs S21"):
         extract(sweep.frequencies_mhz, sweep.s11, None, None, passband_mhz=(731.0, 747.0), design=model.design)
+
+
+def test_the_scatter_of_fits_over_noise_is_the_cramer_rao_bound():
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    units = model.units([7])
+    screws = model.tuned_screws(units) + torch.tensor([[0.8, -0.5, 0.3, -0.9]], dtype=torch.float64)
+    truth, sweep = model.matrix(screws, units), model.measure(screws, units)
+    g = torch.Generator().manual_seed(0)
+    n = 48
+    phase = torch.tensor([[0.3, 0.6, -0.2, 0.4]], dtype=torch.float64)  # a fixture the fit does not start from
+    noisy = type(sweep)(sweep.frequencies_mhz, *(_noisy(s.expand(n, -1), g) * e for s, e in
+                                                 zip((sweep.s11, sweep.s21, sweep.s22), _fixture(model, *phase[0].tolist()))))
+    exact = NoiseModel(0.05, 0.5, floor_db=-300.0)  # the simulated noise has no floor
+    fit = _fit(model, noisy, noise=exact)
+    topology = Topology.of_design(model.design)
+    scatter = (topology.values(fit.matrix) - topology.values(truth)).pow(2).mean(dim=0).sqrt()
+    bound = cramer_rao_bound(sweep.frequencies_mhz, truth, passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz),
+                             loss=float(model.loss), phase=phase, noise=exact)[0]
+    # 48 draws estimate each rms within about 20 %; the fit is efficient, so it sits at the bound
+    assert bool(((scatter / bound) > 0.7).all()) and bool(((scatter / bound) < 1.4).all())
+    held = cramer_rao_bound(sweep.frequencies_mhz, truth, passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz),
+                            loss=float(model.loss), held_phase=True)[0]
+    assert bool((held <= bound * (1 + 1e-9)).all())

@@ -232,6 +232,56 @@ def measured_response(result: "Extraction", frequencies_mhz: torch.Tensor, passb
     return curves[:, 0], curves[:, 1], curves[:, 2]
 
 
+def cramer_rao_bound(
+    frequencies_mhz: torch.Tensor,
+    matrix: torch.Tensor,
+    *,
+    passband_mhz: tuple[float, float],
+    loss: torch.Tensor | float = 0.0,
+    phase: torch.Tensor | None = None,
+    topology: Topology | None = None,
+    noise: NoiseModel | None = None,
+    per_resonator_q: bool = False,
+    held_phase: bool = False,
+) -> torch.Tensor:
+    """``(n, E)`` the smallest standard deviation any unbiased fit of the topology's entries can have.
+
+    The Cramer-Rao bound of a 3-port-curve (S11, S21, S22) sweep of these filters under ``noise``:
+    the inverse Fisher information of the fit's unknowns (entries, loss, phase loading unless
+    ``held_phase``) at the true values. It says what the noise allows: ``extract`` on simulated
+    sweeps should reach it, and no method can beat it without knowing more than the sweep.
+
+    Args:
+        frequencies_mhz: ``(P,)`` sweep frequencies, MHz.
+        matrix: ``(n, N+2, N+2)`` the true matrices.
+        passband_mhz: ``(f1, f2)`` of the design, MHz.
+        loss: resonator loss ``g = 1/(FBW Qu)``: a number or ``(n, N)``.
+        phase: ``(n, 4)`` true phase loading ``a1, b1, a2, b2`` (default zero).
+        topology: the fitted entries (default: every non-zero entry of ``matrix[0]`` and the diagonal).
+        noise: the trace noise (default ``NoiseModel()``).
+        per_resonator_q: the fit has one loss per resonator.
+        held_phase: the phase loading is known (one fixture's, shared by many sweeps).
+    """
+    noise = noise or NoiseModel()
+    matrix = torch.as_tensor(matrix, dtype=torch.float64)
+    n, size = matrix.shape[0], matrix.shape[-1]
+    topology = topology or Topology.of_design(matrix[0].cpu().numpy())
+    f = torch.as_tensor(frequencies_mhz, dtype=torch.float64, device=matrix.device).reshape(-1)
+    f0, bw = math.sqrt(passband_mhz[0] * passband_mhz[1]), passband_mhz[1] - passband_mhz[0]
+    model = _Model(topology, (f0 / bw) * (f / f0 - f0 / f), (f - f0) / bw, per_resonator_q, 3)
+    loss = torch.as_tensor(loss, dtype=torch.float64, device=matrix.device).expand(n, size - 2)
+    loss = loss if per_resonator_q else loss.mean(dim=1, keepdim=True)
+    phase = torch.zeros(n, 4, dtype=torch.float64, device=matrix.device) if phase is None else torch.as_tensor(phase, dtype=torch.float64)
+    p = torch.cat((topology.values(matrix), loss, phase), dim=1)
+    curves, jac = model(p, True)
+    if held_phase:
+        jac = jac[..., :-4]
+    jw = noise.weight(curves)(jac).reshape(n, -1, jac.shape[-1])
+    info = (jw.conj().transpose(1, 2) @ jw).real
+    variance = torch.diagonal(torch.linalg.inv(info), dim1=1, dim2=2)[:, : len(topology.entries)]
+    return variance.clamp_min(0.0).sqrt()
+
+
 class _Model:
     """Measured S-parameters of the parameter vector ``[entries, loss, phase]`` and their Jacobian."""
 
@@ -454,6 +504,17 @@ def extract(
     matrix, loss, phase = model.split(p)
     fitted, _ = model(p, False)
     result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used, fbw)
+    shared = None
+    if shared_phase and fit_phase and n > 1 and int(result.reliable.sum()) >= 2:
+        # the fixture's loading from the sweeps that fitted, then every sweep again with it held; the
+        # restarts of the sweeps still missing start from it too
+        p, shared = _share_phase(frozen, p, p0, data, noise, iterations, result.reliable, reliable_residual)
+        p0 = p0.clone()
+        p0[:, -4:] = shared
+        matrix, loss, phase = model.split(p)
+        fitted, _ = model(p, False)
+        result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used, fbw)
+        cost = 2.0 * result.residual**2 * data[0].numel()
     retry = (~result.reliable).nonzero().flatten()
     if restarts > 0 and retry.numel() > 0:
         generator = torch.Generator(device="cpu").manual_seed(int(seed))
@@ -462,7 +523,7 @@ def extract(
         kick[:, 0] = 0.0
         rep = p0[retry, None].repeat(1, restarts, 1)
         rep[:, :, : topology.order] += kick
-        if fit_phase:
+        if fit_phase and shared is None:
             rep[:, ::2, -4:] = _initial_phase(model, p0[retry], data[retry], x)[:, None]
         p_rep, cost_rep, used_rep = _fit(frozen, masked, rep.reshape(k * restarts, -1), data[retry].repeat_interleave(restarts, dim=0),
                                          noise, iterations)
@@ -474,35 +535,40 @@ def extract(
         fitted, _ = model(p, False)
         result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used + used_rep, fbw)
         result.extra["restarted"] = int(k)
-    if shared_phase and fit_phase and n > 1 and int(result.reliable.sum()) >= 2:
-        p, shared = _share_phase(model, frozen, p, data, noise, iterations, result.reliable, reliable_residual)
-        extra = result.extra
-        matrix, loss, phase = model.split(p)
-        fitted, _ = model(p, False)
-        result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, result.iterations, fbw)
-        result.extra.update(extra, shared_phase=shared)
+    if shared is not None:
+        result.extra["shared_phase"] = shared
     return result
 
 
-def _share_phase(model: _Model, frozen: "_Masked", p: torch.Tensor, data: torch.Tensor, noise: NoiseModel,
+def _share_phase(frozen: "_Masked", p: torch.Tensor, p0: torch.Tensor, data: torch.Tensor, noise: NoiseModel,
                  iterations: int, use: torch.Tensor, reliable_residual: float):
     """One phase loading for every sweep: the information-weighted mean of the ``use`` rows' estimates,
-    then every sweep fitted again with it held. Returns the new ``p`` and the ``(4,)`` shared loading."""
+    then every sweep fitted again with it held (the ``use`` rows from their fit, the others from their
+    start ``p0``). Returns the new ``p`` (a row the shared loading does not explain keeps its own) and
+    the ``(4,)`` shared loading."""
+    model = frozen.model
     _, jac = model(p, True)
     q = p.shape[1]
     jw = noise.weight(data)(jac).reshape(p.shape[0], -1, q)
     info = (jw.conj().transpose(1, 2) @ jw).real
     ridge = 1e-12 * torch.diag_embed(torch.diagonal(info, dim1=1, dim2=2).clamp_min(1e-12))
     covariance = torch.linalg.inv(info + ridge)
-    # the information the sweep has about the phase loading once its own couplings and loss are free
+    # the information each sweep has about the phase loading once its own couplings and loss are free
     phase_info = torch.linalg.inv(covariance[:, -4:, -4:])[use]
     theta = torch.linalg.solve(phase_info.sum(dim=0), (phase_info @ p[use, -4:, None]).sum(dim=0))[:, 0]
-    held = p.clone()
+    held = torch.where(use[:, None], p, p0).clone()
     held[:, -4:] = theta
+    missed = (~use).nonzero().flatten()
+    if missed.numel() > 0:
+        start, _, _ = _levenberg_marquardt(frozen, held[missed], data[missed], _Weight.uniform(data[missed]), iterations,
+                                           good_enough=0.1 * noise.relative)
+        held = held.index_copy(0, missed, start)
     held, _, _ = _levenberg_marquardt(frozen, held, data, noise.weight(data), iterations, good_enough=1e-3)
     fitted, _ = model(held, False)
     residual = torch.sqrt((noise.weight(data)(fitted - data).abs() ** 2).mean(dim=(1, 2)) / 2.0)
-    keep = torch.isfinite(residual) & (residual <= reliable_residual)
+    fitted_own, _ = model(p, False)
+    own = torch.sqrt((noise.weight(data)(fitted_own - data).abs() ** 2).mean(dim=(1, 2)) / 2.0)
+    keep = torch.isfinite(residual) & ((residual <= reliable_residual) | (residual < own))
     return torch.where(keep[:, None], held, p), theta
 
 
