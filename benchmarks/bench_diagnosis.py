@@ -4,10 +4,13 @@
     python benchmarks/bench_diagnosis.py                    # the reported figures
     python benchmarks/bench_diagnosis.py --sections tuner   # one section
 
-1. **extraction**: every preset (and an order-12 design) at random screw positions (uniform over
-   the range) on random units, with 0.05 dB / 0.5 deg trace noise on every point of S11, S21, S22:
-   rms error of the topology's entries of the extracted matrix against the true one (normalised
-   units), share of sweeps under 1e-3, the residual in noise units, time per sweep batched and alone.
+1. **extraction**: every preset (and an order-12 design), with and without coupling screws, at random
+   screw positions (uniform over the range) on random units, with 0.05 dB / 0.5 deg trace noise on
+   every point of S11, S21, S22 (and a fixture's phase loading, ``--fixture-phase``): per sweep the rms
+   error of the topology's entries of the extracted matrix against the true one (normalised units),
+   its median, p95 and share under 1e-3 and the batch's rms, beside the Cramer-Rao bound; every sweep
+   fitted alone, then the batch sharing the fixture's phase loading; the residual in noise units,
+   time per sweep batched and alone.
 2. **em**: the 200 CST sweeps of ``../shared/data/filter12-cst/`` (12 waveguide cavities, folded with
    cross couplings 2-11, 3-10, 4-9, 5-8): the extracted model's S11 and S21 against the EM data
    over the whole sweep (rms and worst dB error, both on the full 1001-point grid), plots for a few files.
@@ -31,7 +34,7 @@ import torch
 
 from tunekit.filters import CouplingMatrixFilter
 from tunekit.filters.coupling_matrix import FilterParameterError
-from tunekit.filters.extraction import NoiseModel, Topology, extract, measured_response
+from tunekit.filters.extraction import NoiseModel, Topology, cramer_rao_bound, extract, measured_response
 from tunekit.filters.presets import PRESETS
 
 EM_FOLDER = Path(__file__).resolve().parents[2] / "shared" / "data" / "filter12-cst"
@@ -74,36 +77,58 @@ def noisy(s: torch.Tensor, generator: torch.Generator, noise: NoiseModel) -> tor
     return s.to(torch.complex128) * torch.exp(magnitude + 1j * phase)
 
 
-def section_extraction(quick: bool) -> None:
+def fixture_loading(model: CouplingMatrixFilter, phase: tuple[float, float, float, float]) -> tuple[torch.Tensor, ...]:
+    """``(e11, e21, e22)`` ``(P,)``: the port phase loading ``a1, b1, a2, b2`` of one fixture (docs/diagnosis.md)."""
+    a1, b1, a2, b2 = phase
+    x = (model.frequencies_mhz.double() - model.plan.centre_mhz) / model.plan.bandwidth_mhz
+    return torch.exp(-1j * (a1 + b1 * x)), torch.exp(-0.5j * ((a1 + a2) + (b1 + b2) * x)), torch.exp(-1j * (a2 + b2 * x))
+
+
+def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, float, float, float]) -> None:
     n = 16 if quick else 64
     noise = NoiseModel(0.05, 0.5)
-    print(f"\n## 1. extraction: {n} sweeps per design, random screws and units, 0.05 dB / 0.5 deg noise")
-    print(f"{'design':22s} {'N':>3s} {'P':>4s} {'rms all':>9s} {'median':>9s} {'p95':>9s} {'<=1e-3':>7s} "
-          f"{'reliable':>8s} {'resid':>6s} {'ms/sweep':>9s} {'alone s':>8s}")
-    for name, model in models().items():
-        generator = torch.Generator().manual_seed(7)
-        units = model.units(torch.arange(n) + 5_000)
-        screws = model.sample_screws(n, generator)
-        truth = model.matrix(screws, units).double()
-        sweep = model.measure(screws, units)
-        s11, s21, s22 = (noisy(s, generator, noise) for s in (sweep.s11, sweep.s21, sweep.s22))
-        kw = dict(passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz), design=model.design,
-                  q_unloaded=float(model.values["q_unloaded"]), noise=noise)
-        start = time.perf_counter()
-        fit = extract(model.frequencies_mhz, s11, s21, s22, **kw)
-        batched = (time.perf_counter() - start) / n
-        start = time.perf_counter()
-        extract(model.frequencies_mhz, s11[:1], s21[:1], s22[:1], **kw)
-        alone = time.perf_counter() - start
-        topology = Topology.of_design(model.design)
-        error = topology.values(fit.matrix) - topology.values(truth)
-        rms = error.pow(2).mean(dim=1).sqrt()
-        print(f"{name:22s} {model.order:3d} {model.frequencies_mhz.numel():4d} {float(error.pow(2).mean().sqrt()):9.2e} "
-              f"{float(rms.median()):9.2e} {float(torch.quantile(rms, 0.95)):9.2e} {float((rms <= 1e-3).double().mean()):7.0%} "
-              f"{float(fit.reliable.double().mean()):8.0%} {float(fit.residual.median()):6.2f} {1e3 * batched:9.1f} {alone:8.2f}")
+    print(f"\n## 1. extraction: {n} sweeps per design, random screws and units, 0.05 dB / 0.5 deg noise, "
+          f"fixture phase loading a1, b1, a2, b2 = {fixture}")
+    print("per sweep: rms over the topology's entries of (extracted - true), normalised; 'alone': every sweep fitted "
+          "by itself; 'shared': the batch shares one fixture's phase loading (extract(shared_phase=True)); "
+          "'bound': the Cramer-Rao bound of that fit (rms over sweeps, share of sweeps whose bound is <= 1e-3)")
+    print(f"{'design':12s} {'screws':>6s} {'N':>3s} {'P':>4s} {'fit':>6s} {'rms all':>9s} {'median':>9s} {'p95':>9s} "
+          f"{'<=1e-3':>7s} {'bound':>9s} {'b<=1e-3':>7s} {'reliable':>8s} {'resid':>6s} {'ms/sweep':>9s} {'sweeps/s':>8s} {'alone s':>8s}")
+    for coupling in {"both": (False, True), "off": (False,), "on": (True,)}[coupling_screws]:
+        for name, model in models(coupling).items():
+            generator = torch.Generator().manual_seed(7)
+            units = model.units(torch.arange(n) + 5_000)
+            screws = model.sample_screws(n, generator)
+            truth = model.matrix(screws, units).double()
+            sweep = model.measure(screws, units)
+            loading = fixture_loading(model, fixture)
+            s11, s21, s22 = (noisy(s, generator, noise) * e for s, e in zip((sweep.s11, sweep.s21, sweep.s22), loading))
+            passband = (model.plan.f1_mhz, model.plan.f2_mhz)
+            kw = dict(passband_mhz=passband, design=model.design, q_unloaded=float(model.values["q_unloaded"]), noise=noise)
+            topology = Topology.of_design(model.design)
+            phase = torch.tensor([fixture], dtype=torch.float64).expand(n, 4)
+            for shared in (False, True):
+                start = time.perf_counter()
+                fit = extract(model.frequencies_mhz, s11, s21, s22, shared_phase=shared, **kw)
+                batched = (time.perf_counter() - start) / n
+                alone = math.nan
+                if not shared:
+                    start = time.perf_counter()
+                    extract(model.frequencies_mhz, s11[:1], s21[:1], s22[:1], **kw)
+                    alone = time.perf_counter() - start
+                error = topology.values(fit.matrix) - topology.values(truth)
+                rms = error.pow(2).mean(dim=1).sqrt()
+                bound = cramer_rao_bound(model.frequencies_mhz, truth, passband_mhz=passband, loss=model.loss, phase=phase,
+                                         topology=topology, noise=noise, held_phase=shared).pow(2).mean(dim=1).sqrt()
+                print(f"{name:12s} {model.num_screws:6d} {model.order:3d} {model.frequencies_mhz.numel():4d} "
+                      f"{'shared' if shared else 'alone':>6s} {float(error.pow(2).mean().sqrt()):9.2e} "
+                      f"{float(rms.median()):9.2e} {float(torch.quantile(rms, 0.95)):9.2e} {float((rms <= 1e-3).double().mean()):7.0%} "
+                      f"{float(bound.pow(2).mean().sqrt()):9.2e} {float((bound <= 1e-3).double().mean()):7.0%} "
+                      f"{float(fit.reliable.double().mean()):8.0%} {float(fit.residual.median()):6.2f} {1e3 * batched:9.1f} "
+                      f"{1.0 / batched:8.1f} {alone:8.2f}", flush=True)
 
 
-def section_em(quick: bool, out: Path) -> None:
+def section_em(quick: bool, out: Path, offsets: tuple[float, ...] = (0.0,)) -> None:
     from tunekit.filters.diagnose import read_touchstone, plot_fit
     from tunekit.filters.base import Sweep
 
@@ -121,7 +146,8 @@ def section_em(quick: bool, out: Path) -> None:
     every = slice(None, None, 5)  # fit on a fifth of the 1001 points (201), judge on all of them
     noise = NoiseModel(0.05, 0.5)
     print(f"\n## 2. em: {len(files)} CST sweeps, order-12 folded topology ({len(topology.entries)} entries: chain "
-          f"+ cross {', '.join(f'{i}-{j}' for i, j in EM_CROSS)}), passband {EM_PASSBAND_MHZ[0]:g}-{EM_PASSBAND_MHZ[1]:g} MHz")
+          f"+ cross {', '.join(f'{i}-{j}' for i, j in EM_CROSS)}), passband {EM_PASSBAND_MHZ[0]:g}-{EM_PASSBAND_MHZ[1]:g} MHz, "
+          f"starts: the design with its resonators shifted by {', '.join(f'{o:g}' for o in offsets)}")
     start = time.perf_counter()
     kw = dict(passband_mhz=EM_PASSBAND_MHZ, design=design_model.design, q_unloaded=20000.0, topology=topology, noise=noise,
               iterations=40)
@@ -132,8 +158,21 @@ def section_em(quick: bool, out: Path) -> None:
                  for i in range(0, len(index), 16)]
         return (torch.cat([getattr(p, name) for p in parts]) for name in ("matrix", "loss", "phase", "residual"))
 
-    # pass 1: every file from the design
-    matrix, loss, phase, residual = fit_rows(torch.arange(len(files)), 0)
+    # pass 1: every file from the design, its resonators shifted together by each of ``offsets``
+    # (normalised units: a frequency-offset scan), the best fit kept
+    design = torch.as_tensor(design_model.design, dtype=torch.float64)
+    resonators = torch.arange(1, design.shape[0] - 1)
+    matrix = loss = phase = residual = None
+    for offset in offsets:
+        shifted = design.clone()
+        shifted[resonators, resonators] += offset
+        fitted = fit_rows(torch.arange(len(files)), 0, start=shifted.expand(len(files), -1, -1))
+        if residual is None:
+            matrix, loss, phase, residual = fitted
+            continue
+        m1, l1, p1, r1 = fitted
+        better = r1 < residual
+        matrix[better], loss[better], phase[better], residual[better] = m1[better], l1[better], p1[better], r1[better]
     # pass 2: the files the design start left in a local minimum start again from the best fits of
     # the population (neighbouring geometries of one design: their matrix, Q and phase loading)
     for donor in torch.argsort(residual)[:2].tolist():
@@ -208,7 +247,11 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/out/diagnosis", help="folder for the EM plots")
     parser.add_argument("--designs", default="", help="tuner: only these designs (comma-separated preset names)")
     parser.add_argument("--coupling-screws", choices=("both", "off", "on"), default="both",
-                        help="tuner: without coupling screws, with them, or both")
+                        help="extraction and tuner: without coupling screws, with them, or both")
+    parser.add_argument("--em-offsets", default="0",
+                        help="em: start from the design with every resonator shifted by each of these (normalised), best kept")
+    parser.add_argument("--fixture-phase", default="0,0,0,0",
+                        help="extraction: the fixture's port phase loading a1,b1,a2,b2 (rad) on every simulated sweep")
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -216,9 +259,9 @@ def main() -> None:
     sections = {s.strip() for s in args.sections.split(",")}
     print(f"bench_diagnosis ({'quick' if args.quick else 'full'}), torch {torch.__version__}, 1 thread")
     if "extraction" in sections:
-        section_extraction(args.quick)
+        section_extraction(args.quick, args.coupling_screws, tuple(float(v) for v in args.fixture_phase.split(",")))
     if "em" in sections:
-        section_em(args.quick, Path(args.out))
+        section_em(args.quick, Path(args.out), tuple(float(v) for v in args.em_offsets.split(",")))
     if "tuner" in sections:
         section_tuner(args.quick, {d.strip() for d in args.designs.split(",") if d.strip()} or None, args.coupling_screws)
 

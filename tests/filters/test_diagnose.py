@@ -7,8 +7,9 @@ import skrf
 import torch
 from click.testing import CliRunner
 
+from tunekit.errors import TunekitError
 from tunekit.filters import CouplingMatrixFilter
-from tunekit.filters.diagnose import diagnose, read_touchstone, screw_jacobian
+from tunekit.filters.diagnose import diagnose, read_touchstone, require_coupling_model, screw_jacobian
 from tunekit.filters.export import write_touchstone
 
 
@@ -79,6 +80,16 @@ def test_bad_sweeps_are_refused_with_the_reason(fresh_plugins, recipe, tmp_path)
     assert out.exit_code == 2 and "covers 0 % of the recipe's passband 731-747 MHz" in out.output
     missing = CliRunner().invoke(cli, ["diagnose", str(tmp_path / "none.s2p"), str(recipe)])
     assert missing.exit_code == 2 and "does not exist" in missing.output
+
+
+def test_a_filter_without_a_coupling_matrix_design_is_refused_by_name():
+    class Lookup:  # a filter model that only replays sweeps: no design, plan or screw model
+        pass
+
+    with pytest.raises(TunekitError, match=r"lab\.toml: filter Lookup has no coupling-matrix design \(design, plan"):
+        require_coupling_model(Lookup(), "lab.toml")
+    model = CouplingMatrixFilter(preset="easy-2")
+    assert require_coupling_model(model, "lab.toml") is model
 
 
 def test_a_sweep_the_topology_cannot_explain_is_no_reliable_fit(fresh_plugins, write, tmp_path):
