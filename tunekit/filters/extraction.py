@@ -153,6 +153,10 @@ class _Weight:
         ones = torch.ones(data.shape, dtype=data.real.dtype, device=data.device)
         return cls(torch.ones_like(data), ones, ones)
 
+    def rows(self, index: torch.Tensor) -> "_Weight":
+        """The weight of the sweeps ``index``."""
+        return _Weight(self.rotation[index], self.radial[index], self.tangential[index])
+
     def __call__(self, z: torch.Tensor) -> torch.Tensor:
         """``z`` ``(n, C, P)`` or ``(n, C, P, q)`` (a Jacobian: each column weighed alike)."""
         extra = z.dim() - self.rotation.dim()
@@ -375,28 +379,33 @@ def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, wei
     done = cost < floor
     used = 0
     for used in range(1, iterations + 1):
-        jw = weight(jac).reshape(n, -1, q)
-        jtj = (jw.conj().transpose(1, 2) @ jw).real
-        jtr = (jw.conj().transpose(1, 2) @ r.reshape(n, -1, 1)).real[..., 0]
-        diag = torch.diagonal(jtj, dim1=1, dim2=2).clamp_min(1e-12)
-        system = jtj + damping[:, None, None] * torch.diag_embed(diag) + 1e-15 * eye
-        step = -torch.linalg.solve(system, jtr)
-        step = torch.where(done[:, None], torch.zeros_like(step), step)
-        trial = p + step
-        trial_curves, trial_jac = model(trial, True)
-        trial_r = weight(trial_curves - data)
-        trial_cost = (trial_r.abs() ** 2).sum(dim=(1, 2))
-        better = (trial_cost < cost) & torch.isfinite(trial_cost) & ~done & model.valid(trial)
-        gain = (cost - trial_cost) / cost.clamp_min(1e-300)
-        p = torch.where(better[:, None], trial, p)
-        r = torch.where(better[:, None, None], trial_r, r)
-        jac = torch.where(better[:, None, None, None], trial_jac, jac)
-        cost = torch.where(better, trial_cost, cost)
-        tiny = step.abs().amax(dim=1) <= 1e-10 * (1.0 + p.abs().amax(dim=1))
-        done = done | (better & (gain < tolerance)) | (damping > 1e12) | (cost < floor) | tiny
-        damping = torch.where(better, (damping / 3.0).clamp_min(1e-9), damping * 4.0)
-        if bool(done.all()):
+        # only the rows still running are evaluated (a few slow rows then cost what they need)
+        rows = (~done).nonzero().flatten()
+        if rows.numel() == 0:
             break
+        w, pa, ra, ca, da = weight.rows(rows), p[rows], r[rows], cost[rows], damping[rows]
+        jw = w(jac[rows]).reshape(rows.numel(), -1, q)
+        jtj = (jw.conj().transpose(1, 2) @ jw).real
+        jtr = (jw.conj().transpose(1, 2) @ ra.reshape(rows.numel(), -1, 1)).real[..., 0]
+        diag = torch.diagonal(jtj, dim1=1, dim2=2).clamp_min(1e-12)
+        system = jtj + da[:, None, None] * torch.diag_embed(diag) + 1e-15 * eye
+        step = -torch.linalg.solve(system, jtr)
+        trial = pa + step
+        trial_curves, trial_jac = model(trial, True)
+        trial_r = w(trial_curves - data[rows])
+        trial_cost = (trial_r.abs() ** 2).sum(dim=(1, 2))
+        better = (trial_cost < ca) & torch.isfinite(trial_cost) & model.valid(trial)
+        gain = (ca - trial_cost) / ca.clamp_min(1e-300)
+        pa = torch.where(better[:, None], trial, pa)
+        ca = torch.where(better, trial_cost, ca)
+        p = p.index_copy(0, rows, pa)
+        r = r.index_copy(0, rows, torch.where(better[:, None, None], trial_r, ra))
+        jac = jac.index_copy(0, rows, torch.where(better[:, None, None, None], trial_jac, jac[rows]))
+        cost = cost.index_copy(0, rows, ca)
+        tiny = step.abs().amax(dim=1) <= 1e-10 * (1.0 + pa.abs().amax(dim=1))
+        stop = (better & (gain < tolerance)) | (da > 1e12) | (ca < floor) | tiny
+        done = done.index_copy(0, rows, stop)
+        damping = damping.index_copy(0, rows, torch.where(better, (da / 3.0).clamp_min(1e-9), da * 4.0))
     return p, cost, used
 
 
