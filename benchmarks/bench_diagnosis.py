@@ -128,7 +128,7 @@ def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, 
                       f"{1.0 / batched:8.1f} {alone:8.2f}", flush=True)
 
 
-def section_em(quick: bool, out: Path, offsets: tuple[float, ...] = (0.0,)) -> None:
+def section_em(quick: bool, out: Path, offsets: tuple[float, ...] = (0.0,), num_files: int = 0) -> None:
     from tunekit.filters.diagnose import read_touchstone, plot_fit
     from tunekit.filters.base import Sweep
 
@@ -136,7 +136,7 @@ def section_em(quick: bool, out: Path, offsets: tuple[float, ...] = (0.0,)) -> N
     if not files:
         print(f"\n## 2. em: no files in {EM_FOLDER}; skipped")
         return
-    files = files[:10] if quick else files
+    files = files[:10] if quick else files[: num_files or None]
     design_model = CouplingMatrixFilter(preset="none", order=12, passband_mhz=EM_PASSBAND_MHZ, design_return_loss_db=20.0,
                                         return_loss_db=17.0, q_unloaded=20000.0, span_mhz=140.0, num_points=401)
     topology = Topology.of_design(design_model.design, EM_CROSS)
@@ -250,6 +250,7 @@ def main() -> None:
                         help="extraction and tuner: without coupling screws, with them, or both")
     parser.add_argument("--em-offsets", default="0",
                         help="em: start from the design with every resonator shifted by each of these (normalised), best kept")
+    parser.add_argument("--em-files", type=int, default=0, help="em: the first this many files (0: all)")
     parser.add_argument("--fixture-phase", default="0,0,0,0",
                         help="extraction: the fixture's port phase loading a1,b1,a2,b2 (rad) on every simulated sweep")
     args = parser.parse_args()
@@ -261,7 +262,7 @@ def main() -> None:
     if "extraction" in sections:
         section_extraction(args.quick, args.coupling_screws, tuple(float(v) for v in args.fixture_phase.split(",")))
     if "em" in sections:
-        section_em(args.quick, Path(args.out), tuple(float(v) for v in args.em_offsets.split(",")))
+        section_em(args.quick, Path(args.out), tuple(float(v) for v in args.em_offsets.split(",")), args.em_files)
     if "tuner" in sections:
         section_tuner(args.quick, {d.strip() for d in args.designs.split(",") if d.strip()} or None, args.coupling_screws)
 
