@@ -275,7 +275,8 @@ def cramer_rao_bound(
     model = _Model(topology, (f0 / bw) * (f / f0 - f0 / f), (f - f0) / bw, per_resonator_q, 3)
     loss = torch.as_tensor(loss, dtype=torch.float64, device=matrix.device).expand(n, size - 2)
     loss = loss if per_resonator_q else loss.mean(dim=1, keepdim=True)
-    phase = torch.zeros(n, 4, dtype=torch.float64, device=matrix.device) if phase is None else torch.as_tensor(phase, dtype=torch.float64)
+    phase = torch.zeros(n, 4) if phase is None else torch.as_tensor(phase)
+    phase = phase.to(dtype=torch.float64, device=matrix.device).expand(n, 4)
     p = torch.cat((topology.values(matrix), loss, phase), dim=1)
     curves, jac = model(p, True)
     if held_phase:
