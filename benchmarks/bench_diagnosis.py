@@ -84,7 +84,8 @@ def fixture_loading(model: CouplingMatrixFilter, phase: tuple[float, float, floa
     return torch.exp(-1j * (a1 + b1 * x)), torch.exp(-0.5j * ((a1 + a2) + (b1 + b2) * x)), torch.exp(-1j * (a2 + b2 * x))
 
 
-def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, float, float, float]) -> None:
+def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, float, float, float],
+                       designs: set[str] | None = None) -> None:
     n = 16 if quick else 64
     noise = NoiseModel(0.05, 0.5)
     print(f"\n## 1. extraction: {n} sweeps per design, random screws and units, 0.05 dB / 0.5 deg noise, "
@@ -96,6 +97,8 @@ def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, 
           f"{'<=1e-3':>7s} {'bound':>9s} {'b<=1e-3':>7s} {'reliable':>8s} {'resid':>6s} {'ms/sweep':>9s} {'sweeps/s':>8s} {'alone s':>8s}")
     for coupling in {"both": (False, True), "off": (False,), "on": (True,)}[coupling_screws]:
         for name, model in models(coupling).items():
+            if designs and name not in designs:
+                continue
             generator = torch.Generator().manual_seed(7)
             units = model.units(torch.arange(n) + 5_000)
             screws = model.sample_screws(n, generator)
@@ -126,6 +129,17 @@ def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, 
                       f"{float(bound.pow(2).mean().sqrt()):9.2e} {float((bound <= 1e-3).double().mean()):7.0%} "
                       f"{float(fit.reliable.double().mean()):8.0%} {float(fit.residual.median()):6.2f} {1e3 * batched:9.1f} "
                       f"{1.0 / batched:8.1f} {alone:8.2f}", flush=True)
+                if not shared and float((bound <= 1e-3).double().mean()) < 1.0:
+                    # what trades off with the couplings: the bound with one group of unknowns known
+                    parts = []
+                    for label, known, held in (("delays", ("delays",), False), ("phase loading", (), True), ("Qu", ("loss",), False)):
+                        b = cramer_rao_bound(model.frequencies_mhz, truth, passband_mhz=passband, loss=model.loss, phase=phase,
+                                             topology=topology, noise=noise, held_phase=held, known=known).pow(2).mean(dim=1).sqrt()
+                        parts.append(f"{label} known {float(b.pow(2).mean().sqrt()):.2e} ({float((b <= 1e-3).double().mean()):.0%})")
+                    per_entry = cramer_rao_bound(model.frequencies_mhz, truth, passband_mhz=passband, loss=model.loss, phase=phase,
+                                                 topology=topology, noise=noise).pow(2).mean(dim=0).sqrt()
+                    print(f"{'':12s} bound with {', '.join(parts)}; per entry "
+                          + ", ".join(f"{k} {float(v):.1e}" for k, v in zip(topology.names(), per_entry)), flush=True)
 
 
 def section_em(quick: bool, out: Path, offsets: tuple[float, ...] = (0.0,), num_files: int = 0) -> None:
@@ -245,7 +259,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="small batches (minutes)")
     parser.add_argument("--sections", default="extraction,em,tuner", help="comma-separated: extraction, em, tuner")
     parser.add_argument("--out", default="benchmarks/out/diagnosis", help="folder for the EM plots")
-    parser.add_argument("--designs", default="", help="tuner: only these designs (comma-separated preset names)")
+    parser.add_argument("--designs", default="", help="extraction and tuner: only these designs (comma-separated preset names)")
     parser.add_argument("--coupling-screws", choices=("both", "off", "on"), default="both",
                         help="extraction and tuner: without coupling screws, with them, or both")
     parser.add_argument("--em-offsets", default="0",
@@ -260,7 +274,8 @@ def main() -> None:
     sections = {s.strip() for s in args.sections.split(",")}
     print(f"bench_diagnosis ({'quick' if args.quick else 'full'}), torch {torch.__version__}, 1 thread")
     if "extraction" in sections:
-        section_extraction(args.quick, args.coupling_screws, tuple(float(v) for v in args.fixture_phase.split(",")))
+        section_extraction(args.quick, args.coupling_screws, tuple(float(v) for v in args.fixture_phase.split(",")),
+                           {d.strip() for d in args.designs.split(",") if d.strip()} or None)
     if "em" in sections:
         section_em(args.quick, Path(args.out), tuple(float(v) for v in args.em_offsets.split(",")), args.em_files)
     if "tuner" in sections:

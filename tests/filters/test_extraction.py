@@ -158,3 +158,17 @@ def test_the_scatter_of_fits_over_noise_is_the_cramer_rao_bound():
     held = cramer_rao_bound(sweep.frequencies_mhz, truth, passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz),
                             loss=float(model.loss), held_phase=True)[0]
     assert bool((held <= bound * (1 + 1e-9)).all())
+
+
+def test_the_bound_says_what_trades_off_with_the_couplings():
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    truth, sweep = _random_units(model, 4)
+    kw = dict(passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz), loss=float(model.loss))
+    alone = cramer_rao_bound(sweep.frequencies_mhz, truth, **kw)
+    delays = cramer_rao_bound(sweep.frequencies_mhz, truth, known=("delays",), **kw)
+    loading = cramer_rao_bound(sweep.frequencies_mhz, truth, held_phase=True, **kw)
+    # knowing more never loosens the bound, and knowing the port delays tightens it
+    assert bool((loading <= delays * (1 + 1e-9)).all()) and bool((delays <= alone * (1 + 1e-9)).all())
+    assert float(delays.pow(2).mean()) < float(alone.pow(2).mean())
+    with pytest.raises(ExtractionError, match="known = \\('cables',\\)"):
+        cramer_rao_bound(sweep.frequencies_mhz, truth, known=("cables",), **kw)

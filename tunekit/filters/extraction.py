@@ -247,6 +247,7 @@ def cramer_rao_bound(
     noise: NoiseModel | None = None,
     per_resonator_q: bool = False,
     held_phase: bool = False,
+    known: tuple[str, ...] = (),
 ) -> torch.Tensor:
     """``(n, E)`` the smallest standard deviation any unbiased fit of the topology's entries can have.
 
@@ -265,6 +266,8 @@ def cramer_rao_bound(
         noise: the trace noise (default ``NoiseModel()``).
         per_resonator_q: the fit has one loss per resonator.
         held_phase: the phase loading is known (one fixture's, shared by many sweeps).
+        known: further unknowns taken as known, to see what trades off with what: ``"delays"``
+            (``b1, b2``), ``"offsets"`` (``a1, a2``), ``"loss"``.
     """
     noise = noise or NoiseModel()
     matrix = torch.as_tensor(matrix, dtype=torch.float64)
@@ -279,8 +282,15 @@ def cramer_rao_bound(
     phase = phase.to(dtype=torch.float64, device=matrix.device).expand(n, 4)
     p = torch.cat((topology.values(matrix), loss, phase), dim=1)
     curves, jac = model(p, True)
-    if held_phase:
-        jac = jac[..., :-4]
+    unknown_names = {"delays", "offsets", "loss"}
+    if not set(known) <= unknown_names:
+        raise ExtractionError(f"known = {tuple(known)}: each must be one of {sorted(unknown_names)}")
+    e, q = len(topology.entries), p.shape[1]
+    drop = set(range(q - 4, q)) if held_phase else set()
+    drop |= {q - 3, q - 1} if "delays" in known else set()
+    drop |= {q - 4, q - 2} if "offsets" in known else set()
+    drop |= set(range(e, q - 4)) if "loss" in known else set()
+    jac = jac[..., [k for k in range(q) if k not in drop]]
     jw = noise.weight(curves)(jac).reshape(n, -1, jac.shape[-1])
     info = (jw.conj().transpose(1, 2) @ jw).real
     variance = torch.diagonal(torch.linalg.inv(info), dim1=1, dim2=2)[:, : len(topology.entries)]
