@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tunekit.filters import CouplingMatrixFilter
-from tunekit.filters.extraction import ExtractionError, NoiseModel, Topology, extract, measured_response
+from tunekit.filters.extraction import ExtractionError, NoiseModel, Topology, cramer_rao_bound, extract, measured_response
 from tunekit.filters.response import response
 
 
@@ -21,6 +21,12 @@ def _random_units(model, n, seed=1):
     units = model.units(torch.arange(n) + 100)
     screws = model.sample_screws(n, torch.Generator().manual_seed(seed))
     return model.matrix(screws, units), model.measure(screws, units)
+
+
+def _fixture(model, a1, b1, a2, b2):
+    """``(e11, e21, e22)`` ``(P,)`` the phase loading of a fixture (``docs/diagnosis.md``'s model)."""
+    x = (model.frequencies_mhz.double() - model.plan.centre_mhz) / model.plan.bandwidth_mhz
+    return (torch.exp(-1j * (a1 + b1 * x)), torch.exp(-0.5j * ((a1 + a2) + (b1 + b2) * x)), torch.exp(-1j * (a2 + b2 * x)))
 
 
 def _fit(model, sweep, **kw):
@@ -71,6 +77,37 @@ def test_port_phase_loading_and_per_resonator_q_are_de_embedded():
     assert torch.allclose(s11, s.s11 * e11, atol=1e-4) and torch.allclose(s21, s.s21 * e21, atol=1e-4)
 
 
+def test_the_residual_is_weighed_by_the_magnitude_noise_along_s_and_the_phase_noise_across_it():
+    noise = NoiseModel(magnitude_db=0.05, phase_deg=0.5, floor_db=-200.0)
+    data = torch.tensor([[[0.5 * complex(math.cos(1.0), math.sin(1.0))]]], dtype=torch.complex128)
+    weight = noise.weight(data)
+    magnitude, phase = 0.05 * math.log(10.0) / 20.0, math.radians(0.5)
+    # a magnitude error of one noise standard deviation, then a phase error of one, each read as 1
+    along = data * (math.exp(magnitude) - 1.0)
+    across = data * (complex(math.cos(phase), math.sin(phase)) - 1.0)
+    assert abs(abs(weight(along)[0, 0, 0]) - 1.0) < 1e-2 and abs(weight(along)[0, 0, 0].imag) < 1e-12
+    assert abs(abs(weight(across)[0, 0, 0]) - 1.0) < 1e-2 and abs(weight(across)[0, 0, 0].real) < 1e-2
+
+
+def test_sweeps_through_one_fixture_share_its_phase_loading_and_pin_the_end_resonators():
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    truth, sweep = _random_units(model, 16, seed=3)
+    g = torch.Generator().manual_seed(0)
+    x = (model.frequencies_mhz.double() - model.plan.centre_mhz) / model.plan.bandwidth_mhz
+    a1, b1, a2, b2 = 0.6, 1.5, -0.4, 1.0
+    e11, e22 = torch.exp(-1j * (a1 + b1 * x)), torch.exp(-1j * (a2 + b2 * x))
+    e21 = torch.exp(-0.5j * ((a1 + a2) + (b1 + b2) * x))
+    curves = [_noisy(s, g) * e for s, e in ((sweep.s11, e11), (sweep.s21, e21), (sweep.s22, e22))]
+    noisy = type(sweep)(sweep.frequencies_mhz, *curves)
+    topology = Topology.of_design(model.design)
+    alone, shared = (_fit(model, noisy, shared_phase=flag) for flag in (False, True))
+    rms = lambda fit: float((topology.values(fit.matrix) - topology.values(truth)).pow(2).mean().sqrt())  # noqa: E731
+    assert torch.allclose(shared.extra["shared_phase"], torch.tensor([a1, b1, a2, b2], dtype=torch.float64), atol=2e-3)
+    assert bool(shared.reliable.all()) and torch.allclose(shared.phase, shared.extra["shared_phase"].expand(16, 4))
+    # each sweep alone cannot tell its port delays from its end resonators' tuning as well as 16 together
+    assert rms(shared) < 0.7 * rms(alone) and rms(shared) < 1e-3
+
+
 def test_a_sweep_that_covers_part_of_the_passband_still_fits():
     model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
     truth, sweep = _random_units(model, 3)
@@ -98,3 +135,40 @@ def test_reflection_alone_is_refused():
     sweep = model.measure(model.tuned_screws(units), units)
     with pytest.raises(ExtractionError, match="needs S21"):
         extract(sweep.frequencies_mhz, sweep.s11, None, None, passband_mhz=(731.0, 747.0), design=model.design)
+
+
+def test_the_scatter_of_fits_over_noise_is_the_cramer_rao_bound():
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    units = model.units([7])
+    screws = model.tuned_screws(units) + torch.tensor([[0.8, -0.5, 0.3, -0.9]], dtype=torch.float64)
+    truth, sweep = model.matrix(screws, units), model.measure(screws, units)
+    g = torch.Generator().manual_seed(0)
+    n = 48
+    phase = torch.tensor([[0.3, 0.6, -0.2, 0.4]], dtype=torch.float64)  # a fixture the fit does not start from
+    noisy = type(sweep)(sweep.frequencies_mhz, *(_noisy(s.expand(n, -1), g) * e for s, e in
+                                                 zip((sweep.s11, sweep.s21, sweep.s22), _fixture(model, *phase[0].tolist()))))
+    exact = NoiseModel(0.05, 0.5, floor_db=-300.0)  # the simulated noise has no floor
+    fit = _fit(model, noisy, noise=exact)
+    topology = Topology.of_design(model.design)
+    scatter = (topology.values(fit.matrix) - topology.values(truth)).pow(2).mean(dim=0).sqrt()
+    bound = cramer_rao_bound(sweep.frequencies_mhz, truth, passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz),
+                             loss=float(model.loss), phase=phase, noise=exact)[0]
+    # 48 draws estimate each rms within about 20 %; the fit is efficient, so it sits at the bound
+    assert bool(((scatter / bound) > 0.7).all()) and bool(((scatter / bound) < 1.4).all())
+    held = cramer_rao_bound(sweep.frequencies_mhz, truth, passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz),
+                            loss=float(model.loss), held_phase=True)[0]
+    assert bool((held <= bound * (1 + 1e-9)).all())
+
+
+def test_the_bound_says_what_trades_off_with_the_couplings():
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    truth, sweep = _random_units(model, 4)
+    kw = dict(passband_mhz=(model.plan.f1_mhz, model.plan.f2_mhz), loss=float(model.loss))
+    alone = cramer_rao_bound(sweep.frequencies_mhz, truth, **kw)
+    delays = cramer_rao_bound(sweep.frequencies_mhz, truth, known=("delays",), **kw)
+    loading = cramer_rao_bound(sweep.frequencies_mhz, truth, held_phase=True, **kw)
+    # knowing more never loosens the bound, and knowing the port delays tightens it
+    assert bool((loading <= delays * (1 + 1e-9)).all()) and bool((delays <= alone * (1 + 1e-9)).all())
+    assert float(delays.pow(2).mean()) < float(alone.pow(2).mean())
+    with pytest.raises(ExtractionError, match="known = \\('cables',\\)"):
+        cramer_rao_bound(sweep.frequencies_mhz, truth, known=("cables",), **kw)

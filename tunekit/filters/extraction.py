@@ -15,10 +15,13 @@ not a separate unknown: it is read off the fitted diagonal (``frequency_offset_m
 Method: Levenberg-Marquardt on the complex residual with the closed-form Jacobian
 ``d(A^-1) = -A^-1 dA A^-1`` (one (N+2) x (N+2) solve per frequency point gives the two port columns
 of ``A^-1``, and every derivative is a product of two of their entries). A first stage weighs every
-point alike (robust far from the solution); a second weighs each point by the trace noise
-``1 / (sigma_rel |S| + floor)`` so the normalised residual reads in units of the noise: about 1 for a
-model that explains the sweep, and a fit whose residual exceeds ``reliable_residual`` is flagged as
-not reliable. Several starts (the design, then the design with random resonator detunings) run side
+point alike (robust far from the solution); a second weighs each point by the trace noise (the
+residual's component along ``S`` by the magnitude noise ``|S| sigma_dB``, the one across it by the
+phase noise ``|S| sigma_deg``, each plus the floor) so the normalised residual reads in units of the
+noise: about 1 for a model that explains the sweep, and a fit whose residual exceeds
+``reliable_residual`` is flagged as not reliable. Sweeps measured through one fixture may share one
+port phase loading (``shared_phase``): each sweep alone trades its port delays off against its end
+resonators' tuning. Several starts (the design, then the design with random resonator detunings) run side
 by side and the best is kept. Everything is batched: ``(n, P)`` sweeps in, ``(n, N+2, N+2)`` out.
 """
 
@@ -122,6 +125,45 @@ class NoiseModel:
     def floor(self) -> float:
         return 10.0 ** (self.floor_db / 20.0)
 
+    def weight(self, data: torch.Tensor) -> "_Weight":
+        """The weight that reads a residual against ``data`` in units of this noise: its component along
+        ``data`` (magnitude) over ``magnitude_db``'s share of ``|S|``, the one across it (phase) over
+        ``phase_deg``'s, each plus the floor."""
+        magnitude = self.magnitude_db * math.log(10.0) / 20.0
+        phase = math.radians(self.phase_deg)
+        size = data.abs()
+        rotation = torch.where(size > 0, data.conj() / size.clamp_min(1e-300), torch.ones_like(data))
+        return _Weight(rotation, 1.0 / (magnitude * size + self.floor), 1.0 / (phase * size + self.floor))
+
+
+@dataclass
+class _Weight:
+    """A real-linear weight on complex residuals: ``z -> w_r Re(u z) + j w_t Im(u z)``, all ``(n, C, P)``.
+
+    With ``u = conj(S)/|S|`` the real part is the residual along ``S`` (its magnitude error) and the
+    imaginary part the one across it (its phase error), each weighed by its own noise.
+    """
+
+    rotation: torch.Tensor
+    radial: torch.Tensor
+    tangential: torch.Tensor
+
+    @classmethod
+    def uniform(cls, data: torch.Tensor) -> "_Weight":
+        ones = torch.ones(data.shape, dtype=data.real.dtype, device=data.device)
+        return cls(torch.ones_like(data), ones, ones)
+
+    def rows(self, index: torch.Tensor) -> "_Weight":
+        """The weight of the sweeps ``index``."""
+        return _Weight(self.rotation[index], self.radial[index], self.tangential[index])
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        """``z`` ``(n, C, P)`` or ``(n, C, P, q)`` (a Jacobian: each column weighed alike)."""
+        extra = z.dim() - self.rotation.dim()
+        pad = lambda t: t.reshape(t.shape + (1,) * extra)  # noqa: E731
+        rotated = pad(self.rotation) * z
+        return torch.complex(pad(self.radial) * rotated.real, pad(self.tangential) * rotated.imag)
+
 
 @dataclass
 class Extraction:
@@ -192,6 +234,67 @@ def measured_response(result: "Extraction", frequencies_mhz: torch.Tensor, passb
     p = torch.cat((topology.values(result.matrix.double()), result.loss.double(), result.phase.double()), dim=1)
     curves, _ = model(p, False)
     return curves[:, 0], curves[:, 1], curves[:, 2]
+
+
+def cramer_rao_bound(
+    frequencies_mhz: torch.Tensor,
+    matrix: torch.Tensor,
+    *,
+    passband_mhz: tuple[float, float],
+    loss: torch.Tensor | float = 0.0,
+    phase: torch.Tensor | None = None,
+    topology: Topology | None = None,
+    noise: NoiseModel | None = None,
+    per_resonator_q: bool = False,
+    held_phase: bool = False,
+    known: tuple[str, ...] = (),
+) -> torch.Tensor:
+    """``(n, E)`` the smallest standard deviation any unbiased fit of the topology's entries can have.
+
+    The Cramer-Rao bound of a 3-port-curve (S11, S21, S22) sweep of these filters under ``noise``:
+    the inverse Fisher information of the fit's unknowns (entries, loss, phase loading unless
+    ``held_phase``) at the true values. It says what the noise allows: ``extract`` on simulated
+    sweeps should reach it, and no method can beat it without knowing more than the sweep.
+
+    Args:
+        frequencies_mhz: ``(P,)`` sweep frequencies, MHz.
+        matrix: ``(n, N+2, N+2)`` the true matrices.
+        passband_mhz: ``(f1, f2)`` of the design, MHz.
+        loss: resonator loss ``g = 1/(FBW Qu)``: a number or ``(n, N)``.
+        phase: ``(n, 4)`` true phase loading ``a1, b1, a2, b2`` (default zero).
+        topology: the fitted entries (default: every non-zero entry of ``matrix[0]`` and the diagonal).
+        noise: the trace noise (default ``NoiseModel()``).
+        per_resonator_q: the fit has one loss per resonator.
+        held_phase: the phase loading is known (one fixture's, shared by many sweeps).
+        known: further unknowns taken as known, to see what trades off with what: ``"delays"``
+            (``b1, b2``), ``"offsets"`` (``a1, a2``), ``"loss"``.
+    """
+    noise = noise or NoiseModel()
+    matrix = torch.as_tensor(matrix, dtype=torch.float64)
+    n, size = matrix.shape[0], matrix.shape[-1]
+    topology = topology or Topology.of_design(matrix[0].cpu().numpy())
+    f = torch.as_tensor(frequencies_mhz, dtype=torch.float64, device=matrix.device).reshape(-1)
+    f0, bw = math.sqrt(passband_mhz[0] * passband_mhz[1]), passband_mhz[1] - passband_mhz[0]
+    model = _Model(topology, (f0 / bw) * (f / f0 - f0 / f), (f - f0) / bw, per_resonator_q, 3)
+    loss = torch.as_tensor(loss, dtype=torch.float64, device=matrix.device).expand(n, size - 2)
+    loss = loss if per_resonator_q else loss.mean(dim=1, keepdim=True)
+    phase = torch.zeros(n, 4) if phase is None else torch.as_tensor(phase)
+    phase = phase.to(dtype=torch.float64, device=matrix.device).expand(n, 4)
+    p = torch.cat((topology.values(matrix), loss, phase), dim=1)
+    curves, jac = model(p, True)
+    unknown_names = {"delays", "offsets", "loss"}
+    if not set(known) <= unknown_names:
+        raise ExtractionError(f"known = {tuple(known)}: each must be one of {sorted(unknown_names)}")
+    e, q = len(topology.entries), p.shape[1]
+    drop = set(range(q - 4, q)) if held_phase else set()
+    drop |= {q - 3, q - 1} if "delays" in known else set()
+    drop |= {q - 4, q - 2} if "offsets" in known else set()
+    drop |= set(range(e, q - 4)) if "loss" in known else set()
+    jac = jac[..., [k for k in range(q) if k not in drop]]
+    jw = noise.weight(curves)(jac).reshape(n, -1, jac.shape[-1])
+    info = (jw.conj().transpose(1, 2) @ jw).real
+    variance = torch.diagonal(torch.linalg.inv(info), dim1=1, dim2=2)[:, : len(topology.entries)]
+    return variance.clamp_min(0.0).sqrt()
 
 
 class _Model:
@@ -269,9 +372,9 @@ class _Model:
         return out, torch.stack(parts, dim=1)
 
 
-def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, weight: torch.Tensor,
+def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, weight: _Weight,
                          iterations: int, good_enough: float, tolerance: float = 1e-7):
-    """Batched LM on ``sum |weight (S(p) - data)|^2``; ``p`` ``(n, q)``, ``data``/``weight`` ``(n, C, P)``.
+    """Batched LM on ``sum |weight(S(p) - data)|^2``; ``p`` ``(n, q)``, ``data`` ``(n, C, P)``.
 
     A row stops when its rms weighted residual is below ``good_enough``, when an accepted step gains
     less than ``tolerance`` of the cost, or when its steps shrink to nothing.
@@ -279,35 +382,40 @@ def _levenberg_marquardt(model: _Model, p: torch.Tensor, data: torch.Tensor, wei
     n, q = p.shape
     damping = torch.full((n,), 1e-3, dtype=p.dtype, device=p.device)
     curves, jac = model(p, True)
-    r = weight * (curves - data)
+    r = weight(curves - data)
     cost = (r.abs() ** 2).sum(dim=(1, 2))
     eye = torch.eye(q, dtype=p.dtype, device=p.device)
     floor = good_enough**2 * data[0].numel()
     done = cost < floor
     used = 0
     for used in range(1, iterations + 1):
-        jw = (weight[..., None] * jac).reshape(n, -1, q)
-        jtj = (jw.conj().transpose(1, 2) @ jw).real
-        jtr = (jw.conj().transpose(1, 2) @ r.reshape(n, -1, 1)).real[..., 0]
-        diag = torch.diagonal(jtj, dim1=1, dim2=2).clamp_min(1e-12)
-        system = jtj + damping[:, None, None] * torch.diag_embed(diag) + 1e-15 * eye
-        step = -torch.linalg.solve(system, jtr)
-        step = torch.where(done[:, None], torch.zeros_like(step), step)
-        trial = p + step
-        trial_curves, trial_jac = model(trial, True)
-        trial_r = weight * (trial_curves - data)
-        trial_cost = (trial_r.abs() ** 2).sum(dim=(1, 2))
-        better = (trial_cost < cost) & torch.isfinite(trial_cost) & ~done & model.valid(trial)
-        gain = (cost - trial_cost) / cost.clamp_min(1e-300)
-        p = torch.where(better[:, None], trial, p)
-        r = torch.where(better[:, None, None], trial_r, r)
-        jac = torch.where(better[:, None, None, None], trial_jac, jac)
-        cost = torch.where(better, trial_cost, cost)
-        tiny = step.abs().amax(dim=1) <= 1e-10 * (1.0 + p.abs().amax(dim=1))
-        done = done | (better & (gain < tolerance)) | (damping > 1e12) | (cost < floor) | tiny
-        damping = torch.where(better, (damping / 3.0).clamp_min(1e-9), damping * 4.0)
-        if bool(done.all()):
+        # only the rows still running are evaluated (a few slow rows then cost what they need)
+        rows = (~done).nonzero().flatten()
+        if rows.numel() == 0:
             break
+        w, pa, ra, ca, da = weight.rows(rows), p[rows], r[rows], cost[rows], damping[rows]
+        jw = w(jac[rows]).reshape(rows.numel(), -1, q)
+        jtj = (jw.conj().transpose(1, 2) @ jw).real
+        jtr = (jw.conj().transpose(1, 2) @ ra.reshape(rows.numel(), -1, 1)).real[..., 0]
+        diag = torch.diagonal(jtj, dim1=1, dim2=2).clamp_min(1e-12)
+        system = jtj + da[:, None, None] * torch.diag_embed(diag) + 1e-15 * eye
+        step = -torch.linalg.solve(system, jtr)
+        trial = pa + step
+        trial_curves, trial_jac = model(trial, True)
+        trial_r = w(trial_curves - data[rows])
+        trial_cost = (trial_r.abs() ** 2).sum(dim=(1, 2))
+        better = (trial_cost < ca) & torch.isfinite(trial_cost) & model.valid(trial)
+        gain = (ca - trial_cost) / ca.clamp_min(1e-300)
+        pa = torch.where(better[:, None], trial, pa)
+        ca = torch.where(better, trial_cost, ca)
+        p = p.index_copy(0, rows, pa)
+        r = r.index_copy(0, rows, torch.where(better[:, None, None], trial_r, ra))
+        jac = jac.index_copy(0, rows, torch.where(better[:, None, None, None], trial_jac, jac[rows]))
+        cost = cost.index_copy(0, rows, ca)
+        tiny = step.abs().amax(dim=1) <= 1e-10 * (1.0 + pa.abs().amax(dim=1))
+        stop = (better & (gain < tolerance)) | (da > 1e12) | (ca < floor) | tiny
+        done = done.index_copy(0, rows, stop)
+        damping = damping.index_copy(0, rows, torch.where(better, (da / 3.0).clamp_min(1e-9), da * 4.0))
     return p, cost, used
 
 
@@ -331,6 +439,7 @@ def extract(
     start_spread: float = 0.3,
     iterations: int = 60,
     reliable_residual: float = 3.0,
+    shared_phase: bool = False,
     seed: int = 0,
 ) -> Extraction:
     """Fit the coupling matrix, resonator loss and port phase loading to measured sweeps.
@@ -357,6 +466,12 @@ def extract(
         start_spread: standard deviation of the extra starts' detunings, normalised frequency.
         iterations: LM iterations per stage.
         reliable_residual: a fit whose rms residual exceeds this many noise units is not reliable.
+        shared_phase: the sweeps were measured through one fixture (same cables and reference planes),
+            so they share one port phase loading: it is estimated from every reliable fit together
+            (each sweep's estimate weighed by its information, the joint fit to first order) and each
+            sweep is fitted again with it held. On a narrow sweep the delays trade off with the end
+            resonators' self couplings, so this is what brings those to the noise of a known fixture.
+            A sweep the shared loading does not explain keeps its own fit.
         seed: seed of the extra starts.
 
     Returns:
@@ -408,6 +523,17 @@ def extract(
     matrix, loss, phase = model.split(p)
     fitted, _ = model(p, False)
     result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used, fbw)
+    shared = None
+    if shared_phase and fit_phase and n > 1 and int(result.reliable.sum()) >= 2:
+        # the fixture's loading from the sweeps that fitted, then every sweep again with it held; the
+        # restarts of the sweeps still missing start from it too
+        p, shared = _share_phase(frozen, p, p0, data, noise, iterations, result.reliable, reliable_residual)
+        p0 = p0.clone()
+        p0[:, -4:] = shared
+        matrix, loss, phase = model.split(p)
+        fitted, _ = model(p, False)
+        result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used, fbw)
+        cost = 2.0 * result.residual**2 * data[0].numel()
     retry = (~result.reliable).nonzero().flatten()
     if restarts > 0 and retry.numel() > 0:
         generator = torch.Generator(device="cpu").manual_seed(int(seed))
@@ -416,7 +542,7 @@ def extract(
         kick[:, 0] = 0.0
         rep = p0[retry, None].repeat(1, restarts, 1)
         rep[:, :, : topology.order] += kick
-        if fit_phase:
+        if fit_phase and shared is None:
             rep[:, ::2, -4:] = _initial_phase(model, p0[retry], data[retry], x)[:, None]
         p_rep, cost_rep, used_rep = _fit(frozen, masked, rep.reshape(k * restarts, -1), data[retry].repeat_interleave(restarts, dim=0),
                                          noise, iterations)
@@ -428,7 +554,41 @@ def extract(
         fitted, _ = model(p, False)
         result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used + used_rep, fbw)
         result.extra["restarted"] = int(k)
+    if shared is not None:
+        result.extra["shared_phase"] = shared
     return result
+
+
+def _share_phase(frozen: "_Masked", p: torch.Tensor, p0: torch.Tensor, data: torch.Tensor, noise: NoiseModel,
+                 iterations: int, use: torch.Tensor, reliable_residual: float):
+    """One phase loading for every sweep: the information-weighted mean of the ``use`` rows' estimates,
+    then every sweep fitted again with it held (the ``use`` rows from their fit, the others from their
+    start ``p0``). Returns the new ``p`` (a row the shared loading does not explain keeps its own) and
+    the ``(4,)`` shared loading."""
+    model = frozen.model
+    _, jac = model(p, True)
+    q = p.shape[1]
+    jw = noise.weight(data)(jac).reshape(p.shape[0], -1, q)
+    info = (jw.conj().transpose(1, 2) @ jw).real
+    ridge = 1e-12 * torch.diag_embed(torch.diagonal(info, dim1=1, dim2=2).clamp_min(1e-12))
+    covariance = torch.linalg.inv(info + ridge)
+    # the information each sweep has about the phase loading once its own couplings and loss are free
+    phase_info = torch.linalg.inv(covariance[:, -4:, -4:])[use]
+    theta = torch.linalg.solve(phase_info.sum(dim=0), (phase_info @ p[use, -4:, None]).sum(dim=0))[:, 0]
+    held = torch.where(use[:, None], p, p0).clone()
+    held[:, -4:] = theta
+    missed = (~use).nonzero().flatten()
+    if missed.numel() > 0:
+        start, _, _ = _levenberg_marquardt(frozen, held[missed], data[missed], _Weight.uniform(data[missed]), iterations,
+                                           good_enough=0.1 * noise.relative)
+        held = held.index_copy(0, missed, start)
+    held, _, _ = _levenberg_marquardt(frozen, held, data, noise.weight(data), iterations, good_enough=1e-3)
+    fitted, _ = model(held, False)
+    residual = torch.sqrt((noise.weight(data)(fitted - data).abs() ** 2).mean(dim=(1, 2)) / 2.0)
+    fitted_own, _ = model(p, False)
+    own = torch.sqrt((noise.weight(data)(fitted_own - data).abs() ** 2).mean(dim=(1, 2)) / 2.0)
+    keep = torch.isfinite(residual) & ((residual <= reliable_residual) | (residual < own))
+    return torch.where(keep[:, None], held, p), theta
 
 
 class _Masked:
@@ -450,11 +610,9 @@ class _Masked:
 def _fit(frozen, model, p0: torch.Tensor, data: torch.Tensor, noise: NoiseModel, iterations: int):
     """Two LM stages: every point weighed alike with the phase loading held (``frozen``), then
     everything free and weighed by the trace noise. Returns ``p, cost, iterations``."""
-    uniform = torch.ones(data.shape, dtype=p0.dtype, device=p0.device)
     # stage one only has to come near: within a tenth of the noise of a full-reflection point
-    p, _, used1 = _levenberg_marquardt(frozen, p0, data, uniform, iterations, good_enough=0.1 * noise.relative)
-    weight = 1.0 / (noise.relative * data.abs() + noise.floor)
-    p, cost, used2 = _levenberg_marquardt(model, p, data, weight, iterations, good_enough=1e-3)
+    p, _, used1 = _levenberg_marquardt(frozen, p0, data, _Weight.uniform(data), iterations, good_enough=0.1 * noise.relative)
+    p, cost, used2 = _levenberg_marquardt(model, p, data, noise.weight(data), iterations, good_enough=1e-3)
     return p, cost, used1 + used2
 
 
@@ -483,8 +641,7 @@ def _initial_phase(model: _Model, p0: torch.Tensor, data: torch.Tensor, x: torch
 
 
 def _summary(matrix, loss, phase, fitted, data, noise: NoiseModel, reliable_residual, iterations, fbw) -> Extraction:
-    weight = 1.0 / (noise.relative * data.abs() + noise.floor)
-    normalised = (weight * (fitted - data)).abs()
+    normalised = noise.weight(data)(fitted - data).abs()
     # each complex point carries two real components of unit variance under the noise model
     residual = torch.sqrt((normalised**2).mean(dim=(1, 2)) / 2.0)
     residual_abs = torch.sqrt(((fitted - data).abs() ** 2).mean(dim=(1, 2)))
