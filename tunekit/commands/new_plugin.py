@@ -2,7 +2,7 @@
 
 The package: ``pyproject.toml`` (entry point in group ``tunekit``), the hook module, one filter model
 (a resonator tuned by one screw, to be replaced by the product's physics), its contract test with
-``tunekit.testing`` and a recipe extending the built-in TD3 recipe. ``pip install -e`` it and
+``tunekit.testing`` and a recipe extending the built-in DAgger recipe (``tunekit:agents/dagger.toml``). ``pip install -e`` it and
 ``tunekit run`` the recipe.
 """
 
@@ -52,7 +52,7 @@ A tunekit plugin: the filter model `{name}` (`src/{module}/filter.py`).
     pip install --no-build-isolation -e .        # registers the entry point (group "tunekit")
     tunekit list filter                          # shows {name} and its parameters
     python -m pytest -q                          # the tunekit contract test
-    tunekit run recipes/{name}.toml              # trains TD3 on it
+    tunekit run recipes/{name}.toml              # trains a DAgger student on it
 
 Replace the physics in `filter.py` by your product's; keep the contract the test checks
 (see "Writing a plugin" in tunekit's README).
@@ -192,29 +192,30 @@ def test_the_plugin_registers_{snake}():
 
 RECIPE = '''\
 # tunekit run recipes/{name}.toml
-# TD3 (tunekit's built-in recipe, shipped with the package) learns to tune the {name} filter.
-description = "TD3 tunes the {name} plugin's filter"
-extends = "tunekit:agents/td3.toml"
+# DAgger (tunekit's built-in recipe agents/dagger.toml, shipped with the package) learns to tune the
+# {name} filter from its tuned_screws: the env's z*-aware oracle teaches a student that reads only
+# the measured sweep. On the template's one-resonator filter: 100 % of 100 held-out units at 1.02x
+# the oracle's steps after about 10 s of training (seed 1). "tunekit:agents/td3.toml" extends the
+# same way for an RL agent (on this filter TD3 tuned 46-58 % within 40,000 env steps).
+description = "DAgger tunes the {name} plugin's filter"
+extends = "tunekit:agents/dagger.toml"
 seed = 1
 
 [filter]
 kind = "{name}"
 
-[observation]
-kind = "s11-db"
-
 [env]
-num_envs = 16
+num_envs = 64
 max_steps = 30
 
 [agent]
-learning_starts = 500
+hidden_dims = [128, 128]
+beta_decay_env_steps = 10000
 
 [train]
-env_steps = 40000                # stops early at 95 % test success (seed 1 does not: 46 % eval success at 40,000)
-eval_every_episodes = 100
-eval_episodes = 50
-stop_at_success_rate = 0.95
+env_steps = 20000
+eval_every_episodes = 200
+eval_episodes = 100
 
 [eval]
 episodes = 100
