@@ -51,17 +51,10 @@ def order_12(coupling_screws: bool = False) -> CouplingMatrixFilter:
                                 q_unloaded=12000.0, sensitivity=0.05, coupling_error=0.001, coupling_screws=coupling_screws)
 
 
-# With coupling screws on, the corner check refuses some presets' resonator sensitivity (all screws
-# in would leave them near-tuned); these are the values recipes/scale/ uses for the same switch.
-COUPLING_SCREW_SENSITIVITY = {"folded-6-2": 0.15, "chebyshev-8": 0.15}
-
-
 def models(coupling_screws: bool | None = None) -> dict[str, CouplingMatrixFilter]:
     out = {}
     for name in PRESETS:
         params = {} if coupling_screws is None else {"coupling_screws": coupling_screws}
-        if coupling_screws and name in COUPLING_SCREW_SENSITIVITY:
-            params["sensitivity"] = COUPLING_SCREW_SENSITIVITY[name]
         try:
             out[name] = CouplingMatrixFilter(preset=name, **params)
         except FilterParameterError as exc:

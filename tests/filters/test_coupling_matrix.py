@@ -8,7 +8,7 @@ import torch
 from tunekit.errors import TunekitError
 from tunekit.filters import CouplingMatrixFilter, Sweep
 from tunekit.filters.coupling_matrix import FilterParameterError, NonFiniteResponseError
-from tunekit.filters.presets import GENERIC, PRESETS
+from tunekit.filters.presets import GENERIC, OPTION_VALUES, PRESETS
 from tunekit.filters.response import response
 from tunekit.filters.synthesis import chebyshev_chain_matrix
 from tunekit.registry import params_model
@@ -49,6 +49,37 @@ def test_every_preset_is_far_out_of_tune_with_all_screws_at_one_end_of_their_tra
         assert corner_rl.median() < start_rl.median()
 
 
+SCREW_OPTIONS = [{"coupling_screws": True}, {"coupling_screws": False}, {"port_coupling_screws": True},
+                 {"coupling_screws": True, "port_coupling_screws": True}]
+
+
+@pytest.mark.parametrize("options", SCREW_OPTIONS, ids=lambda o: "+".join(k for k, v in o.items() if v) or "resonators")
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_every_preset_builds_with_coupling_and_port_screws_on_or_off_and_stays_a_fair_task(preset, options):
+    # a user switches an option on in the recipe and gets a valid filter: tunable units, and both
+    # ends of the screw travel far out of tune for all 200 units (OPTION_VALUES supplies the screw
+    # model where the preset's own would leave a corner near-tuned)
+    model = CouplingMatrixFilter(preset=preset, dtype="float64", **options)
+    units = model.units(torch.arange(200))
+    assert model.spec.passes(model.measure(model.tuned_screws(units), units)).all()
+    for corner in (model.screw_low, model.screw_high):
+        assert model.spec.worst_return_loss_db(model.measure(corner.expand(200, -1), units)).max() <= 3.0
+
+
+def test_an_option_takes_the_presets_screw_model_for_it_unless_the_recipe_gives_one():
+    assert OPTION_VALUES["chebyshev-8"]["coupling_screws"] == {"sensitivity": 0.15}
+    assert CouplingMatrixFilter(preset="chebyshev-8").values["sensitivity"] == 0.1
+    assert CouplingMatrixFilter(preset="chebyshev-8", coupling_screws=True).values["sensitivity"] == 0.15
+    assert CouplingMatrixFilter(preset="chebyshev-8", port_coupling_screws=True).values["sensitivity"] == 0.12
+    # both on: the later-listed option (coupling screws) wins
+    both = CouplingMatrixFilter(preset="chebyshev-8", coupling_screws=True, port_coupling_screws=True)
+    assert both.values["sensitivity"] == 0.15
+    # the recipe's own value always wins, and is checked like any other
+    assert CouplingMatrixFilter(preset="chebyshev-8", coupling_screws=True, sensitivity=0.2).values["sensitivity"] == 0.2
+    with pytest.raises(FilterParameterError, match="filter.sensitivity: 0.1 leaves units near-tuned at the high"):
+        CouplingMatrixFilter(preset="chebyshev-8", coupling_screws=True, sensitivity=0.1)
+
+
 def test_the_corner_check_covers_the_manufacturing_spread_not_only_the_nominal_unit():
     # the old easy-2 (sensitivity 0.55, offset spread 0.5): the nominal unit is at 2.7 dB at the low
     # corner, but units tuned nearer that end stay up to 5.3 dB there (the worst of 200): refused ...
@@ -59,8 +90,8 @@ def test_the_corner_check_covers_the_manufacturing_spread_not_only_the_nominal_u
     assert "filter.sensitivity: 0.55" in text and "2 standard deviations" in text and "2.73 dB for the nominal" in text
     needed = float(text.split("valid range is sensitivity >= ")[1].split(",")[0])
     assert 0.6 < needed < 0.8
-    # ... and the range it names is the one that holds
-    CouplingMatrixFilter(**old, sensitivity=needed * 1.01)
+    # ... and the value it names holds (it was checked before it was printed)
+    CouplingMatrixFilter(**old, sensitivity=needed)
     # without a spread, only the nominal unit is checked
     model = CouplingMatrixFilter(preset="easy-2", sensitivity=0.55, offset_spread=0, sensitivity_spread=0)
     assert model.corner_spread_return_loss_db() == pytest.approx(model.corner_return_loss_db(), abs=1e-12)

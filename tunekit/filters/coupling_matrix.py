@@ -223,7 +223,7 @@ class CouplingMatrixFilter(FilterModel):
         given.pop("bench", None)
         preset = None if preset == "none" else preset
         self.preset = preset
-        values = preset_values(preset)
+        values = preset_values(preset, given)
         values.update({k: v for k, v in given.items() if k not in ("preset", "dtype")})
         self.device = torch.device(device)
         self.dtype = torch.float64 if dtype == "float64" else torch.float32
@@ -448,17 +448,23 @@ class CouplingMatrixFilter(FilterModel):
         def holds(value: float) -> bool:
             return max(self.corner_spread_return_loss_db(value)) <= CORNER_RETURN_LOSS_DB
 
+        # The corner return loss of the 2-sigma unit is not monotonic in the sensitivity (the unit's
+        # direction changes with it): scan up coarsely, then in 1 % steps, and print only a value
+        # (rounded up to 3 digits) that was itself checked.
         needed = None
         for factor in 1.25 ** np.arange(1, 32):
             if holds(sensitivity * factor):
-                lo, hi = sensitivity * factor / 1.25, sensitivity * factor
-                for _ in range(12):
-                    mid = 0.5 * (lo + hi)
-                    lo, hi = (lo, mid) if holds(mid) else (mid, hi)
-                needed = hi
+                value = sensitivity * factor / 1.25
+                while value < sensitivity * factor * 1.3:
+                    value *= 1.01
+                    scale = 10.0 ** (math.floor(math.log10(value)) - 2)
+                    rounded = math.ceil(value / scale - 1e-9) * scale
+                    if holds(rounded):
+                        needed = rounded
+                        break
                 break
         valid = (
-            f"with these screw limits, leakage, nonlinearity and spreads the valid range is sensitivity >= {needed:.4g}"
+            f"with these screw limits, leakage, nonlinearity and spreads the valid range is sensitivity >= {needed:.3g}"
             if needed is not None
             else "no sensitivity up to 800 times this one does it; lower filter.leakage or filter.nonlinearity"
         )

@@ -64,10 +64,11 @@ sensitivity 0.16 -> 0.18 and offset_spread 0.4; chebyshev-6 offset_spread 0.4; c
 offset_spread 0.5; paper-4's coupling screws (off by default) coupling_sensitivity 0.04. paper-4
 itself is unchanged. With the coupling screws switched (worst of 200 units, low / high corner, dB):
 paper-4 with 1.1 / 2.7, easy-2 with 2.1 / 2.9, folded-4-2 with 0.2 / 1.6, chebyshev-6 without
-2.1 / 0.6, cavity-12 without 2.7 / 1.6; folded-6-2 and chebyshev-8 with coupling screws are refused
-at their resonator sensitivity (as before) and hold at recipes/scale's 0.15 (0.2 / 2.5 and
-0.1 / 2.2). ``port_coupling_screws = true`` on paper-4 is refused (its 2-sigma unit keeps 3.1 dB
-at the low corner, the worst of 200 3.9 dB); it needs sensitivity >= about 0.36. GENERIC's sensitivity is 0.7 (was 0.5) so that ``preset = "none"`` builds
+2.1 / 0.6, cavity-12 without 2.7 / 1.6; folded-6-2 and chebyshev-8 with coupling screws would be
+near-tuned at their resonator sensitivity and take 0.15 when the option is on (0.2 / 2.5 and
+0.1 / 2.2); paper-4 and folded-4-2 with ``port_coupling_screws = true`` take 0.4 and 0.2 (at 0.35
+paper-4's 2-sigma unit kept 3.1 dB at the low corner, the worst of 200 3.9 dB): ``OPTION_VALUES``,
+the values a preset takes for an option it is built with, unless the recipe gives them. GENERIC's sensitivity is 0.7 (was 0.5) so that ``preset = "none"`` builds
 from three resonators up (order 1 and 2 need their own sensitivity; the error names it).
 """
 
@@ -211,10 +212,42 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def preset_values(name: str | None) -> dict[str, Any]:
-    """The full parameter values of a preset (GENERIC for None); KeyError for unknown names."""
+# Values a preset takes when an option is switched on (in the preset or the recipe) and the recipe
+# does not give them: the calibrated screw model of that build of the design, applied in the order
+# listed (a later option's value replaces an earlier one's). Coupling screws load the resonators
+# next to them against their own screws, so with every screw pushed to one end the resonators move
+# less and the corner can sit near-tuned; stronger resonator screws keep it far out of tune. In the
+# comments: worst in-band return loss at the low / high corner, the worst of 200 units (dB;
+# ``tests/filters/test_coupling_matrix.py`` checks every preset with every option).
+OPTION_VALUES: dict[str, dict[str, dict[str, Any]]] = {
+    # port screws: 0.35 leaves the 2-sigma unit 3.1 dB at the low corner; 0.4: 2.3 / 0.6
+    "paper-4": {"port_coupling_screws": {"sensitivity": 0.4}},
+    # port screws: 0.18 leaves the 2-sigma unit 3.2 dB at the low corner; 0.2: 2.7 / 0.4
+    "folded-4-2": {"port_coupling_screws": {"sensitivity": 0.2}},
+    # port screws: 0.1 leaves 3.3 dB at the low corner; 0.12: 1.7 / 0.4. Coupling screws: 0.1
+    # leaves the 2-sigma unit 8.2 dB at the high corner (it needs >= 0.14); 0.15: 0.2 / 2.5, with
+    # port screws too 0.2 / 1.6 (recipes/scale/folded-6-2.toml's figures)
+    "folded-6-2": {"port_coupling_screws": {"sensitivity": 0.12}, "coupling_screws": {"sensitivity": 0.15}},
+    # port screws: 0.1 leaves 3.2 dB at the low corner; 0.12: 1.9 / 0.3. Coupling screws: 0.1
+    # leaves the 2-sigma unit 16.5 dB at the high corner (it needs >= 0.14); 0.15: 0.1 / 2.3, with
+    # port screws too 0.2 / 1.7 (recipes/scale/chebyshev-8.toml's figures)
+    "chebyshev-8": {"port_coupling_screws": {"sensitivity": 0.12}, "coupling_screws": {"sensitivity": 0.15}},
+}
+
+
+def preset_values(name: str | None, given: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The full parameter values of a preset (GENERIC for None); KeyError for unknown names.
+
+    With ``given`` (the recipe's own values), an option it or the preset switches on adds that
+    option's ``OPTION_VALUES`` for the keys ``given`` leaves unset; ``given`` itself is not merged.
+    """
     values = dict(GENERIC)
-    if name is not None:
-        values.update(PRESETS[name])
+    if name is None:
+        return values
+    values.update(PRESETS[name])
+    given = given or {}
+    for option, extra in OPTION_VALUES.get(name, {}).items():
+        if given.get(option, values.get(option)):
+            values.update({k: v for k, v in extra.items() if k not in given})
     return values
 
