@@ -1,10 +1,16 @@
 """Is a surrogate faithful enough to train on? The paper's procedure, against the simulator as the truth.
 
-For each N: fit a surrogate on N random pairs of the ``paper-4`` unit (the robot's procedure),
+For each N: fit a surrogate on N random pairs of the ``paper-4`` unit 0 (the robot's procedure),
 train an agent on the surrogate only, then evaluate the trained policy with the shared protocol on
 the surrogate and on the true coupling-matrix filter (same unit, same seeded starts)::
 
-    python benchmarks/surrogate_fidelity.py --pairs 300,1000,2400 --out runs/surrogate-fidelity
+    python benchmarks/surrogate_fidelity.py --pairs 30,100,300,1000,2400 --baseline --out runs/surrogate-fidelity
+
+The agent is the ``[agent]``, ``[observation]``, ``[reward]``, ``[env]`` and ``[train]`` of
+``--agent-recipe`` (default: the single-unit TD3 transfer source, complex S11 with return-loss
+shaping), trained on the one unit the data were measured on (``env.randomize_units = false``) and
+tested on it (``eval.units = "training"``): a surrogate models one unit, so both evaluations must
+ask about that unit. ``--seeds`` repeats every training (not the fit) once per seed.
 
 Writes ``pairs.h5``, ``surrogate-N.pt`` (+ ``.png``), ``train-N/`` run folders, ``results.json``
 and ``table.md`` under ``--out``; rerunning reuses what is there (sampling resumes, finished
@@ -26,8 +32,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--pairs", default="300,1000,2400", help="comma-separated data set sizes N")
     parser.add_argument("--out", default="runs/surrogate-fidelity")
-    parser.add_argument("--agent-recipe", default="recipes/agents/ppo.toml", help="recipe whose [agent] trains")
-    parser.add_argument("--env-steps", type=int, default=1_500_000, help="training budget per surrogate")
+    parser.add_argument("--agent-recipe", default="recipes/transfer/source-paper-4-td3.toml",
+                        help="recipe whose [agent], [observation], [reward], [env] and [train] train")
+    parser.add_argument("--env-steps", type=int, default=200_000, help="training budget per surrogate")
+    parser.add_argument("--seeds", default="1", help="comma-separated training seeds")
     parser.add_argument("--fit-time-limit", type=float, default=300.0, help="seconds per surrogate fit")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--baseline", action="store_true", help="also train on the true filter")
@@ -42,45 +50,66 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     sizes = [int(n) for n in args.pairs.split(",")]
+    seeds = [int(s) for s in args.seeds.split(",")]
     truth = {"kind": "coupling-matrix", "preset": "paper-4"}
     sample_dataset(recipe_from_dict({"seed": 1, "filter": truth}), max(sizes), out / "pairs.h5")
     pairs = read_dataset(out / "pairs.h5")
     results_path = out / "results.json"
     results = json.loads(results_path.read_text()) if results_path.exists() else {}
 
+    def save() -> None:
+        tmp = results_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(results, indent=2))
+        tmp.replace(results_path)
+
     for n in sizes:
-        key = str(n)
-        row = results.setdefault(key, {"pairs": n})
+        row = results.setdefault(str(n), {"pairs": n})
         model_path = out / f"surrogate-{n}.pt"
         if "fit" not in row or not model_path.exists():
             fit = fit_surrogate(pairs.subset(slice(0, n)), FitSettings(time_limit_s=args.fit_time_limit))
             fit.save(model_path)
             fit.plot(model_path.with_suffix(".png"))
             row["fit"] = fit.report
-            results_path.write_text(json.dumps(results, indent=2))
-        if "true" not in row:
-            row.update(train_and_evaluate(args, {"kind": "surrogate", "path": str(model_path)}, truth, out / f"train-{n}"))
-            results_path.write_text(json.dumps(results, indent=2))
+            row.pop("runs", None)  # a new fit: its trainings are new too
+            save()
+        for seed in seeds:
+            runs = row.setdefault("runs", {})
+            if str(seed) not in runs:
+                runs[str(seed)] = train_and_evaluate(args, {"kind": "surrogate", "path": str(model_path.resolve())},
+                                                     truth, out / f"train-{n}-seed{seed}", seed)
+                save()
         print(json.dumps(row, indent=2), flush=True)
-    if args.baseline and "true-filter" not in results:
-        results["true-filter"] = {"pairs": None, **train_and_evaluate(args, truth, truth, out / "train-true")}
-        results_path.write_text(json.dumps(results, indent=2))
-    (out / "table.md").write_text(table(results, args))
-    print(table(results, args))
+    if args.baseline:
+        row = results.setdefault("true-filter", {"pairs": None})
+        for seed in seeds:
+            runs = row.setdefault("runs", {})
+            if str(seed) not in runs:
+                runs[str(seed)] = train_and_evaluate(args, truth, truth, out / f"train-true-seed{seed}", seed)
+                save()
+    (out / "table.md").write_text(table(results, args, seeds))
+    print(table(results, args, seeds))
 
 
-def train_and_evaluate(args, filter_table: dict, truth: dict, folder: Path) -> dict:
-    """Train the agent recipe on ``filter_table``; evaluate the policy there and on ``truth``."""
+def train_and_evaluate(args, filter_table: dict, truth: dict, folder: Path, seed: int) -> dict:
+    """Train the agent recipe on ``filter_table``, unit 0; evaluate the policy there and on ``truth``, unit 0."""
+    import copy
+
     from tunekit.env.build import build_env
-    from tunekit.experiment import runner
     from tunekit.env.evaluation import evaluate
+    from tunekit.experiment import runner
     from tunekit.experiment.summary import eval_summary
+    from tunekit.recipe import load_recipe, recipe_from_dict
     from tunekit.runs import load_trained
-    from tunekit.recipe import recipe_from_dict
 
-    data = tomllib.loads(Path(args.agent_recipe).read_text(encoding="utf-8"))
-    data.update(name=folder.name, filter=dict(filter_table))
-    data.setdefault("train", {}).update(env_steps=args.env_steps, torch_threads=args.threads)
+    data = copy.deepcopy(load_recipe(args.agent_recipe).data)
+    data.pop("extends", None)
+    data.update(name=folder.name, seed=seed, filter=dict(filter_table))
+    data.setdefault("env", {}).update(randomize_units=False, unit_seed=0)
+    data.setdefault("eval", {}).update(units="training", unit_seeds=None)
+    data["eval"] = {k: v for k, v in data["eval"].items() if v is not None}
+    train = data.setdefault("train", {})
+    train.pop("record_pairs", None)
+    train.update(env_steps=args.env_steps, torch_threads=args.threads)
     recipe = recipe_from_dict(data)
     started = time.monotonic()
     if not (folder / "summary.json").exists():
@@ -96,28 +125,42 @@ def train_and_evaluate(args, filter_table: dict, truth: dict, folder: Path) -> d
                          observation_state=built.observation.state_dict())
     on_truth = eval_summary(evaluate(true_env, built.agent, built.recipe.eval))
     summary = json.loads((folder / "summary.json").read_text())
-    keep = ("success_rate", "mean_steps", "median_steps", "p90_steps", "final_return_loss_db_mean")
+    keep = ("success_rate", "mean_steps", "mean_steps_all", "median_steps", "p90_steps", "final_return_loss_db_mean")
     return {"train": {k: summary["train"].get(k) for k in ("env_steps", "episodes", "seconds", "stopped_early")},
             "seconds": round(seconds, 1), "trained_on": {k: trained_on.get(k) for k in keep},
             "true": {k: on_truth.get(k) for k in keep}}
 
 
-def table(results: dict, args) -> str:
-    lines = [f"agent: {args.agent_recipe} (at most {args.env_steps:,} env steps), 100 seeded test episodes each", "",
+def _spread(values: list[float], fmt: str = "{:.0f}") -> str:
+    """``mean (min-max)``, or the value alone when every seed gave it."""
+    if not values:
+        return "-"
+    if len(set(values)) == 1:
+        return fmt.format(values[0])
+    return f"{fmt.format(sum(values) / len(values))} ({fmt.format(min(values))}-{fmt.format(max(values))})"
+
+
+def table(results: dict, args, seeds: list[int]) -> str:
+    lines = [f"agent: {args.agent_recipe} (at most {args.env_steps:,} env steps, seeds {', '.join(map(str, seeds))}), "
+             "100 seeded test episodes on unit 0 each; success in %, mean (min-max) over seeds", "",
              "| pairs N | S11 error dB mean / p95 / worst | worst-RL error dB p95 | trained env steps | success on surrogate "
-             "| success on true filter | median steps (true) |",
+             "| success on true filter | mean steps, failures at the limit (true) |",
              "|---|---|---|---|---|---|---|"]
-    for key, row in sorted(results.items(), key=lambda item: (item[1]["pairs"] is None, item[1]["pairs"] or 0)):
+    for _, row in sorted(results.items(), key=lambda item: (item[1]["pairs"] is None, item[1]["pairs"] or 0)):
         fit = row.get("fit")
         error = (f"{fit['s11_db_error_mean']:.3f} / {fit['s11_db_error_p95']:.3f} / {fit['s11_db_error_worst']:.2f}"
-                 if fit else "(trained on the true filter)")
+                 if fit else "-")
         rl = f"{fit['worst_return_loss_error_db_p95']:.3f}" if fit else "-"
-        if "true" not in row:
-            lines.append(f"| {row['pairs']} | {error} | {rl} | - | - | - | - |")
+        runs = [row.get("runs", {})[str(s)] for s in seeds if str(s) in row.get("runs", {})]
+        if not runs:
+            lines.append(f"| {row['pairs'] or 'true filter'} | {error} | {rl} | - | - | - | - |")
             continue
-        lines.append(f"| {row['pairs'] or 'true filter'} | {error} | {rl} | {row['train']['env_steps']:,} | "
-                     f"{100 * row['trained_on']['success_rate']:.0f}% | {100 * row['true']['success_rate']:.0f}% | "
-                     f"{row['true']['median_steps']} |")
+        steps = _spread([r["train"]["env_steps"] for r in runs], "{:,.0f}")
+        on_surrogate = _spread([100 * r["trained_on"]["success_rate"] for r in runs]) if fit else "-"
+        on_truth = _spread([100 * r["true"]["success_rate"] for r in runs])
+        mean_all = _spread([r["true"]["mean_steps_all"] for r in runs], "{:.1f}")
+        lines.append(f"| {row['pairs'] or 'trained on the true filter'} | {error} | {rl} | {steps} | {on_surrogate} | "
+                     f"{on_truth} | {mean_all} |")
     return "\n".join(lines) + "\n"
 
 
