@@ -4,7 +4,8 @@
     python benchmarks/bench_effects.py runs/td3-... --episodes 200
 
 The filter is the run's own (same preset, units and observation fit); only ``bench`` changes, so the
-rows say what each bench effect alone costs a policy that never saw a bench. Success is judged on the
+rows say what each bench effect alone costs a policy that never saw a bench (port phase loading and
+cable delay leave |S| alone, so their row matters only to a phase-reading observation). Success is judged on the
 measured sweep (``tunekit.filters.bench``). Rows: success, mean steps over the successes, mean steps
 with failures counted at the step limit, and the oracle's mean steps.
 """
@@ -24,7 +25,8 @@ BENCH_LIKE = {
     "backlash": 0.05, "hysteresis": 0.02, "positioning_error": 0.02, "drift_mhz": 0.005, "noise_db": 0.05,
     "noise_deg": 0.3, "port_phase_deg": (30.0, -45.0), "cable_delay_ns": (2.5, 3.0),
 }
-TRACE_ONLY = ("port_phase_deg", "cable_delay_ns")  # |S| unchanged: no row of their own
+# |S| unchanged: one row together, which matters only to an observation that reads the phase
+TRACE_ONLY = ("port_phase_deg", "cable_delay_ns")
 
 
 def main() -> None:
@@ -41,6 +43,7 @@ def main() -> None:
     settings = built.recipe.eval if args.episodes is None else built.recipe.eval.model_copy(update={"episodes": args.episodes})
     rows = [("none", None), ("all (bench-like)", BENCH_LIKE)]
     rows += [(name, {name: value}) for name, value in BENCH_LIKE.items() if name not in TRACE_ONLY]
+    rows.append(("port phase + delay", {name: BENCH_LIKE[name] for name in TRACE_ONLY}))
     print(f"{'bench':<22} {'success':>8} {'steps':>7} {'steps_all':>9} {'oracle':>7}")
     for label, bench in rows:
         model = type(built.env.filter)(**{**params, "bench": bench})
