@@ -180,3 +180,23 @@ def test_a_finished_env_keeps_its_last_bench_measurement():
     assert torch.equal(after["margin_db"][done], stats["margin_db"][done])
     assert bool((after["margin_db"][done] >= 0).all())  # a success stays a success in its figures
     assert torch.equal(env.bench_state["drift_mhz"][done], state["drift_mhz"][done])
+
+
+def test_on_a_bench_the_oracle_tunes_that_bench_and_stops_where_its_own_moves_would():
+    # the z*-aware oracle's steps on a bench are those of its straight line through the bench's
+    # screw errors, judged on the measured sweep: stepping the env with oracle_action finishes in
+    # the same number of moves, well before reaching z* exactly
+    model = CouplingMatrixFilter(bench=BENCH, dtype="float64")
+    env = _env(model, num_envs=64, auto_reset=False)
+    oracle, to_zstar = env.oracle_steps(), env.steps_to_zstar()
+    assert oracle.double().mean() < to_zstar.double().mean() - 1.0
+    moves = torch.zeros(64, dtype=torch.int64)
+    for _ in range(int(to_zstar.max())):
+        moves += (~env.finished).long()
+        env.step(env.oracle_action())
+    finished_at = torch.where(env.succeeded, moves, to_zstar)
+    assert (finished_at == oracle).double().mean() >= 0.95
+    # a bench that leaves |S| alone (phase loading, cable delay) leaves the oracle as it was
+    phase_only = _env(CouplingMatrixFilter(bench={"port_phase_deg": (30.0, -45.0), "cable_delay_ns": (2.5, 3.0)},
+                                           dtype="float64"), num_envs=64)
+    assert torch.equal(phase_only.oracle_steps(), _env(CouplingMatrixFilter(dtype="float64"), num_envs=64).oracle_steps())

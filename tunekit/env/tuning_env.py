@@ -240,18 +240,21 @@ class TuningEnv(VecEnv):
         return seeding.measurement_keys(self.seed, ids, episodes, measurements)
 
     def _measure(
-        self, screws: torch.Tensor, units: TensorDict, index: torch.Tensor | None = None
+        self, screws: torch.Tensor, units: TensorDict, index: torch.Tensor | None = None,
+        state: TensorDict | None = None,
     ) -> tuple[_MeasuredSweep, torch.Tensor, torch.Tensor]:
         """Sweep, ``(n,)`` worst in-band return loss and ``(n,)`` spec margin, one ``measure`` call.
 
         With bench effects the sweep is the measured one (``tunekit.filters.bench``) of the envs
-        ``index`` (all when None): screws act at their electrical positions, the trace is drifted,
-        phase loaded and noisy, and success is judged on it.
+        ``index`` (all when None): screws act at their electrical positions (those of the bench
+        ``state``, default the env's own, which follow ``screws`` through ``bench.advance``), the
+        trace is drifted, phase loaded and noisy, and success is judged on it.
         """
         if self.bench is None:
             raw = self.filter.measure(screws, units)
         else:
-            state = self.bench_state if index is None else self.bench_state[index]
+            if state is None:
+                state = self.bench_state if index is None else self.bench_state[index]
             raw = self.filter.measure(bench.electrical_positions(state, self.bench), units)
             raw = bench.measured_sweep(raw, state, self.bench, self._bench_keys(index, state["measurements"]))
         sweep = _MeasuredSweep.of(raw)
@@ -485,6 +488,10 @@ class TuningEnv(VecEnv):
         the start passes). It reaches ``z*`` after ``steps_to_zstar`` moves at the latest; a unit
         whose ``z*`` fails the spec counts ``steps_to_zstar``. One batched sweep per step, at most
         ``max(steps_to_zstar)`` sweeps. None when the model does not know ``z*``.
+
+        On a bench the oracle tunes that bench: its screws go through their own bench state from
+        the start (backlash, hysteresis, positioning error, drift) and it is judged on the measured
+        sweep, with the noise of the measurement keys the episode's own moves draw.
         """
         tuned = self.tuned_screws()
         if tuned is None:
@@ -492,12 +499,16 @@ class TuningEnv(VecEnv):
         tuned = tuned.to(self.start_screws)
         limit = self.steps_to_zstar()
         z = self.start_screws.clone()
-        _, _, margin = self._measure(z, self.units)
+        state = None if self.bench is None else bench.initial_state(z)
+        _, _, margin = self._measure(z, self.units, state=state)
         steps = torch.where(margin >= 0, torch.zeros_like(limit), limit)
         open_ = margin < 0
         for t in range(1, int(limit.max()) + 1 if limit.numel() else 1):
-            z = z + (tuned - z).clamp(-self.step_size, self.step_size)
-            _, _, margin = self._measure(z, self.units)
+            z_new = z + (tuned - z).clamp(-self.step_size, self.step_size)
+            if state is not None:
+                state = bench.advance(state, z, z_new, self.bench, self._bench_keys(None, state["measurements"] + 1))
+            z = z_new
+            _, _, margin = self._measure(z, self.units, state=state)
             passed = open_ & (margin >= 0)
             steps = torch.where(passed, torch.full_like(steps, t), steps)
             open_ = open_ & ~passed
