@@ -188,6 +188,10 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
             move_scale = transfer.settings.max_move or float(np.max(bench.max_move))
             env_settings["step_size"] = move_scale
             report["transfer"] = {"folder": str(transfer.folder), "mapping": transfer.label, "move_scale": move_scale}
+        note = phase_note(observation, sim)
+        if note:
+            console.print(f"[yellow]note:[/] {note}", highlight=False)
+            report["notes"] = [note]
         env = bench_env(TuningEnv)(model, observation, {}, EnvSettings(**env_settings), seed=recipe.seed, auto_reset=False)
         spec_for_agent = dataclasses.replace(env_info_of(env), filter_model=sim)  # the design, not the bench
         if transfer is not None:  # the old agent sees the old observation and moves at the old step
@@ -262,6 +266,20 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     return ApplyResult(out, status, int(report["steps"]), float(report.get("margin_db", math.nan)), report)
 
 
+def phase_note(observation, trained_model) -> str | None:
+    """A warning for a policy whose features read the phase, trained without a fixture's phase loading."""
+    if not getattr(observation, "reads_phase", False):
+        return None
+    effects = getattr(trained_model, "bench_effects", None)
+    if effects is not None and (any(effects.port_phase_deg) or any(effects.cable_delay_ns)):
+        return None
+    return ("this policy reads the phase of S11 and was trained without port phase loading or cable delay "
+            "([filter.bench] port_phase_deg, cable_delay_ns): calibrate the VNA at the filter's ports (port "
+            "extension / de-embedding) before it tunes, or the phase it sees is not the phase it learned on "
+            "(docs/physics.md, 'Bench effects': the quick start's policy tuned 1-6 % of the units with 30-45 "
+            "degrees of port phase and 2.5-3 ns of cable delay, 100 % without them)")
+
+
 def bench_env(base):
     """``base`` (``TuningEnv``) whose episodes start where the bench's unit stands, not at a random start.
 
@@ -320,6 +338,8 @@ def _write_report(out: Path, report: dict[str, Any]) -> None:
                      f"{report['worst_return_loss_db']:.2f} dB); final sweep `{report.get('final_touchstone')}`")
     if report.get("final_positions") is not None:
         lines.append("- final screw positions: " + ", ".join(f"{p:+.3f}" for p in report["final_positions"]))
+    for note in report.get("notes", []):
+        lines += ["", f"Note: {note}"]
     if "error" in report:
         lines += ["", f"**{report['error']['type']}**: {report['error']['message']}"]
     if "resume" in report:

@@ -25,6 +25,10 @@ class Observation(ABC):
 
     dim: int
     key: str = "observation"  # recipe path, used in error messages
+    # True when the features change with the fixture's port phase loading and cable delay (they
+    # read the phase of the sweep as measured; |S| does not change): such a policy needs a VNA
+    # calibrated at the filter's ports, or training with the bench's phase loading.
+    reads_phase: bool = False
 
     def setup(self, filter_model: FilterModel, units: TensorDict, generator: torch.Generator) -> None:
         """Prepare for ``filter_model``'s sweeps (resolve windows, fit if needed).

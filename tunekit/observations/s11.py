@@ -43,6 +43,7 @@ class S11Db(Observation):
         self.window_mhz = window_mhz
         self.window_fraction = window_fraction
         self.complex_s11 = complex_s11
+        self.reads_phase = complex_s11
         self.s21 = s21
         self.screw_moves = screw_moves
         self.db_scale = db_scale

@@ -38,6 +38,8 @@ class S11TimeDomain(Observation):
     screw moves since the episode start.
     """
 
+    reads_phase = True  # a cable delay shifts h(t) in delay
+
     def __init__(
         self,
         band_bandwidths: Annotated[float, Field(description=(

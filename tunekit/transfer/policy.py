@@ -50,6 +50,7 @@ class TransferObservation(Observation):
     def __init__(self, source: Observation, inverse: InverseModel | None):
         self.source, self.inverse = source, inverse
         self.key = getattr(source, "key", "observation")
+        self.reads_phase = bool(getattr(source, "reads_phase", False))
 
     def setup(self, filter_model: FilterModel, units: TensorDict, generator: torch.Generator) -> None:
         self.source.setup(filter_model, units, generator)
