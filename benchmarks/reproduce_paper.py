@@ -50,6 +50,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # the report reads checkpoints in this process, not only in the runs it launches
 REWARDS = ("direction", "distance", "none")
 VARIANTS = {
     "direction-dip": ("direction", ["reward.direction.core=dip"]),
