@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-import tomllib
 from pathlib import Path
 
 import torch
@@ -62,6 +61,14 @@ def main() -> None:
         tmp.write_text(json.dumps(results, indent=2))
         tmp.replace(results_path)
 
+    def train_seeds(row: dict, filter_table: dict, prefix: str) -> None:
+        """Train and evaluate on ``filter_table`` once per seed not yet in ``row["runs"]``."""
+        runs = row.setdefault("runs", {})
+        for seed in seeds:
+            if str(seed) not in runs:
+                runs[str(seed)] = train_and_evaluate(args, filter_table, truth, out / f"{prefix}-seed{seed}", seed)
+                save()
+
     for n in sizes:
         row = results.setdefault(str(n), {"pairs": n})
         model_path = out / f"surrogate-{n}.pt"
@@ -72,20 +79,10 @@ def main() -> None:
             row["fit"] = fit.report
             row.pop("runs", None)  # a new fit: its trainings are new too
             save()
-        for seed in seeds:
-            runs = row.setdefault("runs", {})
-            if str(seed) not in runs:
-                runs[str(seed)] = train_and_evaluate(args, {"kind": "surrogate", "path": str(model_path.resolve())},
-                                                     truth, out / f"train-{n}-seed{seed}", seed)
-                save()
+        train_seeds(row, {"kind": "surrogate", "path": str(model_path.resolve())}, f"train-{n}")
         print(json.dumps(row, indent=2), flush=True)
     if args.baseline:
-        row = results.setdefault("true-filter", {"pairs": None})
-        for seed in seeds:
-            runs = row.setdefault("runs", {})
-            if str(seed) not in runs:
-                runs[str(seed)] = train_and_evaluate(args, truth, truth, out / f"train-true-seed{seed}", seed)
-                save()
+        train_seeds(results.setdefault("true-filter", {"pairs": None}), truth, "train-true")
     (out / "table.md").write_text(table(results, args, seeds))
     print(table(results, args, seeds))
 
@@ -105,8 +102,9 @@ def train_and_evaluate(args, filter_table: dict, truth: dict, folder: Path, seed
     data.pop("extends", None)
     data.update(name=folder.name, seed=seed, filter=dict(filter_table))
     data.setdefault("env", {}).update(randomize_units=False, unit_seed=0)
-    data.setdefault("eval", {}).update(units="training", unit_seeds=None)
-    data["eval"] = {k: v for k, v in data["eval"].items() if v is not None}
+    evaluation = data.setdefault("eval", {})
+    evaluation["units"] = "training"
+    evaluation.pop("unit_seeds", None)
     train = data.setdefault("train", {})
     train.pop("record_pairs", None)
     train.update(env_steps=args.env_steps, torch_threads=args.threads)

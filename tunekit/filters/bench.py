@@ -84,6 +84,11 @@ class BenchEffects(pydantic.BaseModel):
         return value
 
     @property
+    def loads_phase(self) -> bool:
+        """Whether the fixture turns the trace's phase (port phase loading or cable delay; |S| unchanged)."""
+        return any(v != 0 for v in (*self.port_phase_deg, *self.cable_delay_ns))
+
+    @property
     def enabled(self) -> bool:
         """Whether any effect is on (an all-zero bench is the plain simulator)."""
         scalars = (self.backlash, self.hysteresis, self.positioning_error, self.drift_mhz, self.noise_db, self.noise_deg)

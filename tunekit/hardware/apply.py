@@ -271,7 +271,7 @@ def phase_note(observation, trained_model) -> str | None:
     if not getattr(observation, "reads_phase", False):
         return None
     effects = getattr(trained_model, "bench_effects", None)
-    if effects is not None and (any(effects.port_phase_deg) or any(effects.cable_delay_ns)):
+    if effects is not None and effects.loads_phase:
         return None
     return ("this policy reads the phase of S11 and was trained without port phase loading or cable delay "
             "([filter.bench] port_phase_deg, cable_delay_ns): calibrate the VNA at the filter's ports (port "
