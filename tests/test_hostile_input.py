@@ -162,7 +162,8 @@ def _dataset_file(path):
         f["s11"] = np.zeros((2, 3), dtype=np.complex128)
 
 
-ATTRIBUTE_VALUES = st.one_of(st.integers(-5, 100), st.floats(allow_nan=True), st.text(max_size=8),
+ATTRIBUTE_VALUES = st.one_of(st.integers(-5, 100), st.floats(allow_nan=True),
+                             st.text(st.characters(exclude_characters="\x00"), max_size=8),  # h5py cannot store NUL
                              st.sampled_from(["{oops", "[1]", "null", '["a", "b"]']))
 
 
@@ -170,6 +171,8 @@ ATTRIBUTE_VALUES = st.one_of(st.integers(-5, 100), st.floats(allow_nan=True), st
 @given(changes=st.dictionaries(st.sampled_from(["format", "format_version", "num_pairs", "screw_names", "spec", "extra"]),
                                st.one_of(st.none(), ATTRIBUTE_VALUES), max_size=3),
        drop=st.lists(st.sampled_from(["screws", "s11", "frequencies_mhz", "screw_low"]), max_size=2))
+@example(changes={"screw_names": "null"}, drop=[])
+@example(changes={"extra": "[1]"}, drop=[])
 def test_mutated_hdf5_data_sets_read_or_are_refused_with_a_message(tmp_path, changes, drop):
     path = tmp_path / "d.h5"
     _dataset_file(path)

@@ -3,7 +3,7 @@
 import pytest
 
 from tunekit.errors import RecipeError, TunekitError
-from tunekit.recipe import load_recipe
+from tunekit.recipe import MAX_EXTENDS, builtin_recipes_dir, load_recipe
 
 BASE = """
 name = "toy"
@@ -166,6 +166,47 @@ def test_an_extends_cycle_is_an_error(toy_plugins, write):
     write("b.toml", 'extends = "a.toml"\n')
     with pytest.raises(RecipeError, match="cycle"):
         load_recipe(write("c.toml", 'extends = "a.toml"\n'))
+
+
+def test_an_extends_chain_deeper_than_the_cap_names_its_files(toy_plugins, write):
+    write(f"r{MAX_EXTENDS}.toml", BASE)
+    for k in range(MAX_EXTENDS):
+        write(f"r{k}.toml", f'extends = "r{k + 1}.toml"\n')
+    assert load_recipe(write("top.toml", 'extends = "r1.toml"\n')).name == "toy", "MAX_EXTENDS files in a row load"
+    for k in range(MAX_EXTENDS, 3000):  # 3,000 deep once overflowed Python's stack
+        write(f"r{k}.toml", f'extends = "r{k + 1}.toml"\n')
+    with pytest.raises(RecipeError) as info:
+        load_recipe(write("top.toml", 'extends = "r0.toml"\n'))
+    message = str(info.value)
+    assert f"more than {MAX_EXTENDS} files deep" in message and "top.toml -> " in message and "r0.toml -> " in message
+    assert f"r{MAX_EXTENDS}.toml" in message and "more)" in message and len(message) < 1500
+
+
+@pytest.mark.parametrize("extends", ["tunekit:/etc/passwd", "tunekit:{abs}", "tunekit:../pyproject.toml",
+                                     "tunekit:agents/../../pyproject.toml"])
+def test_a_builtin_extends_stays_inside_the_builtin_recipes(fresh_plugins, write, tmp_path, extends):
+    outside = write("outside.toml", BASE)
+    extends = extends.format(abs=outside)
+    with pytest.raises(RecipeError) as info:
+        load_recipe(write("mine.toml", f'extends = "{extends}"\n'))
+    message = str(info.value)
+    assert repr(extends) in message and "tunekit:agents/td3.toml" in message and "mine.toml" in message
+
+
+def test_an_extends_with_a_nul_byte_is_a_clean_error(toy_plugins, write):
+    with pytest.raises(RecipeError, match="without NUL bytes"):
+        load_recipe(write("nul.toml", 'extends = "base\\u0000.toml"\n'))
+
+
+def test_a_builtin_extends_through_a_link_out_of_the_recipes_folder_is_refused(toy_plugins, write, tmp_path, monkeypatch):
+    shipped = tmp_path / "shipped"
+    (shipped / "agents").mkdir(parents=True)
+    (shipped / "agents" / "base.toml").write_text(BASE)
+    (shipped / "agents" / "link.toml").symlink_to(write("outside.toml", BASE))
+    monkeypatch.setattr("tunekit.recipe.builtin_recipes_dir", lambda: shipped)
+    assert load_recipe(write("ok.toml", 'extends = "tunekit:agents/base.toml"\n')).name == "toy"
+    with pytest.raises(RecipeError, match="'agents/link.toml', which tunekit does not ship"):
+        load_recipe(write("mine.toml", 'extends = "tunekit:agents/link.toml"\n'))
 
 
 def test_a_recipe_cannot_name_code(toy_plugins, write):

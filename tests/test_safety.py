@@ -1,13 +1,18 @@
 """Files from elsewhere never run code, paths stay in their folder, secrets never reach a file or a message."""
 
 import pathlib
+import string
+from urllib.parse import quote
 
 import pytest
 import torch
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
 from tunekit.errors import TunekitError
 from tunekit.runfolder import RunFolder
-from tunekit.safety import UnsafeFileError, check_slug, confined, load_tensors, redact_argv, redact_text, redact_url
+from tunekit.safety import (MASK, UnsafeFileError, check_slug, confined, load_tensors, redact_argv, redact_text, redact_url,
+                            url_parts, url_secrets)
 
 
 class _Payload:
@@ -109,9 +114,16 @@ def test_confined_refuses_absolute_parent_escapes_and_nul(tmp_path):
 @pytest.mark.parametrize("url, shown", [
     ("postgresql://alice:s3cret@db:5432/optuna", "postgresql://alice:***@db:5432/optuna"),
     ("postgresql://alice:p@ss@db/optuna", "postgresql://alice:***@db/optuna"),
+    ("postgresql://user:p@ss/w0rdZ@127.0.0.1:1/db", "postgresql://user:***@127.0.0.1:1/db"),
+    ("postgresql://user:p%40ss:w/0?rd#@[::1]:5432/db?sslmode=require", "postgresql://user:***@[::1]:5432/db?sslmode=require"),
+    ("postgresql://alice:@db/optuna", "postgresql://alice:***@db/optuna"),
     ("postgresql://db/optuna?user=alice&password=s3cret", "postgresql://db/optuna?user=alice&password=***"),
     ("sqlite:///studies/x.db", "sqlite:///studies/x.db"),
     ("postgresql://alice@db/optuna", "postgresql://alice@db/optuna"),
+    ("sqlite:////home/a@b/x.db", "sqlite:////home/a@b/x.db"),  # an @ in a path is no userinfo
+    ("postgresql://db/optuna?password=s3@cret&user=alice", "postgresql://db/optuna?password=***&user=alice"),
+    ("postgresql://u:pw@db/optuna?application_name=me@work", "postgresql://u:***@work"),  # more hidden, never less
+    ("sqlite:///a.db,postgresql://u:pw@db/optuna", "sqlite:///a.db,postgresql://u:***@db/optuna"),
 ])
 def test_redact_url_hides_passwords(url, shown):
     assert redact_url(url) == shown
@@ -122,6 +134,41 @@ def test_argv_and_messages_are_redacted():
     stored = " ".join(redact_argv(argv))
     assert "pw@" not in stored and "pw2" not in stored and "t0k" not in stored and "postgresql://u:***@h/db" in stored
     assert redact_text("cannot reach 'mysql://u:hunter2@h/db' (refused)") == "cannot reach 'mysql://u:***@h/db' (refused)"
+
+
+def test_a_driver_error_that_echoes_a_piece_of_the_password_is_redacted():
+    url = "postgresql://u:p@ss:w0rd@127.0.0.1:1/db"  # SQLAlchemy reads port 'w0rd@127.0.0.1:1'
+    assert url_parts(url).password == "p@ss:w0rd"
+    message = redact_text("invalid literal for int() with base 10: 'w0rd@127.0.0.1:1'", url_secrets(url))
+    assert "w0rd" not in message and "127.0.0.1" in message
+
+
+_NAME = st.text(string.ascii_letters + string.digits + "_.-", min_size=1, max_size=12)
+_HOST = st.one_of(st.from_regex(r"[a-z][a-z0-9-]{0,10}(\.[a-z0-9-]{1,8}){0,2}", fullmatch=True), st.just("[::1]"),
+                  st.tuples(*[st.integers(0, 255)] * 4).map(lambda ip: ".".join(map(str, ip))))
+# printable characters, '@ : / %' among them, and percent escapes as people paste them
+_PASSWORD = st.lists(st.sampled_from([*string.ascii_letters, *string.digits, *string.punctuation, " ", "%40", "%3A"]),
+                     min_size=3, max_size=24).map("".join)
+
+
+@settings(max_examples=300, deadline=None)
+@given(scheme=st.sampled_from(["postgresql", "postgresql+psycopg2", "mysql+pymysql", "oracle"]), user=_NAME,
+       password=_PASSWORD, host=_HOST, port=st.none() | st.integers(1, 65535), database=_NAME,
+       quoted=st.booleans())
+@example(scheme="postgresql", user="user", password="p@ss/w0rdZ", host="127.0.0.1", port=1, database="db", quoted=False)
+def test_a_redacted_url_never_shows_its_password_and_keeps_host_port_and_database(scheme, user, password, host, port,
+                                                                                  database, quoted):
+    written = quote(password, safe="") if quoted else password
+    location = f"{host}{'' if port is None else f':{port}'}/{database}"
+    url = f"{scheme}://{user}:{written}@{location}"
+    shown = f"{scheme}://{user}:{MASK}@{location}"
+    assert redact_url(url) == shown
+    stored = " ".join(redact_argv(["tunekit", "tune", "r.toml", "--storage", url, f"--storage={url}"]))
+    assert stored == f"tunekit tune r.toml --storage {shown} --storage={shown}"
+    if not any(c.isspace() for c in written):  # in free text a URL ends at the first space
+        assert redact_text(f"cannot open '{url}': refused") == f"cannot open '{shown}': refused"
+    if password not in shown and written not in shown:
+        assert password not in redact_url(url) and written not in stored
 
 
 @pytest.mark.parametrize("name", ["../../x", "/abs", "a/b", "a\x00b", "", ".", "..", "-x", "x" * 101, 3, "with space"])

@@ -236,7 +236,16 @@ def recipe_from_dict(data: dict[str, Any], overrides: list[str] | tuple[str, ...
     return validate(data, path=None, source=source, overrides=list(overrides), plugins=plugins, problems=problems)
 
 
+#: files an ``extends`` chain may pass through beyond the recipe itself; the deepest real one has 2
+MAX_EXTENDS = 32
+
+
 def _read_chain(path: Path, source: _Source, chain: list[Path]) -> dict[str, Any]:
+    if len(chain) > MAX_EXTENDS:
+        files = [*map(str, chain), str(path)]
+        shown = files if len(files) <= 8 else [*files[:3], f"... ({len(files) - 6} more)", *files[-3:]]
+        raise RecipeError([f"'extends' chain is more than {MAX_EXTENDS} files deep: {' -> '.join(shown)}; a recipe may "
+                           f"extend at most {MAX_EXTENDS} files in a row: merge some of them"], str(chain[0]))
     resolved = path.resolve()
     if resolved in chain:
         cycle = " -> ".join(str(p) for p in [*chain, resolved])
@@ -268,8 +277,8 @@ def _read_chain(path: Path, source: _Source, chain: list[Path]) -> dict[str, Any
     _locate_lines(text, path.name, own)
     extends = data.pop("extends", None)
     if extends is not None:
-        if not isinstance(extends, str):
-            raise RecipeError([f"'extends' must be a file name (a string), got {extends!r}"], str(path))
+        if not isinstance(extends, str) or "\x00" in extends:
+            raise RecipeError([f"'extends' must be a file name (a string without NUL bytes), got {extends!r}"], str(path))
         base = _read_chain(_extended_path(path, extends), source, [*chain, resolved])
         data = _merge(base, data, source, own)
     else:
@@ -301,12 +310,21 @@ def _extended_path(path: Path, extends: str) -> Path:
     if not extends.startswith(BUILTIN_RECIPE_PREFIX):
         return path.parent / extends
     name = extends[len(BUILTIN_RECIPE_PREFIX):]
-    target = builtin_recipes_dir() / name
-    if not target.is_file() or ".." in Path(name).parts:
-        shipped = sorted(str(p.relative_to(builtin_recipes_dir())) for p in builtin_recipes_dir().rglob("*.toml"))
+    folder = builtin_recipes_dir()
+    if Path(name).is_absolute() or ".." in Path(name).parts:
+        raise RecipeError([f"'extends' = {extends!r}: a {BUILTIN_RECIPE_PREFIX} recipe is named by its path inside tunekit's "
+                           f"recipes folder, without a leading '/' or '..' (e.g. {BUILTIN_RECIPE_PREFIX}agents/td3.toml); "
+                           f"a file of your own is extended by its path without {BUILTIN_RECIPE_PREFIX!r}. Built-in recipes: "
+                           f"{_builtin_recipe_names(folder)}"], str(path))
+    target = folder / name
+    if not target.is_file() or not target.resolve().is_relative_to(folder.resolve()):
         raise RecipeError([f"'extends' names the built-in recipe {name!r}, which tunekit does not ship; built-in "
-                           f"recipes: {', '.join(BUILTIN_RECIPE_PREFIX + n for n in shipped)}"], str(path))
+                           f"recipes: {_builtin_recipe_names(folder)}"], str(path))
     return target
+
+
+def _builtin_recipe_names(folder: Path) -> str:
+    return ", ".join(sorted(BUILTIN_RECIPE_PREFIX + str(p.relative_to(folder)) for p in folder.rglob("*.toml")))
 
 
 def _merge(base: dict[str, Any], child: dict[str, Any], source: _Source, own: _Source) -> dict[str, Any]:

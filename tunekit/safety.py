@@ -5,7 +5,7 @@
   and the tensordict types (allowlisted by tensordict itself), never an arbitrary pickled callable.
 - ``confined``: a path named inside a folder (``checkpoints/LATEST``, a recipe ``name``) stays inside it.
 - ``redact_url`` / ``redact_argv`` / ``redact_text``: a storage URL's password is shown as ``***`` in
-  ``run.json``, messages, logs and plots.
+  ``run.json``, messages, logs and plots; all three cut URLs with one parser, ``url_parts``.
 - ``check_slug``: run and study names are one path component of safe characters.
 """
 
@@ -14,8 +14,8 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
-from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
+from typing import Any, NamedTuple
+from urllib.parse import unquote, unquote_plus
 
 from tunekit.errors import TunekitError
 
@@ -94,41 +94,85 @@ def check_slug(name: Any, what: str) -> str:
     return name
 
 
+class UrlParts(NamedTuple):
+    """A URL cut where a storage driver cuts it, the password kept whole (``url_parts``)."""
+
+    scheme: str  #: ``postgresql+psycopg2``
+    user: str | None  #: None without a userinfo (``user[:password]@``)
+    password: str | None  #: None without ``:`` in the userinfo; as written, percent escapes kept
+    rest: str  #: host, port, path, query and fragment, as written
+
+
+_SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*://")
+
+
+def url_parts(url: str) -> UrlParts | None:
+    """``url`` cut into scheme, user, password and the rest; None when it is not ``scheme://...``.
+
+    The userinfo is everything before the last ``@``, so a password may hold ``@``, ``:``, ``/``,
+    ``?`` or ``%40`` as typed; an ``@`` is the end of a userinfo only when the user name before the
+    first ``:`` holds no ``/``, ``?`` or ``#`` (else the ``@`` is in a path or query). An ``@`` in the
+    query of a URL with a password therefore counts as part of the password: more is hidden, never less.
+    """
+    if not isinstance(url, str) or (head := _SCHEME.match(url)) is None:
+        return None
+    scheme, tail = url[: head.end() - 3], url[head.end():]
+    userinfo, at, rest = tail.rpartition("@")
+    user, colon, password = userinfo.partition(":")
+    if not at or any(c in user for c in "/?#"):
+        return UrlParts(scheme, None, None, tail)
+    return UrlParts(scheme, user, password if colon else None, rest)
+
+
 def redact_url(url: str) -> str:
     """``url`` with its password (``user:pw@``) and secret query values (``?password=``) shown as ``***``.
 
-    Text that is not a URL comes back unchanged.
+    Cut by ``url_parts``; host, port, database and the other query values stay as written. Text that
+    is not a URL comes back unchanged.
     """
-    if not isinstance(url, str) or "://" not in url:
+    parts = url_parts(url)
+    if parts is None:
         return url
-    try:
-        parts = urlsplit(url)
-    except ValueError:
-        return re.sub(r"(://[^/@:]*:)[^/]*@", rf"\1{MASK}@", url)
-    netloc = parts.netloc
-    if "@" in netloc:
-        userinfo, _, host = netloc.rpartition("@")
-        if ":" in userinfo:
-            userinfo = userinfo.split(":", 1)[0] + ":" + MASK
-        netloc = f"{userinfo}@{host}"
-    query = parts.query
-    if query:
-        pairs = parse_qsl(query, keep_blank_values=True)
-        if any(k.lower() in SECRET_QUERY_KEYS for k, _ in pairs):
-            query = urlencode([(k, MASK if k.lower() in SECRET_QUERY_KEYS else v) for k, v in pairs], safe="*")
-    if (netloc, query) == (parts.netloc, parts.query):
-        return url  # nothing secret; urlunsplit would also rewrite 'sqlite:///x' as 'sqlite:/x'
-    return urlunsplit((parts.scheme, netloc, parts.path, query, parts.fragment))
+    rest, later = parts.rest, ""
+    if parts.user is None and (nested := _SCHEME.search(rest)):  # 'sqlite:///a.db,postgresql://u:pw@h/db'
+        rest, later = rest[: nested.start()], redact_url(rest[nested.start():])
+    userinfo = "" if parts.user is None else parts.user + ("" if parts.password is None else ":" + MASK) + "@"
+    location, mark, query = rest.partition("?")
+    if mark:
+        query, hash_, fragment = query.partition("#")
+        pairs = [pair.partition("=") for pair in query.split("&")]
+        query = "&".join(k + eq + (MASK if eq and unquote_plus(k).lower() in SECRET_QUERY_KEYS else v) for k, eq, v in pairs)
+        location += mark + query + hash_ + fragment
+    return f"{parts.scheme}://{userinfo}{location}{later}"
 
 
-_URL = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*://\S+")
+def url_secrets(url: str) -> list[str]:
+    """What of ``url`` must not be shown: its password as written and decoded, and the pieces of it
+    (3 characters or more) between ``@ : / ? #``, which a driver that cut the URL elsewhere may echo
+    in an error message (``invalid literal for int(): 'w0rd@host:1'``)."""
+    parts = url_parts(url)
+    if parts is None or not parts.password:
+        return []
+    found = {parts.password, unquote(parts.password)}
+    for text in list(found):
+        found.update(piece for piece in re.split(r"[@:/?#]", text) if len(piece) >= 3)
+    return sorted(found, key=len, reverse=True)
 
 
-def redact_text(text: str) -> str:
-    """``text`` with every URL in it passed through ``redact_url``."""
-    if not isinstance(text, str) or "://" not in text:
+_URL = re.compile(_SCHEME.pattern + r"\S+")
+
+
+def redact_text(text: str, secrets: Iterable[str] = ()) -> str:
+    """``text`` with every URL in it passed through ``redact_url``, and each of ``secrets`` (e.g.
+    ``url_secrets(url)`` of the URL an error came from) shown as ``***``."""
+    if not isinstance(text, str):
         return text
-    return _URL.sub(lambda m: redact_url(m.group(0)), text)
+    if "://" in text:
+        text = _URL.sub(lambda m: redact_url(m.group(0)), text)
+    for secret in secrets:
+        if secret:
+            text = text.replace(secret, MASK)
+    return text
 
 
 def redact_argv(argv: Iterable[str]) -> list[str]:
@@ -150,5 +194,6 @@ def redact_argv(argv: Iterable[str]) -> list[str]:
                 out.append(arg)
                 hide_next = True
             continue
-        out.append(redact_text(arg))
+        url = _SCHEME.search(arg)  # one argument is one URL to its end, spaces in a password included
+        out.append(arg[: url.start()] + redact_url(arg[url.start():]) if url else arg)
     return out

@@ -94,7 +94,9 @@ def test_a_failed_write_leaves_nothing(tmp_path, monkeypatch):
     "change, message",
     [
         (dict(s11=np.full((2, 4), np.nan)), "s11 of pair 0 holds NaN"),
-        (dict(frequencies_mhz=[1, 3, 2, 4]), "strictly ascending"),
+        (dict(frequencies_mhz=[1, 3, 2, 4]), r"point 3 \(2 MHz\) does not exceed point 2 before it \(3 MHz\).*strictly increasing"),
+        (dict(frequencies_mhz=[1, 2, 3, np.inf]), "point 4 is inf MHz, not a finite frequency"),
+        (dict(frequencies_mhz=[-1, 2, 3, 4]), "point 1 is -1 MHz, not a positive frequency"),
         (dict(screw_low=[1.0], screw_high=[0.0]), "upper limit must exceed"),
         (dict(s11=np.zeros((2, 3))), "shape"),
     ],

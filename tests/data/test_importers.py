@@ -65,7 +65,7 @@ BAD_CSV = {
     "NaN": ("a,S11_re@1,S11_im@1\n0,nan,1\n", r"line 2, column 'S11_re@1': 'nan' is not a finite number"),
     "empty cell": ("a,S11_re@1,S11_im@1\n0,,1\n", r"line 2, column 'S11_re@1': '' is not a number"),
     "mismatched grids": ("a,S11_re@1,S11_im@1,S21_re@1.5,S21_im@1.5\n0,1,1,1,1\n", r"S21_re columns are on a different frequency grid"),
-    "duplicate states": ("a,b,S11_re@1,S11_im@1\n0,1,1,1\n2,1,1,1\n0,1,0.5,1\n", r"line 2 and line 4 have the same screw positions"),
+    "duplicate states": ("a,b,S11_re@1,S11_im@1\n0,1,0.5,0.5\n2,1,0.5,0.5\n0,1,0.3,0.5\n", r"line 2 and line 4 have the same screw positions"),
     "screw after S": ("a,S11_re@1,S11_im@1,b\n0,1,1,1\n", r"column 4 'b' comes after the S-parameter columns"),
     "no S11": ("a,b\n0,1\n", r"no S11 columns found"),
     "bad S name": ("a,S11_real@1\n0,1\n", r"does not follow"),

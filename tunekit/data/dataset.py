@@ -159,16 +159,59 @@ class Dataset:
         )
 
 
+#: the largest |S| a measured passive filter may show: 1, plus what a VNA's calibration leaves
+PASSIVE_LIMIT = 1.0 + 1e-3
+FREQUENCY_RULE = "sweep frequencies are finite, positive and strictly increasing, each point once"
+
+
+def check_frequencies(frequencies_mhz: np.ndarray, where: str, point=lambda k: f"point {k + 1}") -> None:
+    """Refuse a sweep grid that is not finite, not positive or not strictly increasing.
+
+    Args:
+        frequencies_mhz: ``(P,)`` MHz, after unit scaling (``1e308 GHz`` is ``inf`` MHz).
+        where: the file, as a message names it.
+        point: names point ``k`` in the file (``column 'S11_re@731'``, ``line 7 (frequency 731)``).
+    """
+    f = np.asarray(frequencies_mhz, dtype=np.float64)
+    for bad, what in ((~np.isfinite(f), "not a finite frequency (is the unit or the exponent wrong?)"),
+                      (~(f > 0), "not a positive frequency")):
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise DatasetError(f"{where}: {point(k)} is {f[k]:g} MHz, {what}; {FREQUENCY_RULE}")
+    falls = ~(np.diff(f) > 0)
+    if falls.any():
+        k = int(np.argmax(falls)) + 1
+        raise DatasetError(f"{where}: {point(k)} ({f[k]:g} MHz) does not exceed {point(k - 1)} before it "
+                           f"({f[k - 1]:g} MHz); {FREQUENCY_RULE}")
+
+
+def first_not_passive(s: np.ndarray | None) -> tuple[int, ...] | None:
+    """The index of the first entry of ``s`` that is not finite or has ``|S| > PASSIVE_LIMIT``, or None."""
+    if s is None:
+        return None
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = ~(np.isfinite(s) & (np.abs(s) <= PASSIVE_LIMIT))
+    return tuple(int(i) for i in np.argwhere(bad)[0]) if bad.any() else None
+
+
+def passivity_problem(entry: str, name: str, value: complex, frequency_mhz: float) -> str:
+    """The message for an S-parameter value ``first_not_passive`` found, at ``entry`` of a file."""
+    value = complex(value)
+    if not np.isfinite(value):
+        return (f"{entry}: {name} at {frequency_mhz:g} MHz is not a finite number ({value.real:g}{value.imag:+g}j); "
+                "remove the pair or fill in the measurement")
+    return (f"{entry}: |{name}| = {abs(value):.6g} at {frequency_mhz:g} MHz exceeds {PASSIVE_LIMIT:g}; a passive filter "
+            "returns at most the power it is fed (|S| <= 1, up to 1e-3 of calibration error): are the values in "
+            "another unit (dB given as re/im?) or not normalised to the reference impedance?")
+
+
 def check_arrays(data: Dataset, where: str) -> None:
-    """Shapes agree, frequencies ascend, nothing is NaN, limits are ordered."""
+    """Shapes agree, frequencies are finite, positive and ascend, nothing is NaN, limits are ordered."""
     n, m = data.screws.shape
     p = data.frequencies_mhz.shape[0]
     if data.frequencies_mhz.ndim != 1 or p < 2:
         raise DatasetError(f"{where}: frequencies_mhz must be a 1-D grid of at least 2 points, got shape {data.frequencies_mhz.shape}")
-    if not np.all(np.diff(data.frequencies_mhz) > 0):
-        bad = int(np.argmax(np.diff(data.frequencies_mhz) <= 0))
-        raise DatasetError(f"{where}: frequencies_mhz must be strictly ascending; point {bad + 1} "
-                           f"({data.frequencies_mhz[bad + 1]:g} MHz) does not exceed point {bad} ({data.frequencies_mhz[bad]:g} MHz)")
+    check_frequencies(data.frequencies_mhz, f"{where}: frequencies_mhz")
     if len(set(data.screw_names)) != m:
         raise DatasetError(f"{where}: screw_names must be unique, got {data.screw_names}")
     for name, array in (("s11", data.s11), ("s21", data.s21)):
@@ -363,6 +406,14 @@ def _check_format(f, where: str) -> None:
             raise DatasetError(f"{where} lacks the array {key!r}; the file is damaged")
         if not hasattr(f[key], "shape"):
             raise DatasetError(f"{where}: {key!r} is an HDF5 group, not an array; the file is damaged")
+    for key in ("s11", "s21"):
+        if key in f and f[key].dtype.kind != "c":
+            raise DatasetError(f"{where}: {key!r} is stored as {f[key].dtype} numbers, not complex; S-parameters are complex "
+                               "(an HDF5 compound {r, i}, as h5py writes complex128), and reading real numbers as complex "
+                               "would invent a phase of zero. Write the set again with its phase (tunekit dataset import)")
+    for key in ("frequencies_mhz", "screws", "screw_low", "screw_high"):
+        if f[key].dtype.kind not in "fiu":
+            raise DatasetError(f"{where}: {key!r} is stored as {f[key].dtype}, not as real numbers; the file is damaged")
     if "num_pairs" not in f.attrs:
         raise DatasetError(f"{where} lacks the attribute 'num_pairs' (the committed rows); the file is damaged")
     n = _int_attr(f, "num_pairs", where)
@@ -396,6 +447,12 @@ def read_dataset(path: str | Path) -> Dataset:
             extra = json.loads(f.attrs.get("extra", "{}"))
         except (ValueError, KeyError, TypeError) as exc:
             raise DatasetError(f"{where}: attribute screw_names, spec or extra is not valid JSON ({exc})") from None
+        if not isinstance(names, list) or not all(isinstance(name, str) for name in names):
+            raise DatasetError(f"{where}: attribute screw_names is {str(f.attrs['screw_names'])[:200]!r}, not a JSON list "
+                               "of screw names; the file is damaged")
+        if not isinstance(extra, dict):
+            raise DatasetError(f"{where}: attribute extra is {str(f.attrs.get('extra'))[:200]!r}, not a JSON object; "
+                               "the file is damaged")
         return Dataset(
             frequencies_mhz=f["frequencies_mhz"][:], screws=f["screws"][:n], s11=f["s11"][:n],
             s21=f["s21"][:n] if "s21" in f else None, screw_names=names, screw_low=f["screw_low"][:],

@@ -21,8 +21,10 @@ per screw) or from the comment line ``! Parameters = {name=value; ...}`` that CS
 tools write; ``screws=[...]`` chooses which parameters are screws (default: every parameter that
 differs between the files).
 
-Both importers reject NaN, duplicate screw states and malformed input with an error naming the
-file and line, row or column, and write the data set atomically (nothing is left on failure).
+Both importers reject NaN, duplicate screw states, frequencies that are not finite, positive and
+strictly increasing (after unit scaling: ``1e308 GHz`` is ``inf``), S-parameters a passive filter
+cannot have (``|S| > 1 + 1e-3``) and malformed input with an error naming the file and line, row or
+column and the value, and write the data set atomically (nothing is left on failure).
 Screw limits default to the data's range; ``normalise=True`` maps them linearly onto [-3, 3] (the
 normalised screw unit), recording the original limits and unit in ``extra``.
 """
@@ -32,12 +34,14 @@ from __future__ import annotations
 import csv
 import io
 import re
+import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from tunekit.data.dataset import Dataset, DatasetError, find_duplicate_states, write_dataset
+from tunekit.data.dataset import (Dataset, DatasetError, check_frequencies, find_duplicate_states, first_not_passive,
+                                  passivity_problem, write_dataset)
 from tunekit.filters.base import Spec
 
 S_COLUMN = re.compile(r"^\s*(S11|S21)_(re|im|dB|db|deg)@\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(Hz|kHz|MHz|GHz)?\s*$")
@@ -176,12 +180,21 @@ def import_csv(path: str | Path, out: str | Path | None = None, *, screws: Seque
         if f"{name}_re" in columns:
             return numbers[:, columns[f"{name}_re"]] + 1j * numbers[:, columns[f"{name}_im"]]
         if f"{name}_dB" in columns:
-            magnitude = 10.0 ** (numbers[:, columns[f"{name}_dB"]] / 20.0)
-            phase = np.deg2rad(numbers[:, columns[f"{name}_deg"]]) if f"{name}_deg" in columns else 0.0
-            return magnitude * np.exp(1j * phase)
+            with np.errstate(over="ignore", invalid="ignore"):  # 1e308 dB is inf: refused below, by cell
+                magnitude = 10.0 ** (numbers[:, columns[f"{name}_dB"]] / 20.0)
+                phase = np.deg2rad(numbers[:, columns[f"{name}_deg"]]) if f"{name}_deg" in columns else 0.0
+                return magnitude * np.exp(1j * phase)
         return None
 
     s11, s21 = parameter("S11"), parameter("S21")
+    for name, values in (("S11", s11), ("S21", s21)):
+        bad = first_not_passive(values)
+        if bad is not None:
+            r, k = bad
+            cells = ", ".join(f"{header[cols[k]]!r} = {rows[r][cols[k]].strip()!r}"
+                              for part, cols in columns.items() if part.startswith(name + "_"))
+            raise DatasetError(passivity_problem(f"{where} line {line_numbers[r]} ({cells})", name, values[r, k],
+                                                 layout["frequencies_mhz"][k]))
     return _finish(
         where, out, frequencies_mhz=layout["frequencies_mhz"], screws=numbers[:, layout["screw_columns"]], s11=s11,
         s21=s21, names=layout["screw_names"], row_labels=[f"line {n}" for n in line_numbers], screw_low=screw_low,
@@ -247,6 +260,7 @@ def _csv_layout(header: list[str], screws: Sequence[str] | None, where: str) -> 
         for p, cols in parts.items():
             freqs = np.array([f for f, _ in cols])
             if reference is None:
+                check_frequencies(freqs, where, lambda k, cols=cols: f"column {header[cols[k][1]]!r}")
                 reference = freqs
             if p != first_part:
                 own = np.array([f for f, _ in parts[first_part]])
@@ -291,41 +305,58 @@ def touchstone_parameters(path: Path) -> dict[str, float]:
                     if not sep:
                         raise DatasetError(f"Touchstone {str(path)!r}: parameter {item.strip()!r} in the Parameters comment "
                                            "is not of the form name=value")
+                    name = key.strip()
+                    if not name:
+                        raise DatasetError(f"Touchstone {str(path)!r}: parameter {item.strip()!r} in the Parameters comment "
+                                           "has an empty name; each parameter is name=value, the name being the screw's")
+                    if name in out:
+                        raise DatasetError(f"Touchstone {str(path)!r}: parameter {name!r} appears twice in the Parameters "
+                                           "comment; each screw has one position")
                     try:
-                        out[key.strip()] = float(value)
+                        out[name] = float(value)
                     except ValueError:
-                        raise DatasetError(f"Touchstone {str(path)!r}: parameter {key.strip()!r} = {value.strip()!r} "
+                        raise DatasetError(f"Touchstone {str(path)!r}: parameter {name!r} = {value.strip()!r} "
                                            "is not a number") from None
                 return out
     return {}
 
 
-def _check_frequencies_increase(path: Path, ports: int, points_read: int) -> None:
-    """Refuse a Touchstone file whose frequencies do not strictly increase (scikit-rf silently drops points).
+def _frequency_records(path: Path, ports: int) -> tuple[list[tuple[float, int, str]], int] | None:
+    """``[(frequency as written, line, token)]`` of a Touchstone file and its count of numbers; None
+    for a layout this reader does not know (scikit-rf read it: leave the file to scikit-rf).
 
     Reads the data lines as Touchstone 1.x/2.x write them: after comments (``!``), the option line
     (``#``) and keywords (``[...]``), records of ``1 + 2 * ports**2`` numbers, frequency first.
     """
-    where = f"Touchstone {str(path)!r}"
     record = 1 + 2 * ports * ports
-    numbers: list[tuple[float, int]] = []  # (value, line)
-    for number, line in enumerate(read_text(path, where).splitlines(), start=1):
+    numbers: list[tuple[float, int, str]] = []
+    for number, line in enumerate(read_text(path, f"Touchstone {str(path)!r}").splitlines(), start=1):
         line = line.split("!", 1)[0].strip()
         if not line or line.startswith("#") or line.startswith("["):
             continue
         for token in line.split():
             try:
-                numbers.append((float(token), number))
+                numbers.append((float(token), number, token))
             except ValueError:
-                return  # a layout this reader does not know (scikit-rf read it): leave it to scikit-rf
-    frequencies = numbers[::record]
-    for k, ((before, _), (value, line)) in enumerate(zip(frequencies, frequencies[1:]), start=1):
+                return None
+    return numbers[::record], len(numbers)
+
+
+def _check_frequencies_increase(path: Path, ports: int, points_read: int) -> None:
+    """Refuse a Touchstone file whose frequencies do not strictly increase (scikit-rf silently drops points)."""
+    where = f"Touchstone {str(path)!r}"
+    record = 1 + 2 * ports * ports
+    found = _frequency_records(path, ports)
+    if found is None:
+        return
+    frequencies, count = found
+    for k, ((before, _, _), (value, line, _)) in enumerate(zip(frequencies, frequencies[1:]), start=1):
         if not value > before:
-            if ports == 2 and k == points_read and (len(numbers) - k * record) % 5 == 0:
+            if ports == 2 and k == points_read and (count - k * record) % 5 == 0:
                 return  # Touchstone 1.x: 2-port noise parameters follow, starting again at a lower frequency
             raise DatasetError(f"{where} line {line}: frequency {value:g} does not increase on the previous {before:g}; "
                                "the points of a sweep must be in increasing frequency, each once")
-    if len(numbers) % record == 0 and len(frequencies) != points_read:
+    if count % record == 0 and len(frequencies) != points_read:
         raise DatasetError(f"{where}: {len(frequencies)} frequency points in the file, but {points_read} read; "
                            "is a point repeated?")
 
@@ -358,7 +389,9 @@ def import_touchstone(folder: str | Path, out: str | Path | None = None, *, tabl
     s11, s21, grid, ports = [], [], None, None
     for path in files:
         try:
-            network = skrf.Network(str(path))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # 1e308 GHz overflows: refused below, by line
+                network = skrf.Network(str(path))
         except Exception as exc:  # scikit-rf raises many kinds on malformed files
             raise DatasetError(f"Touchstone {str(path)!r} cannot be read by scikit-rf: {type(exc).__name__}: {exc}") from None
         if network.nports not in (1, 2):
@@ -368,6 +401,7 @@ def import_touchstone(folder: str | Path, out: str | Path | None = None, *, tabl
             raise DatasetError(f"Touchstone {str(path)!r} holds {network.f.shape[0]} frequency point(s); a sweep needs at "
                                "least 2 (is the file empty or cut short?)")
         _check_frequencies_increase(path, network.nports, network.f.shape[0])
+        _check_plausible(path, network)
         if ports is None:
             ports, first = network.nports, path
         elif network.nports != ports:
@@ -395,6 +429,26 @@ def import_touchstone(folder: str | Path, out: str | Path | None = None, *, tabl
         spec=_spec(passband_mhz, return_loss_db), source="touchstone", source_path=str(folder),
         extra={"files": [p.name for p in files], "positions_from": "table" if table is not None else "comments"},
     )
+
+
+def _check_plausible(path: Path, network) -> None:
+    """Refuse frequencies (in MHz, after scaling) that are not finite, positive and increasing, and
+    S-parameters a passive filter cannot have; the message names the file's line and the value."""
+    where = f"Touchstone {str(path)!r}"
+    found = _frequency_records(path, network.nports)
+    records = found[0] if found is not None else []
+
+    def point(k: int) -> str:
+        if k < len(records):
+            return f"line {records[k][1]} (frequency {records[k][2]})"
+        return f"point {k + 1}"
+
+    frequencies = network.f / 1e6
+    check_frequencies(frequencies, where, point)
+    bad = first_not_passive(network.s)
+    if bad is not None:
+        k, i, j = bad
+        raise DatasetError(passivity_problem(f"{where} {point(k)}", f"S{i + 1}{j + 1}", network.s[k, i, j], frequencies[k]))
 
 
 def _comment_positions(files: list[Path], screws: Sequence[str] | None, folder: str) -> tuple[np.ndarray, list[str]]:

@@ -41,7 +41,7 @@ from tunekit import events
 from tunekit.runfolder import write_json_atomic
 from tunekit.settings import ParameterRange, TuneSettings
 from tunekit.recipe import Recipe, load_recipe
-from tunekit.safety import check_slug, confined, redact_text, redact_url
+from tunekit.safety import check_slug, confined, redact_text, redact_url, url_secrets
 
 optuna.logging.set_verbosity(optuna.logging.ERROR)  # failed trials are logged by us, in one line
 # heartbeats and stale-trial retries are marked experimental in optuna; they are what we rely on
@@ -141,7 +141,8 @@ def open_storage(url: str, settings: TuneSettings) -> optuna.storages.RDBStorage
             )
     except Exception as exc:  # sqlalchemy raises many kinds; all mean the same to the user
         raise TunekitError(
-            f"cannot open the study storage {redact_url(url)!r}: {type(exc).__name__}: {redact_text(str(exc).splitlines()[0])}. "
+            f"cannot open the study storage {redact_url(url)!r}: {type(exc).__name__}: "
+            f"{redact_text((str(exc).splitlines() or [''])[0], url_secrets(url))}. "
             "Check the URL (e.g. postgresql+psycopg2://user:password@host:5432/db, sqlite:///path/study.db), "
             "that the server is running and reachable, and that its driver is installed"
         ) from None
