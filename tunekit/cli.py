@@ -144,7 +144,11 @@ def validate(recipe, overrides, device):
     from tunekit.experiment.runner import resolve_device
 
     loaded = load_command_recipe(recipe, overrides)
-    if not loaded.has("transfer"):  # a transfer recipe is built against its source run by 'tunekit transfer'
+    if loaded.has("hardware") and not loaded.has("filter"):
+        # a bench file (tunekit apply --bench): build the bench, its VNA and robot (nothing connects), which
+        # checks what the tables alone cannot (soft limits within the robot's travel, axes, screw names)
+        loaded.build("hardware")
+    elif not loaded.has("transfer"):  # a transfer recipe is built against its source run by 'tunekit transfer'
         wanted = device or loaded.device
         try:
             wanted = resolve_device(wanted)

@@ -50,3 +50,26 @@ def make_bench(loop, tmp_path):
 @pytest.fixture
 def bench(make_bench):
     return make_bench()
+
+
+@pytest.fixture
+def make_run(fresh_plugins, tmp_path):
+    """``make_run(name, recipe_dict)`` -> a run folder (no training: a classical tuner needs no checkpoint)."""
+    from tunekit.recipe import recipe_from_dict
+    from tunekit.runfolder import RunFolder
+
+    if "coordinate-search" not in fresh_plugins.registry("agent"):
+        import types
+
+        from tunekit.agents.classical import CoordinateSearch
+        from tunekit.hookspecs import hookimpl
+
+        plugin = types.SimpleNamespace(register_agents=hookimpl(lambda register: register(CoordinateSearch, "coordinate-search")))
+        fresh_plugins.register(plugin, name="test-classical")
+
+    def make(name: str, recipe: dict):
+        folder = RunFolder.create(name, root=tmp_path / "runs", out=tmp_path / "runs" / name)
+        folder.start(recipe_from_dict({"name": name, "seed": 1, **recipe}), fresh_plugins.versions(), "cpu")
+        return folder.path
+
+    return make

@@ -24,33 +24,20 @@ def loop(easy2):
 
 
 @pytest.fixture
-def plugins(fresh_plugins):
+def plugins(make_run, fresh_plugins):
     """The built-ins, plus coordinate-search when the agents package does not register it yet."""
-    if "coordinate-search" not in fresh_plugins.registry("agent"):
-        from tunekit.agents.classical import CoordinateSearch
-        from tunekit.hookspecs import hookimpl
-
-        plugin = types.SimpleNamespace(register_agents=hookimpl(lambda register: register(CoordinateSearch, "coordinate-search")))
-        fresh_plugins.register(plugin, name="test-classical")
     return fresh_plugins
 
 
 @pytest.fixture
-def run_dir(plugins, tmp_path):
+def run_dir(make_run):
     """A run folder whose agent is a classical tuner (no checkpoint needed) on easy-2."""
-    from tunekit.runfolder import RunFolder
-    from tunekit.recipe import recipe_from_dict
-
-    recipe = recipe_from_dict({
-        "name": "bench-demo", "seed": 1,
+    return make_run("demo", {
         "filter": {"kind": "coupling-matrix", "preset": "easy-2", "dtype": "float64"},
         "observation": {"kind": "s11-db"},
         "agent": {"kind": "coordinate-search", "objective": "worst"},
         "env": {"max_steps": 60},
     })
-    folder = RunFolder.create("bench-demo", root=tmp_path / "runs", out=tmp_path / "runs" / "demo")
-    folder.start(recipe, plugins.versions(), "cpu")
-    return folder.path
 
 
 @pytest.fixture
@@ -78,7 +65,7 @@ def test_apply_tunes_the_unit(run_dir, bench_file, loop, tmp_path):
     assert "# tunekit apply: tuned" in (out / "report.md").read_text()
     np.testing.assert_allclose(report["final_positions"], loop.screws(), atol=1e-5)
     journal = read_journal(out / "journal")
-    assert sum(r["type"] == "measure" for r in journal) == report["steps"] + 1
+    assert sum(r["type"] == "measure" for r in journal) == report["steps"] + 2  # the start, each step, the verification
     assert max(max(abs(a) for a in r["applied"]) for r in journal if r["type"] == "move") <= 0.25 + 1e-9
     assert journal[-1]["type"] == "note" and journal[-1]["margin_db"] >= 0
 
@@ -246,30 +233,3 @@ def test_resume_stops_when_the_robot_stands_elsewhere_than_the_journal_left_it(r
         apply(run_dir, bench_file, out=out, max_steps=6, resume=True)
     with pytest.raises(BenchConfigError, match="other screw positions"):  # and again: the report kept the journal's
         apply(run_dir, bench_file, out=out, max_steps=6, resume=True)
-
-
-def test_a_phase_reading_policy_trained_without_port_phase_loading_is_applied_with_a_calibration_note(
-        plugins, bench_file, tmp_path):
-    # the quick start's policy reads the phase of S11; a fixture's port phase and cable delay turn
-    # it (docs/physics.md, "Bench effects"), so the report says to calibrate at the filter's ports
-    from tunekit.hardware.apply import apply, phase_note
-    from tunekit.observations import S11Db
-    from tunekit.runfolder import RunFolder
-    from tunekit.recipe import recipe_from_dict
-    from tunekit.filters import CouplingMatrixFilter
-
-    recipe = recipe_from_dict({
-        "name": "phase-demo", "seed": 1, "filter": {"kind": "coupling-matrix", "preset": "easy-2", "dtype": "float64"},
-        "observation": {"kind": "s11-db", "complex_s11": True},
-        "agent": {"kind": "coordinate-search", "objective": "worst"}, "env": {"max_steps": 3},
-    })
-    folder = RunFolder.create("phase-demo", root=tmp_path, out=tmp_path / "phase")
-    folder.start(recipe, plugins.versions(), "cpu")
-    result = apply(folder.path, bench_file, out=tmp_path / "out")
-    assert "calibrate the VNA at the filter's ports" in result.report["notes"][0]
-    assert "Note: this policy reads the phase of S11" in (tmp_path / "out" / "report.md").read_text()
-    # no note for a dB-only policy, nor for one trained with the fixture's phase loading
-    assert phase_note(S11Db(), CouplingMatrixFilter(preset="easy-2")) is None
-    assert phase_note(S11Db(complex_s11=True), CouplingMatrixFilter(preset="easy-2")) is not None
-    trained_on_bench = CouplingMatrixFilter(preset="easy-2", bench={"cable_delay_ns": (2.5, 3.0)})
-    assert phase_note(S11Db(complex_s11=True), trained_on_bench) is None

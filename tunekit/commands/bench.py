@@ -12,33 +12,52 @@ def bench_group():
 
 @bench_group.command(name="serve")
 @click.option("--preset", default="easy-2", show_default=True, help="coupling-matrix preset of the simulated filter")
+@click.option("--option", "options", multiple=True, metavar="KEY=VALUE",
+              help="a coupling-matrix parameter besides the preset, value in TOML syntax (coupling_screws=true); repeatable")
+@click.option("--robot-layout", type=click.Choice(["auto", "single", "controllers", "gantry"]), default="auto",
+              show_default=True, help="one GRBL robot (at most 6 screws), several of 6 axes each, or one gantry with one "
+              "screwdriver; auto: single up to 6 screws, controllers above")
 @click.option("--unit-seed", default=0, show_default=True, help="which unit of the filter sits on the bench")
 @click.option("--start-seed", default=0, show_default=True, help="seed of the random screw positions at power-up")
 @click.option("--persona", type=click.Choice(["rohde-schwarz", "keysight-ena", "keysight-pna"]), default="rohde-schwarz",
               show_default=True, help="which VNA the server claims to be (all dialects are understood)")
 @click.option("--vna-port", default=0, show_default=True, help="VNA port on 127.0.0.1 (0: a free one)")
-@click.option("--robot-port", default=0, show_default=True, help="robot port on 127.0.0.1 (0: a free one)")
+@click.option("--robot-port", default=0, show_default=True,
+              help="robot port on 127.0.0.1 (0: a free one); several controllers take this port and the ones after it")
 @click.option("--sweep-time", "sweep_time_s", default=0.0, show_default=True, help="simulated sweep time, seconds")
 @click.option("--lifetime", "lifetime_s", default=3600.0, show_default=True, help="stop by itself after this many seconds")
 @click.option("--write", "write_path", type=click.Path(dir_okay=False), help="also write the bench TOML to this file")
-def serve(preset, unit_seed, start_seed, persona, vna_port, robot_port, sweep_time_s, lifetime_s, write_path):
-    """Run the loopback bench (a SCPI VNA and a GRBL robot on 127.0.0.1) until Ctrl-C."""
+def serve(preset, options, robot_layout, unit_seed, start_seed, persona, vna_port, robot_port, sweep_time_s, lifetime_s,
+          write_path):
+    """Run the loopback bench (a SCPI VNA and GRBL robots on 127.0.0.1) until Ctrl-C."""
     import torch
 
     from tunekit.cli import console
     from tunekit.hardware.loopback import LoopbackBench
 
     torch.set_num_threads(1)  # one small sweep per request: threads only add contention
-    loop = LoopbackBench(preset=preset, unit_seed=unit_seed, start_seed=start_seed, persona=persona,
-                         vna_port=vna_port, robot_port=robot_port, sweep_time_s=sweep_time_s, lifetime_s=lifetime_s)
+    loop = LoopbackBench(preset=preset, filter_options=parse_options(options), unit_seed=unit_seed, start_seed=start_seed,
+                         persona=persona, vna_port=vna_port, robot_port=robot_port, sweep_time_s=sweep_time_s,
+                         lifetime_s=lifetime_s, robot_layout=robot_layout)
     with loop:
-        toml = f"# tunekit apply RUN_DIR --bench bench.toml   (loopback bench, unit {unit_seed} of {preset})\n" + loop.bench_toml()
+        what = " ".join([preset, *options])
+        header = f"# tunekit apply RUN_DIR --bench bench.toml   (loopback bench, unit {unit_seed} of {what})\n"
+        if loop.robot_layout == "gantry":
+            header += ("# the gantry counts its screws from start_positions (the unit as served); a second apply on the same\n"
+                       "# server needs them updated, or --resume of the first\n")
+        toml = header + loop.bench_toml()
         if write_path:
             with open(write_path, "w", encoding="utf-8") as handle:
                 handle.write(toml)
         console.print(f"loopback VNA   ({persona}): TCPIP::{loop.host}::{loop.vna.port}::SOCKET", highlight=False)
-        console.print(f"loopback robot (GRBL):  socket://{loop.host}:{loop.robot.port}", highlight=False)
-        console.print(f"unit {unit_seed} of {preset!r}, screws {', '.join(loop.model.screw_names)} at "
+        if loop.robot_layout == "gantry":
+            console.print(f"loopback robot (GRBL gantry, X Y Z A, one screwdriver): {loop.robot_url(0)}", highlight=False)
+        for k, group in enumerate(loop.groups if loop.robot_layout != "gantry" else []):
+            names = [loop.model.screw_names[i] for i in group]
+            label = "" if len(loop.robots) == 1 else f" {k + 1}/{len(loop.robots)}"
+            console.print(f"loopback robot{label} (GRBL {loop.robots[k].axes}): {loop.robot_url(k)}   screws "
+                          f"{', '.join(names)}", highlight=False)
+        console.print(f"unit {unit_seed} of {what!r}, screws {', '.join(loop.model.screw_names)} at "
                       f"{', '.join(f'{v:+.3f}' for v in loop.start_positions)}", highlight=False)
         console.print("bench TOML" + (f" (written to {write_path})" if write_path else "") + ":", highlight=False)
         click.echo(toml)
@@ -47,6 +66,22 @@ def serve(preset, unit_seed, start_seed, persona, vna_port, robot_port, sweep_ti
             loop.vna.wait()
         except KeyboardInterrupt:
             pass
+
+
+def parse_options(options) -> dict:
+    """``("coupling_screws=true", "q_unloaded=3000")`` -> ``{"coupling_screws": True, "q_unloaded": 3000}`` (TOML values, bare words strings)."""
+    import tomllib
+
+    parsed = {}
+    for option in options:
+        key, sep, raw = option.partition("=")
+        if not sep or not key.strip().isidentifier():
+            raise click.BadParameter(f"{option!r} is not KEY=VALUE (e.g. coupling_screws=true)", param_hint="--option")
+        try:
+            parsed[key.strip()] = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed[key.strip()] = raw.strip()
+    return parsed
 
 
 @bench_group.command(name="journal-to-dataset")
@@ -61,6 +96,42 @@ def journal_to_dataset(journal, out):
     console.print(f"{data.num_pairs} pairs ({data.num_screws} screws, {data.num_points} points) written to {out}")
 
 
+@bench_group.command(name="fixture")
+@click.option("--bench", "bench_path", required=True, type=click.Path(dir_okay=False, exists=True),
+              help="bench file: a TOML with a [hardware] table of kind 'bench'")
+@click.option("--standard", type=click.Choice(["open", "short"]), default="open", show_default=True,
+              help="the calibration standard connected at the filter's port 1 in place of the filter")
+@click.option("--standard-delay-ps", default=0.0, show_default=True, help="the standard's own offset delay, ps")
+@click.option("--start-mhz", type=float, help="sweep start, MHz (default the bench file's, else the VNA's)")
+@click.option("--stop-mhz", type=float, help="sweep stop, MHz")
+@click.option("--points", type=click.IntRange(min=2), help="sweep points")
+def fixture_command(bench_path, standard, standard_delay_ps, start_mhz, stop_mhz, points):
+    """Measure the fixture at port 1 (phase loading and delay) with a calibration standard.
+
+    Prints the [hardware.fixture] table to put in the bench file; tunekit apply compares it with
+    the fixture a phase-reading policy trained behind. Nothing moves.
+    """
+    from tunekit.cli import console
+    from tunekit.hardware.apply import load_bench
+    from tunekit.hardware.fixture import measure_fixture
+
+    bench = load_bench(bench_path, dry_run=True)
+    if hasattr(bench.vna, "use_grid") and None not in (start_mhz, stop_mhz, points):
+        bench.vna.start_mhz, bench.vna.stop_mhz, bench.vna.points = start_mhz, stop_mhz, points
+    bench.connect()
+    try:
+        fit = measure_fixture(bench, standard, standard_delay_ps)
+    finally:
+        bench.close()
+    console.print(f"{standard} at port 1: phase loading {fit['port_phase_deg']:+.2f} deg, delay "
+                  f"{fit['cable_delay_ns'] * 1e3:+.1f} ps (fit residual {fit['residual_deg']:.2f} deg rms, |S11| >= "
+                  f"{fit['min_reflection']:.3f})", highlight=False)
+    click.echo("[hardware.fixture]")
+    click.echo(f"port_phase_deg = {fit['port_phase_deg']:.3f}")
+    click.echo(f"cable_delay_ns = {fit['cable_delay_ns']:.6f}")
+    click.echo(f"source = \"{fit['source']}\"")
+
+
 @click.command(name="apply")
 @click.argument("run_dir", type=click.Path(file_okay=False, exists=True))
 @click.argument("overrides", nargs=-1)
@@ -73,12 +144,19 @@ def journal_to_dataset(journal, out):
 @click.option("--steps", "max_steps", type=click.IntRange(min=1), help="step budget (default [eval].max_steps or [env].max_steps)")
 @click.option("--dry-run", is_flag=True, help="print and journal the moves, send none to the robot")
 @click.option("--resume", is_flag=True, help="continue the interrupted or failed apply in --out")
-def apply_command(run_dir, overrides, bench_path, transfer_dir, mapping, out, max_steps, dry_run, resume):
+@click.option("--margin-db", type=click.FloatRange(0, 20), default=0.5, show_default=True,
+              help="guard band: tune until the spec is met with this much to spare, dB")
+@click.option("--accept-fixture", is_flag=True,
+              help="tune even when the bench's fixture turns the S11 phase further than a phase-reading policy tolerates")
+def apply_command(run_dir, overrides, bench_path, transfer_dir, mapping, out, max_steps, dry_run, resume, margin_db,
+                  accept_fixture):
     """Tune one unit on a bench with the policy trained in RUN_DIR.
 
     OVERRIDES are dotted key=value changes to the bench file (hardware.max_move=0.1).
-    Stops when the spec is met or the step budget ends; writes final.s2p, report.json, report.md
-    and the journal into the output folder.
+    Stops when the spec is met with the guard band (--margin-db) or the step budget ends; a
+    verification sweep then decides the verdict (tuned, marginal: spec met without the guard
+    band, budget: spec not met). Writes final.s2p, report.json, report.md and the journal into the
+    output folder.
     """
     from tunekit.cli import console, err_console
     from tunekit.hardware.apply import apply
@@ -86,6 +164,7 @@ def apply_command(run_dir, overrides, bench_path, transfer_dir, mapping, out, ma
     if resume and not out:
         raise click.UsageError("--resume continues an output folder: give it with --out")
     result = apply(run_dir, bench_path, transfer_dir=transfer_dir, mapping=mapping, out=out, max_steps=max_steps, dry_run=dry_run,
-                   resume=resume, overrides=overrides, console=err_console)
-    console.print(f"{result.status} after {result.steps} steps, margin {result.margin_db:+.2f} dB; "
+                   resume=resume, overrides=overrides, console=err_console, margin_db=margin_db,
+                   accept_fixture=accept_fixture)
+    console.print(f"{result.status} after {result.steps} steps, verified margin {result.margin_db:+.2f} dB; "
                   f"report: {result.folder / 'report.md'}", highlight=False)

@@ -130,6 +130,8 @@ class TuningEnv(VecEnv):
         first_env_id: id of the first env for seeding (env ``i`` has id ``first_env_id + i``).
         unit_seeds: ``(num_envs,)`` fixed unit seed per env, instead of ``unit_seed`` or the default
             draw over units (an explicit ``randomize_units = true`` with them is an error).
+        success_margin_db: the spec margin at which an episode counts as tuned and ends, dB (0: the
+            spec itself; ``tunekit apply`` asks for a guard band above it).
     """
 
     def __init__(
@@ -144,6 +146,7 @@ class TuningEnv(VecEnv):
         auto_reset: bool = True,
         first_env_id: int = 0,
         unit_seeds: torch.Tensor | list[int] | None = None,
+        success_margin_db: float = 0.0,
     ):
         if settings is None:
             settings = EnvSettings()
@@ -167,6 +170,7 @@ class TuningEnv(VecEnv):
         self.step_size = settings.step_size
         self.invalid_actions = settings.invalid_actions
         self.auto_reset = auto_reset
+        self.success_margin_db = float(success_margin_db)
         self.seed = int(seed)
         self.first_env_id = int(first_env_id)
         self.observation = observation
@@ -377,7 +381,7 @@ class TuningEnv(VecEnv):
         sweep, worst, margin = self._measure(z_new, self.units)
         if self.bench is not None and not self.auto_reset:
             sweep, worst, margin = self._hold_finished(active, bench_before, sweep, worst, margin)
-        success = margin >= 0
+        success = margin >= self.success_margin_db
         transition = Transition(
             before=self._sweep, after=sweep, spec=self.spec, screws_before=z, screws_after=z_new,
             limit_hits=hits, success=success, actions=a, passband_index=self._passband_index,
@@ -563,11 +567,12 @@ class TuningEnv(VecEnv):
         """A new env on the same filter model, observation (keeping its fit) and reward terms.
 
         ``changes`` are ``EnvSettings`` fields and constructor keywords (``seed``, ``auto_reset``,
-        ``first_env_id``, ``unit_seeds``); the rest is copied from this env.
+        ``first_env_id``, ``unit_seeds``, ``success_margin_db``); the rest is copied from this env.
         """
         fields = set(EnvSettings.model_fields)
         settings = self.settings.model_copy(update={k: v for k, v in changes.items() if k in fields})
-        kwargs = {"seed": self.seed, "auto_reset": self.auto_reset, "first_env_id": 0, "unit_seeds": None}
+        kwargs = {"seed": self.seed, "auto_reset": self.auto_reset, "first_env_id": 0, "unit_seeds": None,
+                  "success_margin_db": self.success_margin_db}
         unknown = set(changes) - fields - set(kwargs)
         if unknown:
             raise TypeError(f"spawn() got unknown changes {sorted(unknown)}")

@@ -8,9 +8,21 @@
    fitted on. The bench becomes a ``BenchFilterModel`` (one unit, the episode starting where the
    unit stands) inside an ordinary ``TuningEnv`` with the run's observation and ``[env]``
    settings, and the agent acts on it greedily, exactly as in evaluation.
-3. Each step is shown live (the S11 curve against the spec line, the margin, the moves) and
-   journaled; the loop stops when the spec is met or the step budget ends.
-4. The output folder (default ``RUN_DIR/apply/<timestamp>``) receives ``journal/`` (every move and
+3. Each step is shown live (the S11 curve against the spec line, the margin, the moves as the robot
+   made them) and journaled; the loop stops when the spec is met with a guard band to spare
+   (``margin_db``, default 0.5 dB, for noise, drift and the fixture) or the step budget ends.
+   A policy step wider than the bench's ``max_move`` is split into several moves (or refused
+   before the first move, ``wide_steps = "refuse"``).
+4. A verification sweep, taken after the last move with the VNA's sweep set-up checked again
+   (grid, sweep type, IF bandwidth; ``ScpiVna.check_state``), decides the verdict, judged in float64
+   on the commanded grid: ``tuned`` (the spec met with the guard band), ``marginal`` (the spec met,
+   the guard band not), ``budget`` (the spec not met). The report gives the measured margin.
+5. The fixture: a policy that reads the phase of S11 learned it behind the trained filter's port
+   phase loading and cable delay; ``apply`` states those and what the bench's fixture is
+   (``[hardware] fixture``, measured with ``tunekit bench fixture``), warns beyond
+   ``FIXTURE_WARN_DEG`` of S11 phase difference over the passband and refuses beyond
+   ``FIXTURE_REFUSE_DEG`` (``accept_fixture`` goes on regardless).
+6. The output folder (default ``RUN_DIR/apply/<timestamp>``) receives ``journal/`` (every move and
    sweep, see ``tunekit.hardware.journal``), ``final.s2p`` (the last sweep), ``report.json`` and
    ``report.md``. A fault or Ctrl-C leaves the robot still, the report marked ``fault`` /
    ``interrupted`` and the command to resume (``--resume``: the same output folder, the budget
@@ -53,6 +65,12 @@ from tunekit.transfer.inverse import InverseModel
 from tunekit.transfer.policy import TransferObservation, TransferredPolicy
 
 REPORT = "report.json"
+#: guard band above the spec at which apply stops, dB
+DEFAULT_MARGIN_DB = 0.5
+#: S11 phase difference over the passband between the trained fixture and the bench's (degrees) at
+#: which a phase-reading policy is warned about, and refused
+FIXTURE_WARN_DEG = 10.0
+FIXTURE_REFUSE_DEG = 20.0
 
 
 @dataclass
@@ -61,9 +79,12 @@ class ApplyResult:
 
     Attributes:
         folder: the output folder.
-        status: ``tuned`` (spec met), ``budget`` (steps used up), ``fault``, ``interrupted``, ``dry-run``.
-        steps: moves made (over all resumed sessions).
-        margin_db: spec margin of the last sweep (>= 0 passes).
+        status: ``tuned`` (the verification sweep meets the spec with the guard band), ``marginal``
+            (it meets the spec, not the guard band), ``budget`` (it fails the spec when the steps ran
+            out), ``fault``, ``interrupted``, ``refused`` (before the first move: a wide step or the
+            fixture), ``dry-run``.
+        steps: policy steps made (over all resumed sessions).
+        margin_db: spec margin of the verification sweep (>= 0 passes), dB.
         report: the report dict also written to ``report.json``.
     """
 
@@ -131,10 +152,13 @@ def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | 
 
 def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Path | None = None, mapping: str | None = None,
           out: str | Path | None = None, max_steps: int | None = None, dry_run: bool = False, resume: bool = False,
-          overrides=(), console=None, live: bool | None = None) -> ApplyResult:
+          overrides=(), console=None, live: bool | None = None, margin_db: float = DEFAULT_MARGIN_DB,
+          accept_fixture: bool = False) -> ApplyResult:
     """Tune one unit (module docstring). Raises the bench's ``HardwareError`` after writing the report."""
     from rich.console import Console
 
+    if not (math.isfinite(margin_db) and 0 <= margin_db <= 20):
+        raise TunekitError(f"--margin-db {margin_db}: the guard band must be a finite number of dB in [0, 20]")
     console = console or Console(stderr=True)
     policy = load_trained(run_dir)
     transfer = load_transfer(transfer_dir, run_dir, mapping) if transfer_dir is not None else None
@@ -163,7 +187,8 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
         "checkpoint": None if policy.checkpoint is None else str(policy.checkpoint),
         "spec": {"passband_mhz": list(spec.passband_mhz), "return_loss_db": spec.return_loss_db,
                  "insertion_loss_db": spec.insertion_loss_db},
-        "budget": budget, "dry_run": bench.dry_run, "sessions": (previous or {}).get("sessions", 0) + 1,
+        "budget": budget, "guard_band_db": margin_db, "dry_run": bench.dry_run,
+        "sessions": (previous or {}).get("sessions", 0) + 1,
         "history": list((previous or {}).get("history", [])), "status": "running", "steps": steps_done,
     }
     started = time.perf_counter()
@@ -179,7 +204,10 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
             records = read_journal(out / "journal", missing_ok=True)
             sessions = [i for i, r in enumerate(records) if r.get("type") == "session"]
             earlier = records[: sessions[-1]] if sessions else records  # before the session this connect began
-            bench.check_positions(journal_positions(earlier), f"--resume {out}")
+            if getattr(bench.robot, "dead_reckoned", False):  # a gantry counts its screws: it takes the journal's
+                bench.restore_positions(journal_positions(earlier), f"--resume {out}")
+            else:
+                bench.check_positions(journal_positions(earlier), f"--resume {out}")
         positions_trusted = True
         model = bench.filter_model(spec=spec, dtype=sim.dtype, reset_to="current")
         env_settings = {**recipe.env.model_dump(), "num_envs": 1, "max_steps": remaining, "randomize_units": False}
@@ -188,11 +216,18 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
             move_scale = transfer.settings.max_move or float(np.max(bench.max_move))
             env_settings["step_size"] = move_scale
             report["transfer"] = {"folder": str(transfer.folder), "mapping": transfer.label, "move_scale": move_scale}
-        note = phase_note(observation, sim)
-        if note:
-            console.print(f"[yellow]note:[/] {note}", highlight=False)
-            report["notes"] = [note]
-        env = bench_env(TuningEnv)(model, observation, {}, EnvSettings(**env_settings), seed=recipe.seed, auto_reset=False)
+        notes = report.setdefault("notes", [])
+        fixture = fixture_check(observation, sim, bench, spec, accept=accept_fixture)
+        report["fixture"] = fixture
+        if fixture.get("note"):
+            console.print(f"[yellow]note:[/] {fixture['note']}", highlight=False)
+            notes.append(fixture["note"])
+        split = wide_step_check(bench, float(env_settings["step_size"]))
+        if split:
+            console.print(f"[yellow]note:[/] {split}", highlight=False)
+            notes.append(split)
+        env = bench_env(TuningEnv)(model, observation, {}, EnvSettings(**env_settings), seed=recipe.seed, auto_reset=False,
+                                   success_margin_db=margin_db)
         spec_for_agent = dataclasses.replace(env_info_of(env), filter_model=sim)  # the design, not the bench
         if transfer is not None:  # the old agent sees the old observation and moves at the old step
             spec_for_agent = dataclasses.replace(spec_for_agent, observation_dim=int(observation.source_dim),
@@ -207,24 +242,27 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
                                       move_scale=env_settings["step_size"])
         agent.reset(torch.zeros(1, dtype=torch.int64))
         obs = env.get_observations()
-        margin = float(obs["margin_db"][0])
+        margin = float(spec.margin_db(bench.as_sweep(model.last_sweep))[0])  # float64, commanded grid
         report["start_positions"] = bench.last_positions().tolist()
         display.start(bench, model, margin, steps_done, budget)
-        status = "tuned" if margin >= 0 else "running"
+        reached = margin >= margin_db
         with display:
             for step in range(steps_done + 1, budget + 1):
-                if status == "tuned":
+                if reached:
                     break
                 actions = agent.act(obs, explore=False)
-                bench.last_move = None
+                before, env_before = bench.last_positions(), env.screws[0].detach().cpu().double().numpy()
                 obs, _, _, extras = env.step(actions)
-                margin = float(obs["margin_db"][0])
-                moved = bench.last_move
+                requested = env.screws[0].detach().cpu().double().numpy() - env_before  # after the env's limit rule
+                margin = float(spec.margin_db(bench.as_sweep(model.last_sweep))[0])  # float64, commanded grid
                 worst = float(spec.worst_return_loss_db(bench.as_sweep(model.last_sweep))[0])
+                moves = model.last_moves
+                made = bench.last_positions() - before
+                limited = np.any([m["limited"] for m in moves], axis=0) if moves else np.zeros(bench.num_screws, bool)
                 row = {"step": step, "margin_db": margin, "worst_return_loss_db": worst,
-                       "action": actions[0].tolist(), "applied": None if not moved else moved["applied"],
-                       "limited": None if not moved else moved["limited"], "positions": bench.last_positions().tolist(),
-                       "limit_hits": extras["limit_hits"][0].tolist()}
+                       "action": actions[0].tolist(), "requested": requested.tolist(),
+                       "applied": made.tolist(), "moves": len(moves), "limited": limited.tolist(),
+                       "positions": bench.last_positions().tolist(), "limit_hits": extras["limit_hits"][0].tolist()}
                 report["history"].append(row)
                 report["steps"] = step
                 if bench.journal is not None:
@@ -232,12 +270,18 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
                 _write_report(out, {**report, "seconds": (previous or {}).get("seconds", 0.0) + time.perf_counter() - started,
                                     "resume": f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"})
                 display.step(model, row)
-                if bool(extras["terminated"][0]):
-                    status = "tuned"
-        if status == "running":
-            status = "dry-run" if bench.dry_run else "budget"
+                reached = margin >= margin_db
+        verification = verify(bench, model, spec, margin_db)
+        report["verification"] = verification
+        margin = verification["margin_db"]
+        if bench.dry_run:
+            status = "dry-run"
+        else:
+            status = "tuned" if margin >= margin_db else "marginal" if margin >= 0 else "budget"
     except HardwareError as exc:
         status, error = "fault", exc
+    except BenchConfigError as exc:  # refused before the first move (wide steps, the fixture)
+        status, error = "refused", exc
     except KeyboardInterrupt:
         status = "interrupted"
         raise
@@ -257,27 +301,125 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
             torch_sweep = bench.as_sweep(last)
             report["margin_db"] = float(spec.margin_db(torch_sweep)[0])
             report["worst_return_loss_db"] = float(spec.worst_return_loss_db(torch_sweep)[0])
+            report["passed"] = bool(report["margin_db"] >= 0) and status in ("tuned", "marginal")
         _write_report(out, report)
         bench.close()
     if error is not None:
-        console.print(f"[yellow]resume with:[/] {report['resume']}", highlight=False)
+        if "resume" in report:
+            console.print(f"[yellow]resume with:[/] {report['resume']}", highlight=False)
         raise error
     display.finish(report)
     return ApplyResult(out, status, int(report["steps"]), float(report.get("margin_db", math.nan)), report)
 
 
-def phase_note(observation, trained_model) -> str | None:
-    """A warning for a policy whose features read the phase, trained without a fixture's phase loading."""
-    if not getattr(observation, "reads_phase", False):
+def verify(bench, model, spec, margin_db: float) -> dict[str, Any]:
+    """The verification sweep that decides the verdict: the VNA's set-up checked again, one fresh
+    sweep, the spec judged in float64 on the commanded grid. Its ``model.last_sweep`` becomes the
+    final sweep."""
+    if hasattr(bench.vna, "check_state"):
+        bench.vna.check_state(during="the verification sweep")
+    sweep = bench.measure()
+    model.last_sweep = sweep
+    judged = bench.as_sweep(sweep)
+    s11_db = 20 * torch.log10(judged.s11[0].abs().clamp_min(1e-15))
+    inband = spec.passband_mask(judged.frequencies_mhz)
+    worst_index = int(torch.nonzero(inband).squeeze(1)[torch.argmax(s11_db[inband])])
+    margin = float(spec.margin_db(judged)[0])
+    result = {"margin_db": margin, "worst_return_loss_db": float(spec.worst_return_loss_db(judged)[0]),
+              "worst_frequency_mhz": float(judged.frequencies_mhz[worst_index]), "guard_band_db": margin_db,
+              "points_in_band": int(inband.sum()), "passed": margin >= 0}
+    if hasattr(bench.vna, "state"):
+        result["vna_state"] = dict(bench.vna.state)
+    if bench.journal is not None:
+        bench.journal.record("note", text="verification sweep", **result)
+    return result
+
+
+def wide_step_check(bench, step_size: float) -> str | None:
+    """A note when the policy's full step is wider than the bench's ``max_move`` (split into moves),
+    or a refusal before the first move (``wide_steps = "refuse"``)."""
+    over = step_size > bench.max_move + bench.move_tolerance
+    if not np.any(over):
         return None
-    effects = getattr(trained_model, "bench_effects", None)
-    if effects is not None and effects.loads_phase:
-        return None
-    return ("this policy reads the phase of S11 and was trained without port phase loading or cable delay "
-            "([filter.bench] port_phase_deg, cable_delay_ns): calibrate the VNA at the filter's ports (port "
-            "extension / de-embedding) before it tunes, or the phase it sees is not the phase it learned on "
-            "(docs/physics.md, 'Bench effects': the quick start's policy tuned 1-6 % of the units with 30-45 "
-            "degrees of port phase and 2.5-3 ns of cable delay, 100 % without them)")
+    listed = ", ".join(f"{n} {mm:g}" for n, mm, o in zip(bench.screw_names, bench.max_move, over) if o)
+    pieces = int(np.ceil(np.max(step_size / bench.max_move) - 1e-9))
+    if bench.wide_steps == "refuse":
+        raise BenchConfigError(
+            f"the policy moves a screw up to {step_size:g} per step (env.step_size) and the bench allows at most "
+            f"max_move {listed}; with wide_steps = 'refuse' apply stops before the first move. Raise max_move to "
+            f"{step_size:g}, or set wide_steps = \"split\" to make each step as {pieces} moves")
+    return (f"the policy's step ({step_size:g}) is wider than max_move ({listed}): each step is made as up to {pieces} "
+            "moves of at most max_move, then one sweep")
+
+
+def _fixture_terms(effects) -> tuple[float, float]:
+    """``(port-1 phase loading deg, port-1 delay ns)`` of a BenchEffects (or a fixture dict), 0 for none."""
+    if effects is None:
+        return 0.0, 0.0
+    if isinstance(effects, dict):
+        return float(effects.get("port_phase_deg", 0.0)), float(effects.get("cable_delay_ns", 0.0))
+    return float(effects.port_phase_deg[0]), float(effects.cable_delay_ns[0])
+
+
+def s11_phase_deg(port_phase_deg: float, cable_delay_ns: float, frequencies_mhz) -> np.ndarray:
+    """The S11 phase a fixture adds (a port phase loading and a one-way delay, reflected twice), degrees."""
+    f = np.asarray(frequencies_mhz, dtype=np.float64)
+    return 2 * port_phase_deg + 2 * cable_delay_ns * 360.0 * f * 1e-3
+
+
+def fixture_check(observation, trained_model, bench, spec, accept: bool = False) -> dict[str, Any]:
+    """What phase/delay the policy trained with and what the bench's fixture is; refuses by the numbers.
+
+    A policy that reads only |S11| does not see the fixture. A phase-reading one sees the S11 phase
+    turned by ``2 theta + 2 tau omega``; the difference between the bench's fixture and the trained
+    one, over the passband, is the phase it has not learned: up to ``FIXTURE_WARN_DEG`` it goes on,
+    up to ``FIXTURE_REFUSE_DEG`` it warns, beyond that it refuses (``accept``: warns only).
+
+    Raises:
+        BenchConfigError: the difference exceeds ``FIXTURE_REFUSE_DEG`` and ``accept`` is false.
+    """
+    reads_phase = bool(getattr(observation, "reads_phase", False))
+    trained_phase, trained_delay = _fixture_terms(getattr(trained_model, "bench_effects", None))
+    fixture = getattr(bench, "fixture", None)
+    result: dict[str, Any] = {"reads_phase": reads_phase,
+                              "trained": {"port_phase_deg": trained_phase, "cable_delay_ns": trained_delay},
+                              "bench": None if fixture is None else dict(fixture)}
+    if not reads_phase:
+        result["verdict"] = "not read"
+        return result
+    if fixture is None:
+        result["verdict"] = "unknown"
+        result["note"] = (
+            f"this policy reads the phase of S11 and trained behind a fixture of {trained_phase:g} deg port phase and "
+            f"{trained_delay * 1e3:g} ps delay at port 1; the bench's fixture is unknown. Measure it (tunekit bench fixture "
+            "--bench BENCH.toml --standard open, with an open at the filter's port 1) and put the result in the bench "
+            "file's [hardware.fixture], or set the VNA's port extension so the reference plane sits where the policy "
+            "learned it: the quick-start policy loses nothing up to 10 degrees of S11 phase (about 20 ps at 750 MHz), "
+            "needs more steps at 20 and fails most units at 40 (benchmarks/bench_fixture_tolerance.py)")
+        return result
+    f1, f2 = spec.passband_mhz
+    band = np.linspace(f1, f2, 64)
+    phase, delay = _fixture_terms(fixture)
+    difference = s11_phase_deg(phase, delay, band) - s11_phase_deg(trained_phase, trained_delay, band)
+    difference = (difference + 180.0) % 360.0 - 180.0
+    worst = float(np.max(np.abs(difference)))
+    result["s11_phase_difference_deg"] = worst
+    numbers = (f"the policy trained with {trained_phase:g} deg / {trained_delay * 1e3:g} ps at port 1, the bench measures "
+               f"{phase:g} deg / {delay * 1e3:g} ps ({fixture.get('source', 'bench file')}): {worst:.1f} degrees of S11 "
+               f"phase over the passband")
+    if worst <= FIXTURE_WARN_DEG:
+        result["verdict"] = "matches"
+        return result
+    if worst <= FIXTURE_REFUSE_DEG or accept:
+        result["verdict"] = "warned"
+        result["note"] = (f"{numbers}, beyond the {FIXTURE_WARN_DEG:g} degrees this policy was checked to tolerate; set the "
+                          "VNA's port extension to the trained reference plane" + (" (--accept-fixture)" if accept else ""))
+        return result
+    raise BenchConfigError(
+        f"{numbers}, more than {FIXTURE_REFUSE_DEG:g} degrees: the policy would see a phase it never learned on "
+        "(benchmarks/bench_fixture_tolerance.py). Set the VNA's port extension (or the fixture's de-embedding) so the "
+        "difference is within that, measure the fixture again with tunekit bench fixture, or pass --accept-fixture "
+        "to tune anyway")
 
 
 def bench_env(base):
@@ -334,7 +476,9 @@ def _write_report(out: Path, report: dict[str, Any]) -> None:
              f"{report['spec']['passband_mhz'][1]:g} MHz",
              f"- steps: {report['steps']} of {report['budget']}, in {report['seconds']:.1f} s over {report['sessions']} session(s)"]
     if "margin_db" in report:
-        lines.append(f"- final margin: {report['margin_db']:+.2f} dB (worst in-band return loss "
+        verified = "verification sweep" if "verification" in report else "last sweep"
+        lines.append(f"- final margin ({verified}): {report['margin_db']:+.2f} dB against a guard band of "
+                     f"{report.get('guard_band_db', 0.0):g} dB (worst in-band return loss "
                      f"{report['worst_return_loss_db']:.2f} dB); final sweep `{report.get('final_touchstone')}`")
     if report.get("final_positions") is not None:
         lines.append("- final screw positions: " + ", ".join(f"{p:+.3f}" for p in report["final_positions"]))
@@ -344,7 +488,7 @@ def _write_report(out: Path, report: dict[str, Any]) -> None:
         lines += ["", f"**{report['error']['type']}**: {report['error']['message']}"]
     if "resume" in report:
         lines += ["", f"Resume with `{report['resume']}`."]
-    lines += ["", "| step | margin dB | moves |", "|---:|---:|---|"]
+    lines += ["", "| step | margin dB | moves made |", "|---:|---:|---|"]
     for row in report["history"]:
         moves = " ".join(f"{m:+.3f}" for m in (row.get("applied") or row.get("action") or []))
         lines.append(f"| {row['step']} | {row['margin_db']:+.2f} | {moves} |")

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tunekit.errors import TunekitError
+
 
 @dataclass
 class VnaSweep:
@@ -98,6 +100,11 @@ class Robot(ABC):
     def close(self) -> None:
         """Close the connection (idempotent); does not move anything."""
 
+    def reconnect(self) -> None:
+        """Close and connect again (after a dropped link)."""
+        self.close()
+        self.connect()
+
     @abstractmethod
     def positions(self) -> np.ndarray:
         """``(m,)`` screw positions now, normalised units."""
@@ -114,9 +121,35 @@ class Robot(ABC):
     def stop(self) -> None:
         """Stop motion now (feed hold, then flush what was planned); must never raise on a dead link."""
 
+    @classmethod
+    def check_params(cls, params) -> list[str]:
+        """Problems between parameters, found at recipe validation by building the robot (a robot's
+        constructor connects nothing)."""
+        try:
+            cls(**{name: getattr(params, name) for name in type(params).model_fields})
+        except TunekitError as exc:
+            return [str(exc)]
+        return []
+
+    #: positions are counted from the moves made (a gantry's one screwdriver visits each screw), not
+    #: read back per screw; such a robot starts from ``restore_positions`` (journal, or zero)
+    dead_reckoned: bool = False
+
     def limits(self) -> tuple[np.ndarray, np.ndarray] | None:
         """``(low, high)`` travel of each screw the robot itself enforces, normalised units, if known."""
         return None
+
+    def resolution(self) -> np.ndarray:
+        """``(m,)`` the smallest position step each screw makes and reports, normalised units.
+
+        A move or a position differing by less than this is the same move or position: the bench
+        compares the robot's read-back with what it asked for to within this.
+        """
+        return np.full(self.num_screws, 1e-9)
+
+    def restore_positions(self, positions: np.ndarray) -> None:
+        """Take ``positions`` as where the screws stand (a dead-reckoned robot on resume)."""
+        raise NotImplementedError(f"{type(self).__name__} reads its positions back; it does not restore them")
 
     def describe(self) -> dict:
         return {}

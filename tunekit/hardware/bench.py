@@ -17,11 +17,17 @@ Recipe / bench file::
     axes = ["X", "Y"]
 
 Safety is enforced here, whatever the agent (or a transfer mapping) asks: each screw moves at most
-``max_move`` per step and never leaves ``[screw_low, screw_high]`` (``on_limit = "clip"`` cuts the
+``max_move`` per move and never leaves ``[screw_low, screw_high]`` (``on_limit = "clip"`` cuts the
 move at the limit and records which screws were cut; ``"stop"`` refuses the move with
 ``SoftLimitError``). NaN or infinite moves are refused. ``dry_run`` records and prints the moves but
 sends none. Ctrl-C during a move sends a feed hold and flushes the robot's plan before re-raising.
 Every move, measurement and fault goes to the journal (``tunekit.hardware.journal``) as it happens.
+
+A move is made or refused with a reason, never dropped: positions and moves are compared to within
+``move_tolerance`` (the robot's resolution, e.g. 0.001 degree on a GRBL, plus float32 rounding of
+the policy's arithmetic), the robot's read-back after a move must land where the move was sent
+(``RobotError`` otherwise), and a policy step wider than ``max_move`` is split into several moves
+(``wide_steps = "split"``, each journaled) or refused before the first move (``"refuse"``).
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
+import pydantic
 import torch
 from pydantic import AfterValidator, Field
 from tensordict import TensorDict
@@ -39,10 +46,12 @@ from tensordict import TensorDict
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Spec, Sweep
 from tunekit.hardware.base import HardwareBackend, Robot, Vna, VnaSweep
-from tunekit.hardware.errors import BenchConfigError, HardwareError, SoftLimitError
+from tunekit.hardware.errors import BenchConfigError, HardwareError, RobotError, SoftLimitError
 from tunekit.hardware.journal import Journal
 
 TOLERANCE = 1e-9
+#: float32 rounding of a screw position the policy computes (|z| <= a few units): a few ulps of 4.0
+FLOAT32_SLACK = 4 * float(np.finfo(np.float32).eps) * 4.0
 #: after a reconnect or on resume, the robot's screws may differ this much (normalised units) from
 #: where the journal left them
 POSITION_TOLERANCE = 0.01
@@ -88,6 +97,18 @@ def build_part(table: dict[str, Any], role: str):
     return component.build(table)
 
 
+class Fixture(pydantic.BaseModel):
+    """The fixture between the VNA's reference plane and the filter's port 1, as measured
+    (``tunekit bench fixture``) or read off the VNA's port extension."""
+
+    model_config = pydantic.ConfigDict(extra="forbid")
+
+    port_phase_deg: float = Field(0.0, ge=-180, le=180, allow_inf_nan=False, description="port phase loading theta, degrees")
+    cable_delay_ns: float = Field(0.0, ge=-100, le=100, allow_inf_nan=False, description=(
+        "one-way delay tau from the reference plane to the port, ns"))
+    source: str = Field("bench file", max_length=200, description="where the numbers come from")
+
+
 class Bench(HardwareBackend):
     """A VNA and a screw robot behind soft limits, a maximum move per step and a journal."""
 
@@ -105,6 +126,9 @@ class Bench(HardwareBackend):
         on_limit: Annotated[Literal["clip", "stop"], Field(description=(
             "a move past a soft limit: clip (cut it at the limit, record the screws cut) or stop (refuse the whole "
             "move with SoftLimitError)"))] = "clip",
+        wide_steps: Annotated[Literal["split", "refuse"], Field(description=(
+            "a policy step wider than max_move: split (several moves of at most max_move, then one sweep) or "
+            "refuse (tunekit apply stops before the first move, naming the step and max_move)"))] = "split",
         passband_mhz: Annotated[tuple[float, float] | None, Field(description=(
             "spec passband (f1, f2), MHz (none: the trained filter's)"))] = None,
         return_loss_db: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
@@ -118,6 +142,9 @@ class Bench(HardwareBackend):
             "fsync every journal record (survives a power cut; costs a disk sync per record)"))] = True,
         touchstone: Annotated[bool, Field(description=(
             "write a Touchstone snapshot of every measurement into the journal"))] = True,
+        fixture: Annotated[Fixture | None, Field(description=(
+            "the fixture at port 1 (port_phase_deg, cable_delay_ns, source), from tunekit bench fixture or the VNA's "
+            "port extension; apply compares it with the fixture a phase-reading policy trained behind (none: unknown)"))] = None,
     ):
         self.vna: Vna = vna if isinstance(vna, Vna) else build_part(vna, "vna")
         self.robot: Robot = robot if isinstance(robot, Robot) else build_part(robot, "robot")
@@ -143,12 +170,18 @@ class Bench(HardwareBackend):
                                   zip(self.screw_names, self.screw_low, self.screw_high, low, high, outside) if o)
                 raise BenchConfigError(f"bench: the soft limits must lie within the robot's travel: {names}")
         self.on_limit = on_limit
+        self.wide_steps = wide_steps
+        #: moves and positions closer than this are the same (normalised units, per screw)
+        self.move_tolerance = np.asarray(self.robot.resolution(), dtype=np.float64).reshape(m) + FLOAT32_SLACK
         self.spec_values = {"passband_mhz": passband_mhz, "return_loss_db": return_loss_db,
                             "insertion_loss_db": insertion_loss_db}
         self.dry_run = dry_run
         self.journal_folder = journal
         self.fsync = fsync
         self.write_touchstone = touchstone
+        if isinstance(fixture, dict):
+            fixture = Fixture(**fixture)
+        self.fixture: dict | None = None if fixture is None else fixture.model_dump()
         self.journal: Journal | None = None
         self.spec: Spec | None = None
         self.on_move: Callable[[dict], None] | None = None  # e.g. print dry-run moves
@@ -193,7 +226,8 @@ class Bench(HardwareBackend):
             self.journal.record(
                 "session", format="tunekit-bench-journal", format_version=1, resumed=self.journal.resumed,
                 screw_names=self.screw_names, screw_low=self.screw_low, screw_high=self.screw_high,
-                max_move=self.max_move, on_limit=self.on_limit, dry_run=self.dry_run,
+                max_move=self.max_move, on_limit=self.on_limit, wide_steps=self.wide_steps,
+                move_tolerance=self.move_tolerance, dry_run=self.dry_run, fixture=self.fixture,
                 spec=spec_to_dict(self.spec), vna=self.vna.describe(), robot=self.robot.describe(),
                 positions=self._positions,
             )
@@ -246,6 +280,30 @@ class Bench(HardwareBackend):
             self._fault(error, where, positions=expected, reported=now)  # the journal keeps its own positions
             raise error
 
+    def restore_positions(self, expected: list[np.ndarray] | None, where: str) -> None:
+        """A dead-reckoned robot (a gantry) takes the positions where the journal left the screws.
+
+        Raises:
+            BenchConfigError: the journal holds no positions, or it ends inside a move (which screws
+                turned before the stop is unknown to a robot that cannot read them back).
+        """
+        if expected is None:
+            raise BenchConfigError(f"{where}: the journal holds no screw positions to restore the robot's count from")
+        if len(expected) > 1:
+            error = BenchConfigError(
+                f"{where}: the journal ends inside a move (a 'moving' record without its 'move'), and this robot counts its "
+                "screws instead of reading them back, so which screws turned before the stop is unknown. Measure the "
+                "screws (or re-identify the unit) and start a new apply with the robot's start_positions set to them")
+            error.resumable = False
+            self._fault(error, where, positions=expected[0])
+            raise error
+        self.robot.restore_positions(np.asarray(expected[0], dtype=np.float64))
+        self._positions = self.robot.positions()
+        self._dry_positions = self._positions.copy()
+        if self.journal is not None:
+            self.journal.record("note", text="positions restored from the journal (dead-reckoned robot)",
+                                positions=self._positions)
+
     def close(self) -> None:
         for part in (self.vna, self.robot):
             try:
@@ -290,12 +348,14 @@ class Bench(HardwareBackend):
             raise SoftLimitError(f"bench: refused a move with non-finite values for screw(s) {', '.join(bad)}: "
                                  f"{requested.tolist()}; nothing moved")
         applied = np.clip(requested, -self.max_move, self.max_move)
-        limited = np.abs(applied - requested) > TOLERANCE
+        # a move over max_move by no more than the tolerance (float32 arithmetic against the robot's
+        # read-back) is the full step, cut to max_move without being reported as limited
+        limited = np.abs(applied - requested) > self.move_tolerance
         target = before + applied
         # a screw already outside its range (placed by hand) may only move back towards it
         low = np.minimum(self.screw_low, before)
         high = np.maximum(self.screw_high, before)
-        outside = (target < low - TOLERANCE) | (target > high + TOLERANCE)
+        outside = (target < low - self.move_tolerance) | (target > high + self.move_tolerance)
         if outside.any() and self.on_limit == "stop":
             listed = ", ".join(f"{n} to {t:+.3f} (limits [{lo:g}, {hi:g}])" for n, t, lo, hi, o in
                                zip(self.screw_names, target, self.screw_low, self.screw_high, outside) if o)
@@ -320,7 +380,7 @@ class Bench(HardwareBackend):
         if self.dry_run:
             self._dry_positions = before + applied
             after, moved_s = self._dry_positions.copy(), 0.0
-        elif np.all(np.abs(applied) < TOLERANCE):
+        elif np.all(np.abs(applied) < self.move_tolerance):
             after, moved_s = before, 0.0
         else:
             if self.journal is not None:
@@ -336,7 +396,8 @@ class Bench(HardwareBackend):
                 raise
             after, moved_s = result.positions, result.duration_s
             self._positions = after
-        record = {"requested": requested, "applied": applied, "before": before, "after": after,
+            self._check_arrival(before, applied, after, command)
+        record = {"requested": requested, "applied": applied, "made": after - before, "before": before, "after": after,
                   "limited": limited, "dry_run": self.dry_run, "duration_s": moved_s, "command": command}
         if self.journal is not None:
             record = self.journal.record("move", **record)
@@ -347,6 +408,38 @@ class Bench(HardwareBackend):
         self.timings_s["robot"] = moved_s
         self.timings_s["move_record"] = self.journal.timings_s["record"] if self.journal is not None else 0.0
         return record
+
+    def _check_arrival(self, before: np.ndarray, applied: np.ndarray, after: np.ndarray, command) -> None:
+        """The robot must stand where the move was sent, to within its resolution (twice: the move
+        and the read-back are each rounded to it); a move the robot did not make is never passed on."""
+        off = np.abs(after - (before + applied)) > 2 * self.move_tolerance
+        if np.any(off):
+            listed = ", ".join(f"{n}: sent {a:+.6f} from {b:+.6f}, robot at {c:+.6f}"
+                               for n, a, b, c, o in zip(self.screw_names, applied, before, after, off) if o)
+            error = RobotError(f"bench: the robot did not make the move {command or ''} ({listed}; tolerance "
+                               f"{2 * float(self.move_tolerance.max()):.2g}); check the axis mapping, units_per_screw and the "
+                               "mechanics before resuming")
+            self._fault(error, "move", positions=after, applied=applied)
+            raise error
+
+    def moves_for(self, delta: np.ndarray) -> list[np.ndarray]:
+        """``delta`` (``(m,)``) as the moves the bench makes for it: one move, or (``wide_steps = "split"``)
+        ``ceil(max|delta| / max_move)`` equal moves of at most ``max_move`` each.
+
+        Raises:
+            SoftLimitError: the step is wider than ``max_move`` and ``wide_steps = "refuse"``.
+        """
+        delta = np.asarray(delta, dtype=np.float64).reshape(-1)
+        over = np.abs(delta) > self.max_move + self.move_tolerance
+        if not np.any(over):
+            return [delta]
+        if self.wide_steps == "refuse":
+            listed = ", ".join(f"{n} {d:+.4f} (max_move {mm:g})" for n, d, mm, o in
+                               zip(self.screw_names, delta, self.max_move, over) if o)
+            raise SoftLimitError(f"bench: refused a step wider than max_move ({listed}); wide_steps = 'refuse', so nothing "
+                                 "moved. Raise max_move or set wide_steps = \"split\"")
+        pieces = int(np.ceil(np.max(np.abs(delta) / self.max_move) - 1e-9))
+        return [delta / pieces] * pieces
 
     def measure(self) -> VnaSweep:
         """One sweep at the current positions, journaled (with a Touchstone snapshot)."""
@@ -458,10 +551,11 @@ class BenchFilterModel(FilterModel):
     random start far from the current position; ``reset_to`` decides what happens then:
 
     - ``"current"`` (tunekit apply): the unit is tuned from where it stands. The first call (and the
-      first after ``anchor_next()``), and any jump larger than ``max_move``, re-anchor the env's
-      frame on the robot (an offset) instead of moving, so the
-      policy sees the unit as it is; observations carry only the sweep and the moves since the
-      episode start, which the offset does not change.
+      first after ``anchor_next()``) re-anchors the env's frame on the robot (an offset) instead of
+      moving, so the policy sees the unit as it is; observations carry only the sweep and the moves
+      since the episode start, which the offset does not change. Every later call moves the robot
+      by the difference: one move, or several when it is wider than ``max_move``
+      (``Bench.moves_for``); nothing the env asks for is dropped.
     - ``"target"``: drive to the asked position in safe steps of at most ``max_move``, each one
       journaled (the paper's test protocol of random starts).
 
@@ -494,6 +588,7 @@ class BenchFilterModel(FilterModel):
         self.frequencies_mhz = torch.as_tensor(bench.vna.frequencies_mhz, dtype=dtype, device=self.device)
         self.offset = np.zeros(self.num_screws)  # robot position = env screws + offset
         self.last_sweep: VnaSweep | None = None
+        self.last_moves: list[dict[str, Any]] = []  # the moves the last measure() made (several for a split step)
         self.measurements = 0
         self._anchor_pending = reset_to == "current"
 
@@ -519,18 +614,24 @@ class BenchFilterModel(FilterModel):
         target = screws[0].detach().cpu().double().numpy() + self.offset
         here = self.bench.last_positions()
         delta = target - here
-        jump = bool(np.any(np.abs(delta) > self.bench.max_move + TOLERANCE))
-        if self._anchor_pending or jump:
+        self.last_moves = []
+        if self._anchor_pending and self.reset_to == "current":
             self._anchor_pending = False
-            if self.reset_to == "current":
-                self.offset = here - screws[0].detach().cpu().double().numpy()
-                if self.bench.journal is not None:
-                    self.bench.journal.record("note", text="episode starts at the current positions",
-                                              positions=here, env_positions=screws[0], offset=self.offset)
-            else:
-                self._drive(target)
-        elif np.any(np.abs(delta) > TOLERANCE):
-            self.bench.move(delta)
+            self.offset = here - screws[0].detach().cpu().double().numpy()
+            if self.bench.journal is not None:
+                self.bench.journal.record("note", text="episode starts at the current positions",
+                                          positions=here, env_positions=screws[0], offset=self.offset)
+        elif self._anchor_pending or (self.reset_to == "target" and np.any(np.abs(delta) > self.bench.max_move
+                                                                          + self.bench.move_tolerance)):
+            self._anchor_pending = False
+            self._drive(target)
+        elif np.any(np.abs(delta) > self.bench.move_tolerance):
+            moves = self.bench.moves_for(delta)
+            if len(moves) > 1 and self.bench.journal is not None:
+                self.bench.journal.record("note", text=f"step split into {len(moves)} moves of at most max_move",
+                                          step=delta, max_move=self.bench.max_move)
+            for move in moves:
+                self.last_moves.append(self.bench.move(move))
         sweep = self.bench.measure()
         self.last_sweep = sweep
         self.measurements += 1
@@ -547,7 +648,7 @@ class BenchFilterModel(FilterModel):
         for _ in range(max_steps):
             delta = target - self.bench.last_positions()
             distance = float(np.max(np.abs(delta)))
-            if distance <= TOLERANCE * 10 or distance >= remaining:
+            if np.all(np.abs(delta) <= self.bench.move_tolerance) or distance >= remaining:
                 return
             remaining = distance
             record = self.bench.move(np.clip(delta, -self.bench.max_move, self.bench.max_move))

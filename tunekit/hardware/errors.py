@@ -40,6 +40,18 @@ class VnaBlockError(VnaError):
     """A binary data block that is garbled, truncated or of the wrong size."""
 
 
+class VnaStateError(VnaError):
+    """The instrument sweeps otherwise than it was set up to (grid, sweep type, IF bandwidth, correction).
+
+    Attributes:
+        checks: ``{name: {"asked": ..., "read_back": ...}}`` of each setting that differs.
+    """
+
+    def __init__(self, message: str, checks: dict | None = None):
+        self.checks = dict(checks or {})
+        super().__init__(message)
+
+
 class VnaInstrumentError(VnaError):
     """The VNA reported errors in its queue (``SYST:ERR?``).
 

@@ -9,7 +9,15 @@ One measurement is one synchronised single sweep and two binary trace reads::
     SYST:ERR?                                        -> 0,"No error"
 
 Data come as REAL,32 (or 64) definite-length blocks with ``FORM:BORD SWAP`` set explicitly, so the
-bytes are little-endian whatever the instrument's default. Latency: Nagle is switched off on the
+bytes are little-endian whatever the instrument's default.
+
+The sweep is judged on the frequencies the analyzer was told to sweep: set-up asks for a linear
+sweep, reads the stimulus back as REAL,64 (a REAL,32 stimulus turns 1805 MHz into 1804.999936 MHz,
+off the passband edge) and compares it, the sweep type and the IF bandwidth with what was asked;
+a difference stops with ``VnaStateError`` naming both. The sweep grid is then the commanded one,
+in float64. The error-correction (calibration) state is read and reported, and refused when off
+if ``require_correction``. ``check_state()`` repeats these checks (``tunekit apply`` does so before
+its verification sweep). Latency: Nagle is switched off on the
 socket (pyvisa-py leaves it on and its ``VI_ATTR_TCPIP_NODELAY`` setter is not wired for raw sockets,
 so the option is set on the socket itself), there is no device clear per read, and set-up happens
 once per connection. Faults: a timeout, a dropped connection or a garbled/truncated block closes
@@ -36,6 +44,7 @@ from tunekit.hardware.errors import (
     VnaConnectionError,
     VnaError,
     VnaInstrumentError,
+    VnaStateError,
     VnaTimeoutError,
 )
 
@@ -59,16 +68,22 @@ class Dialect:
             commands.append(f":SENS{ch}:FREQ:STOP {vna.stop_mhz * 1e6:.0f}")
         if vna.points is not None:
             commands.append(f":SENS{ch}:SWE:POIN {vna.points}")
+        commands.append(f":SENS{ch}:SWE:TYPE LIN")
         if vna.if_bandwidth_hz is not None:
             commands.append(f":SENS{ch}:BAND {vna.if_bandwidth_hz:g}")
-        commands += self._data_format(vna.bits)
+        commands += self.data_format(64)  # the stimulus is read in float64; traces then in vna.bits
         commands.append(":FORM:BORD SWAP")
         return commands
+
+    def state_queries(self, ch: int) -> dict[str, str]:
+        """Queries of the settings a sweep depends on: sweep type, IF bandwidth, correction state."""
+        return {"sweep_type": f":SENS{ch}:SWE:TYPE?", "if_bandwidth_hz": f":SENS{ch}:BAND?",
+                "correction": f":SENS{ch}:CORR:STAT?"}
 
     def _single_sweep_mode(self, ch: int) -> list[str]:
         return [f":INIT{ch}:CONT OFF"]
 
-    def _data_format(self, bits: int) -> list[str]:
+    def data_format(self, bits: int) -> list[str]:
         return [f":FORM:DATA REAL,{bits}"]
 
     def define_traces(self, vna: "ScpiVna", catalog: str) -> list[str]:
@@ -110,7 +125,7 @@ class _KeysightEna(Dialect):
     def _single_sweep_mode(self, ch: int) -> list[str]:
         return [":TRIG:SOUR BUS", f":INIT{ch}:CONT ON"]
 
-    def _data_format(self, bits: int) -> list[str]:
+    def data_format(self, bits: int) -> list[str]:
         return [":FORM:DATA REAL32" if bits == 32 else ":FORM:DATA REAL"]
 
     def define_traces(self, vna: "ScpiVna", catalog: str) -> list[str]:
@@ -175,6 +190,11 @@ class ScpiVna(Vna):
             "pause before each retry, seconds (doubles each time)"))] = 0.05,
         visa_library: Annotated[str, Field(description=(
             "PyVISA backend: \"@py\" (pyvisa-py, pure Python) or \"\" for the system VISA (NI, Keysight)"))] = "@py",
+        require_correction: Annotated[bool, Field(description=(
+            "refuse to measure while the instrument's error correction (calibration) is off"))] = False,
+        grid_tolerance_hz: Annotated[float, Field(gt=0, le=1e6, description=(
+            "largest difference between a read-back stimulus point and the commanded grid, Hz (instruments "
+            "set frequencies to about 1 Hz)"))] = 1.0,
     ):
         if start_mhz is not None and stop_mhz is not None and not stop_mhz > start_mhz:
             raise BenchConfigError(f"scpi-vna: stop_mhz {stop_mhz} must exceed start_mhz {start_mhz}")
@@ -188,7 +208,10 @@ class ScpiVna(Vna):
         self.timeout_s, self.sweep_timeout_s, self.open_timeout_s = timeout_s, sweep_timeout_s, open_timeout_s
         self.retries, self.retry_delay_s = retries, retry_delay_s
         self.visa_library = visa_library
+        self.require_correction = require_correction
+        self.grid_tolerance_hz = float(grid_tolerance_hz)
         self.identity: str | None = None
+        self.state: dict = {}  # what check_state() read back
         self._rm = None
         self._res = None
         self._frequencies_mhz: np.ndarray | None = None
@@ -262,20 +285,89 @@ class ScpiVna(Vna):
         commands += self.dialect.define_traces(self, catalog)
         for command in commands:
             self._write(command)
-        self.check_errors(during="set-up (" + "; ".join(commands) + ")")
-        self._frequencies_mhz = self._read_block(self.dialect.stimulus(self.channel)) / 1e6
-        self._check_grid()
+        self._frequencies_mhz = None
+        self.check_state(during="set-up (" + "; ".join(commands) + ")")
+        if self.bits != 64:
+            for command in self.dialect.data_format(self.bits):
+                self._write(command)
+            self.check_errors(during=f"set-up (traces in REAL,{self.bits})")
 
-    def _check_grid(self) -> None:
-        f = self._frequencies_mhz
+    def commanded_grid_mhz(self) -> np.ndarray | None:
+        """``(P,)`` the linear grid the analyzer was told to sweep (None when it keeps its own)."""
+        if self.start_mhz is None or self.stop_mhz is None or self.points is None:
+            return None
+        return np.linspace(self.start_mhz, self.stop_mhz, self.points)  # float64, exact end points
+
+    def check_state(self, during: str = "a state check") -> dict:
+        """Read back the stimulus (REAL,64), sweep type, IF bandwidth and correction; stop on a difference.
+
+        Returns the state read (also kept in ``state`` and in ``describe()``).
+
+        Raises:
+            VnaStateError: the grid, the sweep type or the IF bandwidth differ from what was asked, or
+                the correction is off while ``require_correction``.
+            VnaBlockError: the stimulus is not an ascending grid.
+        """
+        current_bits = self.bits
+        if self._frequencies_mhz is not None and self.bits != 64:  # after set-up: traces are in REAL,bits
+            for command in self.dialect.data_format(64):
+                self._write(command)
+        try:
+            read_back = self._read_block(self.dialect.stimulus(self.channel), bits=64) / 1e6
+            replies = {name: self._query(query).strip() for name, query in self.dialect.state_queries(self.channel).items()}
+        finally:
+            if self._frequencies_mhz is not None and current_bits != 64:
+                for command in self.dialect.data_format(current_bits):
+                    self._write(command)
+        self.check_errors(during=during)
+        f = read_back
         if f.ndim != 1 or f.shape[0] < 2 or not np.all(np.diff(f) > 0):
             raise VnaBlockError(f"VNA {self.resource}: the stimulus (frequency) data are not an ascending grid: {f[:4]}...")
+        differences: dict[str, dict] = {}
+        sweep_type = replies["sweep_type"].strip("'\"").upper()
+        if not sweep_type.startswith("LIN"):
+            differences["sweep type"] = {"asked": "LIN", "read_back": sweep_type}
+        grid = self.commanded_grid_mhz()
+        grid_error_hz = None
         if self.points is not None and f.shape[0] != self.points:
-            raise VnaInstrumentError(
-                f"VNA {self.resource}: asked for {self.points} points, the instrument sweeps {f.shape[0]}", [])
-        for name, want, got in (("start_mhz", self.start_mhz, f[0]), ("stop_mhz", self.stop_mhz, f[-1])):
-            if want is not None and abs(got - want) > 1e-6 * max(1.0, want):
-                raise VnaInstrumentError(f"VNA {self.resource}: asked for {name} {want}, the instrument sweeps {got:.6f} MHz", [])
+            differences["points"] = {"asked": self.points, "read_back": int(f.shape[0])}
+        elif grid is not None:
+            error = np.abs(f - grid) * 1e6
+            worst = int(np.argmax(error))
+            grid_error_hz = float(error[worst])
+            if grid_error_hz > self.grid_tolerance_hz:
+                differences["frequency grid"] = {
+                    "asked": f"{grid[worst]:.6f} MHz at point {worst}", "read_back": f"{f[worst]:.6f} MHz",
+                    "off_hz": grid_error_hz}
+        else:
+            for name, want, got in (("start_mhz", self.start_mhz, f[0]), ("stop_mhz", self.stop_mhz, f[-1])):
+                if want is not None and abs(got - want) * 1e6 > self.grid_tolerance_hz:
+                    differences[name] = {"asked": want, "read_back": float(got)}
+        try:
+            bandwidth = float(replies["if_bandwidth_hz"])
+        except ValueError:
+            raise VnaBlockError(f"VNA {self.resource}: the IF bandwidth query answered {replies['if_bandwidth_hz']!r}, "
+                                "not a number") from None
+        if self.if_bandwidth_hz is not None and abs(bandwidth - self.if_bandwidth_hz) > 1e-6 * self.if_bandwidth_hz:
+            differences["IF bandwidth"] = {"asked": self.if_bandwidth_hz, "read_back": bandwidth}
+        correction = replies["correction"].strip("'\"").upper() in ("1", "+1", "ON")
+        self.state = {"sweep_type": sweep_type, "points": int(f.shape[0]), "start_mhz": float(f[0]), "stop_mhz": float(f[-1]),
+                      "grid_error_hz": grid_error_hz, "if_bandwidth_hz": bandwidth, "correction": correction}
+        if differences:
+            listed = "; ".join(f"{name}: asked {d['asked']}, the instrument reads back {d['read_back']}"
+                               for name, d in differences.items())
+            raise VnaStateError(
+                f"VNA {self.resource} sweeps otherwise than it was set up during {during} ({listed}). The spec is judged "
+                "on the commanded grid, so tunekit will not measure until they agree: check the channel's sweep set-up "
+                "on the instrument (sweep type linear, the start/stop/points and IF bandwidth of the bench file), or "
+                "give the values the instrument accepts", differences)
+        if self.require_correction and not correction:
+            raise VnaStateError(
+                f"VNA {self.resource}: error correction is off on channel {self.channel} (SENS{self.channel}:CORR:STAT? "
+                "answered 0) and require_correction = true: calibrate the channel at the filter's ports (or recall the "
+                "calibration) before tuning", {"correction": {"asked": True, "read_back": False}})
+        self._frequencies_mhz = grid if grid is not None else f
+        return dict(self.state)
 
     def close(self) -> None:
         self._discard()
@@ -306,7 +398,8 @@ class ScpiVna(Vna):
 
     def describe(self) -> dict:
         return {"kind": "scpi-vna", "resource": self.resource, "dialect": self.dialect.name, "identity": self.identity,
-                "channel": self.channel, "bits": self.bits, "byte_order": "SWAP", "parameters": list(self.parameters)}
+                "channel": self.channel, "bits": self.bits, "byte_order": "SWAP", "parameters": list(self.parameters),
+                "state": dict(self.state)}
 
     # -- measuring ------------------------------------------------------------------------------
     def measure(self) -> VnaSweep:
@@ -391,8 +484,8 @@ class ScpiVna(Vna):
         except Exception as exc:
             raise self._transport_error(exc, what or command) from None
 
-    def _read_block(self, command: str) -> np.ndarray:
-        """Send a query whose reply is a definite-length block; its values (float64)."""
+    def _read_block(self, command: str, bits: int | None = None) -> np.ndarray:
+        """Send a query whose reply is a definite-length block; its values (float64; ``bits`` as sent, default ``self.bits``)."""
         expected = None
         try:
             self._res.write(command)
@@ -412,7 +505,7 @@ class ScpiVna(Vna):
         if end != b"\n":
             raise VnaBlockError(f"VNA {self.resource}: the block from {command!r} is not followed by the terminator "
                                 f"(got {end!r}); its length field does not match the data sent")
-        return scpi.decode_values(payload, self.bits, "SWAP", self._where(command))
+        return scpi.decode_values(payload, bits or self.bits, "SWAP", self._where(command))
 
     def _where(self, command: str) -> str:
         return f"{command!r} from {self.resource}"

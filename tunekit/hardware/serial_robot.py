@@ -4,8 +4,8 @@ One axis per screw. A move of ``deltas`` (normalised screw units) is one line::
 
     G91 G0 X45.000 Y-22.500          (machine units = deltas * units_per_screw)
 
-answered ``ok`` when GRBL has planned it; motion complete is then seen by polling the real-time
-status report (``?`` -> ``<Run|MPos:...>`` ... ``<Idle|MPos:...>``). The connection is a pyserial
+answered ``ok`` when GRBL has planned it (``start_move``); motion complete is then seen by polling
+the real-time status report (``?`` -> ``<Run|MPos:...>`` ... ``<Idle|MPos:...>``, ``wait_idle``). The connection is a pyserial
 URL (``serial_for_url``): a port (``/dev/ttyUSB0``, ``COM3``) or ``socket://127.0.0.1:PORT`` (the
 loopback robot, a serial-to-TCP bridge), ``rfc2217://`` ...
 
@@ -181,13 +181,13 @@ class SerialRobot(Robot):
             except Exception:
                 pass
 
-    def reconnect(self) -> None:
-        self.close()
-        self.connect()
-
     def describe(self) -> dict:
         return {"kind": "serial-robot", "url": self.url, "axes": self.axes, "units_per_screw": self.units_per_screw,
                 "origin": self.origin.tolist(), "banner": self.banner}
+
+    def resolution(self) -> np.ndarray:
+        """GRBL takes and reports positions to 0.001 machine units (``move_command`` rounds to that)."""
+        return np.full(self.num_screws, 0.001 / self.units_per_screw)
 
     def limits(self):
         if self.travel is None:
@@ -336,37 +336,61 @@ class SerialRobot(Robot):
         return f"G91 {motion} " + " ".join(words)
 
     def move(self, deltas: np.ndarray) -> RobotMove:
+        deltas = self._check_deltas(deltas)
+        start = time.perf_counter()
+        line = self.start_move(deltas)
+        if line is None:
+            return RobotMove(deltas, self.positions(), 0.0)
+        positions = self.wait_idle(self.motion_timeout_s, what=line)
+        return RobotMove(deltas, positions, time.perf_counter() - start)
+
+    def start_move(self, deltas: np.ndarray) -> str | None:
+        """Send a relative move and return once GRBL has planned it (``ok``), not when it ends.
+
+        ``move`` is this plus ``wait_idle``; ``robots`` starts every controller's move this way
+        before waiting for any. Returns the line sent, or None when nothing moves.
+        """
+        line = self.move_command(self._check_deltas(deltas))
+        if line is not None:
+            self.command(line)
+        return line
+
+    def _check_deltas(self, deltas: np.ndarray) -> np.ndarray:
         deltas = np.asarray(deltas, dtype=np.float64).reshape(-1)
         if deltas.shape != (self.num_screws,):
             raise RobotError(f"robot {self.url}: a move needs {self.num_screws} deltas ({', '.join(self.screw_names)}), got {deltas.shape[0]}")
-        start = time.perf_counter()
-        line = self.move_command(deltas)
-        if line is None:
-            return RobotMove(deltas, self.positions(), 0.0)
-        self.command(line)
-        positions = self.wait_idle(self.motion_timeout_s, what=line)
-        return RobotMove(deltas, positions, time.perf_counter() - start)
+        return deltas
 
     def wait_idle(self, timeout_s: float, what: str = "the move") -> np.ndarray:
         """Poll ``?`` until Idle; the positions then. Stops the robot before raising a timeout."""
         end = time.monotonic() + timeout_s
         while True:
-            state, positions = self.status()
+            state, positions = self.motion_state(what)
             if state == "Idle":
                 return positions
-            if state.startswith("Alarm"):
-                line = self._readline(0.02)  # GRBL pushes ALARM:n right after it stops
-                if line:
-                    self._scan_unsolicited(line)
-                raise RobotAlarmError(f"robot {self.url}: {grbl_alarm_text(self.alarm_code)} during {what!r}; the robot "
-                                      "has stopped; check the unit and home it ($H) before going on", self.alarm_code)
-            if state.startswith("Hold"):
-                raise MotionStoppedError(f"robot {self.url}: motion is held (feed hold) during {what!r}; the robot is still")
             if time.monotonic() >= end:
                 self.stop()
                 raise RobotTimeoutError(f"robot {self.url}: {what!r} did not complete within {timeout_s:g} s "
                                         f"(state {state}); motion was stopped (feed hold, reset)")
             time.sleep(self.poll_interval_s)
+
+    def motion_state(self, what: str = "the move") -> tuple[str, np.ndarray | None]:
+        """One status poll while ``what`` runs: ``(state, positions)``.
+
+        Raises:
+            RobotAlarmError: the Alarm state (the code GRBL pushed with it, when it came).
+            MotionStoppedError: a feed hold (someone pressed the hold button, or ``stop()``).
+        """
+        state, positions = self.status()
+        if state.startswith("Alarm"):
+            line = self._readline(0.02)  # GRBL pushes ALARM:n right after it stops
+            if line:
+                self._scan_unsolicited(line)
+            raise RobotAlarmError(f"robot {self.url}: {grbl_alarm_text(self.alarm_code)} during {what!r}; the robot "
+                                  "has stopped; check the unit and home it ($H) before going on", self.alarm_code)
+        if state.startswith("Hold"):
+            raise MotionStoppedError(f"robot {self.url}: motion is held (feed hold) during {what!r}; the robot is still")
+        return state, positions
 
     def home(self) -> np.ndarray:
         self.command("$H", timeout_s=self.home_timeout_s)

@@ -1,4 +1,13 @@
-"""The loopback bench: a SCPI VNA server and a fake GRBL robot around one simulated filter unit.
+"""The loopback bench: a SCPI VNA server and fake GRBL robots around one simulated filter unit.
+
+Three robot layouts (``robot_layout``), each served the way a real bench would be wired:
+
+- ``single``: one GRBL server, one axis per screw (at most 6, ``XYZABC``): ``serial-robot``;
+- ``controllers``: ceil(m / 6) GRBL servers of at most 6 axes each, on their own ports: ``robots``
+  with one ``serial-robot`` table per server;
+- ``gantry``: one GRBL gantry (X, Y, Z, A) whose screwdriver visits the screws laid out on a
+  grid ``GANTRY_PITCH_MM`` apart: ``gantry-robot``;
+- ``auto``: single up to 6 screws, controllers above.
 
 Everything listens on 127.0.0.1 (ephemeral ports unless asked otherwise), runs in daemon threads
 and stops by itself (``lifetime_s``) or on ``stop()``. The VNA's traces come from a
@@ -14,18 +23,27 @@ and stops by itself (``lifetime_s``) or on ``stop()``. The VNA's traces come fro
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
 from tunekit.filters.base import FilterModel
-from tunekit.hardware.loopback.grbl_server import GrblServer, RobotFaults
+from tunekit.hardware.errors import BenchConfigError
+from tunekit.hardware.loopback.grbl_server import GantryGrblServer, GrblServer, RobotFaults
 from tunekit.hardware.loopback.unit import LoopbackUnit
 from tunekit.hardware.loopback.vna_server import PERSONAS, ScpiVnaServer, VnaFaults
 
 AXES = "XYZABC"
+ROBOT_LAYOUTS = ("auto", "single", "controllers", "gantry")
+#: the loopback gantry's screws sit on a square grid this far apart, the first at (GANTRY_PITCH_MM, GANTRY_PITCH_MM)
+GANTRY_PITCH_MM = 25.0
+#: its screwdriver engages a screw head at Z = GANTRY_ENGAGE_MM and travels at Z = GANTRY_CLEAR_MM (homed Z)
+GANTRY_ENGAGE_MM = -10.0
+GANTRY_CLEAR_MM = 0.0
 
-__all__ = ["LoopbackBench", "LoopbackUnit", "ScpiVnaServer", "GrblServer", "VnaFaults", "RobotFaults", "PERSONAS"]
+__all__ = ["LoopbackBench", "LoopbackUnit", "ScpiVnaServer", "GrblServer", "GantryGrblServer", "VnaFaults",
+           "RobotFaults", "PERSONAS", "ROBOT_LAYOUTS"]
 
 
 class LoopbackBench:
@@ -45,23 +63,38 @@ class LoopbackBench:
         sweep_time_s: simulated sweep time.
         host: loopback address.
         vna_port: VNA port (0: ephemeral).
-        robot_port: robot port (0: ephemeral).
-        lifetime_s: both servers stop by themselves after this long.
+        robot_port: robot port (0: ephemeral); with several controllers the first, the others the
+            ports after it.
+        lifetime_s: every server stops by itself after this long.
+        robot_layout: ``auto``, ``single``, ``controllers`` or ``gantry`` (module docstring).
+        filter_options: parameters of the ``coupling-matrix`` filter of ``preset`` besides it
+            (``{"coupling_screws": True}``), validated as a ``[filter]`` table is.
+
+    Attributes:
+        robots: every robot server, in screw order; ``robot`` is the first (the only one unless
+            ``robot_layout`` is ``controllers``).
+        groups: ``[(screw indices), ...]`` the screws of each robot server (the gantry's: all).
     """
 
     def __init__(self, filter_model: FilterModel | None = None, preset: str = "easy-2", unit_seed: int = 0,
                  start=None, start_seed: int = 0, persona: str = "rohde-schwarz", units_per_screw: float = 180.0,
                  travel_margin: float = 0.5, rate: float = 7200.0, sweep_time_s: float = 0.0,
-                 host: str = "127.0.0.1", vna_port: int = 0, robot_port: int = 0, lifetime_s: float | None = 600.0):
+                 host: str = "127.0.0.1", vna_port: int = 0, robot_port: int = 0, lifetime_s: float | None = 600.0,
+                 robot_layout: str = "auto", filter_options: dict[str, Any] | None = None):
+        if robot_layout not in ROBOT_LAYOUTS:
+            raise BenchConfigError(f"loopback bench: robot_layout {robot_layout!r} is not one of {', '.join(ROBOT_LAYOUTS)}")
         if filter_model is None:
-            from tunekit.filters.coupling_matrix import CouplingMatrixFilter
-
-            filter_model = CouplingMatrixFilter(preset=preset, dtype="float64")
+            filter_model = _coupling_matrix(preset, filter_options or {})
+        elif filter_options:
+            raise BenchConfigError("loopback bench: filter_options go with preset; a filter_model given is used as it is")
         self.model = filter_model
         m = filter_model.num_screws
-        if m > len(AXES):
-            raise ValueError(f"the loopback robot has at most {len(AXES)} axes ({AXES}); this filter has {m} screws")
-        self.axes = AXES[:m]
+        if robot_layout == "auto":
+            robot_layout = "single" if m <= len(AXES) else "controllers"
+        if robot_layout == "single" and m > len(AXES):
+            raise BenchConfigError(f"loopback bench: one loopback robot has at most {len(AXES)} axes ({AXES}); this filter "
+                                   f"has {m} screws: use robot_layout 'controllers' (several robots) or 'gantry'")
+        self.robot_layout = robot_layout
         self.units_per_screw = float(units_per_screw)
         low = filter_model.screw_low.detach().cpu().double().numpy()
         high = filter_model.screw_high.detach().cpu().double().numpy()
@@ -69,9 +102,24 @@ class LoopbackBench:
             g = np.random.default_rng(start_seed)
             start = low + (high - low) * g.random(m)
         self.start_positions = np.asarray(start, dtype=np.float64).reshape(m)
-        travel = (float(low.min() - travel_margin) * self.units_per_screw, float(high.max() + travel_margin) * self.units_per_screw)
-        self.robot = GrblServer(axes=self.axes, start=self.start_positions * self.units_per_screw, travel=travel,
-                                rate=rate, host=host, port=robot_port, lifetime_s=lifetime_s)
+        start_machine = self.start_positions * self.units_per_screw
+        if robot_layout == "gantry":
+            columns = math.ceil(math.sqrt(m))
+            self.screw_xy_mm = np.array([[GANTRY_PITCH_MM * (1 + i % columns), GANTRY_PITCH_MM * (1 + i // columns)]
+                                         for i in range(m)])
+            self.groups = [list(range(m))]
+            self.robots: list[GrblServer] = [GantryGrblServer(
+                self.screw_xy_mm, engage_mm=GANTRY_ENGAGE_MM, screw_start_deg=start_machine, rate=rate, host=host,
+                port=robot_port, lifetime_s=lifetime_s)]
+        else:
+            travel = (float(low.min() - travel_margin) * self.units_per_screw, float(high.max() + travel_margin) * self.units_per_screw)
+            count = 1 if robot_layout == "single" else math.ceil(m / len(AXES))
+            self.groups = [[int(i) for i in group] for group in np.array_split(np.arange(m), count)]
+            self.robots = [GrblServer(axes=AXES[:len(group)], start=start_machine[group], travel=travel, rate=rate,
+                                      host=host, port=robot_port + k if robot_port else 0, lifetime_s=lifetime_s)
+                           for k, group in enumerate(self.groups)]
+        self.robot = self.robots[0]
+        self.axes = self.robot.axes
         self.unit = LoopbackUnit(filter_model, unit_seed, self.screws)
         self.vna = ScpiVnaServer(self.unit, persona=persona, host=host, port=vna_port, sweep_time_s=sweep_time_s,
                                  lifetime_s=lifetime_s)
@@ -79,25 +127,32 @@ class LoopbackBench:
         self.host = self.vna.host
 
     def screws(self) -> np.ndarray:
-        """``(m,)`` the unit's screw positions now (the robot's machine position, normalised)."""
-        return self.robot.machine_position() / self.units_per_screw
+        """``(m,)`` the unit's true screw positions now, normalised: the robots' machine positions
+        (the gantry's: the simulated screw angles) over ``units_per_screw``."""
+        if self.robot_layout == "gantry":
+            return self.robot.screw_angles() / self.units_per_screw
+        return np.concatenate([r.machine_position() for r in self.robots]) / self.units_per_screw
 
     def tuned_screws(self) -> np.ndarray | None:
         return self.unit.tuned_screws()
 
     # -- life -----------------------------------------------------------------------------------
     def start(self) -> "LoopbackBench":
-        self.robot.start()
+        started = []
         try:
-            self.vna.start()
+            for server in [*self.robots, self.vna]:
+                server.start()
+                started.append(server)
         except Exception:
-            self.robot.stop()
+            for server in started:
+                server.stop()
             raise
         return self
 
     def stop(self) -> None:
         self.vna.stop()
-        self.robot.stop()
+        for server in self.robots:
+            server.stop()
 
     def __enter__(self):
         return self.start()
@@ -107,11 +162,16 @@ class LoopbackBench:
 
     @property
     def stopping(self) -> bool:
-        return self.vna.stopping or self.robot.stopping
+        return self.vna.stopping or any(r.stopping for r in self.robots)
 
     # -- clients --------------------------------------------------------------------------------
     def bench_table(self, vna: dict[str, Any] | None = None, robot: dict[str, Any] | None = None, **bench) -> dict[str, Any]:
-        """The ``[hardware]`` table that connects to these servers (overrides merged in)."""
+        """The ``[hardware]`` table that connects to these servers (overrides merged in).
+
+        ``robot`` overrides merge into the robot table, or with several controllers into each
+        controller's table (``{"timeout_s": 0.5}`` fits every layout). The gantry's table holds the
+        screws' positions now as ``start_positions``: the gantry counts from there.
+        """
         spec = self.model.spec
         table: dict[str, Any] = {
             "kind": "bench",
@@ -122,14 +182,30 @@ class LoopbackBench:
             "return_loss_db": float(spec.return_loss_db),
             "vna": {"kind": "scpi-vna", "resource": f"TCPIP::{self.host}::{self.vna.port}::SOCKET",
                     "dialect": self.persona, "timeout_s": 2.0, "sweep_timeout_s": 10.0},
-            "robot": {"kind": "serial-robot", "url": f"socket://{self.host}:{self.robot.port}", "axes": list(self.axes),
-                      "screw_names": list(self.model.screw_names), "units_per_screw": self.units_per_screw,
-                      "timeout_s": 2.0, "motion_timeout_s": 10.0},
+            "robot": self._robot_table(robot or {}),
         }
         table["vna"].update(vna or {})
-        table["robot"].update(robot or {})
         table.update(bench)
         return table
+
+    def _robot_table(self, overrides: dict[str, Any]) -> dict[str, Any]:
+        names = list(self.model.screw_names)
+        timeouts = {"timeout_s": 2.0, "motion_timeout_s": 10.0}
+        if self.robot_layout == "gantry":
+            return {"kind": "gantry-robot", "url": self.robot_url(0), "screw_xy_mm": self.screw_xy_mm.tolist(),
+                    "screw_names": names, "rotary_axis": "A", "lift_axis": "Z", "units_per_screw": self.units_per_screw,
+                    "engage_mm": GANTRY_ENGAGE_MM, "clear_mm": GANTRY_CLEAR_MM,
+                    "start_positions": [float(v) for v in self.screws()], **timeouts, **overrides}
+        controllers = [{"kind": "serial-robot", "url": self.robot_url(k), "axes": list(server.axes),
+                        "screw_names": [names[i] for i in group], "units_per_screw": self.units_per_screw, **timeouts}
+                       for k, (server, group) in enumerate(zip(self.robots, self.groups))]
+        if self.robot_layout == "single":
+            return {**controllers[0], **overrides}
+        return {"kind": "robots", "controllers": [{**c, **overrides} for c in controllers]}
+
+    def robot_url(self, k: int = 0) -> str:
+        """The pyserial URL of robot server ``k``."""
+        return f"socket://{self.host}:{self.robots[k].port}"
 
     def bench_toml(self, **overrides) -> str:
         import tomli_w
@@ -145,6 +221,17 @@ class LoopbackBench:
         return registry("hardware").get("bench").build(table)
 
     def describe(self) -> dict[str, Any]:
-        return {"vna_port": self.vna.port, "robot_port": self.robot.port, "host": self.host, "persona": self.persona,
+        return {"vna_port": self.vna.port, "robot_port": self.robot.port, "robot_ports": [r.port for r in self.robots],
+                "robot_layout": self.robot_layout, "host": self.host, "persona": self.persona,
                 "screw_names": list(self.model.screw_names), "start": self.start_positions.tolist(),
                 "tuned": None if self.tuned_screws() is None else self.tuned_screws().tolist()}
+
+
+def _coupling_matrix(preset: str, options: dict[str, Any]) -> FilterModel:
+    """The ``coupling-matrix`` filter of ``preset`` with ``options``, validated as a ``[filter]`` table."""
+    from tunekit.plugins import registry
+    from tunekit.registry import validate_params
+
+    component = registry("filter").get("coupling-matrix")
+    params = validate_params(component.params, {"preset": preset, "dtype": "float64", **options}, "filter")
+    return component.build(params)

@@ -15,6 +15,7 @@ It behaves like a GRBL controller as far as ``serial-robot`` relies on it:
 
 Motion is simulated in time: all axes of a move arrive together, at ``rate`` machine units per
 second along the largest axis move. ``faults`` injects alarms, refusals, stalls and drops.
+``GantryGrblServer`` is a gantry (X, Y, Z, A) whose one screwdriver turns the screw it sits in.
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ class _Segment:
     began: float | None = None
     stall: bool = False
     alarm_at: float | None = None  # fraction of the way at which ALARM:1 trips
+    done: float = 0.0  # fraction of the way already travelled
 
 
 class GrblServer(TcpServer):
@@ -117,19 +119,42 @@ class GrblServer(TcpServer):
                     return
                 fraction = 1.0 if seg.duration_s <= 0 else (now - seg.began) / seg.duration_s
                 if seg.alarm_at is not None and fraction >= seg.alarm_at:
-                    self._position = seg.start + (seg.target - seg.start) * seg.alarm_at
-                    self._queue.clear()
-                    self._raise_alarm(1)
+                    if self._go(seg, seg.alarm_at):
+                        self._queue.clear()
+                        self._raise_alarm(1)
                     return
                 if fraction < 1.0:
-                    self._position = seg.start + (seg.target - seg.start) * fraction
+                    self._go(seg, fraction)
                     return
-                self._position = seg.target.copy()
+                if not self._go(seg, 1.0):
+                    return
                 self._queue.popleft()
                 if self._queue:
                     self._queue[0].began = seg.began + seg.duration_s
             if self.state in ("Run", "Home"):
                 self.state = "Idle"
+
+    def _go(self, seg: _Segment, fraction: float) -> bool:
+        """Move along ``seg`` up to ``fraction`` of the way; False when ``travelled`` stopped it there (an alarm)."""
+        stop = self.travelled(seg.start + (seg.target - seg.start) * seg.done,
+                              seg.start + (seg.target - seg.start) * fraction)
+        if stop is not None:
+            fraction = seg.done + (fraction - seg.done) * stop
+        self._position = seg.start + (seg.target - seg.start) * fraction
+        seg.done = fraction
+        if stop is not None:
+            self._queue.clear()
+            self._raise_alarm(1)
+            return False
+        return True
+
+    def travelled(self, start: np.ndarray, end: np.ndarray) -> float | None:
+        """Called for every piece of straight motion from ``start`` to ``end`` (machine units).
+
+        None lets it happen; a fraction in [0, 1] is where the machine crashed (``ALARM:1``). The
+        plain robot has nothing to hit; ``GantryGrblServer`` turns screws and crashes here.
+        """
+        return None
 
     def _raise_alarm(self, code: int) -> None:
         self.state = "Alarm"
@@ -328,3 +353,74 @@ class GrblServer(TcpServer):
         if upper == "$I":
             return b"[VER:1.1h.20190825:tunekit loopback]\r\n[OPT:V,15,128]\r\nok\r\n"
         return b"error:3\r\n"
+
+
+class GantryGrblServer(GrblServer):
+    """A fake GRBL gantry: axes X, Y (mm), Z (mm, up is +) and A (degrees), one screwdriver on A.
+
+    The server knows where each screw's head is (``screw_xy_mm``). With Z at or below
+    ``engage_mm`` (+0.01 mm) the screwdriver is down: turning A with XY within ``reach_mm`` of
+    screw i turns screw i by the same angle; turning A anywhere else turns nothing; moving X or Y
+    while it is down drags it across the unit, a crash (``ALARM:1``, motion stops there).
+
+    Args:
+        screw_xy_mm: ``(m, 2)`` XY position of each screw head, mm.
+        engage_mm: Z at which the screwdriver sits in a screw head, mm.
+        screw_start_deg: ``(m,)`` screw angles at power-up, degrees (machine units of A).
+        reach_mm: how far from a screw's XY the screwdriver still engages it, mm.
+        travel: ``(low, high)`` travel of every axis; the default lets A turn for ever.
+        start: ``(4,)`` X, Y, Z, A at power-up (default 0: homed, Z up).
+        rate, host, port, lifetime_s: as ``GrblServer``.
+    """
+
+    name = "gantry"
+    Z_TOLERANCE_MM = 0.01
+
+    def __init__(self, screw_xy_mm, engage_mm: float = -10.0, screw_start_deg=None, reach_mm: float = 0.05,
+                 travel: tuple[float, float] = (-1e6, 1e6), start=None, rate: float = 7200.0, host: str = "127.0.0.1",
+                 port: int = 0, lifetime_s: float | None = None):
+        super().__init__(axes="XYZA", start=start, travel=travel, rate=rate, host=host, port=port, lifetime_s=lifetime_s)
+        self.screw_xy_mm = np.asarray(screw_xy_mm, dtype=np.float64).reshape(-1, 2)
+        m = self.screw_xy_mm.shape[0]
+        self.engage_mm = float(engage_mm)
+        self.reach_mm = float(reach_mm)
+        self._angles = np.zeros(m) if screw_start_deg is None else np.asarray(screw_start_deg, dtype=np.float64).copy()
+        if self._angles.shape != (m,):
+            raise ValueError(f"screw_start_deg must have {m} values, one per screw")
+        self.stats["crashes"] = 0
+
+    def screw_angles(self) -> np.ndarray:
+        """``(m,)`` each screw's angle now, degrees."""
+        with self._motion_lock:
+            self._advance(time.monotonic())
+            return self._angles.copy()
+
+    def engaged_screw(self, position: np.ndarray) -> int | None:
+        """The screw the screwdriver sits in at ``position`` (X, Y, Z, A), or None."""
+        if position[2] > self.engage_mm + self.Z_TOLERANCE_MM:
+            return None
+        distance = np.hypot(*(self.screw_xy_mm - position[:2]).T)
+        i = int(np.argmin(distance)) if distance.size else -1
+        return i if i >= 0 and distance[i] <= self.reach_mm else None
+
+    def travelled(self, start: np.ndarray, end: np.ndarray) -> float | None:
+        # the piece is a straight line, so the part of it with the screwdriver down is one interval
+        z_top = self.engage_mm + self.Z_TOLERANCE_MM
+        z0, z1 = start[2], end[2]
+        if z0 > z_top and z1 > z_top:
+            return None
+        if z0 == z1:
+            t0, t1 = 0.0, 1.0
+        elif z1 < z0:  # going down: down from where it crosses z_top
+            t0, t1 = max(0.0, (z_top - z0) / (z1 - z0)), 1.0
+        else:  # going up: down until it crosses z_top
+            t0, t1 = 0.0, min(1.0, (z_top - z0) / (z1 - z0))
+        if t1 <= t0:
+            return None
+        if np.any(np.abs(end[:2] - start[:2]) > 1e-9):
+            self.stats["crashes"] += 1
+            return t0
+        screw = self.engaged_screw(start + (end - start) * t0)
+        if screw is not None:
+            self._angles[screw] += (end[3] - start[3]) * (t1 - t0)
+        return None

@@ -28,6 +28,10 @@ class LoopbackUnit:
         self.frequencies_mhz = model.frequencies_mhz.detach().cpu().double().numpy()
         self._lock = threading.Lock()
         self.sweeps = 0
+        #: the fixture between the VNA and both filter ports: (port phase loading deg, one-way delay ns)
+        self.fixture: tuple[float, float] = (0.0, 0.0)
+        #: a calibration standard ("open", "short") connected at port 1 in place of the filter, or None
+        self.standard: str | None = None
 
     def tuned_screws(self) -> np.ndarray | None:
         tuned = self.model.tuned_screws(self.units)
@@ -54,6 +58,16 @@ class LoopbackUnit:
             out["S12"] = out["S21"]  # a passive reciprocal filter
         if "S22" not in out:
             out["S22"] = out["S11"]
+        if self.standard is not None:
+            reflection = {"open": 1.0, "short": -1.0}[self.standard]
+            out = {"S11": np.full(frequencies_mhz.shape, reflection, dtype=np.complex128),
+                   "S21": np.zeros(frequencies_mhz.shape, dtype=np.complex128)}
+            out["S12"], out["S22"] = out["S21"], out["S21"] + 1.0
+        theta, tau = self.fixture
+        if theta or tau:
+            one_way = np.radians(theta) + tau * 2 * np.pi * np.asarray(frequencies_mhz, dtype=np.float64) * 1e-3
+            turn = np.exp(-1j * 2 * one_way)  # the reflection passes the fixture twice, the transmission once per port
+            out = {"S11": out["S11"] * turn, "S22": out["S22"] * turn, "S21": out["S21"] * turn, "S12": out["S12"] * turn}
         return out
 
 

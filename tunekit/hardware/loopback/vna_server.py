@@ -6,7 +6,8 @@ command sets that ``scpi-vna`` uses, in any of their short/long forms: sweep set
 ``CALC1:PAR<n>:DEF``), single sweeps (``INIT1:CONT OFF`` + ``INIT1:IMM``, ``TRIG:SOUR BUS`` +
 ``TRIG:SING``, ``SENS1:SWE:MODE SING``), data transfer (``FORM REAL,32|REAL,64|ASC``,
 ``FORM:BORD NORM|SWAP``, ``CALC1:DATA? SDAT``, ``CALC1:DATA:SDAT?``), stimulus queries and the error
-queue (``SYST:ERR?``). Unknown headers land in the error queue as ``-113,"Undefined header"``, as
+queue (``SYST:ERR?``), the sweep type (``SENS1:SWE:TYPE LIN|LOG``) and the correction state
+(``SENS1:CORR:STAT?``). Unknown headers land in the error queue as ``-113,"Undefined header"``, as
 on an instrument.
 
 The traces come from a ``LoopbackUnit`` (a simulated filter whose screws the fake robot moves).
@@ -39,7 +40,7 @@ MNEMONICS = [
     "SDEFine", "DEFine", "EXTended", "SELect", "CATalog", "DELete", "ALL", "COUNt", "DATA", "SDATa", "FDATa",
     "STIMulus", "FORMat", "BORDer", "INITiate", "CONTinuous", "IMMediate", "SYSTem", "ERRor", "NEXT",
     "TRIGger", "SEQuence", "SOURce", "SINGle", "MODE", "DISPlay", "WINDow", "TRACe", "FEED", "BANDwidth",
-    "BWIDth", "RESolution", "X", "VALues", "MEASure", "STATe", "TIME",
+    "BWIDth", "RESolution", "X", "VALues", "MEASure", "STATe", "TIME", "TYPE", "CORRection",
 ]
 _SHORT = {}
 for _long in MNEMONICS:
@@ -111,6 +112,12 @@ class ScpiVnaServer(TcpServer):
         self.persona = persona
         self.sweep_time_s = float(sweep_time_s)
         self.faults = VnaFaults()
+        # instrument states a bench meets: a VNA left in a log sweep, one whose sweep type cannot be
+        # changed remotely, one that rounds the IF bandwidth to its own steps, calibration off
+        self.power_on_sweep_type = "LIN"
+        self.sweep_type_locked = False
+        self.round_if_bandwidth = False
+        self.power_on_correction = True
         self.commands: deque[str] = deque(maxlen=200)  # recent commands, for tests and debugging
         self.stats = {"sweeps": 0, "blocks": 0, "commands": 0}
         self._state_lock = threading.RLock()
@@ -124,6 +131,8 @@ class ScpiVnaServer(TcpServer):
             self.stop_hz = float(f[-1]) * 1e6
             self.points = int(f.shape[0])
             self.if_bandwidth_hz = 1000.0
+            self.sweep_type = getattr(self, "power_on_sweep_type", "LIN")
+            self.correction = getattr(self, "power_on_correction", True)
             self.data_format: str | int = "ASC"  # "ASC", 32 or 64
             self.byte_order = "NORM"
             self.continuous = True
@@ -134,6 +143,8 @@ class ScpiVnaServer(TcpServer):
             self.data: dict[str, np.ndarray] | None = None
 
     def frequencies_hz(self) -> np.ndarray:
+        if self.sweep_type == "LOG":
+            return np.geomspace(self.start_hz, self.stop_hz, self.points)
         return np.linspace(self.start_hz, self.stop_hz, self.points)
 
     def push_error(self, code: int, text: str) -> None:
@@ -483,6 +494,32 @@ def _sweep_mode(server: ScpiVnaServer, args, suffixes):  # PNA: SENS1:SWE:MODE S
         raise ValueError(word)
 
 
+def _sweep_type(server: ScpiVnaServer, args, suffixes):
+    word = args[0].strip().upper()
+    if word.startswith("LIN"):
+        wanted = "LIN"
+    elif word.startswith("LOG"):
+        wanted = "LOG"
+    else:
+        raise ValueError(word)
+    if not server.sweep_type_locked:  # a locked instrument accepts the command and keeps its sweep
+        server.sweep_type = wanted
+        server.data = None
+
+
+_IF_STEPS = (1.0, 1.5, 2.0, 3.0, 5.0, 7.0)
+
+
+def _if_bandwidth(server: ScpiVnaServer, args, suffixes):
+    value = _num(args[0])
+    if not value > 0:
+        raise ValueError(value)
+    if server.round_if_bandwidth:  # as a ZNB does: the next allowed step up
+        decade = 10.0 ** np.floor(np.log10(value))
+        value = next((step * decade for step in (*_IF_STEPS, 10.0) if step * decade >= value * (1 - 1e-9)), value)
+    server.if_bandwidth_hz = value
+
+
 def _error_query(server: ScpiVnaServer, args, suffixes):
     if server.errors:
         code, text = server.errors.popleft()
@@ -508,10 +545,14 @@ _HANDLERS = {
     "SENS:FREQ:STOP?": _get("stop_hz", _fmt),
     "SENS:SWE:POIN": _set("points", _points),
     "SENS:SWE:POIN?": _get("points", lambda v: str(v).encode()),
-    "SENS:BAND": _set("if_bandwidth_hz", _num),
-    "SENS:BAND:RES": _set("if_bandwidth_hz", _num),
-    "SENS:BWID": _set("if_bandwidth_hz", _num),
-    "SENS:BWID:RES": _set("if_bandwidth_hz", _num),
+    "SENS:BAND": _if_bandwidth,
+    "SENS:BAND:RES": _if_bandwidth,
+    "SENS:BWID": _if_bandwidth,
+    "SENS:BWID:RES": _if_bandwidth,
+    "SENS:SWE:TYPE": _sweep_type,
+    "SENS:SWE:TYPE?": _get("sweep_type", lambda v: v.encode()),
+    "SENS:CORR:STAT": _set("correction", _bool),
+    "SENS:CORR:STAT?": _get("correction", lambda v: b"1" if v else b"0"),
     "SENS:BAND?": _get("if_bandwidth_hz", _fmt),
     "SENS:BAND:RES?": _get("if_bandwidth_hz", _fmt),
     "SENS:BWID?": _get("if_bandwidth_hz", _fmt),
