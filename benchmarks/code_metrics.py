@@ -23,7 +23,8 @@ from pathlib import Path
 # Bottom first. A module may import its own layer and the layers below it, never one above.
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("core", ("tunekit", "tunekit.errors", "tunekit.safety", "tunekit.settings", "tunekit.contracts",
-              "tunekit.hookspecs", "tunekit.registry", "tunekit.plugins", "tunekit.recipe", "tunekit.runfolder")),
+              "tunekit.hookspecs", "tunekit.registry", "tunekit.plugins", "tunekit.recipe", "tunekit.runfolder",
+              "tunekit.limits", "tunekit.records", "tunekit.writing")),
     # data: the data-set format and its samplers/importers, read by measured and surrogate filters
     ("components", ("tunekit.filters", "tunekit.observations", "tunekit.rewards", "tunekit.data")),
     ("env", ("tunekit.env",)),

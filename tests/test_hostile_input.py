@@ -1,5 +1,8 @@
 """Random and mutated files fed to the loaders: a clean TunekitError with a message, or a valid result; never a traceback.
 
+Every kind of file tunekit reads: recipes, CSV and Touchstone imports, HDF5 data sets, and the records
+it reads back (run.json, summary.json, study.json, checkpoints), each parsed into its typed model.
+
 Property-based (hypothesis), kept fast: small examples, few of them, no deadline (the machine is
 shared). The counted version of these cases, with the CLI's exit codes, is
 ``benchmarks/hostile_input.py``.
@@ -201,3 +204,146 @@ def test_damaged_hdf5_attributes_are_named(tmp_path, change, message):
         change(f)
     with pytest.raises(DatasetError, match=message):
         read_dataset(tmp_path / "d.h5")
+
+
+# -- records tunekit reads back: run.json, summary.json, checkpoints, study.json ------------------------
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=12),
+    lambda children: st.lists(children, max_size=3) | st.dictionaries(st.text(max_size=6), children, max_size=3),
+    max_leaves=8,
+)
+
+
+def records_of(keys: list[str]):
+    """Objects with some of ``keys`` (the record's own) and a stray one, each with any JSON value."""
+    return st.dictionaries(st.sampled_from([*keys, "stray"]), JSON_VALUES, max_size=len(keys) + 1)
+
+
+RUN_KEYS = ["tunekit_version", "versions", "plugins", "recipe", "seed", "overrides", "device", "command", "host", "pid",
+            "started", "ended", "status", "resumes", "error", "reason", "seconds"]
+
+
+def _read_record(tmp_path, name, content, read):
+    path = tmp_path / name
+    path.write_bytes(content if isinstance(content, bytes) else json.dumps(content).encode())
+    try:
+        return read()
+    except TunekitError as exc:
+        message = str(exc)
+        assert message.strip() and name in message, message  # the file is named
+        return None
+
+
+@FAST
+@given(content=st.one_of(records_of(RUN_KEYS), JSON_VALUES, st.binary(max_size=200)))
+@example(content={"pid": 10**30, "status": "running", "host": "x"})
+@example(content={"pid": -1, "status": "running"})
+@example(content={"resumes": "not a list"})
+@example(content={"device": "rm -rf /"})
+@example(content={"device": 5})
+def test_any_run_json_reads_as_a_run_info_or_is_refused_naming_the_file(tmp_path, content):
+    from tunekit.runfolder import RunFolder
+
+    folder = RunFolder(tmp_path)
+    info = _read_record(tmp_path, "run.json", content, folder.read_info)
+    if info is not None:  # what passed is what running_process and resume use, safely
+        assert info.pid is None or 1 <= info.pid < 2**31
+        assert info.device is None or info.device in ("cpu", "mps") or info.device.startswith("cuda")
+        assert isinstance(info.resumes, list) and folder.running_process()[0] in ("alive", "stale", "not-running")
+
+
+@FAST
+@given(content=st.one_of(records_of(["agent", "filter", "eval", "train", "plots", "results"]),
+                         st.fixed_dictionaries({}, optional={"eval": records_of(["success_rate", "mean_steps", "episodes"]),
+                                                             "train": records_of(["env_steps", "episodes"])}),
+                         st.binary(max_size=200)))
+def test_any_summary_json_reads_as_a_run_summary_or_is_refused_naming_the_file(tmp_path, content):
+    from tunekit.runfolder import RunFolder
+
+    summary = _read_record(tmp_path, "summary.json", content, RunFolder(tmp_path).read_summary)
+    if summary is not None and summary.eval is not None and summary.eval.success_rate is not None:
+        assert 0 <= summary.eval.success_rate <= 1
+
+
+@FAST
+@given(content=st.one_of(records_of(["study", "recipe", "overrides", "storage", "objectives", "trials"]),
+                         st.binary(max_size=200)))
+@example(content={"study": "../../x"})
+def test_any_study_json_reads_as_a_study_info_or_is_refused_naming_the_file(tmp_path, content):
+    from tunekit.experiment.tune import read_study_info
+    from tunekit.safety import is_slug
+
+    info = _read_record(tmp_path, "study.json", content, lambda: read_study_info(tmp_path))
+    if info is not None:
+        assert is_slug(info.study)
+
+
+def _checkpoint() -> dict:
+    import torch
+
+    return {"format": 1,
+            "fingerprint": {"filter": {"kind": "coupling-matrix", "preset": "easy-2"}, "agent": "td3", "num_screws": 2,
+                            "observation_dim": 4, "num_points": 41, "frequencies_mhz": [730.0, 750.0],
+                            "observation": {"kind": "pca"}, "rewards": {"goal": {"kind": "goal", "weight": 1.0}}},
+            "agent": {"algorithm": "td3", "actor": {"0.weight": torch.zeros(2, 2)}},
+            "observation": {"mean": torch.zeros(3)}, "env": {"steps": torch.zeros(2)},
+            "loop": {"env_steps": 4, "episodes": 1, "metrics_rows": 2, "seconds": 0.5, "tests": [], "next_test_at": 2,
+                     "next_checkpoint_at": 2, "stopped_early": False, "loss_sums": {}, "loss_count": 0, "stats": {}},
+            "rng": {"torch": torch.zeros(4, dtype=torch.uint8)}}
+
+
+CHECKPOINT_PATHS = [("format",), ("fingerprint",), ("fingerprint", "filter"), ("fingerprint", "num_screws"),
+                    ("fingerprint", "frequencies_mhz"), ("fingerprint", "rewards"), ("agent",), ("loop",),
+                    ("loop", "env_steps"), ("loop", "tests"), ("loop", "loss_sums"), ("rng",), ("observation",)]
+
+
+@FAST
+@given(where=st.sampled_from(CHECKPOINT_PATHS), value=st.one_of(JSON_VALUES, st.just("<drop>")))
+@example(where=("fingerprint",), value="a string")
+@example(where=("fingerprint",), value={})
+@example(where=("agent",), value="<drop>")
+def test_any_checkpoint_reads_as_a_checkpoint_or_is_refused_naming_the_file(tmp_path, where, value):
+    import torch
+
+    from tunekit.runs.checkpoint import load_checkpoint
+
+    state = _checkpoint()
+    node = state
+    for key in where[:-1]:
+        node = node[key]
+    if value == "<drop>":
+        node.pop(where[-1])
+    else:
+        node[where[-1]] = value
+    torch.save(state, tmp_path / "last.pt")
+    loaded = refused_cleanly(lambda: load_checkpoint(tmp_path / "last.pt"))
+    if loaded is not None:  # what the loaders index is there, with its type
+        assert isinstance(loaded["agent"], dict) and isinstance(loaded["fingerprint"]["filter"]["kind"], str)
+        assert isinstance(loaded["fingerprint"]["num_screws"], int)
+
+
+def _checkpoint_bytes() -> bytes:
+    import io
+
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(_checkpoint(), buffer)
+    return buffer.getvalue()
+
+
+@FAST
+@given(data=st.data())
+def test_a_checkpoint_with_damaged_bytes_reads_or_is_refused_with_a_message(tmp_path, data):
+    from tunekit.runs.checkpoint import load_checkpoint
+
+    original = bytearray(_checkpoint_bytes())
+    for _ in range(data.draw(st.integers(1, 4))):
+        at = data.draw(st.integers(0, len(original) - 1))
+        original[at] = data.draw(st.integers(0, 255))
+    if data.draw(st.booleans()):
+        del original[data.draw(st.integers(0, len(original) - 1)):]
+    (tmp_path / "last.pt").write_bytes(bytes(original))
+    refused_cleanly(lambda: load_checkpoint(tmp_path / "last.pt"))

@@ -269,7 +269,7 @@ def _show_study(target: str, storage: str | None, study=None) -> None:
 
     loaded, folder, info = tuning.load_for_show(target, storage)
     study = study or loaded
-    names = [o["metric"] for o in info.get("objectives", [])] or [f"objective {i}" for i in range(len(study.directions))]
+    names = tuning.objective_names(info) or [f"objective {i}" for i in range(len(study.directions))]
     states = {}
     for trial in tuning.visible_trials(study):
         states[trial.state.name.lower()] = states.get(trial.state.name.lower(), 0) + 1

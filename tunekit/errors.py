@@ -53,6 +53,23 @@ class RunError(TunekitError):
     exit_code = 1
 
 
+class WriteError(TunekitError):
+    """A file could not be written (disk full, quota, read-only): names the path and the free space.
+
+    Attributes:
+        path: the file that could not be written.
+        free_bytes: free space on its file system when the write failed (None when unknown).
+        os_error: the ``OSError`` behind it (None for a write refused before it started).
+    """
+
+    exit_code = 1
+
+    def __init__(self, message: str, path: str | None = None, free_bytes: int | None = None,
+                 os_error: OSError | None = None):
+        super().__init__(message)
+        self.path, self.free_bytes, self.os_error = path, free_bytes, os_error
+
+
 def closest(name: str, choices: Iterable[str]) -> str | None:
     """The closest of ``choices`` to ``name``, or None when nothing is near."""
     matches = difflib.get_close_matches(name, list(choices), n=1, cutoff=0.5)

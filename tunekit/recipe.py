@@ -37,23 +37,24 @@ import pydantic
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
+from tunekit.limits import MAX_DEPTH, MAX_EXTENDS, MAX_LIST_ITEMS, MAX_RECIPE_BYTES, describe_bytes
 from tunekit.safety import SLUG_RULE, is_slug as _is_slug
-from tunekit.settings import (EnvSettings, EvalSettings, TrainSettings, TransferSettings, TuneSettings,
-                                         held_out_problem)
+from tunekit.settings import (DEVICE_PATTERN, DEVICE_RULE, DiagnosisSettings, EnvSettings, EvalSettings,  # noqa: F401
+                              TrainSettings, TransferSettings, TuneSettings, held_out_problem)
 from tunekit.registry import Component
 
 COMPONENT_TABLES = ("filter", "observation", "agent", "transfer", "hardware")
 SETTINGS_TABLES: dict[str, type[BaseModel]] = {
     "env": EnvSettings, "train": TrainSettings, "eval": EvalSettings, "tune": TuneSettings,
+    "diagnosis": DiagnosisSettings,
 }
-OPTIONAL_TABLES = ("tune",)  # absent unless the recipe has them
+OPTIONAL_TABLES = ("tune", "diagnosis")  # absent unless the recipe has them
 # Component tables that also hold settings of the procedure around the component, the way a reward
 # term's table holds its weight: keys that are fields of the settings model are validated by it and
 # stored in ``Recipe.settings[table]``; the other keys are the component's parameters.
 COMPONENT_SETTINGS: dict[str, type[BaseModel]] = {"transfer": TransferSettings}
 SCALARS: dict[str, type] = {"seed": int, "name": str, "device": str, "description": str, "extends": str}
 TABLES = (*COMPONENT_TABLES, "reward", *SETTINGS_TABLES)
-DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
 
 #: the observation of a recipe without an [observation] table: the paper's 20 PCA features
 DEFAULT_OBSERVATION: dict[str, Any] = {"kind": "pca"}
@@ -236,10 +237,6 @@ def recipe_from_dict(data: dict[str, Any], overrides: list[str] | tuple[str, ...
     return validate(data, path=None, source=source, overrides=list(overrides), plugins=plugins, problems=problems)
 
 
-#: files an ``extends`` chain may pass through beyond the recipe itself; the deepest real one has 2
-MAX_EXTENDS = 32
-
-
 def _read_chain(path: Path, source: _Source, chain: list[Path]) -> dict[str, Any]:
     if len(chain) > MAX_EXTENDS:
         files = [*map(str, chain), str(path)]
@@ -255,6 +252,10 @@ def _read_chain(path: Path, source: _Source, chain: list[Path]) -> dict[str, Any
             raise RecipeError([f"'extends' names {str(path)!r}, which does not exist (paths are relative to the extending file)"], str(chain[-1]))
         raise RecipeError([f"file {str(path)!r} does not exist" + (" (it is a folder)" if path.is_dir() else "")])
     try:
+        size = path.stat().st_size
+        if size > MAX_RECIPE_BYTES:
+            raise RecipeError([f"the file holds {describe_bytes(size)}, more than the {describe_bytes(MAX_RECIPE_BYTES)} a "
+                               "recipe may have (tunekit.limits.MAX_RECIPE_BYTES); is it a recipe?"], str(path))
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as exc:
         line = path.read_bytes()[: exc.start].count(b"\n") + 1
@@ -284,10 +285,6 @@ def _read_chain(path: Path, source: _Source, chain: list[Path]) -> dict[str, Any
     else:
         source.where.update(own.where)
     return data
-
-
-#: nesting a recipe may have (tables and arrays); the deepest real one has 4
-MAX_DEPTH = 32
 
 
 def _depth(value: Any, limit: int = MAX_DEPTH + 1) -> int:
@@ -446,7 +443,14 @@ def validate(
 
     device = data.get("device", "cpu")
     if isinstance(device, str) and not DEVICE_PATTERN.match(device):
-        problem("device", f"{device!r} is not a torch device; use 'cpu', 'cuda', 'cuda:N' or 'mps'")
+        problem("device", f"{device!r} is not a torch device; {DEVICE_RULE}")
+
+    long_lists = _long_lists(data)
+    for dotted, length in long_lists:
+        problem(dotted, f"a list of {length:,} items, more than the {MAX_LIST_ITEMS:,} a recipe list may hold "
+                        "(tunekit.limits.MAX_LIST_ITEMS)")
+    if long_lists:  # refused before any model validates (or an agent builds) 10^6 layers
+        raise RecipeError(problems, str(path) if path else None)
 
     components: dict[str, ComponentTable] = {}
     settings: dict[str, BaseModel] = {}
@@ -524,6 +528,20 @@ def validate(
     )
 
 
+def _long_lists(value: Any, dotted: str = "") -> list[tuple[str, int]]:
+    """``(dotted key, length)`` of every list in ``value`` longer than ``MAX_LIST_ITEMS``."""
+    found: list[tuple[str, int]] = []
+    if isinstance(value, dict):
+        for key, child in value.items():
+            found += _long_lists(child, f"{dotted}.{key}" if dotted else str(key))
+    elif isinstance(value, list):
+        if len(value) > MAX_LIST_ITEMS:
+            return [(dotted, len(value))]
+        for child in value:
+            found += _long_lists(child, dotted)
+    return found
+
+
 def validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem,
                        also: list[str] = ()) -> ComponentTable | None:
     """The ``ComponentTable`` of the component table ``table`` at ``dotted`` (its ``kind`` popped), or None
@@ -577,11 +595,40 @@ def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, 
             elif error["type"] == "missing":
                 problem(key, "required key is missing")
             else:
-                problem(key, f"{error['msg']}, got {error.get('input')!r}")
+                shown = repr(error.get("input"))
+                shown = shown if len(shown) <= 120 else shown[:117] + "..."
+                valid = _valid_range(model, error["loc"], error["type"])
+                text = str(error["ctx"]["error"]) if error["type"] == "value_error" and "ctx" in error else error["msg"]
+                problem(key, f"{text}, got {shown}" + (f"; valid: {valid}" if valid else ""))
         return None
     except TunekitError as exc:
         problem(dotted, str(exc))
         return None
+
+
+_BOUND_ERRORS = ("greater_than_equal", "greater_than", "less_than_equal", "less_than")
+
+
+def _valid_range(model: type[BaseModel], loc: tuple, error: str) -> str | None:
+    """``'1 to 10000000000'``, ``'> 0'`` or ``'1 to 4096 items'``: the bounds of the top-level field ``loc`` of
+    ``model`` that the pydantic ``error`` type broke (None for other errors)."""
+    field = model.model_fields.get(str(loc[0])) if len(loc) == 1 else None
+    if field is None:
+        return None
+    if error in ("too_short", "too_long"):
+        lengths = {name: getattr(m, name) for m in field.metadata for name in ("min_length", "max_length")
+                   if getattr(m, name, None) is not None}
+        if lengths:
+            return f"{lengths.get('min_length', 0)} to {lengths.get('max_length', 'any number of')} items"
+        return None
+    if error not in _BOUND_ERRORS:
+        return None
+    bounds = {name: getattr(m, name) for m in field.metadata for name in ("ge", "gt", "le", "lt") if hasattr(m, name)}
+    if "ge" in bounds and "le" in bounds:
+        return f"{bounds['ge']} to {bounds['le']}"
+    parts = [f"{sign} {bounds[name]}" for name, sign in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<"))
+             if name in bounds]
+    return " and ".join(parts) or None
 
 
 def _nested_fields(model: type[BaseModel], loc: tuple) -> list[str]:

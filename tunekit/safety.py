@@ -4,6 +4,8 @@
   inverse models, surrogates) goes through ``torch.load(weights_only=True)``: tensors, plain containers
   and the tensordict types (allowlisted by tensordict itself), never an arbitrary pickled callable.
 - ``confined``: a path named inside a folder (``checkpoints/LATEST``, a recipe ``name``) stays inside it.
+- ``no_links``: nothing inside a run folder is read or written through a symbolic link.
+- ``load_tensors`` also checks a ``.pt`` zip's declared sizes before ``torch.load`` (no zip bombs).
 - ``redact_url`` / ``redact_argv`` / ``redact_text``: a storage URL's password is shown as ``***`` in
   ``run.json``, messages, logs and plots; all three cut URLs with one parser, ``url_parts``.
 - ``check_slug``: run and study names are one path component of safe characters.
@@ -11,13 +13,16 @@
 
 from __future__ import annotations
 
+import os
 import re
+import zipfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, NamedTuple
 from urllib.parse import unquote, unquote_plus
 
 from tunekit.errors import TunekitError
+from tunekit.limits import MAX_RECORD_BYTES, MAX_RECORD_EXPANSION, describe_bytes
 
 SLUG = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 SLUG_RULE = "1-100 letters, digits, '.', '_' or '-', starting with a letter or digit"
@@ -46,6 +51,7 @@ def load_tensors(path: str | Path, what: str, hint: str = "is it a file tunekit 
     path = Path(path)
     if not path.is_file():
         raise UnsafeFileError(f"{what} {str(path)!r} does not exist or is not a file")
+    check_record_size(path, what)
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises unpickling, zip and runtime errors alike
@@ -60,6 +66,46 @@ def load_tensors(path: str | Path, what: str, hint: str = "is it a file tunekit 
         detail = re.search(r"WeightsUnpickler error: \s*(.+?)\n", reason)
         detail = detail.group(1) if detail else (reason.splitlines()[0][:200] if reason else "")
         raise UnsafeFileError(f"{what} {str(path)!r} cannot be read by torch.load ({type(exc).__name__}: {detail}); {hint}") from None
+
+
+def check_record_size(path: Path, what: str) -> None:
+    """Refuse a ``.pt`` zip whose records declare more than ``MAX_RECORD_EXPANSION`` times the file's size
+    (``torch.save`` stores them uncompressed), or more than ``MAX_RECORD_BYTES``: read before anything
+    is inflated, so a zip bomb costs nothing. A file that is no zip is left to ``torch.load``.
+    """
+    size = path.stat().st_size
+    try:
+        with zipfile.ZipFile(path) as archive:
+            declared = sum(info.file_size for info in archive.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
+        return
+    if declared > min(MAX_RECORD_EXPANSION * size + (1 << 20), MAX_RECORD_BYTES):
+        raise UnsafeFileError(
+            f"{what} {str(path)!r} declares {describe_bytes(declared)} of records in a {describe_bytes(size)} file; "
+            f"tunekit reads at most {MAX_RECORD_EXPANSION} times a file's size and {describe_bytes(MAX_RECORD_BYTES)} "
+            "(tunekit.limits), and torch.save writes its records uncompressed, so this is no file tunekit wrote "
+            "(a zip bomb?)")
+
+
+def no_links(root: str | Path, relative: str, what: str) -> Path:
+    """``root / relative``, refused where it or a folder between ``root`` and it is a symbolic link.
+
+    Raises:
+        UnsafeFileError: naming the link and where it points.
+    """
+    path = Path(root)
+    for part in Path(relative).parts:
+        path = path / part
+        if path.is_symlink():
+            try:
+                target = os.readlink(path)
+            except OSError:
+                target = "?"
+            raise UnsafeFileError(
+                f"{what} {str(path)!r} is a symbolic link (to {target!r}); tunekit reads and writes a run folder "
+                "only through its own files and folders, so that nothing lands outside it: replace the link by "
+                "the file or folder itself")
+    return path
 
 
 def confined(parent: str | Path, name: str | Path, what: str) -> Path:

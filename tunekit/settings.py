@@ -2,9 +2,34 @@
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+
+from tunekit.limits import (MAX_ENV_STEPS, MAX_EPISODES, MAX_EVAL_EPISODES, MAX_HIDDEN_LAYERS, MAX_HIDDEN_WEIGHTS,
+                            MAX_LAYER_WIDTH, MAX_LIST_ITEMS, UNIT_SEED_LIMIT)
+
+#: torch devices a recipe, a run folder and ``--device`` may name
+DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
+DEVICE_RULE = "use 'cpu', 'cuda', 'cuda:N' or 'mps'"
+
+
+def _bounded_network(widths):
+    weights = sum(a * b for a, b in zip(widths, widths[1:]))
+    if weights > MAX_HIDDEN_WEIGHTS:
+        raise ValueError(f"hidden layers {list(widths)} hold {weights:,} weights between them, more than the "
+                         f"{MAX_HIDDEN_WEIGHTS:,} a network may have (tunekit.limits.MAX_HIDDEN_WEIGHTS); use fewer or "
+                         "narrower layers")
+    return widths
+
+
+#: hidden layer widths of an MLP: at most ``MAX_HIDDEN_LAYERS`` layers of 1 to ``MAX_LAYER_WIDTH`` units,
+#: checked before any network is built
+LayerWidths = Annotated[
+    tuple[Annotated[int, Field(ge=1, le=MAX_LAYER_WIDTH)], ...],
+    Field(max_length=MAX_HIDDEN_LAYERS), AfterValidator(_bounded_network),
+]
 
 
 class Settings(BaseModel):
@@ -32,11 +57,12 @@ class EnvSettings(Settings):
 class TrainSettings(Settings):
     """``[train]``: the training budget and bookkeeping."""
 
-    episodes: Annotated[int | None, Field(ge=1, description="training episodes (summed over envs)")] = None
-    env_steps: Annotated[int | None, Field(ge=1, description="training env steps (summed over envs)")] = None
-    eval_every_episodes: Annotated[int, Field(ge=1, description="test after this many training episodes")] = 4
-    eval_episodes: Annotated[int, Field(ge=1, description="test episodes at each periodic test")] = 1
-    checkpoint_every_episodes: Annotated[int, Field(ge=1, description="checkpoint period, training episodes")] = 50
+    episodes: Annotated[int | None, Field(ge=1, le=MAX_EPISODES, description="training episodes (summed over envs)")] = None
+    env_steps: Annotated[int | None, Field(ge=1, le=MAX_ENV_STEPS, description="training env steps (summed over envs)")] = None
+    eval_every_episodes: Annotated[int, Field(ge=1, le=MAX_EPISODES, description="test after this many training episodes")] = 4
+    eval_episodes: Annotated[int, Field(ge=1, le=MAX_EVAL_EPISODES, description="test episodes at each periodic test")] = 1
+    checkpoint_every_episodes: Annotated[int, Field(ge=1, le=MAX_EPISODES, description="checkpoint period, training "
+                                                                                        "episodes")] = 50
     stop_at_success_rate: Annotated[
         float | None, Field(ge=0, le=1, description="stop early once a periodic test reaches this success rate")
     ] = None
@@ -55,7 +81,7 @@ class TrainSettings(Settings):
 class EvalSettings(Settings):
     """``[eval]``: the final evaluation protocol, the same for every agent."""
 
-    episodes: Annotated[int, Field(ge=1, description="test episodes from seeded random starts")] = 100
+    episodes: Annotated[int, Field(ge=1, le=MAX_EVAL_EPISODES, description="test episodes from seeded random starts")] = 100
     max_steps: Annotated[int | None, Field(ge=1, description="steps per test episode; default [env].max_steps")] = None
     seed: Annotated[int, Field(description="seed of the test starts, shared by every agent")] = 12345
     units: Annotated[
@@ -65,10 +91,14 @@ class EvalSettings(Settings):
                           "the training spread)"),
     ] = "held-out"
     unit_seeds: Annotated[
-        list[int] | None, Field(description="units to test on (cycled); default num_units drawn as units says")
+        list[Annotated[int, Field(ge=0, lt=UNIT_SEED_LIMIT)]] | None,
+        Field(min_length=1, max_length=MAX_LIST_ITEMS, description=(
+            "units to test on (cycled), 1 or more seeds from 0 to 2**31 - 1; leave it out to draw num_units units "
+            "as units says"))
     ] = None
     num_units: Annotated[
-        int | None, Field(ge=1, description="units drawn when unit_seeds is not given (cycled); default one per episode")
+        int | None, Field(ge=1, le=MAX_EVAL_EPISODES, description="units drawn when unit_seeds is not given (cycled); "
+                                                                   "default one per episode")
     ] = None
     num_envs: Annotated[int, Field(ge=1, description="test episodes run side by side")] = 100
 
@@ -191,7 +221,7 @@ class InverseSettings(Settings):
         Literal["s11", "s11-db", "s11-s21"],
         Field(description="what it reads: complex S11 (re, im), |S11| in dB only, or complex S11 and S21"),
     ] = "s11"
-    hidden: Annotated[list[int], Field(min_length=1, description="hidden layer widths of the MLP")] = [256, 256]
+    hidden: Annotated[LayerWidths, Field(min_length=1, description="hidden layer widths of the MLP")] = (256, 256)
     components: Annotated[int | None, Field(ge=1, description="compress the inputs to this many principal "
                                                               "components first (none: raw inputs)")] = 64
     epochs: Annotated[int, Field(ge=1, description="most passes over the training pairs")] = 300
@@ -246,3 +276,33 @@ class TransferSettings(Settings):
             raise ValueError("baselines has 'randomized', which needs randomized_source = <run folder of a policy "
                              "trained with [env] randomize_units = true>")
         return self
+
+
+class DiagnosisSettings(Settings):
+    """``[diagnosis]``: how ``tunekit diagnose`` explains this filter's sweeps (every key has a command-line
+    flag that overrides it). A recipe for real or EM-simulated data says here what the narrowband
+    model needs: the couplings beyond the design, dispersion, the band it holds in, the tolerance."""
+
+    couplings: Annotated[list[Annotated[str, Field(pattern=r"^\s*([0-9]+|S|L)\s*-\s*([0-9]+|S|L)\s*$")]],
+                         Field(max_length=MAX_LIST_ITEMS, description=(
+                             "couplings to fit beyond the design's, 'i-j' (S = source, L = load), e.g. ['2-11', 'S-L']"))] = []
+    dispersion: Annotated[bool, Field(description=(
+        "couplings vary linearly across the band (one slope for the inter-resonator couplings, one for the port couplings)"))] = False
+    cutoff_mhz: Annotated[float | None, Field(gt=0, description=(
+        "waveguide cutoff: map frequency through the guide wavelength, MHz (none: lumped)"))] = None
+    fit_window_mhz: Annotated[tuple[float, float] | None, Field(description=(
+        "(low, high): fit and judge only these frequencies, MHz (none: the whole sweep)"))] = None
+    noise_db: Annotated[float, Field(ge=0, le=10, description="trace noise of |S|, dB (0 for EM-simulated data)")] = 0.05
+    noise_deg: Annotated[float, Field(ge=0, le=180, description="trace noise of the phase, degrees")] = 0.5
+    floor_db: Annotated[float, Field(ge=-300, le=0, description="noise floor, dB")] = -70.0
+    model_tolerance: Annotated[float, Field(ge=0, le=0.5, description=(
+        "what the model may leave unexplained per point, linear |dS| (0 for sweeps of this model; a few 1e-3 "
+        "for EM or real filters): the verdict then means model adequacy"))] = 0.0
+    per_resonator_q: Annotated[bool, Field(description="fit one Qu per resonator")] = False
+    ports: Annotated[Literal["11,21,22", "11,21", "11"], Field(description=(
+        "which S-parameters to fit: all three, S11 and S21 (S22 ignored), or S11 alone"))] = "11,21,22"
+    start: Annotated[Literal["design", "rational", "both"], Field(description=(
+        "where the fit starts: the design, a rational (vector) fit of the sweep, or both (the better fit kept)"))] = "both"
+    restarts: Annotated[int, Field(ge=0, le=64, description="random restarts of a fit that is not reliable")] = 12
+    reliable_residual: Annotated[float, Field(gt=0, description=(
+        "the verdict's threshold: rms residual in units of noise and model tolerance"))] = 3.0

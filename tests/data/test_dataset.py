@@ -11,6 +11,7 @@ import tunekit
 from tests.data.helpers import easy_recipe, sample_easy
 from tunekit.data.dataset import Dataset, DatasetError, DatasetWriter, read_dataset, write_dataset
 from tunekit.data.sampling import sample_dataset, uniform_screws
+from tunekit.errors import WriteError
 
 
 def test_sample_save_load_gives_back_the_measured_arrays(tmp_path):
@@ -85,7 +86,7 @@ def test_a_failed_write_leaves_nothing(tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(DatasetWriter, "append", broken)
-    with pytest.raises(OSError):
+    with pytest.raises(WriteError, match=r"cannot write '.*d\.h5': disk full; .* free on its file system"):
         write_dataset(tmp_path / "d.h5", data)
     assert list(tmp_path.iterdir()) == []
 

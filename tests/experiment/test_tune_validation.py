@@ -89,3 +89,42 @@ def test_multi_objective_studies_do_not_prune():
     settings = TuneSettings(objectives=[{"metric": "a"}, {"metric": "b", "direction": "minimize"}],
                             space={"seed": {"low": 0, "high": 3}})
     assert isinstance(tuning._pruner(settings), optuna.pruners.NopPruner)
+
+
+# -- study.json is read back through its typed model (StudyInfo) --------------------------------
+
+
+@pytest.mark.parametrize("content, said", [
+    ("{oops", "is not valid JSON (Expecting property name enclosed in double quotes at line 1 column 2)"),
+    ("[1]", "holds a list, not the object tunekit writes"),
+    ('{"study": "../x"}', "study = '../x' is not a study name"),
+    ('{"study": "s", "objectives": [{"metric": 3}]}', "objectives.0.metric"),
+    ('{"study": "s", "objectives": "eval.success_rate"}', "objectives = 'eval.success_rate'"),
+    ('{"study": "s", "trials": 0}', "trials = 0 must be >= 1"),
+    ('{"study": "s", "overrides": "seed=1"}', "overrides = 'seed=1' must be a list"),
+    (b"\xff\xfe{}", "is not UTF-8 text"),
+])
+def test_tune_show_refuses_a_damaged_study_json_naming_the_file_and_key(tmp_path, content, said):
+    from click.testing import CliRunner
+
+    from tunekit.cli import cli
+
+    folder = tmp_path / "study"
+    folder.mkdir()
+    path = folder / "study.json"
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    (folder / "study.db").write_bytes(b"")
+    result = CliRunner().invoke(cli, ["tune", "show", str(folder)], catch_exceptions=False)
+    assert result.exit_code == 2, result.output
+    text = " ".join(result.output.split())
+    assert "study file" in text and "study.json" in text and said in text and "Traceback" not in result.output
+
+
+def test_a_study_json_tunekit_wrote_reads_back_typed(tmp_path):
+    from tunekit.runfolder import write_json_atomic
+
+    write_json_atomic(tmp_path / "study.json", {"study": "s", "recipe": "r.toml", "overrides": ["seed=1"],
+                                                "storage": "sqlite:///x.db", "trials": 2,
+                                                "objectives": [{"metric": "eval.success_rate", "direction": "maximize"}]})
+    info = tuning.read_study_info(tmp_path)
+    assert (info.study, info.trials, info.objectives[0].metric) == ("s", 2, "eval.success_rate")

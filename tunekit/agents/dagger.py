@@ -37,6 +37,7 @@ from tunekit.agents.networks import adam_options, mlp
 from tunekit.agents.normalization import RunningNormalizer
 from tunekit.agents.replay import ReplayBuffer
 from tunekit.errors import TunekitError
+from tunekit.settings import LayerWidths
 
 LOG_EVERY_STEPS = 50  # vector steps between logged losses (each log syncs a GPU once)
 
@@ -62,7 +63,7 @@ class DAgger(Agent):
 
     def __init__(
         self,
-        hidden_dims: list[Annotated[int, Field(ge=1)]] = [512, 256],  # noqa: B006 (pydantic copies it)
+        hidden_dims: LayerWidths = (512, 256),
         activation: str = "elu",
         learning_rate: Annotated[float, Field(gt=0)] = 1e-3,
         weight_decay: Annotated[float, Field(ge=0)] = 0.0,

@@ -28,6 +28,7 @@ from tunekit.agents.noise import LinearSchedule
 from tunekit.agents.normalization import RunningNormalizer
 from tunekit.agents.replay import ReplayBuffer, UpdateRatio
 from tunekit.errors import TunekitError
+from tunekit.settings import LayerWidths
 
 MAX_ACTIONS = 4096
 
@@ -72,8 +73,7 @@ class DQN(Agent):
             "one of {0, +-moves} at once)"))] = "single-screw",
         moves: Annotated[list[Annotated[float, Field(gt=0, le=1)]], Field(min_length=1, description=(
             "move magnitudes in action units (1.0 = one full step_size), each in (0, 1]"))] = [1.0],
-        hidden: Annotated[list[Annotated[int, Field(ge=1)]], Field(description=(
-            "widths of the Q network's hidden layers"))] = [128, 128],
+        hidden: Annotated[LayerWidths, Field(description="widths of the Q network's hidden layers")] = (128, 128),
         activation: Annotated[str, Field(description="activation of the hidden layers")] = "relu",
         learning_rate: Annotated[float, Field(gt=0, description="Adam learning rate")] = 5e-4,
         gamma: Annotated[float, Field(ge=0, lt=1, description="discount factor")] = 0.95,

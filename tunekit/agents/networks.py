@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from tunekit.errors import TunekitError, unknown_name_message
+from tunekit.limits import MAX_HIDDEN_LAYERS, MAX_HIDDEN_WEIGHTS, MAX_LAYER_WIDTH
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
@@ -45,7 +46,17 @@ def mlp(
         out_dim: outputs.
         activation: activation after every hidden layer.
         output_activation: activation after the last layer (``tanh`` for a bounded actor), None for linear.
+
+    Raises:
+        TunekitError: ``hidden`` exceeds ``tunekit.limits`` (checked before anything is allocated).
     """
+    hidden = list(hidden)
+    too_wide = [w for w in hidden if not 1 <= w <= MAX_LAYER_WIDTH]
+    weights = sum(a * b for a, b in zip(hidden, hidden[1:]))
+    if len(hidden) > MAX_HIDDEN_LAYERS or too_wide or weights > MAX_HIDDEN_WEIGHTS:
+        shown = hidden if len(hidden) <= 8 else [*hidden[:8], f"... ({len(hidden)} layers)"]
+        raise TunekitError(f"hidden layers {shown}: a network has at most {MAX_HIDDEN_LAYERS} hidden layers of 1 to "
+                           f"{MAX_LAYER_WIDTH} units and {MAX_HIDDEN_WEIGHTS:,} weights between them (tunekit.limits)")
     layers: list[nn.Module] = []
     width = in_dim
     for size in hidden:

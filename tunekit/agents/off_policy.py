@@ -29,6 +29,7 @@ from tunekit.agents.normalization import RunningNormalizer
 from tunekit.agents.replay import ReplayBuffer, UpdateRatio, transition_fields
 from tunekit.errors import TunekitError
 from tunekit.registry import ComponentParams, validate_params
+from tunekit.settings import LayerWidths
 
 
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -37,8 +38,7 @@ PerScrew = Annotated[float, Field(ge=0)] | tuple[Annotated[float, Field(ge=0)], 
 
 # Field types shared by the models below; a subclass that changes a default redeclares the field
 # with the same type, so constraints and descriptions stay in this one place.
-Hidden = Annotated[tuple[Annotated[int, Field(ge=1)], ...], Field(
-    description="hidden layer widths of the actor and of each critic")]
+Hidden = Annotated[LayerWidths, Field(description="hidden layer widths of the actor and of each critic")]
 LrActor = Annotated[PositiveFloat, Field(description="actor learning rate (Adam)")]
 LrCritic = Annotated[PositiveFloat, Field(description="critic learning rate (Adam), of every critic")]
 Tau = Annotated[float, Field(gt=0, le=1, description=(

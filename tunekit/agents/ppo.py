@@ -25,6 +25,7 @@ from tensordict import TensorDict
 
 from tunekit.agents.base import Agent, EnvInfo, check_checkpoint, env_info_summary
 from tunekit.errors import TunekitError
+from tunekit.settings import LayerWidths
 
 LOG_FOLDER = "rsl_rl"
 
@@ -87,10 +88,8 @@ class PPO(Agent):
         lam: Annotated[float, Field(ge=0, le=1, description="GAE lambda")] = 0.95,
         value_loss_coef: Annotated[float, Field(ge=0, description="weight of the value loss")] = 1.0,
         max_grad_norm: Annotated[float, Field(gt=0, description="gradient norm clip")] = 1.0,
-        actor_hidden_dims: Annotated[list[Annotated[int, Field(ge=1)]], Field(description=(
-            "widths of the actor's hidden layers"))] = [128, 128],
-        critic_hidden_dims: Annotated[list[Annotated[int, Field(ge=1)]], Field(description=(
-            "widths of the critic's hidden layers"))] = [128, 128],
+        actor_hidden_dims: Annotated[LayerWidths, Field(description="widths of the actor's hidden layers")] = (128, 128),
+        critic_hidden_dims: Annotated[LayerWidths, Field(description="widths of the critic's hidden layers")] = (128, 128),
         activation: Annotated[str, Field(description=(
             "activation of both networks (rsl-rl names: elu, relu, tanh, ...)"))] = "elu",
         init_noise_std: Annotated[float, Field(gt=0, description=(

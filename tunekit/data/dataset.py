@@ -27,21 +27,32 @@ The arrays are resizable and chunked; ``DatasetWriter`` appends whole chunks: it
 flushes, then raises ``num_pairs`` and flushes again, so a collection interrupted at any point keeps
 every finished chunk and resumes after it. One-shot writers (``write_dataset``, the importers) write
 a temporary file next to the target and rename it, so a failed import leaves nothing behind.
+
+A write that fails (a full disk) is a ``WriteError`` (exit 1) naming the file and the free space.
+The writer opens files without HDF5's chunk cache, so rows reach the disk in the write that puts
+them there and a failure is raised by that write; with the cache, a failed write surfaced only when
+a handle was torn down (where h5py can only print it) and the interpreter crashed at exit. The file
+is closed before the error is raised. Reading refuses
+arrays that declare more than ``MAX_SWEEP_POINTS`` points or more bytes than the file could hold.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import errno
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tunekit.errors import TunekitError
+from tunekit.errors import TunekitError, WriteError
 from tunekit.filters.base import RejectionMask, Spec
+from tunekit.limits import MAX_RECORD_EXPANSION, MAX_SWEEP_POINTS, describe_bytes
+from tunekit.writing import check_free_space, write_error
 
 FORMAT = "tunekit-dataset"
 FORMAT_VERSION = 1
@@ -283,30 +294,38 @@ class DatasetWriter:
         screw_high = np.asarray(screw_high, dtype=np.float64)
         m, p = len(screw_names), frequencies_mhz.shape[0]
         header = dict(screw_names=json.dumps(list(screw_names)), screw_unit=screw_unit, spec=json.dumps(spec_to_dict(spec)))
+        self._file = None
+        self._arrays: dict[str, Any] = {}
+        names = ["screws", "s11", "s21"] if with_s21 else ["screws", "s11"]
         if self.path.exists():
-            self._file = _open_h5(self.path, "r+")
+            self._file = _open_h5(self.path, "r+", rdcc_nbytes=0)
             try:
                 self._check_resumable(frequencies_mhz, screw_low, screw_high, header)
+                self._file.attrs["updated_utc"] = _now()
             except BaseException:
-                self._file.close()
+                self._abandon()
                 raise
-            self._file.attrs["updated_utc"] = _now()
         else:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = h5py.File(self.path, "w")
-            f = self._file
-            f.attrs.update(format=FORMAT, format_version=FORMAT_VERSION, num_pairs=0, frequency_unit="MHz",
-                           source=source, source_path=str(source_path), tunekit_version=tunekit.__version__,
-                           created_utc=_now(), updated_utc=_now(), extra=json.dumps(extra or {}), recipe=recipe, **header)
-            f.create_dataset("frequencies_mhz", data=frequencies_mhz)
-            f.create_dataset("screw_low", data=screw_low)
-            f.create_dataset("screw_high", data=screw_high)
-            rows = max(1, min(chunk_rows, 4096))
-            f.create_dataset("screws", shape=(0, m), maxshape=(None, m), dtype=np.float64, chunks=(rows, m))
-            names = ["s11", "s21"] if with_s21 else ["s11"]
-            for name in names:
-                f.create_dataset(name, shape=(0, p), maxshape=(None, p), dtype=np.complex128, chunks=(rows, p))
-            f.flush()
+            check_free_space(self.path, (64 << 10) + 8 * p, "data set")
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._file = h5py.File(self.path, "w", rdcc_nbytes=0)
+                f = self._file
+                f.attrs.update(format=FORMAT, format_version=FORMAT_VERSION, num_pairs=0, frequency_unit="MHz",
+                               source=source, source_path=str(source_path), tunekit_version=tunekit.__version__,
+                               created_utc=_now(), updated_utc=_now(), extra=json.dumps(extra or {}), recipe=recipe,
+                               **header)
+                f.create_dataset("frequencies_mhz", data=frequencies_mhz)
+                f.create_dataset("screw_low", data=screw_low)
+                f.create_dataset("screw_high", data=screw_high)
+                rows = max(1, min(chunk_rows, 4096))
+                f.create_dataset("screws", shape=(0, m), maxshape=(None, m), dtype=np.float64, chunks=(rows, m))
+                for name in names[1:]:
+                    f.create_dataset(name, shape=(0, p), maxshape=(None, p), dtype=np.complex128, chunks=(rows, p))
+            except (OSError, RuntimeError) as exc:
+                raise self._failed(exc) from None
+        self._arrays = {name: self._file[name] for name in names}
+        self._flush()
         self.num_pairs = int(self._file.attrs["num_pairs"])
         self.num_screws, self.num_points = m, p
 
@@ -342,37 +361,90 @@ class DatasetWriter:
         arrays = {"screws": screws, "s11": s11}
         if self.with_s21:
             arrays["s21"] = np.asarray(s21, dtype=np.complex128)
-        for name, array in arrays.items():
-            f[name].resize(stop, axis=0)
-            f[name][start:stop] = array
-        f.flush()
+        check_free_space(self.path, sum(a.nbytes for a in arrays.values()), "data set")
+        try:
+            for name, array in arrays.items():
+                self._arrays[name].resize(stop, axis=0)
+                self._arrays[name][start:stop] = array
+        except (OSError, RuntimeError) as exc:
+            raise self._failed(exc) from None
+        self._flush()
         # committed only now: a chunk cut off above is ignored on reading and overwritten on resume
-        f.attrs["num_pairs"] = stop
-        f.attrs["updated_utc"] = _now()
-        f.flush()
+        try:
+            f.attrs["num_pairs"] = stop
+            f.attrs["updated_utc"] = _now()
+        except (OSError, RuntimeError) as exc:
+            raise self._failed(exc) from None
+        self._flush()
         self.num_pairs = stop
         return stop
 
+    def _flush(self) -> None:
+        """Flush the file with every array handle still open, so that a failed write is raised here."""
+        try:
+            self._file.flush()
+        except (OSError, RuntimeError) as exc:
+            raise self._failed(exc) from None
+
+    def _failed(self, exc: BaseException) -> TunekitError:
+        """The error of a failed HDF5 write, after the file is closed (a ``WriteError`` for a full disk)."""
+        self._abandon()
+        found = re.search(r"errno = (\d+)", str(exc))
+        number = int(found.group(1)) if found else getattr(exc, "errno", None)
+        if number is not None:
+            return write_error(OSError(number, os.strerror(number)), self.path)
+        return write_error(OSError(errno.EIO, f"HDF5 could not write ({str(exc).splitlines()[0][:200]})"), self.path)
+
+    def _abandon(self) -> None:
+        """Drop the array handles and close the file, whatever HDF5 still fails to write."""
+        self._arrays = {}
+        if self._file is not None:
+            handle, self._file = self._file, None
+            try:
+                handle.close()
+            except (OSError, RuntimeError):
+                pass
+
     def close(self) -> None:
         if self._file is not None:
-            self._file.close()
-            self._file = None
+            self._flush()
+            self._arrays = {}
+            handle, self._file = self._file, None
+            try:
+                handle.close()
+            except (OSError, RuntimeError) as exc:
+                self._file = None
+                raise self._failed(exc) from None
 
     def __enter__(self) -> "DatasetWriter":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, kind, value, traceback) -> None:
+        if kind is None:
+            self.close()
+        else:  # the error in flight is the one to report
+            self._abandon()
 
 
 def write_dataset(path: str | Path, data: Dataset, chunk_rows: int = 256) -> Path:
     """Write ``data`` as a new file, atomically (temporary file, then rename over ``path``)."""
     path = Path(path)
     temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    arrays = (data.screws, data.s11, data.s21, data.frequencies_mhz)
+    check_free_space(path, sum(a.nbytes for a in arrays if a is not None) + (64 << 10), "data set")
     try:
-        with DatasetWriter(temporary, **data.header(), chunk_rows=chunk_rows) as writer:
+        writer = DatasetWriter(temporary, **data.header(), chunk_rows=chunk_rows)
+        try:
             writer.append(data.screws, data.s11, data.s21)
+        finally:
+            writer.close()
         os.replace(temporary, path)
+    except (OSError, WriteError) as exc:
+        temporary.unlink(missing_ok=True)  # first, so the free space reported counts without it
+        cause = exc if isinstance(exc, OSError) else exc.os_error
+        if cause is None:
+            raise
+        raise write_error(cause, path) from None
     finally:
         temporary.unlink(missing_ok=True)
     return path
@@ -383,11 +455,11 @@ def write_dataset(path: str | Path, data: Dataset, chunk_rows: int = 256) -> Pat
 # ---------------------------------------------------------------------------------------------
 
 
-def _open_h5(path: Path, mode: str):
+def _open_h5(path: Path, mode: str, **options):
     import h5py
 
     try:
-        return h5py.File(path, mode)
+        return h5py.File(path, mode, **options)
     except OSError as exc:
         raise DatasetError(f"data set {str(path)!r} cannot be opened as HDF5 ({exc}); is it a tunekit data set "
                            "(tunekit dataset sample / tunekit dataset import)?") from None
@@ -419,6 +491,30 @@ def _check_format(f, where: str) -> None:
     n = _int_attr(f, "num_pairs", where)
     if not 0 <= n <= f["screws"].shape[0] or any(f[k].shape[0] < n for k in ("s11", *(["s21"] if "s21" in f else []))):
         raise DatasetError(f"{where}: num_pairs = {n}, but the arrays hold {f['screws'].shape[0]} rows; the file is damaged")
+    _check_declared_size(f, n, where)
+
+
+def _check_declared_size(f, n: int, where: str) -> None:
+    """Refuse a file whose arrays declare more points than ``MAX_SWEEP_POINTS``, or more bytes to read than
+    ``MAX_RECORD_EXPANSION`` times the file holds (an HDF5 array may declare rows it never stored)."""
+    points = int(np.prod(f["frequencies_mhz"].shape, dtype=np.float64))
+    if points > MAX_SWEEP_POINTS:
+        raise DatasetError(f"{where}: frequencies_mhz declares {points:,} points, more than the {MAX_SWEEP_POINTS:,} a "
+                           "sweep may have (tunekit.limits.MAX_SWEEP_POINTS); the file is damaged")
+
+    def row_bytes(key: str) -> float:
+        shape = f[key].shape
+        return float(np.prod(shape[1:], dtype=np.float64)) * f[key].dtype.itemsize if len(shape) else 0.0
+
+    rows = ("screws", "s11", *(["s21"] if "s21" in f else []))
+    fixed = ("frequencies_mhz", "screw_low", "screw_high")
+    declared = n * sum(row_bytes(k) for k in rows) + sum(
+        float(np.prod(f[k].shape, dtype=np.float64)) * f[k].dtype.itemsize for k in fixed)
+    size = os.path.getsize(f.filename)
+    if declared > MAX_RECORD_EXPANSION * size + (1 << 20):
+        raise DatasetError(f"{where}: its arrays declare {describe_bytes(declared)} for {n:,} pairs in a "
+                           f"{describe_bytes(size)} file; tunekit reads at most {MAX_RECORD_EXPANSION} times a file's size "
+                           "(tunekit.limits.MAX_RECORD_EXPANSION): the file is damaged or not a data set tunekit wrote")
 
 
 def _int_attr(f, key: str, where: str, default: int | None = None) -> int:

@@ -25,16 +25,21 @@ Both importers reject NaN, duplicate screw states, frequencies that are not fini
 strictly increasing (after unit scaling: ``1e308 GHz`` is ``inf``), S-parameters a passive filter
 cannot have (``|S| > 1 + 1e-3``) and malformed input with an error naming the file and line, row or
 column and the value, and write the data set atomically (nothing is left on failure).
+
+Both read their files line by line (a line holds at most ``MAX_LINE_CHARS``), a CSV in chunks of
+rows converted to numbers as they come, and refuse a sweep of more than ``MAX_SWEEP_POINTS`` points
+before it is read whole (a Touchstone file is counted before scikit-rf parses it).
 Screw limits default to the data's range; ``normalise=True`` maps them linearly onto [-3, 3] (the
 normalised screw unit), recording the original limits and unit in ``extra``.
 """
 
 from __future__ import annotations
 
+import codecs
 import csv
-import io
 import re
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -43,6 +48,7 @@ import numpy as np
 from tunekit.data.dataset import (Dataset, DatasetError, check_frequencies, find_duplicate_states, first_not_passive,
                                   passivity_problem, write_dataset)
 from tunekit.filters.base import Spec
+from tunekit.limits import MAX_LINE_CHARS, MAX_SWEEP_POINTS, describe_bytes
 
 S_COLUMN = re.compile(r"^\s*(S11|S21)_(re|im|dB|db|deg)@\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(Hz|kHz|MHz|GHz)?\s*$")
 _TO_MHZ = {None: 1.0, "Hz": 1e-6, "kHz": 1e-3, "MHz": 1.0, "GHz": 1e3}
@@ -114,18 +120,38 @@ def _finish(where: str, out, *, frequencies_mhz, screws, s11, s21, names, row_la
 # ---------------------------------------------------------------------------------------------
 
 
+def text_lines(path: Path, where: str) -> Iterator[str]:
+    """The UTF-8 lines of ``path`` (a BOM dropped), read one at a time; a line that is not UTF-8, holds a
+    NUL byte or is longer than ``MAX_LINE_CHARS`` is a ``DatasetError`` naming its number."""
+    with path.open("rb") as handle:
+        number = 0
+        while True:
+            raw = handle.readline(MAX_LINE_CHARS + 1)
+            if not raw:
+                return
+            number += 1
+            if len(raw) > MAX_LINE_CHARS:
+                raise DatasetError(f"{where} line {number} is longer than {describe_bytes(MAX_LINE_CHARS)} "
+                                   "(tunekit.limits.MAX_LINE_CHARS); is it a text file of measurements?")
+            if number == 1 and raw.startswith(codecs.BOM_UTF8):
+                raw = raw[len(codecs.BOM_UTF8):]
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise DatasetError(f"{where} line {number}: byte {raw[exc.start:exc.start + 1]!r} is not UTF-8 text; "
+                                   "save the file as UTF-8 (is it a binary or spreadsheet file?)") from None
+            if "\x00" in line:
+                raise DatasetError(f"{where} line {number}: a NUL byte; a CSV or Touchstone file is a text file")
+            yield line
+
+
 def read_text(path: Path, where: str) -> str:
-    """The UTF-8 text of ``path`` (a BOM dropped); a binary or otherwise encoded file is a ``DatasetError``."""
-    data = path.read_bytes()
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = data[: exc.start].count(b"\n") + 1
-        raise DatasetError(f"{where} line {line}: byte {data[exc.start:exc.start + 1]!r} is not UTF-8 text; save the file "
-                           "as UTF-8 CSV (is it a binary or spreadsheet file?)") from None
-    if "\x00" in text:
-        raise DatasetError(f"{where} line {text[: text.index(chr(0))].count(chr(10)) + 1}: a NUL byte; a CSV is a text file")
-    return text
+    """The UTF-8 text of ``path`` (``text_lines`` joined)."""
+    return "".join(text_lines(path, where))
+
+
+#: rows of a CSV converted to numbers at a time (only these rows are kept as text)
+CSV_CHUNK_ROWS = 4096
 
 
 def import_csv(path: str | Path, out: str | Path | None = None, *, screws: Sequence[str] | None = None,
@@ -136,32 +162,52 @@ def import_csv(path: str | Path, out: str | Path | None = None, *, screws: Seque
     where = f"CSV {str(path)!r}"
     if not path.is_file():
         raise DatasetError(f"{where} does not exist")
-    with io.StringIO(read_text(path, where), newline="") as handle:
-        lines = (line for line in handle if not line.lstrip().startswith("#"))
-        reader = csv.reader(lines)
-        try:
-            header = next(reader)
-        except StopIteration:
-            raise DatasetError(f"{where} is empty; it needs a header row and one row per pair") from None
-        except csv.Error as exc:
-            raise DatasetError(f"{where}: the header row cannot be parsed ({exc})") from None
-        layout = _csv_layout(header, screws, where)
-        width = len(header)
-        rows: list[list[str]] = []
-        line_numbers: list[int] = []
-        try:
-            for fields in reader:
-                if not fields or all(not f.strip() for f in fields):
-                    continue
-                if len(fields) != width:
-                    raise DatasetError(f"{where} line {reader.line_num}: {len(fields)} fields, but the header has {width}; "
-                                       "every row must have one value per column")
-                rows.append(fields)
-                line_numbers.append(reader.line_num)
-        except csv.Error as exc:
-            raise DatasetError(f"{where} line {reader.line_num}: {exc}") from None
-    if not rows:
+    lines = (line for line in text_lines(path, where) if not line.lstrip().startswith("#"))
+    reader = csv.reader(lines)
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise DatasetError(f"{where} is empty; it needs a header row and one row per pair") from None
+    except csv.Error as exc:
+        raise DatasetError(f"{where}: the header row cannot be parsed ({exc})") from None
+    layout = _csv_layout(header, screws, where)
+    width = len(header)
+    chunks: dict[str, list[np.ndarray]] = {"screws": [], "S11": [], "S21": []}
+    line_numbers: list[int] = []
+    rows: list[list[str]] = []
+    try:
+        for fields in reader:
+            if not fields or all(not f.strip() for f in fields):
+                continue
+            if len(fields) != width:
+                raise DatasetError(f"{where} line {reader.line_num}: {len(fields)} fields, but the header has {width}; "
+                                   "every row must have one value per column")
+            rows.append(fields)
+            line_numbers.append(reader.line_num)
+            if len(rows) == CSV_CHUNK_ROWS:
+                _csv_chunk(rows, line_numbers[-len(rows):], header, layout, where, chunks)
+                rows = []
+    except csv.Error as exc:
+        raise DatasetError(f"{where} line {reader.line_num}: {exc}") from None
+    if rows:
+        _csv_chunk(rows, line_numbers[-len(rows):], header, layout, where, chunks)
+    if not line_numbers:
         raise DatasetError(f"{where} has a header but no rows of data")
+    s11 = np.concatenate(chunks["S11"])
+    s21 = np.concatenate(chunks["S21"]) if chunks["S21"] else None
+    return _finish(
+        where, out, frequencies_mhz=layout["frequencies_mhz"], screws=np.concatenate(chunks["screws"]), s11=s11,
+        s21=s21, names=layout["screw_names"], row_labels=[f"line {n}" for n in line_numbers], screw_low=screw_low,
+        screw_high=screw_high, normalise=normalise, screw_unit=screw_unit, spec=_spec(passband_mhz, return_loss_db),
+        source="csv", source_path=str(path), extra={"phase_known": layout["phase_known"]},
+    )
+
+
+def _csv_chunk(rows: list[list[str]], line_numbers: list[int], header: list[str], layout: dict[str, Any], where: str,
+               chunks: dict[str, list[np.ndarray]]) -> None:
+    """Convert one chunk of CSV rows to screws and S-parameters (appended to ``chunks``), refusing a cell
+    that is not a finite number or an S-parameter a passive filter cannot have."""
+    width = len(header)
     numbers = np.empty((len(rows), width), dtype=np.float64)
     used = sorted(set(layout["screw_columns"]) | {c for cols in layout["columns"].values() for c in cols})
     for r, fields in enumerate(rows):
@@ -186,8 +232,10 @@ def import_csv(path: str | Path, out: str | Path | None = None, *, screws: Seque
                 return magnitude * np.exp(1j * phase)
         return None
 
-    s11, s21 = parameter("S11"), parameter("S21")
-    for name, values in (("S11", s11), ("S21", s21)):
+    for name in ("S11", "S21"):
+        values = parameter(name)
+        if values is None:
+            continue
         bad = first_not_passive(values)
         if bad is not None:
             r, k = bad
@@ -195,12 +243,20 @@ def import_csv(path: str | Path, out: str | Path | None = None, *, screws: Seque
                               for part, cols in columns.items() if part.startswith(name + "_"))
             raise DatasetError(passivity_problem(f"{where} line {line_numbers[r]} ({cells})", name, values[r, k],
                                                  layout["frequencies_mhz"][k]))
-    return _finish(
-        where, out, frequencies_mhz=layout["frequencies_mhz"], screws=numbers[:, layout["screw_columns"]], s11=s11,
-        s21=s21, names=layout["screw_names"], row_labels=[f"line {n}" for n in line_numbers], screw_low=screw_low,
-        screw_high=screw_high, normalise=normalise, screw_unit=screw_unit, spec=_spec(passband_mhz, return_loss_db),
-        source="csv", source_path=str(path), extra={"phase_known": layout["phase_known"]},
-    )
+        chunks[name].append(values)
+    chunks["screws"].append(numbers[:, layout["screw_columns"]].copy())
+
+
+def _without_partner(grid: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """The frequencies of ``grid`` with none of ``other`` within 1e-9 MHz (+ 1e-12 relative): a sorted
+    search, so 100,001 points take milliseconds, not a pairwise comparison."""
+    if not len(other):
+        return grid
+    ref = np.sort(other)
+    at = np.searchsorted(ref, grid)
+    below, above = ref[np.clip(at - 1, 0, len(ref) - 1)], ref[np.clip(at, 0, len(ref) - 1)]
+    distance = np.minimum(np.abs(below - grid), np.abs(above - grid))
+    return grid[distance > 1e-9 + 1e-12 * np.abs(grid)]
 
 
 def _csv_layout(header: list[str], screws: Sequence[str] | None, where: str) -> dict[str, Any]:
@@ -227,6 +283,10 @@ def _csv_layout(header: list[str], screws: Sequence[str] | None, where: str) -> 
             leading.append(c)
     if "S11_re" not in grids and "S11_im" not in grids and "S11_dB" not in grids:
         raise DatasetError(f"{where}: no S11 columns found; name them S11_re@<MHz> and S11_im@<MHz>, or S11_dB@<MHz>")
+    for key, cols in grids.items():
+        if len(cols) > MAX_SWEEP_POINTS:
+            raise DatasetError(f"{where}: {len(cols):,} {key} columns, more than the {MAX_SWEEP_POINTS:,} frequency points "
+                               "a sweep may have (tunekit.limits.MAX_SWEEP_POINTS)")
     names_all = [header[c].strip() for c in leading]
     if len(set(names_all)) != len(names_all):
         raise DatasetError(f"{where}: screw column names repeat: {names_all}")
@@ -265,8 +325,8 @@ def _csv_layout(header: list[str], screws: Sequence[str] | None, where: str) -> 
             if p != first_part:
                 own = np.array([f for f, _ in parts[first_part]])
                 for have, lack, grid, other in ((first_part, p, own, freqs), (p, first_part, freqs, own)):
-                    lacking = [f for f in grid if not np.any(np.isclose(other, f, rtol=1e-12, atol=1e-9))]
-                    if lacking:
+                    lacking = _without_partner(grid, other)
+                    if len(lacking):
                         raise DatasetError(f"{where}: {param}_{have}@{lacking[0]:g} has no partner: missing column "
                                            f"{param}_{lack}@{lacking[0]:g}")
             if freqs.shape != reference.shape or not np.allclose(freqs, reference, rtol=1e-12, atol=1e-9):
@@ -321,32 +381,53 @@ def touchstone_parameters(path: Path) -> dict[str, float]:
     return {}
 
 
-def _frequency_records(path: Path, ports: int) -> tuple[list[tuple[float, int, str]], int] | None:
+Records = tuple[list[tuple[float, int, str]], int] | None
+
+
+def _frequency_records(path: Path, ports: int) -> Records:
     """``[(frequency as written, line, token)]`` of a Touchstone file and its count of numbers; None
-    for a layout this reader does not know (scikit-rf read it: leave the file to scikit-rf).
+    for a layout this reader does not know (scikit-rf reads it: leave the file to scikit-rf).
 
     Reads the data lines as Touchstone 1.x/2.x write them: after comments (``!``), the option line
-    (``#``) and keywords (``[...]``), records of ``1 + 2 * ports**2`` numbers, frequency first.
+    (``#``) and keywords (``[...]``), records of ``1 + 2 * ports**2`` numbers, frequency first. One
+    line at a time, before scikit-rf parses the file: more numbers than ``MAX_SWEEP_POINTS`` records
+    (and a 2-port file's noise data) hold is refused whatever the layout, so no sweep too large to
+    parse reaches scikit-rf.
     """
+    where = f"Touchstone {str(path)!r}"
     record = 1 + 2 * ports * ports
-    numbers: list[tuple[float, int, str]] = []
-    for number, line in enumerate(read_text(path, f"Touchstone {str(path)!r}").splitlines(), start=1):
+    most = MAX_SWEEP_POINTS * (record + (5 if ports == 2 else 0))
+    frequencies: list[tuple[float, int, str]] = []
+    count, known = 0, True
+    for number, line in enumerate(text_lines(path, where), start=1):
         line = line.split("!", 1)[0].strip()
         if not line or line.startswith("#") or line.startswith("["):
             continue
-        for token in line.split():
+        tokens = line.split()
+        for token in tokens if known else ():
             try:
-                numbers.append((float(token), number, token))
+                value = float(token)
             except ValueError:
-                return None
-    return numbers[::record], len(numbers)
+                known = False
+                break
+            if count % record == 0:
+                frequencies.append((value, number, token))
+            count += 1
+        if not known:
+            count += len(tokens)
+        if count > most:
+            raise DatasetError(f"{where} line {number}: more than {MAX_SWEEP_POINTS:,} frequency points, the most a sweep "
+                               "may have (tunekit.limits.MAX_SWEEP_POINTS); resample or split the sweep")
+    if known and count % record == 0 and len(frequencies) > MAX_SWEEP_POINTS and ports != 2:
+        raise DatasetError(f"{where}: {len(frequencies):,} frequency points, more than the {MAX_SWEEP_POINTS:,} a sweep "
+                           "may have (tunekit.limits.MAX_SWEEP_POINTS); resample or split the sweep")
+    return (frequencies, count) if known else None
 
 
-def _check_frequencies_increase(path: Path, ports: int, points_read: int) -> None:
+def _check_frequencies_increase(path: Path, ports: int, points_read: int, found: Records) -> None:
     """Refuse a Touchstone file whose frequencies do not strictly increase (scikit-rf silently drops points)."""
     where = f"Touchstone {str(path)!r}"
     record = 1 + 2 * ports * ports
-    found = _frequency_records(path, ports)
     if found is None:
         return
     frequencies, count = found
@@ -388,6 +469,7 @@ def import_touchstone(folder: str | Path, out: str | Path | None = None, *, tabl
         raise DatasetError(f"Touchstone folder {str(folder)!r} holds no files matching {pattern!r}")
     s11, s21, grid, ports = [], [], None, None
     for path in files:
+        found = _frequency_records(path, int(path.suffix[2:-1]))  # counted before scikit-rf parses it
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # 1e308 GHz overflows: refused below, by line
@@ -400,8 +482,13 @@ def import_touchstone(folder: str | Path, out: str | Path | None = None, *, tabl
         if network.f.shape[0] < 2:
             raise DatasetError(f"Touchstone {str(path)!r} holds {network.f.shape[0]} frequency point(s); a sweep needs at "
                                "least 2 (is the file empty or cut short?)")
-        _check_frequencies_increase(path, network.nports, network.f.shape[0])
-        _check_plausible(path, network)
+        if network.nports != int(path.suffix[2:-1]):
+            found = _frequency_records(path, network.nports)
+        if network.f.shape[0] > MAX_SWEEP_POINTS:
+            raise DatasetError(f"Touchstone {str(path)!r} holds {network.f.shape[0]:,} frequency points, more than the "
+                               f"{MAX_SWEEP_POINTS:,} a sweep may have (tunekit.limits.MAX_SWEEP_POINTS)")
+        _check_frequencies_increase(path, network.nports, network.f.shape[0], found)
+        _check_plausible(path, network, found)
         if ports is None:
             ports, first = network.nports, path
         elif network.nports != ports:
@@ -431,11 +518,10 @@ def import_touchstone(folder: str | Path, out: str | Path | None = None, *, tabl
     )
 
 
-def _check_plausible(path: Path, network) -> None:
+def _check_plausible(path: Path, network, found: Records) -> None:
     """Refuse frequencies (in MHz, after scaling) that are not finite, positive and increasing, and
     S-parameters a passive filter cannot have; the message names the file's line and the value."""
     where = f"Touchstone {str(path)!r}"
-    found = _frequency_records(path, network.nports)
     records = found[0] if found is not None else []
 
     def point(k: int) -> str:
@@ -475,34 +561,33 @@ def _side_table(table: Path, files: list[Path], screws: Sequence[str] | None) ->
     where = f"side table {str(table)!r}"
     if not table.is_file():
         raise DatasetError(f"{where} does not exist")
-    with io.StringIO(read_text(table, where), newline="") as handle:
-        reader = csv.reader(line for line in handle if not line.lstrip().startswith("#"))
-        header = [h.strip() for h in next(reader, [])]
-        if "file" not in header:
-            raise DatasetError(f"{where}: no 'file' column; the header must be file,<screw names...> (got {header})")
-        names = [h for h in header if h != "file"] if screws is None else list(screws)
-        missing = [s for s in names if s not in header]
-        if missing:
-            raise DatasetError(f"{where}: screw column(s) {missing} are missing; its columns are {header}")
-        rows: dict[str, np.ndarray] = {}
-        for fields in reader:
-            if not fields or all(not f.strip() for f in fields):
-                continue
-            if len(fields) != len(header):
-                raise DatasetError(f"{where} line {reader.line_num}: {len(fields)} fields, but the header has {len(header)}")
-            record = dict(zip(header, (f.strip() for f in fields)))
-            values = []
-            for s in names:
-                try:
-                    values.append(float(record[s]))
-                except ValueError:
-                    raise DatasetError(f"{where} line {reader.line_num}, column {s!r}: {record[s]!r} is not a number") from None
-            if not np.all(np.isfinite(values)):
-                raise DatasetError(f"{where} line {reader.line_num}: a screw position is NaN or Inf")
-            name = Path(record["file"]).name
-            if name in rows:
-                raise DatasetError(f"{where} line {reader.line_num}: file {name!r} is listed twice")
-            rows[name] = np.array(values)
+    reader = csv.reader(line for line in text_lines(table, where) if not line.lstrip().startswith("#"))
+    header = [h.strip() for h in next(reader, [])]
+    if "file" not in header:
+        raise DatasetError(f"{where}: no 'file' column; the header must be file,<screw names...> (got {header})")
+    names = [h for h in header if h != "file"] if screws is None else list(screws)
+    missing = [s for s in names if s not in header]
+    if missing:
+        raise DatasetError(f"{where}: screw column(s) {missing} are missing; its columns are {header}")
+    rows: dict[str, np.ndarray] = {}
+    for fields in reader:
+        if not fields or all(not f.strip() for f in fields):
+            continue
+        if len(fields) != len(header):
+            raise DatasetError(f"{where} line {reader.line_num}: {len(fields)} fields, but the header has {len(header)}")
+        record = dict(zip(header, (f.strip() for f in fields)))
+        values = []
+        for s in names:
+            try:
+                values.append(float(record[s]))
+            except ValueError:
+                raise DatasetError(f"{where} line {reader.line_num}, column {s!r}: {record[s]!r} is not a number") from None
+        if not np.all(np.isfinite(values)):
+            raise DatasetError(f"{where} line {reader.line_num}: a screw position is NaN or Inf")
+        name = Path(record["file"]).name
+        if name in rows:
+            raise DatasetError(f"{where} line {reader.line_num}: file {name!r} is listed twice")
+        rows[name] = np.array(values)
     lacking = [p.name for p in files if p.name not in rows]
     if lacking:
         raise DatasetError(f"{where} has no row for {len(lacking)} Touchstone file(s), e.g. {lacking[0]!r}; every file "

@@ -35,11 +35,11 @@ def plot_run(folder, built=None) -> list[Path]:
     episodes = [r for r in records if r.get("type") == "episode"]
     tests = [r for r in records if r.get("type") == "test"]
     if episodes or tests:
-        paths.append(plot_tuning_steps(episodes, tests, folder.plots_dir / "tuning_steps.png"))
+        paths.append(plot_tuning_steps(episodes, tests, folder.inside("plots/tuning_steps.png", "plot")))
     if episodes:
-        paths.append(plot_reward_q(episodes, folder.plots_dir / "reward_q.png"))
+        paths.append(plot_reward_q(episodes, folder.inside("plots/reward_q.png", "plot")))
     if built is not None:
-        paths.append(plot_s11_curves(built, folder.plots_dir / "s11_curves.png"))
+        paths.append(plot_s11_curves(built, folder.inside("plots/s11_curves.png", "plot")))
     return paths
 
 

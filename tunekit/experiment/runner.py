@@ -13,13 +13,14 @@ from typing import Any
 import torch
 from rich.markup import escape
 
-from tunekit.errors import TunekitError
+from tunekit.errors import TunekitError, WriteError
 from tunekit.experiment.preflight import preflight
 from tunekit.experiment.training import train
 from tunekit.plugins import get_plugins
 from tunekit.recipe import Recipe, load_recipe
 from tunekit.runfolder import STATUS_COMPLETED, RunFolder
 from tunekit.runs.checkpoint import check_resumable
+from tunekit.settings import DEVICE_PATTERN, DEVICE_RULE
 from tunekit.transfer.procedure import TransferExperiment
 
 
@@ -31,6 +32,8 @@ class RunResult:
 
 def resolve_device(requested: str) -> str:
     """Check that the torch device exists here; 'cuda' without a GPU is a clear error."""
+    if not isinstance(requested, str) or not DEVICE_PATTERN.match(requested):
+        raise TunekitError(f"device {requested!r} is not a torch device; {DEVICE_RULE}")
     if requested.startswith("cuda") and not torch.cuda.is_available():
         raise TunekitError(
             f"device {requested!r} was asked for, but torch sees no CUDA GPU here (torch {torch.__version__}); "
@@ -52,35 +55,48 @@ def run(
     device = resolve_device(device or recipe.device)
     built = preflight(recipe, device)
     folder = RunFolder.create(recipe.name, root=runs_root, out=out)
-    folder.start(recipe, get_plugins().versions(), device)
+    _start(folder, recipe, device)
     with folder.recording():
         summary = _execute(recipe, folder, device, console, resume=False, built=built)
         folder.write_summary(summary)
     return RunResult(folder, summary)
 
 
+def _start(folder: RunFolder, recipe: Recipe, device: str) -> None:
+    """``folder.start`` of a new run; where it cannot write (a full disk) the empty folder is removed again."""
+    try:
+        folder.start(recipe, get_plugins().versions(), device)
+    except WriteError:
+        folder.discard_unstarted()
+        raise
+
+
 def resume(run_dir: str | Path, device: str | None = None, console=None) -> RunResult:
     """Continue an interrupted run from its last checkpoint."""
     folder = RunFolder.open(run_dir)
     info = folder.read_info()
-    if info.get("status") == STATUS_COMPLETED:
+    if info.status == STATUS_COMPLETED:
         raise TunekitError(
             f"run {str(folder.path)!r} has already completed; nothing to resume. "
             f"Start a new run with: tunekit run {folder.recipe_path}"
         )
     state, pid = folder.running_process()
     if state == "alive":
-        raise TunekitError(f"run {str(folder.path)!r} is still running (process {pid}, host {info.get('host')!r}); "
+        raise TunekitError(f"run {str(folder.path)!r} is still running (process {pid}, host {info.host!r}); "
                            "stop it (Ctrl-C) before resuming, or wait for it to finish")
     if state == "stale" and console is not None:
         console.print(f"[yellow]note:[/] {escape(folder.stale_note() or '')}", highlight=False)
     if not folder.recipe_path.exists():
         raise TunekitError(f"run {str(folder.path)!r} has no recipe.toml, so it cannot be resumed")
     recipe = load_recipe(folder.recipe_path)
-    device = resolve_device(device or info.get("device") or recipe.device)
+    device = resolve_device(device or info.device or recipe.device)
     if recipe.has("agent"):  # refuse before run.json or metrics are touched
         check_resumable(recipe, folder)
-    folder.start(recipe, get_plugins().versions(), device, resumed=True)
+    try:
+        folder.start(recipe, get_plugins().versions(), device, resumed=True)
+    except WriteError as exc:  # run.json is as it was: the same command works once there is room
+        raise WriteError(f"{exc}. Nothing was changed in the run folder: free some space, then run the same "
+                         f"command again (tunekit run --resume {folder.path})", exc.path, exc.free_bytes) from None
     with folder.recording():
         summary = _execute(recipe, folder, device, console, resume=True)
         folder.write_summary(summary)
@@ -132,7 +148,7 @@ def run_transfer(recipe: Recipe, out: str | Path | None = None, runs_root: str |
         torch.manual_seed(recipe.seed)
         experiment = TransferExperiment(recipe, device=device, console=console)  # bad input fails before a folder exists
         folder = RunFolder.create(recipe.name, root=runs_root, out=out)
-        folder.start(recipe, get_plugins().versions(), device)
+        _start(folder, recipe, device)
         with folder.recording():
             summary = experiment.run(folder)
             folder.write_summary(summary)

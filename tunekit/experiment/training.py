@@ -66,7 +66,7 @@ from tunekit.recipe import Recipe
 from tunekit.runfolder import RunFolder, write_json_atomic
 from tunekit.runs.build import Built, build, fingerprint  # noqa: F401
 from tunekit.runs.checkpoint import (CHECKPOINT_FORMAT, check_fingerprint, check_resumable,  # noqa: F401
-                                     load_checkpoint, load_env_state, load_policy_weights, load_rng_state,
+                                     load_checkpoint, load_env_state, load_policy_weights, load_rng_state, loaded,
                                      store_observation, stored_observation)
 from tunekit.runs.loading import TrainedRun, load_trained  # noqa: F401
 from tunekit.runs.loop import step_loop
@@ -99,8 +99,8 @@ def train(recipe: Recipe, folder: RunFolder, device: str = "cpu", console=None, 
             built = build(recipe, device, observation_state=observation_state)
         if state is not None:
             check_fingerprint(path, state["fingerprint"], built)
-            built.agent.load_state_dict(state["agent"])
-            load_env_state(built.env, state["env"])
+            loaded(path, "agent state", lambda: built.agent.load_state_dict(state["agent"]))
+            loaded(path, "env state", lambda: load_env_state(built.env, state["env"]))
         else:
             store_observation(folder, built.observation)
         writer = SummaryWriter(log_dir=str(folder.path), purge_step=(state["loop"]["env_steps"] + 1) if state else None,
@@ -108,11 +108,11 @@ def train(recipe: Recipe, folder: RunFolder, device: str = "cpu", console=None, 
         try:
             loop = TrainingLoop(built, folder, writer, console)
             if state is not None:
-                loop.load_state_dict(state["loop"])
+                loaded(path, "training loop state", lambda: loop.load_state_dict(state["loop"]))
+                loaded(path, "random number generator state", lambda: load_rng_state(state["rng"]))
                 keep = loop.metrics_rows
                 counter = iter(range(keep))
                 folder.truncate_metrics(lambda record: next(counter, None) is not None)
-                load_rng_state(state["rng"])
             loop.pairs = recorder_for(built, folder, loop)
             agent = built.agent
             if agent.learns and not loop.done:
@@ -177,10 +177,10 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, individual_se
         "per_episode": result.per_episode.as_dict(),
     }
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = Path(run_dir) / f"eval-{stamp}.json"
+    path = trained.folder.inside(f"eval-{stamp}.json", "evaluation file")
     suffix = 2
-    while path.exists():
-        path = Path(run_dir) / f"eval-{stamp}-{suffix}.json"
+    while path.exists() or path.is_symlink():
+        path = trained.folder.inside(f"eval-{stamp}-{suffix}.json", "evaluation file")
         suffix += 1
     write_json_atomic(path, out)
     out["path"] = str(path)

@@ -32,21 +32,53 @@ import socket
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import optuna
 
+from pydantic import AfterValidator, Field
+
 from tunekit.errors import RunError, TunekitError
 from tunekit import events
+from tunekit.records import Record, read_json_record, validate_record
 from tunekit.runfolder import write_json_atomic
-from tunekit.settings import ParameterRange, TuneSettings
+from tunekit.settings import Objective, ParameterRange, TuneSettings
 from tunekit.recipe import Recipe, load_recipe
-from tunekit.safety import check_slug, confined, redact_text, redact_url, url_secrets
+from tunekit.safety import SLUG_RULE, check_slug, confined, is_slug, redact_text, redact_url, url_secrets
 
 optuna.logging.set_verbosity(optuna.logging.ERROR)  # failed trials are logged by us, in one line
 # heartbeats and stale-trial retries are marked experimental in optuna; they are what we rely on
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
 logger = logging.getLogger(__name__)
+
+
+def _slug(value: str) -> str:
+    if not is_slug(value):
+        raise ValueError(f"is not a study name ({SLUG_RULE})")
+    return value
+
+
+class StudyInfo(Record):
+    """``study.json``: what a study searches and where its trials are stored (password hidden)."""
+
+    study: Annotated[str, AfterValidator(_slug)]
+    recipe: str | None = Field(None, description="the recipe file every trial starts from")
+    overrides: list[str] = []
+    storage: str | None = Field(None, description="the storage URL, its password shown as ***")
+    objectives: list[Objective] = []
+    trials: Annotated[int, Field(ge=1)] | None = None
+
+
+STUDY_FILE = "study.json"
+
+
+def read_study_info(folder: Path) -> StudyInfo | None:
+    """``folder/study.json`` parsed (None without one); a ``RecordError`` names the file and the bad key."""
+    path = Path(folder) / STUDY_FILE
+    if not path.exists():
+        return None
+    return read_json_record(path, StudyInfo, "study file", hint="Is it a tunekit study folder? Repair the named keys, "
+                                                                 "or run the study again with tunekit tune")
 
 
 @dataclass
@@ -334,10 +366,10 @@ def tune(recipe_path: str | Path, overrides: list[str] = (), trials: int | None 
     except BaseException:
         _remove_created(folder, created)
         raise
-    write_json_atomic(folder / "study.json", {
-        "study": name, "recipe": str(recipe_path), "overrides": list(overrides), "storage": redact_url(url),
-        "objectives": [o.model_dump() for o in settings.objectives], "trials": setup.trials,
-    })
+    info = {"study": name, "recipe": str(recipe_path), "overrides": list(overrides), "storage": redact_url(url),
+            "objectives": [o.model_dump() for o in settings.objectives], "trials": setup.trials}
+    validate_record(info, StudyInfo, "study file", folder / STUDY_FILE)
+    write_json_atomic(folder / STUDY_FILE, info)
     if workers <= 1:
         work(setup)
     else:
@@ -390,14 +422,13 @@ def best_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return sorted(complete, key=lambda t: -sign * t.value)
 
 
-def load_for_show(study: str, storage: str | None) -> tuple[optuna.Study, Path, dict[str, Any]]:
-    """Open a study by folder (``studies/NAME``) or by name with ``--storage``."""
+def load_for_show(study: str, storage: str | None) -> tuple[optuna.Study, Path, StudyInfo | None]:
+    """Open a study by folder (``studies/NAME``) or by name with ``--storage``; its ``study.json`` typed (None without one)."""
     folder = Path(study)
     if not folder.is_dir():
         folder = Path("studies") / study
-    info_path = folder / "study.json"
-    info = json.loads(info_path.read_text()) if info_path.exists() else {}
-    name = info.get("study", Path(study).name)
+    info = read_study_info(folder)
+    name = info.study if info is not None else Path(study).name
     url = storage or (f"sqlite:///{(folder / 'study.db').resolve()}" if (folder / "study.db").exists() else None)
     if url is None:
         raise TunekitError(f"no study folder {str(folder)!r} with a study.db; give the study folder, or --storage URL --study NAME")
@@ -409,7 +440,12 @@ def load_for_show(study: str, storage: str | None) -> tuple[optuna.Study, Path, 
     return loaded, folder, info
 
 
-def write_results(study: optuna.Study, folder: Path, info: dict[str, Any]) -> dict[str, Any]:
+def objective_names(info: StudyInfo | None) -> list[str]:
+    """The metric of each objective ``study.json`` lists (empty without a study file)."""
+    return [objective.metric for objective in info.objectives] if info is not None else []
+
+
+def write_results(study: optuna.Study, folder: Path, info: StudyInfo | None) -> dict[str, Any]:
     """Plots and the best recipe of a study; returns what was written."""
     import matplotlib
 
@@ -421,7 +457,7 @@ def write_results(study: optuna.Study, folder: Path, info: dict[str, Any]) -> di
     plots.mkdir(parents=True, exist_ok=True)
     written: dict[str, Any] = {"plots": []}
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    names = [o["metric"] for o in info.get("objectives", [])] or None
+    names = objective_names(info) or None
     makers = []
     if len(study.directions) == 1:
         makers.append(("history.png", lambda: ovm.plot_optimization_history(study, target_name=(names or ["objective"])[0])))
@@ -447,8 +483,8 @@ def write_results(study: optuna.Study, folder: Path, info: dict[str, Any]) -> di
         plt.close(figure)
         written["plots"].append(str(plots / filename))
     best = best_trials(study)
-    if best and info.get("recipe"):
-        recipe: Recipe = load_recipe(info["recipe"], [*info.get("overrides", []), *trial_overrides(best[0].params)])
+    if best and info is not None and info.recipe:
+        recipe: Recipe = load_recipe(info.recipe, [*info.overrides, *trial_overrides(best[0].params)])
         values = best[0].values
         header = (f"# tunekit run {folder / 'best-recipe.toml'}\n# best trial {best[0].number} of study "
                   f"{study.study_name!r}: {dict(zip(names or [], values))}\n")

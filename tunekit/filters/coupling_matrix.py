@@ -34,6 +34,7 @@ from tunekit.filters.screws import (
     screw_matrix,
 )
 from tunekit.filters.synthesis import generalised_chebyshev_matrix, matrix_problems
+from tunekit.limits import MAX_SWEEP_POINTS
 
 
 # A screw set pushed to one end of its travel must leave the filter far out of tune: its worst
@@ -158,7 +159,7 @@ class CouplingMatrixFilter(FilterModel):
             "passband edges ``[f1, f2]``, MHz (instead of centre_mhz and bandwidth_mhz)"))] = None,
         span_mhz: Annotated[PositiveMHz | None, Field(description=(
             "width of the VNA sweep, centred on the passband, MHz (default twice the bandwidth)"))] = None,
-        num_points: Annotated[Annotated[int, Field(ge=2, le=100_000)] | None, Field(description=(
+        num_points: Annotated[Annotated[int, Field(ge=2, le=MAX_SWEEP_POINTS)] | None, Field(description=(
             "points of the sweep"))] = None,
         q_unloaded: Annotated[Annotated[QFactor | list[QFactor], AfterValidator(_check_q)] | None, Field(description=(
             "unloaded quality factor of every resonator (inf: lossless), or a list of N, one per resonator (the "

@@ -40,15 +40,15 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
-import json
 import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
+from pydantic import AfterValidator, Field
 
 from tunekit.env.build import env_info_of
 from tunekit.env.tuning_env import TuningEnv
@@ -57,9 +57,11 @@ from tunekit.hardware.errors import BenchConfigError, HardwareError
 from tunekit.hardware.journal import last_positions as journal_positions
 from tunekit.hardware.journal import plain_json, read_journal, write_touchstone
 from tunekit.recipe import load_recipe
+from tunekit.records import Record, read_json_record
 from tunekit.runfolder import RunFolder
 from tunekit.runs.loading import TrainedRun, load_trained
-from tunekit.safety import load_tensors
+from tunekit.safety import load_tensors, no_links
+from tunekit.writing import write_json_atomic, write_text_atomic, writing
 from tunekit.settings import EnvSettings
 from tunekit.transfer.inverse import InverseModel
 from tunekit.transfer.policy import TransferObservation, TransferredPolicy
@@ -71,6 +73,25 @@ DEFAULT_MARGIN_DB = 0.5
 #: which a phase-reading policy is warned about, and refused
 FIXTURE_WARN_DEG = 10.0
 FIXTURE_REFUSE_DEG = 20.0
+#: the statuses apply writes into report.json (``ApplyResult.status``, and ``running`` while it runs)
+STATUSES = ("running", "tuned", "marginal", "budget", "fault", "interrupted", "refused", "dry-run")
+
+
+def _finite_seconds(value: float) -> float:
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError("must be a finite number of seconds >= 0")
+    return value
+
+
+class ApplyReport(Record):
+    """``report.json`` as ``--resume`` reads it back: the keys it continues from are checked, the others kept."""
+
+    steps: Annotated[int, Field(ge=0)]
+    status: Literal[STATUSES]
+    history: list[dict[str, Any]] = []
+    sessions: Annotated[int, Field(ge=0)] = 0
+    seconds: Annotated[float, AfterValidator(_finite_seconds)] = 0.0
+    dry_run: bool = False
 
 
 @dataclass
@@ -164,10 +185,13 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     transfer = load_transfer(transfer_dir, run_dir, mapping) if transfer_dir is not None else None
     recipe = policy.recipe
     sim, agent, observation = policy.built.filter_model, policy.built.agent, policy.built.observation
-    out = Path(out) if out is not None else Path(run_dir) / "apply" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    if out is None:  # inside the run folder: refused where apply/ is a link (the run's own parts: RunFolder.open)
+        out = no_links(run_dir, f"apply/{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}", "apply output folder")
+    out = Path(out)
     previous = _previous_report(out, resume)
     budget = max_steps or (recipe.eval.max_steps or recipe.env.max_steps)
-    steps_done = int(previous.get("steps", 0)) if previous else 0
+    steps_done = previous.steps if previous else 0
+    seconds_before = previous.seconds if previous else 0.0
     remaining = budget - steps_done
     if remaining <= 0:
         raise TunekitError(f"{out}: the step budget ({budget}) is already used up ({steps_done} steps); "
@@ -181,26 +205,27 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     display = _Display(console, spec, live)
     if bench.dry_run:
         bench.on_move = lambda record: display.dry_run_move(record, bench.screw_names)
-    out.mkdir(parents=True, exist_ok=True)
+    with writing(out, "free some space or choose another --out"):
+        out.mkdir(parents=True, exist_ok=True)
     report: dict[str, Any] = {
         "run": str(run_dir), "bench": str(bench_path), "agent": recipe.component("agent").component.name,
         "checkpoint": None if policy.checkpoint is None else str(policy.checkpoint),
         "spec": {"passband_mhz": list(spec.passband_mhz), "return_loss_db": spec.return_loss_db,
                  "insertion_loss_db": spec.insertion_loss_db},
         "budget": budget, "guard_band_db": margin_db, "dry_run": bench.dry_run,
-        "sessions": (previous or {}).get("sessions", 0) + 1,
-        "history": list((previous or {}).get("history", [])), "status": "running", "steps": steps_done,
+        "sessions": (previous.sessions if previous else 0) + 1,
+        "history": list(previous.history) if previous else [], "status": "running", "steps": steps_done,
     }
     started = time.perf_counter()
     status, error = "running", None
     # Written before the first move and after each step, so an apply killed outright (-9, power)
     # leaves a report that --resume continues from.
-    _write_report(out, {**report, "seconds": (previous or {}).get("seconds", 0.0),
+    _write_report(out, {**report, "seconds": seconds_before,
                         "resume": f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"})
     positions_trusted = previous is None  # a resumed session trusts the robot once it agrees with the journal
     try:
         bench.connect(journal=out / "journal")
-        if previous is not None and not previous.get("dry_run") and not bench.dry_run:
+        if previous is not None and not previous.dry_run and not bench.dry_run:
             records = read_journal(out / "journal", missing_ok=True)
             sessions = [i for i, r in enumerate(records) if r.get("type") == "session"]
             earlier = records[: sessions[-1]] if sessions else records  # before the session this connect began
@@ -267,7 +292,7 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
                 report["steps"] = step
                 if bench.journal is not None:
                     bench.journal.record("note", text="apply step", **row)
-                _write_report(out, {**report, "seconds": (previous or {}).get("seconds", 0.0) + time.perf_counter() - started,
+                _write_report(out, {**report, "seconds": seconds_before + time.perf_counter() - started,
                                     "resume": f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"})
                 display.step(model, row)
                 reached = margin >= margin_db
@@ -286,24 +311,29 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
         status = "interrupted"
         raise
     finally:
-        report["status"] = status
-        report["seconds"] = (previous or {}).get("seconds", 0.0) + time.perf_counter() - started
-        report["final_positions"] = bench.last_positions().tolist() if bench.connected and positions_trusted else None
-        if error is not None:
-            report["error"] = {"type": type(error).__name__, "message": str(error)}
-        if status in ("fault", "interrupted", "running"):
-            report["resume"] = f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"
-        last = getattr(locals().get("model"), "last_sweep", None)
-        if last is not None:
-            write_touchstone(out / "final", last.frequencies_mhz, last.s11, last.s21, bench.last_positions(),
-                             bench.screw_names, comment=f"tunekit apply: {status} after {report['steps']} steps")
-            report["final_touchstone"] = "final.s2p" if last.s21 is not None else "final.s1p"
-            torch_sweep = bench.as_sweep(last)
-            report["margin_db"] = float(spec.margin_db(torch_sweep)[0])
-            report["worst_return_loss_db"] = float(spec.worst_return_loss_db(torch_sweep)[0])
-            report["passed"] = bool(report["margin_db"] >= 0) and status in ("tuned", "marginal")
-        _write_report(out, report)
-        bench.close()
+        # a full disk here is a WriteError (exit 1); the report of the last step stays whole, so
+        # --resume goes on from it; the bench is closed whatever happens
+        try:
+            report["status"] = status
+            report["seconds"] = seconds_before + time.perf_counter() - started
+            report["final_positions"] = bench.last_positions().tolist() if bench.connected and positions_trusted else None
+            if error is not None:
+                report["error"] = {"type": type(error).__name__, "message": str(error)}
+            if status in ("fault", "interrupted", "running"):
+                report["resume"] = f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"
+            last = getattr(locals().get("model"), "last_sweep", None)
+            if last is not None:
+                with writing(out / "final", "free some space, then continue with --resume"):
+                    write_touchstone(out / "final", last.frequencies_mhz, last.s11, last.s21, bench.last_positions(),
+                                     bench.screw_names, comment=f"tunekit apply: {status} after {report['steps']} steps")
+                report["final_touchstone"] = "final.s2p" if last.s21 is not None else "final.s1p"
+                torch_sweep = bench.as_sweep(last)
+                report["margin_db"] = float(spec.margin_db(torch_sweep)[0])
+                report["worst_return_loss_db"] = float(spec.worst_return_loss_db(torch_sweep)[0])
+                report["passed"] = bool(report["margin_db"] >= 0) and status in ("tuned", "marginal")
+            _write_report(out, report)
+        finally:
+            bench.close()
     if error is not None:
         if "resume" in report:
             console.print(f"[yellow]resume with:[/] {report['resume']}", highlight=False)
@@ -446,29 +476,30 @@ def _check_fingerprint(policy: TrainedRun, spec) -> None:
                                    f"the bench gives {now[key]}; check the bench's axes and sweep set-up")
 
 
-def _previous_report(out: Path, resume: bool) -> dict[str, Any] | None:
+def _previous_report(out: Path, resume: bool) -> ApplyReport | None:
+    """The ``report.json`` a ``--resume`` continues from (typed), or None; refuses a folder it would overwrite."""
     path = out / REPORT
     if resume:
         if not path.exists():
             raise TunekitError(f"--resume: {out} has no {REPORT} to resume from")
-        try:
-            previous = json.loads(path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise TunekitError(f"--resume: {path} is not valid JSON ({exc}); it cannot be resumed") from None
-        if not isinstance(previous, dict) or not isinstance(previous.get("history", []), list):
-            raise TunekitError(f"--resume: {path} is not an apply report (expected a JSON object with a history list)")
-        if previous.get("status") == "tuned":
-            raise TunekitError(f"{out}: this unit was already tuned ({previous['steps']} steps); nothing to resume")
+        previous = read_json_record(path, ApplyReport, "--resume: apply report",
+                                    hint="It cannot be resumed: repair the named keys or start again with another --out")
+        if previous.status == "tuned":
+            raise TunekitError(f"{out}: this unit was already tuned ({previous.steps} steps); nothing to resume")
         return previous
     if (out / "journal").exists():
         raise TunekitError(f"output folder {out} already holds a journal; continue it with --resume or pick another --out")
     return None
 
 
+def _number(value: Any, spec: str) -> str:
+    """``value`` formatted with ``spec``, or ``n/a`` where it is no number (a value JSON wrote as null)."""
+    return format(value, spec) if isinstance(value, int | float) and not isinstance(value, bool) else "n/a"
+
+
 def _write_report(out: Path, report: dict[str, Any]) -> None:
-    tmp = out / ".report.json.tmp"
-    tmp.write_text(json.dumps(plain_json(report), indent=2, allow_nan=False), encoding="utf-8")
-    tmp.replace(out / REPORT)
+    """``report.json`` and ``report.md``, each written atomically (a full disk: ``WriteError``, the old file whole)."""
+    write_json_atomic(out / REPORT, plain_json(report))
     lines = [f"# tunekit apply: {report['status']}", "",
              f"- run: `{report['run']}` (agent {report['agent']}, checkpoint `{report['checkpoint']}`)",
              f"- bench: `{report['bench']}`{' (dry run: no move was sent)' if report['dry_run'] else ''}",
@@ -477,11 +508,11 @@ def _write_report(out: Path, report: dict[str, Any]) -> None:
              f"- steps: {report['steps']} of {report['budget']}, in {report['seconds']:.1f} s over {report['sessions']} session(s)"]
     if "margin_db" in report:
         verified = "verification sweep" if "verification" in report else "last sweep"
-        lines.append(f"- final margin ({verified}): {report['margin_db']:+.2f} dB against a guard band of "
+        lines.append(f"- final margin ({verified}): {_number(report['margin_db'], '+.2f')} dB against a guard band of "
                      f"{report.get('guard_band_db', 0.0):g} dB (worst in-band return loss "
-                     f"{report['worst_return_loss_db']:.2f} dB); final sweep `{report.get('final_touchstone')}`")
+                     f"{_number(report['worst_return_loss_db'], '.2f')} dB); final sweep `{report.get('final_touchstone')}`")
     if report.get("final_positions") is not None:
-        lines.append("- final screw positions: " + ", ".join(f"{p:+.3f}" for p in report["final_positions"]))
+        lines.append("- final screw positions: " + ", ".join(_number(p, "+.3f") for p in report["final_positions"]))
     for note in report.get("notes", []):
         lines += ["", f"Note: {note}"]
     if "error" in report:
@@ -490,9 +521,10 @@ def _write_report(out: Path, report: dict[str, Any]) -> None:
         lines += ["", f"Resume with `{report['resume']}`."]
     lines += ["", "| step | margin dB | moves made |", "|---:|---:|---|"]
     for row in report["history"]:
-        moves = " ".join(f"{m:+.3f}" for m in (row.get("applied") or row.get("action") or []))
-        lines.append(f"| {row['step']} | {row['margin_db']:+.2f} | {moves} |")
-    (out / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+        moves = row.get("applied") or row.get("action") or []
+        moves = " ".join(_number(m, "+.3f") for m in moves) if isinstance(moves, list) else "n/a"
+        lines.append(f"| {row.get('step', '?')} | {_number(row.get('margin_db'), '+.2f')} | {moves} |")
+    write_text_atomic(out / "report.md", "\n".join(lines) + "\n")
 
 
 # -- display --------------------------------------------------------------------------------------

@@ -30,6 +30,11 @@ measurement) so ``tunekit dataset import`` reads the folder as it reads CST expo
 measured again on a bench; it keeps the latest sweep of each position).
 
 A crash can cut the last line short; ``read_journal`` skips such a line and says so.
+
+``read_journal`` reads the file line by line (each at most ``tunekit.limits.MAX_LINE_CHARS``) and
+checks every record against ``JournalRecord``: a ``type`` the journal writes, positions as lists of
+finite numbers, a ``touchstone`` name inside the journal folder. A record that fails is a
+``RecordError`` (exit 2) naming the file, the line and the key.
 """
 
 from __future__ import annotations
@@ -40,11 +45,16 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import AfterValidator, Field
 
 from tunekit.errors import TunekitError
+from tunekit.limits import MAX_LINE_CHARS
+from tunekit.records import Record, RecordError, validate_record
+from tunekit.safety import confined
+from tunekit.writing import write_error
 
 FORMAT = "tunekit-bench-journal"
 FORMAT_VERSION = 1
@@ -56,6 +66,31 @@ class JournalError(TunekitError):
     """A journal folder that cannot be read or written."""
 
     exit_code = 1
+
+
+#: the record types a journal writes (module docstring)
+RECORD_TYPES = ("session", "moving", "move", "measure", "fault", "stop", "note")
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+FiniteFloat = Annotated[float, AfterValidator(_finite)]
+
+
+class JournalRecord(Record):
+    """One line of ``journal.jsonl``: the fields a reader relies on are checked, the others kept."""
+
+    type: Literal[RECORD_TYPES]
+    seq: Annotated[int, Field(ge=0)] = 0
+    positions: list[FiniteFloat] | None = None
+    before: list[FiniteFloat] | None = None
+    after: list[FiniteFloat] | None = None
+    target: list[FiniteFloat] | None = None
+    touchstone: str | None = None
 
 
 def _now() -> str:
@@ -113,10 +148,13 @@ class Journal:
         line = json.dumps(record, allow_nan=False)
         if self._file.closed:
             raise JournalError(f"journal {str(self.path)!r} is closed")
-        self._file.write(line + "\n")
-        self._file.flush()
-        if self.fsync:
-            os.fsync(self._file.fileno())
+        try:
+            self._file.write(line + "\n")
+            self._file.flush()
+            if self.fsync:
+                os.fsync(self._file.fileno())
+        except OSError as exc:  # a full disk: the records before this one are intact
+            raise write_error(exc, self.path, "free some space, then continue with --resume") from None
         self.timings_s["record"] = time.perf_counter() - start
         return record
 
@@ -185,7 +223,14 @@ def last_positions(records: list[dict[str, Any]]) -> list[np.ndarray] | None:
 def read_journal(folder: str | Path, missing_ok: bool = False) -> list[dict[str, Any]]:
     """Every complete record of a journal folder (or of a ``journal.jsonl`` path), in order.
 
-    A last line cut short by a crash is skipped; a damaged line elsewhere is an error naming it.
+    Each record is checked against ``JournalRecord`` and returned as written (a dict). A last line
+    cut short by a crash is skipped; a damaged line elsewhere is an error naming it.
+
+    Raises:
+        JournalError: the journal is missing (unless ``missing_ok``) or a line before the last is not JSON.
+        RecordError: a line longer than ``MAX_LINE_CHARS``, not UTF-8, or a record that is not one the
+            journal writes (naming the file, the line number and the key).
+        UnsafeFileError: a record's ``touchstone`` names a file outside the journal folder.
     """
     path = Path(folder)
     if path.is_dir() or not path.suffix:
@@ -194,17 +239,36 @@ def read_journal(folder: str | Path, missing_ok: bool = False) -> list[dict[str,
         if missing_ok:
             return []
         raise JournalError(f"journal {str(path)!r} does not exist")
+    root = path.parent
     records = []
-    lines = path.read_text(encoding="utf-8").splitlines()
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:
-            if number == len(lines):
-                continue  # a write interrupted by a crash: everything before it is intact
-            raise JournalError(f"journal {str(path)!r} line {number} is not valid JSON; the file was edited or damaged") from None
+    try:
+        with path.open(encoding="utf-8", newline="") as handle:
+            number, line = 0, handle.readline(MAX_LINE_CHARS + 1)
+            while line:
+                number += 1
+                if len(line.rstrip("\r\n")) > MAX_LINE_CHARS:
+                    raise RecordError(f"journal {str(path)!r} line {number} is longer than {MAX_LINE_CHARS} characters "
+                                      "(tunekit.limits.MAX_LINE_CHARS); it is not a line tunekit wrote")
+                following = handle.readline(MAX_LINE_CHARS + 1)
+                if line.strip():
+                    try:
+                        data = json.loads(line)
+                    except (json.JSONDecodeError, RecursionError):
+                        if not following:
+                            break  # a write interrupted by a crash: everything before it is intact
+                        raise JournalError(f"journal {str(path)!r} line {number} is not valid JSON; the file was "
+                                           "edited or damaged") from None
+                    record = validate_record(data, JournalRecord, f"line {number} of journal", path,
+                                             "The file was edited or damaged")
+                    if record.touchstone is not None:
+                        confined(root, record.touchstone, f"journal {str(path)!r} line {number}: touchstone")
+                    records.append(data)
+                line = following
+    except UnicodeDecodeError as exc:
+        raise RecordError(f"journal {str(path)!r} is not UTF-8 text (byte {exc.object[exc.start:exc.start + 1]!r}); "
+                          "it is not a file tunekit wrote") from None
+    except OSError as exc:
+        raise JournalError(f"journal {str(path)!r} cannot be read ({exc.strerror or exc})") from None
     return records
 
 

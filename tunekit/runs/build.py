@@ -44,8 +44,11 @@ def build(recipe: Recipe, device: str, observation_state: dict[str, Any] | None 
     settings = {} if num_envs is None else {"num_envs": num_envs}
     try:
         env = env_from_recipe(recipe, device=device, observation_state=observation_state, **settings)
-    except (KeyError, ValueError) as exc:  # a stored observation state that does not fit
-        raise TunekitError(f"observation: the stored observation state does not fit this observation ({exc})") from None
+    except (KeyError, ValueError, TypeError, RuntimeError, AttributeError, IndexError) as exc:
+        if observation_state is None and not isinstance(exc, KeyError | ValueError):
+            raise  # not about a stored state: the component's own failure
+        detail = str(exc).splitlines()[0][:300] if str(exc) else type(exc).__name__
+        raise TunekitError(f"observation: the stored observation state does not fit this observation ({detail})") from None
     filter_model, observation, rewards = env.filter, env.observation, env.rewards
     env_info = env_info_of(env)
     agent_table = recipe.component("agent")

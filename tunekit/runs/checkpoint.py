@@ -9,30 +9,128 @@ A checkpoint (``checkpoints/last.pt``, ``checkpoints/final.pt``) is a dict: ``fo
 from __future__ import annotations
 
 import inspect
-import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import torch
+from pydantic import AfterValidator, Field, field_validator
 
 from tunekit.contracts import AgentProtocol
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
+from tunekit.limits import MAX_SWEEP_POINTS
 from tunekit.recipe import Recipe
+from tunekit.records import Record, validate_record
 from tunekit.runfolder import RunFolder
 from tunekit.runs.build import Built, fingerprint, resolved_tables
 from tunekit.safety import load_tensors
+from tunekit.writing import save_tensors_atomic
 
 CHECKPOINT_FORMAT = 1
 OBSERVATION_FILE = "observation.pt"  # the observation fit of a run, next to its checkpoints
 
 
+def _a_table(value: dict[str, Any]) -> dict[str, Any]:
+    if not isinstance(value.get("kind"), str):
+        raise ValueError("must be a resolved component table with a 'kind' (text)")
+    return value
+
+
+def _tensors(value: dict[str, Any]) -> dict[str, Any]:
+    bad = [k for k, v in value.items() if not isinstance(v, torch.Tensor)]
+    if bad:
+        raise ValueError(f"must map names to tensors; {bad[0]!r} holds a {type(value[bad[0]]).__name__}")
+    return value
+
+
+ComponentTableRecord = Annotated[dict[str, Any], AfterValidator(_a_table)]
+
+
+class Fingerprint(Record):
+    """What a checkpoint must agree on with the env it is loaded into (``tunekit.runs.build.fingerprint``).
+
+    ``observation`` and ``rewards`` are absent from checkpoints written before they were recorded.
+    """
+
+    filter: ComponentTableRecord
+    agent: str
+    num_screws: Annotated[int, Field(ge=1)]
+    observation_dim: Annotated[int, Field(ge=1)]
+    num_points: Annotated[int, Field(ge=2, le=MAX_SWEEP_POINTS)]
+    frequencies_mhz: Annotated[list[float], Field(min_length=2, max_length=2)]
+    observation: ComponentTableRecord | None = None
+    rewards: dict[str, ComponentTableRecord] | None = None
+
+
+class LoopState(Record):
+    """The training loop's counters (``TrainingLoop.state_dict``)."""
+
+    env_steps: Annotated[int, Field(ge=0)]
+    episodes: Annotated[int, Field(ge=0)]
+    metrics_rows: Annotated[int, Field(ge=0)]
+    seconds: Annotated[float, Field(ge=0)]
+    tests: list[dict[str, Any]]
+    next_test_at: Annotated[int, Field(ge=0)]
+    next_checkpoint_at: Annotated[int, Field(ge=0)]
+    stopped_early: bool
+    loss_sums: Annotated[dict[str, Any], AfterValidator(_tensors)]
+    loss_count: Annotated[int, Field(ge=0)]
+    stats: dict[str, Any] = {}
+
+
+class Checkpoint(Record):
+    """A training checkpoint (module docstring). ``env``, ``loop`` and ``rng`` are what a resume needs
+    besides the policy; ``observation`` is None for an observation without a fit."""
+
+    format: int
+    fingerprint: Fingerprint
+    agent: dict[str, Any]
+    observation: dict[str, Any] | None = None
+    env: dict[str, Any] | None = None
+    loop: LoopState | None = None
+    rng: dict[str, Any] | None = None
+
+    @field_validator("format")
+    @classmethod
+    def _known_format(cls, value: int) -> int:
+        if value != CHECKPOINT_FORMAT:
+            raise ValueError(f"is not {CHECKPOINT_FORMAT}, the checkpoint format this tunekit reads")
+        return value
+
+
+RESUME_KEYS = ("env", "loop", "rng")  # what a resume needs besides the policy
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """The content of the training checkpoint ``path``; a clear error for any other file."""
+    """The content of the training checkpoint ``path``, checked against ``Checkpoint``; a clear error for
+    any other file (a ``RecordError`` naming the key that is wrong)."""
     state = load_tensors(path, "checkpoint")
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or "fingerprint" not in state:
-        raise TunekitError(f"{str(path)!r} is not a tunekit training checkpoint (format {CHECKPOINT_FORMAT})")
-    return state
+    if not isinstance(state, dict) or "fingerprint" not in state or "format" not in state:
+        raise TunekitError(f"{str(path)!r} is not a tunekit training checkpoint (format {CHECKPOINT_FORMAT}): it "
+                           f"holds {_shape_of(state)}, not the dict of format, fingerprint, agent, ... tunekit writes")
+    record = validate_record(state, Checkpoint, "checkpoint", path, hint="It is not a checkpoint this tunekit wrote")
+    return {**state, "fingerprint": record.fingerprint.model_dump(exclude_unset=True)}
+
+
+def _shape_of(value: Any) -> str:
+    if isinstance(value, dict):
+        keys = ", ".join(map(repr, list(value)[:6]))
+        return f"a dict of {keys or 'nothing'}"
+    return f"a {type(value).__name__}"
+
+
+def loaded(path: Path | str, what: str, load: Callable[[], Any]) -> Any:
+    """``load()`` (an agent's, env's or loop's ``load_state_dict``), its failure on a checkpoint's content
+    reported as a ``TunekitError`` naming the checkpoint and ``what`` was loaded."""
+    try:
+        return load()
+    except TunekitError as exc:
+        raise TunekitError(f"checkpoint {str(path)!r}: {exc}") from None
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as exc:
+        detail = " ".join(line.strip() for line in str(exc).splitlines()[:2] if line.strip())[:300]
+        raise TunekitError(f"checkpoint {str(path)!r}: its {what} does not load ({type(exc).__name__}: {detail}); it "
+                           "was written by another tunekit or agent, or is damaged") from None
 
 
 def describe_table(table: dict[str, Any]) -> str:
@@ -87,6 +185,11 @@ def check_resumable(recipe: Recipe, folder: RunFolder) -> Path:
             f"start it anew with: tunekit run {folder.recipe_path}"
         )
     state = load_checkpoint(path)
+    lacking = [key for key in RESUME_KEYS if state.get(key) is None]
+    if lacking:
+        raise TunekitError(f"checkpoint {str(path)!r} lacks {', '.join(map(repr, lacking))}, which a resume needs "
+                           f"(it holds {', '.join(map(repr, state))}); it was not written by a training run. Start the "
+                           f"run anew with: tunekit run {folder.recipe_path}")
     saved = state["fingerprint"]
     filter_now = recipe.component("filter").resolved()
     if saved["filter"] != filter_now:
@@ -123,7 +226,7 @@ def load_policy_weights(agent: AgentProtocol, agent_state: dict[str, Any]) -> No
 
 def stored_observation(folder: RunFolder) -> dict[str, Any] | None:
     """The observation fit a run stored (``observation.pt``), or None when it has none."""
-    path = folder.path / OBSERVATION_FILE
+    path = folder.inside(OBSERVATION_FILE, "observation fit")
     if not path.exists():
         return None
     state = load_tensors(path, "observation fit")
@@ -134,11 +237,7 @@ def stored_observation(folder: RunFolder) -> dict[str, Any] | None:
 
 def store_observation(folder: RunFolder, observation) -> None:
     """Write ``observation``'s fit into the run folder (atomically)."""
-    state = observation.state_dict()
-    path = folder.path / OBSERVATION_FILE
-    tmp = path.with_name(f".{OBSERVATION_FILE}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    save_tensors_atomic(folder.inside(OBSERVATION_FILE, "observation fit"), observation.state_dict())
 
 
 # -- env and RNG state (for bit-for-bit resume) -----------------------------------------------------

@@ -11,7 +11,7 @@ from tunekit.errors import TunekitError
 from tunekit.recipe import Recipe, load_recipe
 from tunekit.runfolder import RunFolder
 from tunekit.runs.build import Built, build
-from tunekit.runs.checkpoint import check_fingerprint, load_checkpoint, load_policy_weights, stored_observation
+from tunekit.runs.checkpoint import check_fingerprint, load_checkpoint, load_policy_weights, loaded, stored_observation
 
 
 @dataclass
@@ -64,7 +64,7 @@ class TrainedRun:
         observation_state = self.state["observation"] if self.state else stored_observation(self.folder)
         built = build(recipe, str(self.built.device), observation_state=observation_state, num_envs=1)
         if self.state is not None:
-            built.agent.load_state_dict(self.state["agent"])
+            loaded(self.checkpoint, "agent state", lambda: built.agent.load_state_dict(self.state["agent"]))
         return built.agent
 
 
@@ -105,7 +105,7 @@ def load_trained(run_dir: str | Path, device: str = "cpu", *, key: str | None = 
                            "learn a policy; there is nothing to transfer")
     if state is None:
         if built.agent.learns:
-            status = folder.read_info().get("status", "?")
+            status = folder.read_info().status or "?"
             raise TunekitError(
                 f"{where}: the run holds no saved policy (no checkpoints/final.pt nor a periodic checkpoint; run status "
                 f"{status!r}). Let the training finish (tunekit run --resume {path}) or train anew: "
@@ -113,5 +113,5 @@ def load_trained(run_dir: str | Path, device: str = "cpu", *, key: str | None = 
             )
         return TrainedRun(folder, recipe, built, None, None)
     check_fingerprint(checkpoint, state["fingerprint"], built)
-    load_policy_weights(built.agent, state["agent"])
+    loaded(checkpoint, "agent state", lambda: load_policy_weights(built.agent, state["agent"]))
     return TrainedRun(folder, recipe, built, checkpoint, state)

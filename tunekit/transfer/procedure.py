@@ -33,7 +33,6 @@ dropped.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -56,6 +55,7 @@ from tunekit.transfer.policy import TransferObservation, TransferredPolicy
 from tunekit.transfer.recorder import PAIRS_FILE
 from tunekit.transfer.strategies import NoTransfer, TransferStrategy
 from tunekit.transfer.targets import TargetFilter
+from tunekit.writing import save_tensors_atomic
 
 FIGURE = "fig12_transfer.png"
 
@@ -281,7 +281,9 @@ class TransferExperiment:
         if abs(other.step_size - self.source.step_size) > 1e-12:
             raise TunekitError(f"transfer.randomized_source has step_size {other.step_size}, the source {self.source.step_size}; "
                                "compare policies of the same step size")
-        info = {"run": str(other.folder.path), "source_eval": (other.folder.read_summary() or {}).get("eval", {})}
+        summary = other.folder.read_summary()
+        info = {"run": str(other.folder.path),
+                "source_eval": summary.eval.model_dump(mode="json") if summary and summary.eval else {}}
         return other.built.agent, other.built.observation, info
 
     # -- everything ---------------------------------------------------------------------------------
@@ -302,7 +304,7 @@ class TransferExperiment:
         if uses_pairs:
             summary["inverse_model"] = self.fit_inverse()
             if folder is not None:
-                _save(folder.path / "inverse_model.pt", self.inverse.state_dict())
+                _save(folder.inside("inverse_model.pt", "inverse model"), self.inverse.state_dict())
             z_all, x_all = self.measure_placements(max(s.pairs))
             truth = self.target.to_base(z_all)
             exact = self.unit_seed == self.source.unit_seed
@@ -349,13 +351,13 @@ class TransferExperiment:
         summary["seconds"] = round(time.monotonic() - started, 3)
         if folder is not None:
             if self.mappings:
-                _save(folder.path / "mappings.pt", self.mappings)
+                _save(folder.inside("mappings.pt", "transfer mappings"), self.mappings)
             for row in rows:
                 folder.log({"type": "transfer", **{k: v for k, v in row.items() if k != "fit"}})
             try:
                 from tunekit.transfer.plots import plot_fig12
 
-                summary["plots"] = [plot_fig12(rows, s.max_steps, folder.plots_dir / FIGURE).name]
+                summary["plots"] = [plot_fig12(rows, s.max_steps, folder.inside(f"plots/{FIGURE}", "plot")).name]
             except Exception as exc:  # a plot must never cost a finished run its summary
                 summary["plots_error"] = f"{type(exc).__name__}: {exc}"
         for row in rows:
@@ -371,12 +373,13 @@ class TransferExperiment:
 
     def _source_info(self) -> dict[str, Any]:
         src = self.source
-        summary = src.folder.read_summary() or {}
+        summary = src.folder.read_summary()
+        source_eval = summary.eval.model_dump(mode="json") if summary and summary.eval else {}
         return {
             "run": str(src.folder.path), "checkpoint": src.checkpoint.name, "recipe": src.recipe.name,
             "agent": src.recipe.component("agent").component.name, "unit_seed": src.unit_seed,
             "step_size": src.step_size, "randomize_units": src.recipe.env.randomize_units,
-            "eval": {k: summary.get("eval", {}).get(k) for k in ("success_rate", "mean_steps", "episodes", "max_steps")},
+            "eval": {k: source_eval.get(k) for k in ("success_rate", "mean_steps", "episodes", "max_steps")},
         }
 
     def _row(self, label: str, strategy: str, pairs: int, result: EvalResult, fit: dict | None = None) -> dict[str, Any]:
@@ -401,6 +404,4 @@ class TransferExperiment:
 
 
 def _save(path: Path, state: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    save_tensors_atomic(path, state)

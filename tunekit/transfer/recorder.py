@@ -119,7 +119,7 @@ def recorder_for(built, folder, loop) -> PairRecorder | None:
     count = getattr(built.recipe.train, "record_pairs", 0) or 0
     if count <= 0:
         return None
-    return PairRecorder(folder.path / PAIRS_FILE, built.filter_model, max_pairs=count, seed=built.recipe.seed,
+    return PairRecorder(folder.inside(PAIRS_FILE, "recorded pairs"), built.filter_model, max_pairs=count, seed=built.recipe.seed,
                         seen=loop.env_steps or None,
                         extra={"recipe": built.recipe.name, "unit_seed": built.recipe.env.unit_seed,
                                "randomize_units": built.recipe.env.randomize_units})

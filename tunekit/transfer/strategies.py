@@ -19,6 +19,7 @@ from pydantic import Field
 
 from tunekit.agents.networks import mlp
 from tunekit.errors import TunekitError
+from tunekit.settings import LayerWidths
 
 
 class MappingError(TunekitError):
@@ -173,7 +174,7 @@ class MLPMapping(TransferStrategy):
 
     def __init__(
         self,
-        hidden: Annotated[tuple[int, ...], Field(description="hidden layer widths of the residual network")] = (64, 64),
+        hidden: Annotated[LayerWidths, Field(description="hidden layer widths of the residual network")] = (64, 64),
         epochs: Annotated[int, Field(description="most full-batch training steps")] = 3000,
         lr: Annotated[float, Field(description="Adam learning rate")] = 3e-3,
         weight_decay: Annotated[float, Field(description="L2 penalty on the weights (AdamW)")] = 1e-4,

@@ -7,19 +7,25 @@ by their recipe's ``name``, so run each seed of a recipe under the same name.
 
 from __future__ import annotations
 
-import json
 import statistics
 import sys
 from collections import defaultdict
 from pathlib import Path
 
+from tunekit.errors import TunekitError
+from tunekit.runfolder import RunFolder
+
 
 def collect(runs: list[Path]) -> dict[tuple[str, str], list[dict]]:
     table: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for run in runs:
-        summary = json.loads((run / "summary.json").read_text())
-        name = json.loads((run / "run.json").read_text()).get("recipe", run.name)
-        for row in summary["results"].values():
+        folder = RunFolder.open(run)
+        summary = folder.read_summary()
+        if summary is None or summary.results is None:
+            raise TunekitError(f"{str(run)!r} holds no transfer results (its summary.json has no 'results'); "
+                               "give the folders tunekit transfer wrote")
+        name = folder.read_info().recipe or run.name
+        for row in summary.results.values():
             if "error" not in row:
                 table[(name, row["mapping"])].append(row)
     return table
