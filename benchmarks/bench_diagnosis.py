@@ -11,9 +11,10 @@
    its median, p95 and share under 1e-3 and the batch's rms, beside the Cramer-Rao bound; every sweep
    fitted alone, then the batch sharing the fixture's phase loading; the residual in noise units,
    time per sweep batched and alone.
-2. **em**: the 200 CST sweeps of ``../shared/data/filter12-cst/`` (12 waveguide cavities, folded with
-   cross couplings 2-11, 3-10, 4-9, 5-8): the extracted model's S11 and S21 against the EM data
-   over the whole sweep (rms and worst dB error, both on the full 1001-point grid), plots for a few files.
+2. **em**: the 200 CST sweeps of ``../shared/data/filter12-cst/`` (12 waveguide cavities) through the
+   documented command, ``tunekit diagnose FILES recipes/diagnosis/filter12-cst.toml --json``: the share
+   judged reliable, S11 and S21 rms dB over the recipe's fit window, Qu, seconds per file; then a
+   file alone (the same verdict, and what one file costs from the command line).
 3. **tuner**: the model tuner on every preset with and without coupling screws, through
    ``tunekit.env.evaluation.evaluate`` (the protocol's seeded starts, held-out units):
    success rate and mean steps against the oracle's.
@@ -27,19 +28,16 @@ import argparse
 import math
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import torch
 
 from tunekit.filters import CouplingMatrixFilter
 from tunekit.filters.coupling_matrix import FilterParameterError
-from tunekit.filters.extraction import NoiseModel, Topology, cramer_rao_bound, extract, measured_response
+from tunekit.filters.extraction import NoiseModel, Topology, cramer_rao_bound, extract
 from tunekit.filters.presets import PRESETS
 
 EM_FOLDER = Path(__file__).resolve().parents[2] / "shared" / "data" / "filter12-cst"
-EM_PASSBAND_MHZ = (12705.0, 12755.0)  # where the median |S21| of the files is above -20 dB
-EM_CROSS = [(2, 11), (3, 10), (4, 9), (5, 8)]
 HELD_OUT_UNITS = list(range(10_000, 10_050))
 
 
@@ -135,90 +133,51 @@ def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, 
                           + ", ".join(f"{k} {float(v):.1e}" for k, v in zip(topology.names(), per_entry)), flush=True)
 
 
-def section_em(quick: bool, out: Path, offsets: tuple[float, ...] = (0.0,), num_files: int = 0) -> None:
-    from tunekit.filters.diagnose import read_touchstone, plot_fit
-    from tunekit.filters.base import Sweep
+def section_em(quick: bool, out: Path, num_files: int = 0, recipe: str = "recipes/diagnosis/filter12-cst.toml") -> None:
+    """The documented command on the CST files, as a user runs it: one batched call on the folder (or
+    the first ``num_files``), its JSON read back; then a few files alone, to show a file's verdict
+    does not depend on the others and what one file costs from the command line."""
+    import json
+    import statistics
+    import subprocess
+    import sys
 
-    files = sorted(EM_FOLDER.glob("*_Sprms.s2p"))
-    if not files:
-        print(f"\n## 2. em: no files in {EM_FOLDER}; skipped")
-        return
-    files = files[:10] if quick else files[: num_files or None]
-    design_model = CouplingMatrixFilter(preset="none", order=12, passband_mhz=EM_PASSBAND_MHZ, design_return_loss_db=20.0,
-                                        return_loss_db=17.0, q_unloaded=20000.0, span_mhz=140.0, num_points=401)
-    topology = Topology.of_design(design_model.design, EM_CROSS)
-    sweeps = [read_touchstone(p) for p in files]
-    f = sweeps[0].frequencies_mhz
-    s11, s21, s22 = (torch.cat([getattr(s, k) for s in sweeps]) for k in ("s11", "s21", "s22"))
-    every = slice(None, None, 5)  # fit on a fifth of the 1001 points (201), judge on all of them
-    noise = NoiseModel(0.05, 0.5)
-    print(f"\n## 2. em: {len(files)} CST sweeps, order-12 folded topology ({len(topology.entries)} entries: chain "
-          f"+ cross {', '.join(f'{i}-{j}' for i, j in EM_CROSS)}), passband {EM_PASSBAND_MHZ[0]:g}-{EM_PASSBAND_MHZ[1]:g} MHz, "
-          f"starts: the design with its resonators shifted by {', '.join(f'{o:g}' for o in offsets)}")
-    start = time.perf_counter()
-    kw = dict(passband_mhz=EM_PASSBAND_MHZ, design=design_model.design, q_unloaded=20000.0, topology=topology, noise=noise,
-              iterations=40)
-
-    def fit_rows(index, restarts, **extra):
-        parts = [extract(f[every], s11[index[i : i + 16], every], s21[index[i : i + 16], every], s22[index[i : i + 16], every],
-                         **kw, **{k: v[i : i + 16] for k, v in extra.items()}, restarts=restarts)
-                 for i in range(0, len(index), 16)]
-        return (torch.cat([getattr(p, name) for p in parts]) for name in ("matrix", "loss", "phase", "residual"))
-
-    # pass 1: every file from the design, its resonators shifted together by each of ``offsets``
-    # (normalised units: a frequency-offset scan), the best fit kept
-    design = torch.as_tensor(design_model.design, dtype=torch.float64)
-    resonators = torch.arange(1, design.shape[0] - 1)
-    matrix = loss = phase = residual = None
-    for offset in offsets:
-        shifted = design.clone()
-        shifted[resonators, resonators] += offset
-        fitted = fit_rows(torch.arange(len(files)), 0, start=shifted.expand(len(files), -1, -1))
-        if residual is None:
-            matrix, loss, phase, residual = fitted
-            continue
-        m1, l1, p1, r1 = fitted
-        better = r1 < residual
-        matrix[better], loss[better], phase[better], residual[better] = m1[better], l1[better], p1[better], r1[better]
-    # pass 2: the files the design start left in a local minimum start again from the best fits of
-    # the population (neighbouring geometries of one design: their matrix, Q and phase loading)
-    for donor in torch.argsort(residual)[:2].tolist():
-        bad = (residual > 3.0).nonzero().flatten()
-        bad = bad[bad != donor]
-        if bad.numel() == 0:
-            break
-        k = bad.numel()
-        m2, l2, p2, r2 = fit_rows(bad, 0, start=matrix[donor].expand(k, -1, -1), start_phase=phase[donor].expand(k, -1),
-                                  start_loss=loss[donor].expand(k, -1))
-        better = r2 < residual[bad]
-        idx = bad[better]
-        matrix[idx], loss[idx], phase[idx], residual[idx] = m2[better], l2[better], p2[better], r2[better]
-    seconds = time.perf_counter() - start
-    fit = SimpleNamespace(matrix=matrix, loss=loss, phase=phase)  # what measured_response reads
-    m11, m21, _ = measured_response(fit, f, EM_PASSBAND_MHZ)
-    db = lambda s: 20.0 * torch.log10(s.abs().clamp_min(1e-12))  # noqa: E731
-    inband = (f >= EM_PASSBAND_MHZ[0]) & (f <= EM_PASSBAND_MHZ[1])
-    rows = []
-    for name, model_s, data_s in (("S11", m11, s11), ("S21", m21, s21)):
-        diff = (db(model_s) - db(data_s)).abs()
-        rows.append((name, diff.pow(2).mean(dim=1).sqrt(), diff.amax(dim=1), diff[:, inband].pow(2).mean(dim=1).sqrt(),
-                     (model_s - data_s).abs().amax(dim=1)))
-    print(f"fit time {seconds / len(files):.1f} s per file; residual (noise units) median {float(residual.median()):.1f}, "
-          f"{int((residual <= 3).sum())} of {len(files)} within 3 x noise")
-    print(f"{'curve':6s} {'rms dB (median, p90)':>22s} {'worst dB (median, max)':>24s} {'in-band rms dB (median)':>24s} {'max |dS| (median)':>18s}")
-    for name, rms, worst, rms_in, dabs in rows:
-        print(f"{name:6s} {float(rms.median()):10.2f} {float(torch.quantile(rms, 0.9)):10.2f} "
-              f"{float(worst.median()):12.2f} {float(worst.max()):11.2f} {float(rms_in.median()):24.2f} {float(dabs.median()):18.4f}")
-    q = (1.0 / (design_model.plan.fractional_bandwidth * loss.clamp_min(1e-12)))[:, 0]
-    print(f"fitted Qu median {float(q.median()):.0f} (p10 {float(torch.quantile(q, 0.1)):.0f}, p90 {float(torch.quantile(q, 0.9)):.0f})")
+    files = sorted(EM_FOLDER.glob("*.s2p"))
+    if num_files or quick:
+        files = files[: num_files or 10]
     out.mkdir(parents=True, exist_ok=True)
-    order = torch.argsort(rows[0][1])
-    for label, k in (("best", int(order[0])), ("median", int(order[len(order) // 2])), ("worst", int(order[-1]))):
-        measured = Sweep(f, s11[k : k + 1], s21[k : k + 1], s22[k : k + 1])
-        model_sweep = Sweep(f, m11[k : k + 1], m21[k : k + 1])
-        path = plot_fit(measured, model_sweep, None, out / f"em_{label}_{files[k].stem}.png",
-                        title=f"{files[k].name} ({label}): rms S11 {float(rows[0][1][k]):.2f} dB, S21 {float(rows[1][1][k]):.2f} dB")
-        print(f"plot ({label}): {path}")
+    command = [sys.executable, "-m", "tunekit.cli", "diagnose", *map(str, files), recipe, "--json", "--out", str(out / "em")]
+    started = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True)
+    wall = time.perf_counter() - started
+    if done.returncode not in (0, 1):
+        raise SystemExit(f"tunekit diagnose failed ({done.returncode}): {done.stderr[-2000:]}")
+    rows = json.loads(done.stdout[: done.stdout.rindex("]") + 1])
+    rows = rows if isinstance(rows, list) else [rows]
+    reliable = [r for r in rows if r["reliable"]]
+    s11 = sorted(r["s11_rms_db"] for r in rows)
+    s21 = sorted(r["s21_rms_db"] for r in rows)
+    q = sorted(statistics.fmean(r["q_unloaded"]) for r in rows)
+    p90 = lambda v: v[int(0.9 * (len(v) - 1))]  # noqa: E731
+    print(f"\n## 2. em: `tunekit diagnose <{len(files)} files> {recipe} --json`, {wall:.0f} s wall "
+          f"({wall / len(files):.2f} s per file with start-up; fits {statistics.fmean(r['seconds'] for r in rows):.2f} s per file)")
+    print(f"reliable {len(reliable)} of {len(rows)} ({100 * len(reliable) / len(rows):.0f} %); residual median "
+          f"{statistics.median(r['residual_noise_units'] for r in rows):.2f}")
+    print(f"S11 rms dB over the window: median {statistics.median(s11):.3f}, p90 {p90(s11):.3f}, max {s11[-1]:.3f}")
+    print(f"S21 rms dB over the window: median {statistics.median(s21):.3f}, p90 {p90(s21):.3f}, max {s21[-1]:.3f}")
+    print(f"Qu (mean over cavities) median {statistics.median(q):.0f}, p10 {q[len(q) // 10]:.0f}, p90 {p90(q):.0f}; "
+          f"starts kept: {sum(r['start'] == 'rational' for r in rows)} rational, {sum(r['start'] == 'design' for r in rows)} design")
+    (out / "em.json").write_text(json.dumps(rows))
+    for k in (0, len(rows) // 2):
+        alone_start = time.perf_counter()
+        alone = subprocess.run([sys.executable, "-m", "tunekit.cli", "diagnose", str(files[k]), recipe, "--json"],
+                               capture_output=True, text=True)
+        seconds = time.perf_counter() - alone_start
+        single = json.loads(alone.stdout[: alone.stdout.rindex("}") + 1])
+        same = single["reliable"] == rows[k]["reliable"] and abs(single["s11_rms_db"] - rows[k]["s11_rms_db"]) < 1e-6
+        print(f"{files[k].name} alone: {seconds:.1f} s from the command line, verdict "
+              f"{'reliable' if single['reliable'] else 'not reliable'}, S11 rms {single['s11_rms_db']:.3f} dB "
+              f"({'the same as in the batch' if same else 'DIFFERENT from the batch'})")
 
 
 def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -> None:
@@ -255,8 +214,6 @@ def main() -> None:
     parser.add_argument("--designs", default="", help="extraction and tuner: only these designs (comma-separated preset names)")
     parser.add_argument("--coupling-screws", choices=("both", "off", "on"), default="both",
                         help="extraction and tuner: without coupling screws, with them, or both")
-    parser.add_argument("--em-offsets", default="0",
-                        help="em: start from the design with every resonator shifted by each of these (normalised), best kept")
     parser.add_argument("--em-files", type=int, default=0, help="em: the first this many files (0: all)")
     parser.add_argument("--fixture-phase", default="0,0,0,0",
                         help="extraction: the fixture's port phase loading a1,b1,a2,b2 (rad) on every simulated sweep")
@@ -270,7 +227,7 @@ def main() -> None:
         section_extraction(args.quick, args.coupling_screws, tuple(float(v) for v in args.fixture_phase.split(",")),
                            {d.strip() for d in args.designs.split(",") if d.strip()} or None)
     if "em" in sections:
-        section_em(args.quick, Path(args.out), tuple(float(v) for v in args.em_offsets.split(",")), args.em_files)
+        section_em(args.quick, Path(args.out), args.em_files)
     if "tuner" in sections:
         section_tuner(args.quick, {d.strip() for d in args.designs.split(",") if d.strip()} or None, args.coupling_screws)
 

@@ -115,3 +115,75 @@ def test_read_touchstone_gives_a_two_port_sweep(tmp_path):
     read = read_touchstone(write_touchstone(sweep, tmp_path / "a.s2p"))
     assert torch.allclose(read.s21, sweep.s21.to(torch.complex128), atol=1e-9) and read.s22 is not None
     assert skrf.Network(str(tmp_path / "a.s2p")).nports == 2
+
+
+def test_a_folder_is_diagnosed_file_by_file_and_each_verdict_is_its_own(fresh_plugins, recipe, tmp_path):
+    from tunekit.cli import cli
+
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    folder = tmp_path / "batch"
+    folder.mkdir()
+    for seed in (3, 5):
+        write_touchstone(_detuned(model, seed)[2], folder / f"unit{seed}.s2p")
+    other = CouplingMatrixFilter(preset="none", order=5, passband_mhz=[731.0, 747.0], span_mhz=32.0, num_points=201,
+                                 q_unloaded=3000.0, dtype="float64")
+    units = other.units([0])
+    write_touchstone(other.measure(other.tuned_screws(units), units), folder / "other.s2p")  # a 5-pole filter
+    out = CliRunner().invoke(cli, ["diagnose", str(folder), str(recipe), "--json", "--out", str(tmp_path / "plots"),
+                                   "--restarts", "2"])
+    assert out.exit_code == 1, out.output  # one sweep is not explained
+    rows = json.loads(out.output[: out.output.rindex("]") + 1])
+    verdicts = {row["sweep"].rsplit("/", 1)[-1]: row["reliable"] for row in rows}
+    assert verdicts == {"other.s2p": False, "unit3.s2p": True, "unit5.s2p": True}
+    assert {p.name for p in (tmp_path / "plots").iterdir()} == {"other.png", "unit3.png", "unit5.png"}
+    alone = CliRunner().invoke(cli, ["diagnose", str(folder / "unit5.s2p"), str(recipe), "--json"])
+    single = json.loads(alone.output[: alone.output.rindex("}") + 1])
+    assert alone.exit_code == 0 and single["reliable"] and abs(single["s11_rms_db"] - rows[2]["s11_rms_db"]) < 1e-6
+    table = CliRunner().invoke(cli, ["diagnose", str(folder / "unit3.s2p"), str(folder / "unit5.s2p"), str(recipe)])
+    assert table.exit_code == 0 and "2 of 2 reliable" in table.output
+
+
+def test_ports_choose_what_is_fitted_and_a_reflection_only_sweep_fits_with_ports_11(fresh_plugins, recipe, tmp_path):
+    from tunekit.cli import cli
+
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    _, _, sweep = _detuned(model)
+    spoiled = type(sweep)(sweep.frequencies_mhz, sweep.s11, sweep.s21, 0.5 * sweep.s22)  # a bad port-2 cable
+    path = write_touchstone(spoiled, tmp_path / "spoiled.s2p")
+    assert CliRunner().invoke(cli, ["diagnose", str(path), str(recipe)]).exit_code == 1
+    ignored = CliRunner().invoke(cli, ["diagnose", str(path), str(recipe), "--ports", "11,21"])
+    assert ignored.exit_code == 0, ignored.output
+    reflection = write_touchstone(type(sweep)(sweep.frequencies_mhz, sweep.s11), tmp_path / "r.s1p")
+    fitted = CliRunner().invoke(cli, ["diagnose", str(reflection), str(recipe), "--ports", "11", "--json"])
+    assert fitted.exit_code == 0, fitted.output
+    assert json.loads(fitted.output[: fitted.output.rindex("}") + 1])["s21_rms_db"] is None
+
+
+def test_a_sweep_with_a_nan_point_is_refused_naming_the_point(fresh_plugins, recipe, tmp_path):
+    from tunekit.cli import cli
+
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    _, _, sweep = _detuned(model)
+    s11 = sweep.s11.clone()
+    s11[0, 17] = float("nan")
+    path = write_touchstone(type(sweep)(sweep.frequencies_mhz, s11, sweep.s21, sweep.s22), tmp_path / "nan.s2p")
+    out = CliRunner().invoke(cli, ["diagnose", str(path), str(recipe)])
+    assert out.exit_code == 2 and "point 17" in out.output and "NaN" in out.output
+
+
+SHARED = __import__("pathlib").Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "filter12-cst"
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="the shared filter12-cst data are not checked out beside the repo")
+def test_a_real_em_sweep_is_explained_by_the_recipes_model(fresh_plugins):
+    # the documented command on one of the 200 CST files: the model with the recipe's [diagnosis]
+    # (cross couplings, leakage, dispersion, guide wavelength, per-cavity Qu, the fit window) explains it
+    from pathlib import Path
+
+    from tunekit.cli import cli
+
+    recipe = Path(__file__).resolve().parents[2] / "recipes" / "diagnosis" / "filter12-cst.toml"
+    out = CliRunner().invoke(cli, ["diagnose", str(SHARED / "000_Sprms.s2p"), str(recipe), "--json"])
+    data = json.loads(out.output[: out.output.rindex("}") + 1])
+    assert out.exit_code == 0 and data["reliable"], data["verdict"]
+    assert data["s11_rms_db"] < 0.3 and data["dispersion"] is not None

@@ -129,12 +129,61 @@ def test_a_topology_that_cannot_explain_the_sweep_is_no_reliable_fit():
     assert float(fit.worst_error_db[0]) > 3.0
 
 
-def test_reflection_alone_is_refused():
-    model = CouplingMatrixFilter(preset="paper-4")
-    units = model.units([0])
+def test_a_reflection_only_fit_of_an_inline_filter_recovers_its_matrix():
+    # S11 alone fixes a lossless inline filter (no transmission zeros to place on one side or the
+    # other); port 2's phase loading is not seen, so it is not fitted
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    units = model.units([3])
+    screws = model.tuned_screws(units) + torch.tensor([[0.3, -0.2, 0.25, -0.1]], dtype=torch.float64)
+    truth, sweep = model.matrix(screws, units), model.measure(screws, units)
+    fit = extract(sweep.frequencies_mhz, sweep.s11, None, None, passband_mhz=(731.0, 747.0), design=model.design,
+                  noise=NoiseModel(0.01, 0.1))
+    assert bool(fit.reliable[0])
+    topology = Topology.of_design(model.design)
+    error = (topology.values(fit.matrix[0]).abs() - topology.values(truth[0]).abs()).abs().max()
+    assert float(error) < 2e-3
+    assert float(fit.phase[0, 2:].abs().max()) == 0.0
+
+
+def test_dispersive_couplings_and_a_waveguide_mapping_are_fitted_back():
+    # a sweep made with couplings that grow across the band (M_ij (1 + d x)) and lam in the guide
+    # wavelength: the dispersive fit finds the slopes and explains the sweep; the plain one cannot
+    from tunekit.filters.extraction import _Model, frequency_mapping
+
+    model = CouplingMatrixFilter(preset="chebyshev-6", dtype="float64", coupling_screws=False)
+    units = model.units([5])
+    truth = model.matrix(model.tuned_screws(units) + 0.1, units)
+    topology = Topology.of_design(model.design)
+    f = model.frequencies_mhz
+    passband = (model.plan.f1_mhz, model.plan.f2_mhz)
+    lam, x = frequency_mapping(f, passband, cutoff_mhz=1300.0)
+    forward = _Model(topology, lam, x, False, 3, dispersion=True)
+    slopes = torch.tensor([[0.04, -0.03]], dtype=torch.float64)
+    g = 1.0 / ((passband[1] - passband[0]) / math.sqrt(passband[0] * passband[1]) * 3000.0)
+    p = torch.cat((topology.values(truth), torch.tensor([[g]], dtype=torch.float64), slopes, torch.zeros(1, 4, dtype=torch.float64)), 1)
+    curves, _ = forward(p, False)
+    s11, s21, s22 = curves[:, 0], curves[:, 1], curves[:, 2]
+    kwargs = dict(passband_mhz=passband, design=model.design, q_unloaded=3000.0, noise=NoiseModel(0.01, 0.1))
+    plain = extract(f, s11, s21, s22, **kwargs)
+    fitted = extract(f, s11, s21, s22, dispersion=True, cutoff_mhz=1300.0, **kwargs)
+    assert bool(fitted.reliable[0]) and not bool(plain.reliable[0])
+    np.testing.assert_allclose(fitted.dispersion[0].numpy(), slopes[0].numpy(), atol=2e-3)
+    assert fitted.residual[0] < 0.2 * plain.residual[0]
+    m11, m21, _ = measured_response(fitted, f, passband)
+    assert float((m11 - s11).abs().max()) < 5e-3 and float((m21 - s21).abs().max()) < 5e-3
+
+
+def test_a_fit_window_fits_and_judges_only_its_points():
+    model = CouplingMatrixFilter(preset="paper-4", dtype="float64")
+    units = model.units([2])
     sweep = model.measure(model.tuned_screws(units), units)
-    with pytest.raises(ExtractionError, match="needs S21"):
-        extract(sweep.frequencies_mhz, sweep.s11, None, None, passband_mhz=(731.0, 747.0), design=model.design)
+    s11 = sweep.s11.clone()
+    s11[:, :20] = 0.5  # junk below the window (a spurious mode, a fixture resonance)
+    kwargs = dict(passband_mhz=(731.0, 747.0), design=model.design, noise=NoiseModel(0.01, 0.1))
+    assert not bool(extract(sweep.frequencies_mhz, s11, sweep.s21, sweep.s22, **kwargs).reliable[0])
+    low = float(sweep.frequencies_mhz[20])
+    windowed = extract(sweep.frequencies_mhz, s11, sweep.s21, sweep.s22, fit_window_mhz=(low, 760.0), **kwargs)
+    assert bool(windowed.reliable[0]) and windowed.extra["fit_window_mhz"] == (low, 760.0)
 
 
 def test_the_scatter_of_fits_over_noise_is_the_cramer_rao_bound():

@@ -7,7 +7,12 @@ Model of a measurement (``docs/diagnosis.md``)::
 
 with ``S(M, g)`` the coupling-matrix response (``tunekit.filters.response``), ``g_k = 1/(FBW Qu_k)``
 the resonator loss (one value or one per resonator), ``x = (f - f0) / BW`` and ``a, b`` the port phase
-loading (``a = 2 theta``, ``b = 4 pi tau BW``). The unknowns are the topology's entries of ``M`` (every
+loading (``a = 2 theta``, ``b = 4 pi tau BW``). Two options cover what waveguide filters do over a
+band: ``dispersion`` lets the couplings vary linearly across it, ``M_ij(x) = M_ij (1 + d x)`` with one
+slope ``d`` for the inter-resonator couplings and one for the port couplings (and a source-load
+leakage, when the topology has it); ``cutoff_mhz`` maps frequency through the guide wavelength
+(``lam`` in ``u = sqrt(f^2 - fc^2)`` instead of ``f``: a waveguide resonator's phase length goes
+with ``1 / lambda_g``). ``fit_window_mhz`` fits only where the narrowband model is meant to hold. The unknowns are the topology's entries of ``M`` (every
 resonator's self coupling and the design's non-zero couplings, plus any extra ones asked for), ``g``
 and the four phase terms. A centre-frequency offset is a common shift of every self coupling, so it is
 not a separate unknown: it is read off the fitted diagonal (``frequency_offset_mhz``).
@@ -108,11 +113,16 @@ class NoiseModel:
         magnitude_db: standard deviation of |S| in dB.
         phase_deg: standard deviation of the phase in degrees.
         floor_db: absolute noise floor, dB (the trace noise of a null).
+        model_error: what the model may leave unexplained, linear ``|dS|`` per point (0 for a model of
+            the simulator's own sweeps; a few 1e-3 for an EM-simulated or real filter, whose physics no
+            coupling matrix follows exactly). It adds to the floor, so on noiseless EM data the
+            residual reads in units of this tolerance: the verdict is then one of model adequacy.
     """
 
     magnitude_db: float = 0.05
     phase_deg: float = 0.5
     floor_db: float = -70.0
+    model_error: float = 0.0
 
     @property
     def relative(self) -> float:
@@ -133,7 +143,8 @@ class NoiseModel:
         phase = math.radians(self.phase_deg)
         size = data.abs()
         rotation = torch.where(size > 0, data.conj() / size.clamp_min(1e-300), torch.ones_like(data))
-        return _Weight(rotation, 1.0 / (magnitude * size + self.floor), 1.0 / (phase * size + self.floor))
+        floor = self.floor + self.model_error
+        return _Weight(rotation, 1.0 / (magnitude * size + floor), 1.0 / (phase * size + floor))
 
 
 @dataclass
@@ -180,6 +191,9 @@ class Extraction:
         reliable: ``(n,)`` bool, the residual is within ``reliable_residual`` noise units.
         iterations: LM iterations run.
         fractional_bandwidth: ``BW / f0`` of the plan the fit used.
+        dispersion: ``(n, 2)`` slopes ``d`` of the inter-resonator and the port couplings across the band
+            (``M_ij (1 + d x)``), or None when the fit had no dispersion.
+        cutoff_mhz: the waveguide cutoff of the frequency mapping, or None (lumped mapping).
     """
 
     matrix: torch.Tensor
@@ -193,6 +207,8 @@ class Extraction:
     iterations: int
     fractional_bandwidth: float
     extra: dict = field(default_factory=dict)
+    dispersion: torch.Tensor | None = None
+    cutoff_mhz: float | None = None
 
     @property
     def q_unloaded(self) -> torch.Tensor:
@@ -204,18 +220,18 @@ def port_columns(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor) ->
     """``(n, P, N+2, 2)`` the S and L columns of ``A(lam)^-1``, ``A = lam W - jR + M - jG``.
 
     Args:
-        matrix: ``(n, N+2, N+2)`` real.
+        matrix: ``(n, N+2, N+2)`` real, or ``(n, P, N+2, N+2)`` one per point (dispersive couplings).
         lam: ``(P,)`` normalised frequencies.
         loss: ``(n, N)`` resonator loss.
     """
-    n, size, _ = matrix.shape
+    n, size = matrix.shape[0], matrix.shape[-1]
     complex_dtype = torch.complex128 if matrix.dtype == torch.float64 else torch.complex64
     w = torch.ones(size, dtype=matrix.dtype, device=matrix.device)
     w[0] = w[-1] = 0.0
     diagonal_imag = torch.zeros(n, size, dtype=matrix.dtype, device=matrix.device)
     diagonal_imag[:, 0] = diagonal_imag[:, -1] = -1.0
     diagonal_imag[:, 1:-1] = -loss
-    a = matrix[:, None].to(complex_dtype) + torch.diag_embed(
+    a = (matrix if matrix.dim() == 4 else matrix[:, None]).to(complex_dtype) + torch.diag_embed(
         torch.complex(lam[None, :, None] * w, diagonal_imag[:, None, :].expand(-1, lam.shape[0], -1))
     )
     rhs = torch.zeros(size, 2, dtype=complex_dtype, device=matrix.device)
@@ -226,14 +242,42 @@ def port_columns(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor) ->
 def measured_response(result: "Extraction", frequencies_mhz: torch.Tensor, passband_mhz: tuple[float, float]):
     """``(S11, S21, S22)`` ``(n, P)`` of the extracted models at the measurement plane (phase loading on)."""
     f = torch.as_tensor(frequencies_mhz, dtype=torch.float64).reshape(-1)
-    f1, f2 = passband_mhz
-    f0, bw = math.sqrt(f1 * f2), f2 - f1
     topology = Topology(result.matrix.shape[-1], tuple((i, j) for i in range(result.matrix.shape[-1])
                                                         for j in range(i, result.matrix.shape[-1])))
-    model = _Model(topology, (f0 / bw) * (f / f0 - f0 / f), (f - f0) / bw, True, 3)
-    p = torch.cat((topology.values(result.matrix.double()), result.loss.double(), result.phase.double()), dim=1)
+    lam, x = frequency_mapping(f, passband_mhz, result.cutoff_mhz)
+    model = _Model(topology, lam, x, True, 3, dispersion=result.dispersion is not None)
+    parts = [topology.values(result.matrix.double()), result.loss.double()]
+    if result.dispersion is not None:
+        parts.append(result.dispersion.double())
+    p = torch.cat(parts + [result.phase.double()], dim=1)
     curves, _ = model(p, False)
     return curves[:, 0], curves[:, 1], curves[:, 2]
+
+
+def frequency_mapping(frequencies_mhz: torch.Tensor, passband_mhz: tuple[float, float],
+                      cutoff_mhz: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(lam, x)`` ``(P,)``: the low-pass frequency of each point and ``x = (f - f0) / BW``.
+
+    Lumped: ``lam = (f0/BW)(f/f0 - f0/f)``, ``f0 = sqrt(f1 f2)``. Waveguide (``cutoff_mhz``): the same
+    in ``u = sqrt(f^2 - fc^2)`` (proportional to ``1 / lambda_g``), so ``lam`` follows the guide
+    wavelength of the cavities.
+
+    Raises:
+        ExtractionError: a cutoff at or above the sweep's lowest frequency.
+    """
+    f = torch.as_tensor(frequencies_mhz, dtype=torch.float64).reshape(-1)
+    f1, f2 = float(passband_mhz[0]), float(passband_mhz[1])
+    f0, bw = math.sqrt(f1 * f2), f2 - f1
+    x = (f - f0) / bw
+    if cutoff_mhz is None:
+        return (f0 / bw) * (f / f0 - f0 / f), x
+    if not 0 < cutoff_mhz < float(f.min()):
+        raise ExtractionError(f"cutoff_mhz {cutoff_mhz}: a waveguide cutoff must lie between 0 and the sweep's lowest "
+                              f"frequency ({float(f.min()):.1f} MHz)")
+    u = lambda v: torch.sqrt(torch.as_tensor(v, dtype=torch.float64) ** 2 - cutoff_mhz**2)  # noqa: E731
+    u1, u2 = u(f1), u(f2)
+    u0, bu = torch.sqrt(u1 * u2), u2 - u1
+    return (u0 / bu) * (u(f) / u0 - u0 / u(f)), x
 
 
 def cramer_rao_bound(
@@ -300,13 +344,20 @@ def cramer_rao_bound(
 class _Model:
     """Measured S-parameters of the parameter vector ``[entries, loss, phase]`` and their Jacobian."""
 
-    def __init__(self, topology: Topology, lam: torch.Tensor, x: torch.Tensor, per_resonator_q: bool, ports: int):
+    def __init__(self, topology: Topology, lam: torch.Tensor, x: torch.Tensor, per_resonator_q: bool, ports: int,
+                 dispersion: bool = False):
         self.topology = topology
         self.lam, self.x = lam, x
         self.ports = ports  # 1: S11 only; 2: S11, S21; 3: S11, S21, S22
         self.num_entries = len(topology.entries)
         self.num_loss = topology.order if per_resonator_q else 1
+        self.num_dispersion = 2 if dispersion else 0
         self.rows, self.cols = topology.index(lam.device)
+        last = topology.size - 1
+        port = [(i == 0 or j == last) and i != j for i, j in topology.entries]
+        inner = [(i != j) and not q for (i, j), q in zip(topology.entries, port)]
+        # (2, E): which dispersion slope each entry follows (inter-resonator, port); self couplings none
+        self.groups = torch.tensor([inner, port], dtype=lam.dtype, device=lam.device)
         self.bound = math.inf
 
     def valid(self, p: torch.Tensor) -> torch.Tensor:
@@ -316,18 +367,33 @@ class _Model:
 
     @property
     def num_params(self) -> int:
-        return self.num_entries + self.num_loss + 4
+        return self.num_entries + self.num_loss + self.num_dispersion + 4
 
     def split(self, p: torch.Tensor):
+        """``(matrix, loss, phase)`` of ``p`` (``dispersion(p)`` gives the slopes)."""
         e, nl = self.num_entries, self.num_loss
         loss = p[:, e : e + nl].expand(-1, self.topology.order) if nl == 1 else p[:, e : e + nl]
-        return self.topology.matrix(p[:, :e]), loss, p[:, e + nl :]
+        return self.topology.matrix(p[:, :e]), loss, p[:, -4:]
+
+    def dispersion(self, p: torch.Tensor) -> torch.Tensor | None:
+        """``(n, 2)`` the slopes (inter-resonator, port couplings), or None without dispersion."""
+        if not self.num_dispersion:
+            return None
+        start = self.num_entries + self.num_loss
+        return p[:, start : start + self.num_dispersion]
 
     def __call__(self, p: torch.Tensor, jacobian: bool):
         """``(n, C, P)`` complex measured curves (C = S11, S21, S22 as ``ports`` asks) and
         ``(n, C, P, q)`` their derivatives (or None)."""
         matrix, loss, phase = self.split(p)
-        x_cols = port_columns(matrix, self.lam, loss.clamp_min(0.0))  # (n, P, K, 2)
+        slopes = self.dispersion(p)
+        if slopes is not None:  # M_ij(x) = M_ij (1 + d_group x): one matrix per point
+            d_entry = slopes @ self.groups  # (n, E)
+            varying = self.topology.matrix(p[:, : self.num_entries] * d_entry)  # (n, K, K): M_ij d_ij
+            per_point = matrix[:, None] + self.x[None, :, None, None] * varying[:, None]
+            x_cols = port_columns(per_point, self.lam, loss.clamp_min(0.0))
+        else:
+            x_cols = port_columns(matrix, self.lam, loss.clamp_min(0.0))  # (n, P, K, 2)
         xs, xl = x_cols[..., 0], x_cols[..., 1]  # (n, P, K): A^-1[:, S], A^-1[:, L]
         s11 = 1.0 + 2j * xs[..., 0]
         s21 = -2j * xl[..., 0]
@@ -355,6 +421,14 @@ class _Model:
         if self.num_loss == 1:
             g_ss, g_ls, g_ll = (t.sum(dim=-1, keepdim=True) for t in (g_ss, g_ls, g_ll))
         x3 = self.x[None, :, None]
+        if slopes is not None:
+            # dS/dM_e = dS/dM_e(x) (1 + d_e x); dS/dd_g = sum over the group's entries of dS/dM_e(x) M_e x
+            along = 1.0 + x3 * d_entry[:, None, :]  # (n, P, E)
+            chain = (p[:, None, : self.num_entries] * x3)[..., None] * self.groups.T[None, None]  # (n, P, E, 2)
+            slope_terms = lambda d: (d[..., None] * chain).sum(dim=2)  # noqa: E731
+            s_ss, s_ls, s_ll = slope_terms(d_ss), slope_terms(d_ls), slope_terms(d_ll)
+            d_ss, d_ls, d_ll = d_ss * along, d_ls * along, d_ll * along
+            g_ss, g_ls, g_ll = (torch.cat((g, s), dim=-1) for g, s in ((g_ss, s_ss), (g_ls, s_ls), (g_ll, s_ll)))
 
         def phase_terms(curve, w1, w2):
             c = curve[..., None]
@@ -441,14 +515,19 @@ def extract(
     reliable_residual: float = 3.0,
     shared_phase: bool = False,
     seed: int = 0,
+    dispersion: bool = False,
+    cutoff_mhz: float | None = None,
+    fit_window_mhz: tuple[float, float] | None = None,
+    start_dispersion: torch.Tensor | None = None,
 ) -> Extraction:
     """Fit the coupling matrix, resonator loss and port phase loading to measured sweeps.
 
     Args:
         frequencies_mhz: ``(P,)`` sweep frequencies, MHz.
         s11: ``(n, P)`` complex measured S11.
-        s21: ``(n, P)`` complex S21, or None (a reflection-only fit is refused: the matrix is not
-            determined by S11 alone).
+        s21: ``(n, P)`` complex S21, or None: a reflection-only fit (S11 alone fixes a lossless filter's
+            response, but not always one matrix: the transmission zeros' side of the axis and the
+            loss split between resonators are not seen; the port-2 phase loading is not fitted).
         s22: ``(n, P)`` complex S22, or None (S11 and S21 only).
         passband_mhz: ``(f1, f2)`` of the design, MHz: fixes the normalised frequency.
         design: ``(N+2, N+2)`` design matrix: the start and the topology.
@@ -473,29 +552,44 @@ def extract(
             resonators' self couplings, so this is what brings those to the noise of a known fixture.
             A sweep the shared loading does not explain keeps its own fit.
         seed: seed of the extra starts.
+        dispersion: fit the couplings' slopes across the band (``M_ij (1 + d x)``, one slope for the
+            inter-resonator couplings, one for the port couplings).
+        cutoff_mhz: map frequency through the guide wavelength of a waveguide with this cutoff, MHz.
+        fit_window_mhz: ``(low, high)``: fit, and judge, only the points in it (where the narrowband
+            model is meant to hold); the summary's errors are over the window.
+        start_dispersion: ``(n, 2)`` starting slopes (default 0).
 
     Returns:
         ``Extraction`` with one row per sweep.
     """
     noise = noise or NoiseModel()
-    if s21 is None:
-        raise ExtractionError("the extraction needs S21 as well as S11 (a 1-port sweep does not determine the "
-                              "coupling matrix); measure or export a 2-port sweep (.s2p)")
     dtype = torch.float64
     device = s11.device
     f = torch.as_tensor(frequencies_mhz, dtype=dtype, device=device).reshape(-1)
     f1, f2 = float(passband_mhz[0]), float(passband_mhz[1])
     f0, bw = math.sqrt(f1 * f2), f2 - f1
-    lam = (f0 / bw) * (f / f0 - f0 / f)
-    x = (f - f0) / bw
+    if s21 is None and s22 is not None:
+        raise ExtractionError("S22 without S21: give S21 too, or fit S11 alone")
+    keep = None
+    if fit_window_mhz is not None:
+        low, high = float(fit_window_mhz[0]), float(fit_window_mhz[1])
+        keep = (f >= low) & (f <= high)
+        if int(keep.sum()) < 8:
+            raise ExtractionError(f"fit window {low:g}-{high:g} MHz holds {int(keep.sum())} of the sweep's points "
+                                  f"({float(f[0]):g}-{float(f[-1]):g} MHz); it needs at least 8")
+        f = f[keep]
+    lam, x = frequency_mapping(f, (f1, f2), cutoff_mhz)
+    lam, x = lam.to(device), x.to(device)
     design_t = torch.as_tensor(np.asarray(design, dtype=float), dtype=dtype, device=device)
     topology = topology or Topology.of_design(design_t.cpu().numpy())
     if design_t.shape != (topology.size, topology.size):
         raise ExtractionError(f"design matrix {tuple(design_t.shape)} does not fit a topology of size {topology.size}")
-    curves = [s11, s21] + ([s22] if s22 is not None else [])
+    curves = [c for c in (s11, s21, s22) if c is not None]
     data = torch.stack([torch.as_tensor(c, device=device).to(torch.complex128) for c in curves], dim=1)  # (n, C, P)
+    if keep is not None:
+        data = data[..., keep]
     n = data.shape[0]
-    model = _Model(topology, lam, x, per_resonator_q, data.shape[1])
+    model = _Model(topology, lam, x, per_resonator_q, data.shape[1], dispersion=dispersion)
     # a fit that wanders off to couplings many times the design's has lost the filter
     model.bound = 4.0 * float(design_t.abs().max()) + 1.0
 
@@ -506,7 +600,9 @@ def extract(
     e0 = len(topology.entries)
     p0 = torch.cat(
         (topology.values(base), torch.full((n, model.num_loss), g0, dtype=dtype, device=device),
-         torch.zeros(n, 4, dtype=dtype, device=device)), dim=1)
+         torch.zeros(n, model.num_dispersion + 4, dtype=dtype, device=device)), dim=1)
+    if start_dispersion is not None and dispersion:
+        p0[:, e0 + model.num_loss : e0 + model.num_loss + 2] = torch.as_tensor(start_dispersion, dtype=dtype, device=device)
     if start_phase is not None:
         p0[:, -4:] = torch.as_tensor(start_phase, dtype=dtype, device=device)
     if start_loss is not None:
@@ -517,8 +613,14 @@ def extract(
     mask = torch.ones(model.num_params, dtype=dtype, device=device)
     if not fit_phase:
         mask[-4:] = 0.0
+    if data.shape[1] == 1:  # S11 alone does not see port 2
+        mask[-2:] = 0.0
     masked = _Masked(model, mask)
-    frozen = _Masked(model, torch.cat((mask[:-4], torch.zeros(4, dtype=dtype, device=device))))
+    # stage one holds the phase loading and the dispersion at their starts
+    held = mask.clone()
+    held[-4:] = 0.0
+    held[e0 + model.num_loss : e0 + model.num_loss + model.num_dispersion] = 0.0
+    frozen = _Masked(model, held)
     p, cost, used = _fit(frozen, masked, p0, data, noise, iterations)
     matrix, loss, phase = model.split(p)
     fitted, _ = model(p, False)
@@ -556,6 +658,10 @@ def extract(
         result.extra["restarted"] = int(k)
     if shared is not None:
         result.extra["shared_phase"] = shared
+    result.dispersion = model.dispersion(p)
+    result.cutoff_mhz = cutoff_mhz
+    if fit_window_mhz is not None:
+        result.extra["fit_window_mhz"] = (float(fit_window_mhz[0]), float(fit_window_mhz[1]))
     return result
 
 

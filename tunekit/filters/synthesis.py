@@ -5,7 +5,9 @@ Runs once per filter model, so it is plain float64 numpy; everything per step is
 - ``chebyshev_chain_matrix``: the all-pole Chebyshev chain from the lowpass g-values.
 - ``generalised_chebyshev_matrix``: Cameron's recursion for the polynomials F, P and E of a
   generalised Chebyshev filter with finite transmission zeros, the transversal matrix from the
-  residues of y21 and y22, then similarity rotations to the folded canonical form.
+  residues of y21 and y22, then similarity rotations to the folded canonical form
+  (``fold``; ``fold_with_rotation`` also returns the rotation, which ``tunekit.filters.rational``
+  needs to carry a loss per mode onto the resonators).
 
 Matrices follow the book form of ``tunekit.filters.response`` (nodes S, 1..N, L), so a resonator
 with self coupling ``M[k, k]`` resonates at ``lam = -M[k, k]`` and a transmission zero prescribed at
@@ -134,11 +136,16 @@ def transversal_matrix(order: int, return_loss_db: float, zeros: Sequence[float]
 
 def rotate(matrix: np.ndarray, i: int, j: int, theta: float) -> np.ndarray:
     """Similarity rotation ``R M R^T`` in the plane ``(i, j)``: the response does not change."""
-    r = np.eye(matrix.shape[0])
+    r = _rotation(matrix.shape[0], i, j, theta)
+    return r @ matrix @ r.T
+
+
+def _rotation(size: int, i: int, j: int, theta: float) -> np.ndarray:
+    r = np.eye(size)
     c, s = math.cos(theta), math.sin(theta)
     r[i, i] = r[j, j] = c
     r[i, j], r[j, i] = -s, s
-    return r @ matrix @ r.T
+    return r
 
 
 def _angle(numerator: float, denominator: float) -> float:
@@ -156,28 +163,37 @@ def fold(matrix: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
     entries of column ``l`` with rotations in rows ``(k, k+1)``. Main-line couplings are made
     positive and rounding residue below ``tolerance`` is set to zero.
     """
+    return fold_with_rotation(matrix, tolerance)[0]
+
+
+def fold_with_rotation(matrix: np.ndarray, tolerance: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """``fold`` and the orthogonal ``R`` it applied: ``folded = R matrix R^T`` (up to the rounding residue
+    ``fold`` sets to zero). ``R`` only rotates the resonator nodes; its S entry is 1 and its L entry
+    is -1 where making ``M_NL`` positive flipped the load's sign (which flips the sign of S21)."""
     m = np.array(matrix, dtype=float)
     size = m.shape[0]
+    total = np.eye(size)
     for sweep in range(1, size - 2):
         if sweep % 2 == 1:
             row = (sweep + 1) // 2 - 1
             for j in range(1, size - 1 - sweep):
                 col = size - row - j - 1
-                theta = _angle(-m[row, col], m[row, col - 1])
-                m = rotate(m, col - 1, col, theta)
+                r = _rotation(size, col - 1, col, _angle(-m[row, col], m[row, col - 1]))
+                m, total = r @ m @ r.T, r @ total
         else:
             col = size - sweep // 2
             for j in range(1, size - 1 - sweep):
                 row = sweep // 2 + j
-                theta = _angle(m[row, col], m[row + 1, col])
-                m = rotate(m, row, row + 1, theta)
+                r = _rotation(size, row, row + 1, _angle(m[row, col], m[row + 1, col]))
+                m, total = r @ m @ r.T, r @ total
     for k in range(size - 1):
         if m[k, k + 1] < 0:
             m[k + 1, :] *= -1.0
             m[:, k + 1] *= -1.0
+            total[k + 1, :] *= -1.0
     scale = max(1.0, float(np.max(np.abs(m))))
     m[np.abs(m) < tolerance * scale] = 0.0
-    return 0.5 * (m + m.T)
+    return 0.5 * (m + m.T), total
 
 
 def generalised_chebyshev_matrix(order: int, return_loss_db: float, zeros: Sequence[float] = ()) -> np.ndarray:
