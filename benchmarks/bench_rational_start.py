@@ -76,7 +76,8 @@ def main() -> None:
     kw = dict(passband_mhz=passband, design=model.design, q_unloaded=q0, topology=topology)
     print(f"{len(files)} files of {EM_FOLDER}, recipe {RECIPE.relative_to(ROOT)}: order {topology.order}, "
           f"{len(topology.entries)} entries, passband {passband[0]:g}-{passband[1]:g} MHz; fit on {len(f[every])} "
-          f"points, judged on {int(((f >= JUDGED_MHZ[0]) & (f <= JUDGED_MHZ[1])).sum())} over {JUDGED_MHZ[0]:g}-{JUDGED_MHZ[1]:g} MHz")
+          f"points, judged on {int(((f >= JUDGED_MHZ[0]) & (f <= JUDGED_MHZ[1])).sum())} over "
+          f"{JUDGED_MHZ[0]:g}-{JUDGED_MHZ[1]:g} MHz")
 
     rows = {}
     parts = {"design": [], "rational start": [], "rational fit": [], "rational": []}
@@ -126,8 +127,9 @@ def main() -> None:
         print(f"| {label} | {med(a):.2f} / {p90(a):.2f} | {med(b):.2f} / {p90(b):.2f} | {med(q):.0f} | {med(off):+.3f} "
               f"| {within} | {res} | {sec} |")
     print(f"\nrational start: dropped folded entries rms median {med(dropped):.3f} (p90 {p90(dropped):.3f}); "
-          f"rational -> extract better than design -> extract in S11 rms on {int((rows['rational'][0] < rows['design'][0]).sum())} "
-          f"and in S21 rms on {int((rows['rational'][1] < rows['design'][1]).sum())} of {n} files")
+          f"rational -> extract better than design -> extract in S11 rms on "
+          f"{int((rows['rational'][0] < rows['design'][0]).sum())} and in S21 rms on "
+          f"{int((rows['rational'][1] < rows['design'][1]).sum())} of {n} files")
     print("\nper file: S11 / S21 rms dB, Qu, offset MHz (design -> extract | rational -> extract)")
     for k, path in enumerate(files):
         d, r = (tuple(float(t[k]) for t in rows[name]) for name in ("design", "rational"))

@@ -312,7 +312,8 @@ def residues_from_poles(s: torch.Tensor, data: torch.Tensor, poles: torch.Tensor
     c = c * torch.where(c[..., :1] < 0, -1.0, 1.0)
     m_ss, m_sl, m_ll = solution[:, -3], solution[:, -2], solution[:, -1]
     # exactly, a constant y_ii = j m is the phase 2 atan(m) of S_ii at infinity
-    left = torch.stack((2.0 * torch.atan(m_ss), 4.0 * solution[:, order], 2.0 * torch.atan(m_ll), 4.0 * solution[:, 3 * k - 1]), dim=1)
+    h1, h2 = solution[:, order], solution[:, 3 * k - 1]
+    left = torch.stack((2.0 * torch.atan(m_ss), 4.0 * h1, 2.0 * torch.atan(m_ll), 4.0 * h2), dim=1)
     return _transversal(-poles.imag, c[..., 0], c[..., 1], m_sl), left
 
 
