@@ -279,8 +279,8 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
                 before, env_before = bench.last_positions(), env.screws[0].detach().cpu().double().numpy()
                 obs, _, _, extras = env.step(actions)
                 requested = env.screws[0].detach().cpu().double().numpy() - env_before  # after the env's limit rule
-                margin = float(spec.margin_db(bench.as_sweep(model.last_sweep))[0])  # float64, commanded grid
-                worst = float(spec.worst_return_loss_db(bench.as_sweep(model.last_sweep))[0])
+                judged = bench.as_sweep(model.last_sweep)  # float64, commanded grid
+                margin, worst = float(spec.margin_db(judged)[0]), float(spec.worst_return_loss_db(judged)[0])
                 moves = model.last_moves
                 made = bench.last_positions() - before
                 limited = np.any([m["limited"] for m in moves], axis=0) if moves else np.zeros(bench.num_screws, bool)

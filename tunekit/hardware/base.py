@@ -149,7 +149,10 @@ class Robot(ABC):
 
     def restore_positions(self, positions: np.ndarray) -> None:
         """Take ``positions`` as where the screws stand (a dead-reckoned robot on resume)."""
-        raise NotImplementedError(f"{type(self).__name__} reads its positions back; it does not restore them")
+        from tunekit.hardware.errors import BenchConfigError
+
+        raise BenchConfigError(f"{type(self).__name__} reads its screw positions back from the controller, so they "
+                               "cannot be set from a journal; only a dead-reckoned robot (gantry-robot) restores them")
 
     def describe(self) -> dict:
         return {}
