@@ -492,7 +492,7 @@ def rotate_to_topology(matrix: np.ndarray, topology: Topology, *, starts: int = 
 def rational_start(frequencies_mhz: torch.Tensor, s11: torch.Tensor, s21: torch.Tensor, s22: torch.Tensor | None, *,
                    passband_mhz: tuple[float, float], topology: Topology | None = None, order: int | None = None,
                    fit_window_mhz: tuple[float, float] | None = None, phase: torch.Tensor | None = None,
-                   iterations: int = 80, max_points: int = 256, starts_per_phase: int = 1) -> RationalStart:
+                   iterations: int = 80, max_points: int | None = None, starts_per_phase: int = 1) -> RationalStart:
     """A coupling matrix, resonator loss and port phase loading from sweeps alone (no design).
 
     Args:
@@ -508,8 +508,9 @@ def rational_start(frequencies_mhz: torch.Tensor, s11: torch.Tensor, s21: torch.
             are taken from the whole sweep).
         phase: ``(n, 4)`` a known port phase loading to start from instead of the skirts' estimates.
         iterations: Levenberg-Marquardt iterations of the polish.
-        max_points: the fits use at most this many of the window's points, evenly spread (the cost of
-            the admittance fit grows with points x (4N)^2).
+        max_points: the fits use at most this many of the window's points, evenly spread (default
+            ``max(128, 8 N)``; the cost of the admittance fit grows with points x (4N)^2, and the LM that
+            refines the start fits every point: on the 200 CST sweeps 128 points give the same fits as 256).
         starts_per_phase: starts per shortlisted (or given) port phase: the phase itself, then with both
             ports' delays moved by -0.05 and +0.05 rad and their offsets by +0.2 and -0.2 rad (up to 5).
 
@@ -537,6 +538,7 @@ def rational_start(frequencies_mhz: torch.Tensor, s11: torch.Tensor, s21: torch.
         raise ExtractionError(f"the fit window holds {int(window.sum())} points; a rational fit of order {order} "
                               f"needs at least {4 * order} (widen fit_window_mhz or sweep more points)")
     inside = window.nonzero().flatten()
+    max_points = max(128, 8 * order) if max_points is None else int(max_points)
     if inside.numel() > max_points:
         window = torch.zeros_like(window)
         window[inside[torch.linspace(0, inside.numel() - 1, max_points, device=device).round().long()]] = True
