@@ -31,6 +31,7 @@ import numpy as np
 from tunekit.filters.base import FilterModel
 from tunekit.hardware.errors import BenchConfigError
 from tunekit.hardware.loopback.grbl_server import GantryGrblServer, GrblServer, RobotFaults
+from tunekit.hardware.loopback.handler_server import HandlerServer
 from tunekit.hardware.loopback.unit import LoopbackUnit
 from tunekit.hardware.loopback.vna_server import PERSONAS, ScpiVnaServer, VnaFaults
 
@@ -41,6 +42,8 @@ GANTRY_PITCH_MM = 25.0
 #: its screwdriver engages a screw head at Z = GANTRY_ENGAGE_MM and travels at Z = GANTRY_CLEAR_MM (homed Z)
 GANTRY_ENGAGE_MM = -10.0
 GANTRY_CLEAR_MM = 0.0
+#: the unit seeds ``mount(serial)`` draws from (held out from the seeds 0.. that training uses)
+MOUNT_SEEDS = (100_000, 1_000_000)
 
 __all__ = ["LoopbackBench", "LoopbackUnit", "ScpiVnaServer", "GrblServer", "GantryGrblServer", "VnaFaults",
            "RobotFaults", "PERSONAS", "ROBOT_LAYOUTS"]
@@ -51,7 +54,8 @@ class LoopbackBench:
 
     Args:
         filter_model: the simulated filter; default a ``coupling-matrix`` filter of ``preset``.
-        preset: coupling-matrix preset used when no filter_model is given.
+        preset: design used when no filter_model is given (coupling-matrix: default easy-2; another
+            physics: its own default).
         unit_seed: which unit of the model is on the bench.
         start: ``(m,)`` screw positions at power-up (normalised); none draws them uniformly over the
             screw range with ``start_seed`` (the paper's random start).
@@ -67,8 +71,12 @@ class LoopbackBench:
             ports after it.
         lifetime_s: every server stops by itself after this long.
         robot_layout: ``auto``, ``single``, ``controllers`` or ``gantry`` (module docstring).
+        handler_port: port of the unit handler (``mount`` over the handler protocol; 0: ephemeral).
         filter_options: parameters of the ``coupling-matrix`` filter of ``preset`` besides it
             (``{"coupling_screws": True}``), validated as a ``[filter]`` table is.
+        physics: the filter model kind that simulates the unit when no filter_model is given:
+            ``coupling-matrix`` (the default) or another registered one, e.g. ``combline``, the second
+            physics (``docs/physics.md``), built from ``preset`` and ``filter_options`` the same way.
 
     Attributes:
         robots: every robot server, in screw order; ``robot`` is the first (the only one unless
@@ -76,15 +84,16 @@ class LoopbackBench:
         groups: ``[(screw indices), ...]`` the screws of each robot server (the gantry's: all).
     """
 
-    def __init__(self, filter_model: FilterModel | None = None, preset: str = "easy-2", unit_seed: int = 0,
+    def __init__(self, filter_model: FilterModel | None = None, preset: str | None = None, unit_seed: int = 0,
                  start=None, start_seed: int = 0, persona: str = "rohde-schwarz", units_per_screw: float = 180.0,
                  travel_margin: float = 0.5, rate: float = 7200.0, sweep_time_s: float = 0.0,
                  host: str = "127.0.0.1", vna_port: int = 0, robot_port: int = 0, lifetime_s: float | None = 600.0,
-                 robot_layout: str = "auto", filter_options: dict[str, Any] | None = None):
+                 robot_layout: str = "auto", filter_options: dict[str, Any] | None = None, handler_port: int = 0,
+                 physics: str = "coupling-matrix"):
         if robot_layout not in ROBOT_LAYOUTS:
             raise BenchConfigError(f"loopback bench: robot_layout {robot_layout!r} is not one of {', '.join(ROBOT_LAYOUTS)}")
         if filter_model is None:
-            filter_model = _coupling_matrix(preset, filter_options or {})
+            filter_model = loopback_filter(physics, preset, filter_options or {})
         elif filter_options:
             raise BenchConfigError("loopback bench: filter_options go with preset; a filter_model given is used as it is")
         self.model = filter_model
@@ -125,6 +134,42 @@ class LoopbackBench:
                                  lifetime_s=lifetime_s)
         self.persona = persona
         self.host = self.vna.host
+        self.serial: str | None = None
+        self.handler = HandlerServer(self.mount, lambda: self.serial, host=host, port=handler_port, lifetime_s=lifetime_s)
+
+    # -- the next unit ----------------------------------------------------------------------------
+    @staticmethod
+    def unit_seed_of(serial: str) -> int:
+        """The unit seed of serial number ``serial``: the same serial is the same unit, whichever bench."""
+        import hashlib
+
+        low, high = MOUNT_SEEDS
+        return low + int.from_bytes(hashlib.sha256(serial.encode()).digest()[:8], "big") % (high - low)
+
+    def mount(self, serial: str) -> int:
+        """Put unit ``serial`` on the bench in place of the one there: the filter's unit
+        ``unit_seed_of(serial)`` with its screws at random positions drawn from that seed (a unit
+        off the line), which the robot now stands at. Returns the unit seed.
+
+        Raises:
+            ValueError: the layout is a gantry (it counts screws from the bench file's start positions).
+            RuntimeError: the robot is moving.
+        """
+        if self.robot_layout == "gantry":
+            raise ValueError("the loopback gantry counts its screws from the bench file's start_positions, so another "
+                             "unit needs another bench file; serve robot_layout single or controllers for production runs")
+        seed = self.unit_seed_of(serial)
+        low = self.model.screw_low.detach().cpu().double().numpy()
+        high = self.model.screw_high.detach().cpu().double().numpy()
+        start = low + (high - low) * np.random.default_rng(seed).random(self.model.num_screws)
+        for server, group in zip(self.robots, self.groups):
+            server.place(start[group] * self.units_per_screw)
+        unit = LoopbackUnit(self.model, seed, self.screws)
+        unit.fixture, unit.standard = self.unit.fixture, self.unit.standard
+        self.unit = self.vna.unit = unit
+        self.start_positions = start
+        self.serial = serial
+        return seed
 
     def screws(self) -> np.ndarray:
         """``(m,)`` the unit's true screw positions now, normalised: the robots' machine positions
@@ -140,7 +185,7 @@ class LoopbackBench:
     def start(self) -> "LoopbackBench":
         started = []
         try:
-            for server in [*self.robots, self.vna]:
+            for server in [*self.robots, self.vna, self.handler]:
                 server.start()
                 started.append(server)
         except Exception:
@@ -150,6 +195,7 @@ class LoopbackBench:
         return self
 
     def stop(self) -> None:
+        self.handler.stop()
         self.vna.stop()
         for server in self.robots:
             server.stop()
@@ -207,6 +253,10 @@ class LoopbackBench:
         """The pyserial URL of robot server ``k``."""
         return f"socket://{self.host}:{self.robots[k].port}"
 
+    def handler_url(self) -> str:
+        """The URL of the unit handler (``tunekit apply ... --units N --handler URL``)."""
+        return f"socket://{self.host}:{self.handler.port}"
+
     def bench_toml(self, **overrides) -> str:
         import tomli_w
 
@@ -221,17 +271,23 @@ class LoopbackBench:
         return registry("hardware").get("bench").build(table)
 
     def describe(self) -> dict[str, Any]:
-        return {"vna_port": self.vna.port, "robot_port": self.robot.port, "robot_ports": [r.port for r in self.robots],
+        return {"vna_port": self.vna.port, "robot_port": self.robot.port, "handler_port": self.handler.port, "robot_ports": [r.port for r in self.robots],
                 "robot_layout": self.robot_layout, "host": self.host, "persona": self.persona,
                 "screw_names": list(self.model.screw_names), "start": self.start_positions.tolist(),
                 "tuned": None if self.tuned_screws() is None else self.tuned_screws().tolist()}
 
 
-def _coupling_matrix(preset: str, options: dict[str, Any]) -> FilterModel:
-    """The ``coupling-matrix`` filter of ``preset`` with ``options``, validated as a ``[filter]`` table."""
+def loopback_filter(physics: str, preset: str | None, options: dict[str, Any]) -> FilterModel:
+    """The ``physics`` filter (a registered filter kind) of ``preset`` with ``options``, float64 where the
+    model has a dtype, validated as a ``[filter]`` table is (an unknown kind or preset names the valid ones)."""
     from tunekit.plugins import registry
     from tunekit.registry import validate_params
 
-    component = registry("filter").get("coupling-matrix")
-    params = validate_params(component.params, {"preset": preset, "dtype": "float64", **options}, "filter")
+    component = registry("filter").get(physics)
+    if preset is None and physics == "coupling-matrix":
+        preset = "easy-2"
+    table: dict[str, Any] = {} if preset is None else {"preset": preset}
+    if "dtype" in component.params.model_fields:
+        table["dtype"] = "float64"
+    params = validate_params(component.params, {**table, **options}, "filter")
     return component.build(params)

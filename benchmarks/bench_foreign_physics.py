@@ -1,0 +1,178 @@
+"""Tuners evaluated on the second physics (``combline``) against an oracle that knows its z*.
+
+    python benchmarks/bench_foreign_physics.py                                   # paper-4 and chebyshev-6, 10 units
+    python benchmarks/bench_foreign_physics.py --designs paper-4 --units 20 --agents coordinate-search
+    python benchmarks/bench_foreign_physics.py --designs paper-4 --run runs/quickstart-...   # a trained policy too
+    python benchmarks/bench_foreign_physics.py --designs paper-4 --agents --run RUN --set port_delay_ps=30
+
+Every design is a ``combline`` filter (``tunekit/filters/combline.py``, ``docs/physics.md``): the
+passband, spec and screws of the coupling-matrix preset of that name, a different physics. Held-out
+units (seeds ``UNIT_SEED0`` + k, which training never draws), each started at its own solved z* plus
+``--start-sigma`` x N(0, 1) screw units (clipped to the travel), the same starts for every agent:
+
+- ``oracle``: walks every screw straight to the combline z* by at most one step and stops at the first
+  passing state (``TuningEnv.oracle_steps``);
+- ``coordinate-search``: the classical model-free tuner of ``recipes/agents/coordinate-search.toml``;
+- ``model-tuner``: ``recipes/agents/model-tuner.toml``, whose model is the *coupling-matrix* preset (its
+  design, screw Jacobian and frequency plan): what a factory has, a model of its design, not the unit;
+- ``--run DIR``: a trained run's policy (its observation as fitted in training), on the same starts.
+
+Prints, per design and agent: units tuned, mean moves over the tuned ones, mean moves with failures
+counted at ``--max-steps``, mean moves / oracle over the tuned ones, median final worst in-band return
+loss, seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+import torch
+
+from tunekit.env import TuningEnv
+from tunekit.env.build import env_info_of
+from tunekit.filters.combline import ComblineFilter
+from tunekit.plugins import registry
+
+UNIT_SEED0 = 900_000
+AGENTS = {
+    "coordinate-search": {"initial_move": 1.0, "expand": 1.5, "shrink": 0.5, "min_move": 0.05,
+                          "objective": "soft-worst", "temperature_db": 1.0},
+    "model-tuner": {"gain": 1.0, "broyden": True, "noise_db": 0.05, "noise_deg": 0.5},
+}
+# the coupling-matrix model a model tuner works from, per design (the trained presets' options)
+MATRIX_MODEL = {"paper-4": {"preset": "paper-4"}, "chebyshev-6": {"preset": "chebyshev-6"},
+                "cavity-12": {"preset": "cavity-12", "coupling_screws": True}}
+
+
+class FixedStartEnv(TuningEnv):
+    """A ``TuningEnv`` whose episodes start at given screw positions (one row per env), not random ones."""
+
+    def __init__(self, *args, starts: torch.Tensor, **kwargs):
+        self._starts = starts
+        super().__init__(*args, **kwargs)
+
+    def _draw_starts(self, env_ids: torch.Tensor, episodes: torch.Tensor) -> torch.Tensor:
+        return self._starts[env_ids - self.first_env_id].to(self.screw_low)
+
+
+def run_episodes(model, observation, agent, starts, seeds, max_steps, setup_model=None, trained=False):
+    """Step ``agent`` from ``starts`` on the units ``seeds``; ``(success, steps, final RL dB, oracle steps)``.
+
+    A classical agent is set up on this env (the model tuner with ``setup_model``, its coupling-matrix
+    belief); a ``trained`` one keeps the networks it was trained with.
+    """
+    goal = registry("reward").get("goal").build({})
+    env = FixedStartEnv(model, observation, {"goal": (1.0, goal)}, {"num_envs": len(seeds), "max_steps": max_steps},
+                        seed=1, auto_reset=False, unit_seeds=seeds, starts=starts)
+    oracle = env.oracle_steps()
+    if agent is None:
+        return None, None, None, oracle
+    if not trained:
+        info = env_info_of(env)
+        if setup_model is not None:
+            info.filter_model = setup_model
+        agent.setup(info, 1)
+    if hasattr(agent, "reset"):
+        agent.reset(torch.arange(len(seeds)))
+    obs = env.get_observations()
+    for t in range(max_steps):
+        with torch.no_grad():
+            obs, _, _, _ = env.step(agent.act(obs))
+        if t % 4 == 3 and bool(env.finished.all()):
+            break
+    stats = env.episode_stats()
+    return stats["success"].cpu(), stats["steps"].cpu(), stats["worst_return_loss_db"].cpu(), oracle
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--designs", nargs="+", default=["paper-4", "chebyshev-6"], choices=list(MATRIX_MODEL))
+    parser.add_argument("--units", type=int, default=10)
+    parser.add_argument("--agents", nargs="*", default=list(AGENTS), choices=list(AGENTS))
+    parser.add_argument("--run", action="append", default=[], help="a trained run folder (its design must match)")
+    parser.add_argument("--starts", nargs="+", default=["zstar", "uniform"], choices=["zstar", "uniform"],
+                        help="zstar: each unit's z* + start-sigma x N(0, 1); uniform: over each screw's travel (the paper's)")
+    parser.add_argument("--start-sigma", type=float, default=0.6)
+    parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--set", dest="options", action="append", default=[], metavar="KEY=VALUE",
+                        help="a combline parameter, TOML value (port_delay_ps=30); repeatable")
+    args = parser.parse_args()
+    import tomllib
+
+    options = {key.strip(): tomllib.loads(f"v = {value}")["v"] for key, _, value in (o.partition("=") for o in args.options)}
+    torch.set_num_threads(args.threads)
+
+    print(f"{'design, starts':<24} {'agent':<40} {'tuned':>7} {'moves':>6} {'moves_all':>9} {'/oracle':>7} {'final RL':>8} {'s':>6}")
+    for design in args.designs:
+        model = ComblineFilter(preset=design, **options)
+        seeds = torch.arange(UNIT_SEED0, UNIT_SEED0 + args.units)
+        units = model.units(seeds)
+        found = units["tuned_found"]
+        tuned = units["tuned_screws"].double()
+        low, high = model.screw_low.double(), model.screw_high.double()
+        for start_kind in args.starts:
+            rng = np.random.default_rng(7)
+            if start_kind == "zstar":
+                noise = torch.as_tensor(rng.standard_normal(tuple(tuned.shape)))
+                starts = torch.minimum(torch.maximum(tuned + args.start_sigma * noise, low), high).to(model.dtype)
+                where = f"{design} z*+N(0,{args.start_sigma:g})"
+            else:
+                starts = (low + (high - low) * torch.as_tensor(rng.random(tuple(tuned.shape)))).to(model.dtype)
+                where = f"{design} uniform"
+            evaluate_starts(args, model, design, where, units, seeds, found, starts)
+
+
+def evaluate_starts(args, model, design, where, units, seeds, found, starts) -> None:
+    from tunekit.filters.coupling_matrix import CouplingMatrixFilter
+    from tunekit.runs import load_trained
+
+    start_rl = model.spec.worst_return_loss_db(model.measure(starts, units))
+    print(f"{where:<24} {'(units with z* found; start RL median)':<40} {int(found.sum()):>4}/{args.units:<2} "
+          f"{'':>6} {'':>9} {'':>7} {float(start_rl.median()):>8.1f}")
+    observation = registry("observation").get("s11-db").build({})
+    _, _, _, oracle = run_episodes(model, observation, None, starts, seeds, args.max_steps)
+    oracle = oracle.double()
+    print(f"{where:<24} {'oracle (combline z*)':<40} {'':>7} {float(oracle.mean()):>6.1f}")
+    rows = [(name, None) for name in args.agents] + [(path, "run") for path in args.run]
+    for name, kind in rows:
+        t0 = time.process_time()
+        setup_model = None
+        if kind == "run":
+            built = load_trained(name).built
+            agent, observation = built.agent, built.env.observation
+            state = observation.state_dict() if hasattr(observation, "state_dict") else None
+            label = f"run {name.rstrip('/').split('/')[-1]}"
+        else:
+            agent = registry("agent").get(name).build(AGENTS[name])
+            observation = registry("observation").get("s11-db").build({})
+            state = None
+            label = name
+            if name == "model-tuner":
+                setup_model = CouplingMatrixFilter(**MATRIX_MODEL[design])
+        if state is not None:  # keep the trained fit: the env's setup would refit it on this physics
+            _restore = observation.setup
+            observation.setup = lambda *a, **k: observation.load_state_dict(state)  # noqa: E731
+        try:
+            success, steps, final, _ = run_episodes(model, observation, agent, starts, seeds, args.max_steps,
+                                                    setup_model, trained=kind == "run")
+        except Exception as exc:  # a tuner that cannot run on this physics is a row, not a crash
+            print(f"{where:<24} {label:<40} failed: {type(exc).__name__}: {exc}")
+            continue
+        finally:
+            if state is not None:
+                observation.setup = _restore
+        seconds = time.process_time() - t0
+        ok = success.bool()
+        moves = float(steps[ok].double().mean()) if ok.any() else math.nan
+        moves_all = float(torch.where(ok, steps, torch.full_like(steps, args.max_steps)).double().mean())
+        ratio = float((steps[ok].double() / oracle[ok].clamp_min(1)).mean()) if ok.any() else math.nan
+        print(f"{where:<24} {label:<40} {int(ok.sum()):>4}/{args.units:<2} {moves:>6.1f} {moves_all:>9.1f} "
+              f"{ratio:>7.2f} {float(final.median()):>8.1f} {seconds:>6.0f}")
+
+
+if __name__ == "__main__":
+    main()
