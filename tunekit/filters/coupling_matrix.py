@@ -23,6 +23,15 @@ from tunekit.filters.designer import (
     per_resonator_losses,
 )
 from tunekit.filters.frequency import FrequencyPlan
+from tunekit.filters.identified import (
+    apply_delay,
+    draw_spreads,
+    identified_monotonic_problems,
+    identified_screw_model,
+    shape_problems,
+    spread_basis,
+    spread_change,
+)
 from tunekit.filters.presets import PRESETS, preset_values
 from tunekit.filters.response import resonator_loss, response
 from tunekit.filters.screws import (
@@ -210,6 +219,29 @@ class CouplingMatrixFilter(FilterModel):
             "waveguide dispersion: cutoff of the guide's dominant mode, MHz, below the sweep; every coupling then "
             "scales as ``sqrt(f^2 - fc^2) / sqrt(f0^2 - fc^2)`` (inductive irises, ``tunekit.filters.designer``). "
             "None: frequency-independent couplings"))] = None,
+        dispersion_slope: Annotated[Annotated[float, Field(ge=-5, le=5, allow_inf_nan=False)] | None, Field(description=(
+            "dispersion as identified (``tunekit identify``): every coupling scales as ``1 + dispersion_slope * (f - f0) / "
+            "BW`` across the sweep, the extraction's linear form; instead of dispersion_cutoff_mhz. None: "
+            "frequency-independent couplings"))] = None,
+        screw_derivatives: Annotated[list[list[list[float]]] | None, Field(description=(
+            "identified screw model (a twin, ``tunekit identify``): one (N+2) x (N+2) symmetric matrix per screw, in "
+            "screw order, its matrix change per screw unit at z = 0 on every entry it touches (cross-talk, loading); "
+            "replaces sensitivity, leakage, coupling_sensitivity and loading (``tunekit.filters.identified``)"))] = None,
+        screw_curvatures: Annotated[list[list[list[float]]] | None, Field(description=(
+            "identified depth law: one (N+2) x (N+2) symmetric matrix per screw, the change of its rate per screw "
+            "unit (screw k moves the matrix at D_k + Q_k z); default nonlinearity times screw_derivatives"))] = None,
+        crosstalk_spread: Annotated[Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] | None, Field(description=(
+            "manufacturing / domain randomisation: log-normal spread of each unit's off-target screw effects (cross-talk, "
+            "leakage, loading), one draw per screw (0: none)"))] = None,
+        curvature_spread: Annotated[Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] | None, Field(description=(
+            "manufacturing / domain randomisation: log-normal spread of each unit's screw curvature (the depth law), one "
+            "draw per screw (0: none)"))] = None,
+        q_spread: Annotated[Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] | None, Field(description=(
+            "manufacturing / domain randomisation: log-normal spread of each unit's unloaded Q, one draw per resonator "
+            "(0: none)"))] = None,
+        delay_spread_ns: Annotated[Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] | None, Field(description=(
+            "domain randomisation: standard deviation of each unit's residual one-way port delay after calibration, "
+            "ns, one draw per port (0: none)"))] = None,
         bench: Annotated[BenchEffects | None, Field(description=(
             "what a measurement bench adds (``[filter.bench]``: backlash, hysteresis, positioning_error, drift_mhz, "
             "noise_db, noise_deg, port_phase_deg, cable_delay_ns; see ``tunekit.filters.bench``); none (the default) "
@@ -271,6 +303,14 @@ class CouplingMatrixFilter(FilterModel):
         if given.get("dispersion_cutoff_mhz") is not None:
             scale = guide_coupling_scale(plan.frequencies_mhz(), plan.centre_mhz, float(given["dispersion_cutoff_mhz"]))
             self.coupling_scale = scale.to(self.dtype).to(self.device)
+        if given.get("dispersion_slope") is not None:
+            x = (plan.frequencies_mhz() - plan.centre_mhz) / plan.bandwidth_mhz
+            self.coupling_scale = (1.0 + float(given["dispersion_slope"]) * x).to(self.dtype).to(self.device)
+        self.spreads = {name: float(given.get(name) or 0.0)
+                        for name in ("crosstalk_spread", "curvature_spread", "q_spread", "delay_spread_ns")}
+        self._spread_basis = None
+        if self.spreads["crosstalk_spread"] > 0 or self.spreads["curvature_spread"] > 0:
+            self._spread_basis = spread_basis(screw_model, self.dtype, self.device)
         self.ideal_matrix = torch.as_tensor(design, dtype=self.dtype, device=self.device)
         self._basis = screw_basis(screw_model, self.dtype, self.device)
         self._check_nominal_unit()
@@ -298,6 +338,10 @@ class CouplingMatrixFilter(FilterModel):
             units["coupling_error"] = units["coupling_error"] + parasitic_couplings(
                 units["seed"], self.design, spread, self.dtype, self.device
             )
+        if any(value > 0 for value in self.spreads.values()):
+            drawn = draw_spreads(units["seed"], self.num_screws, self.order, dtype=self.dtype, **self.spreads)
+            for name, value in drawn.items():
+                units[name] = value
         return units
 
     def measure(self, screws: torch.Tensor, units: TensorDict) -> Sweep:
@@ -311,13 +355,16 @@ class CouplingMatrixFilter(FilterModel):
         if not bool(torch.isfinite(matrix.sum())):
             self._report_non_finite(screws, units, torch.isfinite(matrix).all(dim=(1, 2)))
         try:
-            s = self._response(matrix)
+            s = self._response(matrix, loss=self._unit_loss(units, matrix.shape[0]))
         except torch.linalg.LinAlgError:
             self._report_non_finite(screws, units, torch.zeros(screws.shape[0], dtype=torch.bool), "cannot be solved")
         # |S| <= 1 for a passive network, so these sums are finite exactly when every entry is.
         if not bool(torch.isfinite(s.s11.sum() + s.s21.sum() + s.s22.sum())):
             finite = torch.isfinite(torch.view_as_real(s.s11 + s.s21 + s.s22)).all(dim=-1).all(dim=-1)
             self._report_non_finite(screws, units, finite)
+        if "delay_ns" in units.keys():
+            delay = units["delay_ns"].expand(screws.shape[0], -1)
+            return Sweep(self.frequencies_mhz, *apply_delay(s.s11, s.s21, s.s22, self.frequencies_mhz, delay))
         return Sweep(self.frequencies_mhz, s.s11, s.s21, s.s22)
 
     def tuned_screws(self, units: TensorDict) -> torch.Tensor:
@@ -329,17 +376,29 @@ class CouplingMatrixFilter(FilterModel):
     def matrix(self, screws: torch.Tensor, units: TensorDict) -> torch.Tensor:
         """``(n, N+2, N+2)`` coupling matrices of units at ``(n, m)`` screw positions."""
         screws = self.screw_positions(screws, "coupling-matrix")
-        return screw_matrix(screws, units, self.ideal_matrix, self._basis)
+        matrix = screw_matrix(screws, units, self.ideal_matrix, self._basis)
+        if self._spread_basis is not None:
+            matrix = matrix + spread_change(screws, units, self._spread_basis, matrix.shape[-1])
+        return matrix
 
     def sweep(self, matrix: torch.Tensor) -> Sweep:
         """Sweep of explicit ``(n, N+2, N+2)`` matrices (the design itself: ``model.ideal_matrix[None]``)."""
         s = self._response(torch.as_tensor(matrix, dtype=self.dtype, device=self.device))
         return Sweep(self.frequencies_mhz, s.s11, s.s21, s.s22)
 
-    def _response(self, matrix: torch.Tensor, lam: torch.Tensor | None = None):
-        """``response`` of ``(n, N+2, N+2)`` matrices with this model's loss, nodes and couplings."""
+    def _unit_loss(self, units: TensorDict, n: int) -> torch.Tensor | None:
+        """``(n, N)`` the units' resonator losses when ``q_spread`` draws them, else None (the model's)."""
+        if "q_scale" not in units.keys():
+            return None
+        base = torch.as_tensor(self.loss, dtype=self.dtype, device=self.device).expand(self.order)
+        return (base[None] / units["q_scale"].to(self.dtype)).expand(n, -1)
+
+    def _response(self, matrix: torch.Tensor, lam: torch.Tensor | None = None, loss: torch.Tensor | None = None):
+        """``response`` of ``(n, N+2, N+2)`` matrices with this model's loss (or ``loss`` ``(n, N)``), nodes and
+        couplings."""
         lam = self.lam if lam is None else lam
-        loss = self.loss if isinstance(self.loss, float) else self.loss.to(matrix).expand(matrix.shape[0], -1)
+        if loss is None:
+            loss = self.loss if isinstance(self.loss, float) else self.loss.to(matrix).expand(matrix.shape[0], -1)
         scale = None if self.coupling_scale is None else self.coupling_scale.to(matrix)
         mask = None if self._non_resonating_mask is None else self._non_resonating_mask.to(matrix.device)
         return response(matrix, lam, loss, non_resonating=mask, coupling_scale=scale)
@@ -444,6 +503,14 @@ class CouplingMatrixFilter(FilterModel):
         if max(low, high) <= CORNER_RETURN_LOSS_DB:
             return
         which = "low (all screws at their low limit)" if low > high else "high (all screws at their high limit)"
+        if self.values.get("screw_derivatives") is not None:
+            raise FilterParameterError([
+                f"filter.screw_derivatives: the identified screws leave units near-tuned at the {which} corner of the "
+                f"screw travel (worst in-band return loss {max(low, high):.2f} dB for a unit {CORNER_SPREAD_SIGMAS:g} "
+                f"standard deviations out, {max(self.corner_return_loss_db()):.2f} dB for the nominal unit; at most "
+                f"{CORNER_RETURN_LOSS_DB:g} dB is valid): the screw law measured around one position does not hold over "
+                "the whole travel. Narrow filter.screw_limits to the range identified, or lower filter.offset_spread / "
+                "filter.sensitivity_spread"])
         sensitivity = float(self.values["sensitivity"])
 
         def holds(value: float) -> bool:
@@ -625,6 +692,12 @@ def _check_designer_options(values, given, plan: FrequencyPlan, order: int, non_
         elif non_resonating[-1] > order:
             problems.append(f"filter.non_resonating: node {non_resonating[-1]} does not exist; valid: 1..{order}")
     cutoff = given.get("dispersion_cutoff_mhz")
+    if cutoff is not None and given.get("dispersion_slope") is not None:
+        problems.append("filter.dispersion_slope: give either dispersion_cutoff_mhz (a waveguide's dispersion) or "
+                        "dispersion_slope (the identified linear form), not both")
+    if given.get("screw_curvatures") is not None and given.get("screw_derivatives") is None:
+        problems.append("filter.screw_curvatures: needs filter.screw_derivatives (the identified rates the curvatures "
+                        "belong to)")
     if cutoff is not None and not cutoff < plan.start_mhz:
         problems.append(
             f"filter.dispersion_cutoff_mhz: {cutoff:g} MHz is not below the sweep start {plan.start_mhz:g} MHz; "
@@ -653,7 +726,8 @@ def _screws(values, given, design: np.ndarray, problems):
         return None
     low = np.array([float(lo) for lo, _ in limits])
     high = np.array([float(hi) for _, hi in limits])
-    turned_back = monotonic_problems(float(values["nonlinearity"]), low, high)
+    identified = values.get("screw_derivatives") is not None
+    turned_back = [] if identified else monotonic_problems(float(values["nonlinearity"]), low, high)
     if turned_back:
         problems.extend(turned_back)
         return None
@@ -675,6 +749,18 @@ def _screws(values, given, design: np.ndarray, problems):
         )
     if given.get("non_resonating"):
         model = name_non_resonating_screws(model, [int(k) for k in given["non_resonating"]])
+    if identified:
+        size = design.shape[0]
+        for name in ("screw_derivatives", "screw_curvatures"):
+            if values.get(name) is not None:
+                problems.extend(shape_problems(name, values[name], count, size, model.names))
+        if problems:
+            return None
+        model = identified_screw_model(model, values["screw_derivatives"], values.get("screw_curvatures"),
+                                       float(values["nonlinearity"]))
+        problems.extend(identified_monotonic_problems(model))
+        if problems:
+            return None
     return model
 
 

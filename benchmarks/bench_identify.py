@@ -1,0 +1,242 @@
+"""Identification on foreign physics, and the model tuner with the preset vs with the identified twin.
+
+    python benchmarks/bench_identify.py identify [--presets paper-4,chebyshev-6] [--seeds 1,2,3] [--json out.json]
+    python benchmarks/bench_identify.py tune [--presets paper-4,chebyshev-6] [--units 10] [--json out.json]
+
+``identify``: for each preset (chebyshev-6 with its coupling screws) and each mismatch of the served
+unit's physics against the recipe's (``MISMATCHES``: a stronger depth law and bite, leakage,
+loading, parasitic couplings, waveguide dispersion, a port phase and delay), on ``--seeds`` units of
+the served physics standing at ``z* + N(0, 0.6)`` on the loopback bench (SCPI + GRBL over TCP),
+``identify_bench`` pokes the unit and fits the twin. Printed: measurements (pokes) and moves, the
+per-screw Jacobian error against the served unit's truth (``||J_k - J_k*|| / ||J_k*||`` over the
+matrix, max and median over screws), the twin's S11 error on the held-out joint pokes (rms dB) and
+the verdict (a refusal names its reason).
+
+``tune``: the served physics with every mismatch at once (and the fixture), the twin identified
+once on one unit over the loopback bench, then ``model-tuner`` on ``--units`` other held-out units
+at ``z* + N(0, 0.6)`` (in process, the served physics as the environment's filter and the fixture
+as its bench effects) with the recipe's preset as its model vs the twin; against the oracle that
+knows the served units' z*. Moves: tuning steps, and with the twin also plus the identification's
+moves (the twin identified on this very unit's design once: a per-unit worst case).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("TUNEKIT_DISABLE_PLUGIN_AUTOLOAD", "1")
+
+RECIPES = {"paper-4": {"preset": "paper-4"}, "chebyshev-6": {"preset": "chebyshev-6", "coupling_screws": True}}
+# each mismatch: served filter options, the loopback fixture (deg, ns), identification settings
+MISMATCHES = {
+    "paper-4": {
+        "screw law": ({"nonlinearity": 0.15, "sensitivity": 0.5}, None, {}),
+        "leakage": ({"leakage": 0.05, "sensitivity": 0.4}, None, {}),  # 0.05 alone leaves the low corner near-tuned
+        "parasitic": ({"parasitic_coupling": 0.01}, None, {"couplings": ["1-3", "2-4", "1-4"]}),
+        "dispersion": ({"dispersion_cutoff_mhz": 500.0}, None, {"dispersion": True}),
+        "port delay": ({}, (10.0, 0.05), {}),
+    },
+    "chebyshev-6": {
+        "screw law": ({"nonlinearity": 0.1, "sensitivity": 0.2}, None, {}),
+        "leakage": ({"leakage": 0.05}, None, {}),
+        "loading": ({"loading": 0.6}, None, {}),
+        "parasitic": ({"parasitic_coupling": 0.01}, None, {"couplings": ["1-3", "2-4", "3-5", "4-6"]}),
+        "dispersion": ({"dispersion_cutoff_mhz": 1000.0}, None, {"dispersion": True}),
+        "port delay": ({}, (10.0, 0.05), {}),
+    },
+}
+ALL_AT_ONCE = {
+    "paper-4": ({"nonlinearity": 0.15, "sensitivity": 0.5, "leakage": 0.05}, (10.0, 0.05)),
+    "chebyshev-6": ({"nonlinearity": 0.1, "sensitivity": 0.2, "leakage": 0.05, "loading": 0.6}, (10.0, 0.05)),
+}
+SIGMA = 0.6  # starts at z* + N(0, SIGMA) (--sigma)
+
+
+def near_tune(model, unit: int, seed: int) -> np.ndarray:
+    import torch
+
+    tuned = model.tuned_screws(model.units(torch.tensor([unit])))[0].numpy()
+    low, high = model.screw_low.numpy() + 0.6, model.screw_high.numpy() - 0.6
+    return np.clip(tuned + SIGMA * np.random.default_rng(seed).standard_normal(tuned.shape), low, high)
+
+
+def identify_once(preset: str, options: dict, fixture, settings: dict, unit: int, seed: int) -> dict:
+    from tunekit.filters.coupling_matrix import CouplingMatrixFilter
+    from tunekit.hardware.loopback import LoopbackBench
+    from tunekit.identification import IdentificationError, IdentifySettings, identify_bench, screw_rates
+
+    from tunekit.filters.coupling_matrix import FilterParameterError
+
+    recipe = CouplingMatrixFilter(**RECIPES[preset], dtype="float64")
+    row = {"preset": preset, "unit": unit}
+    try:
+        served = CouplingMatrixFilter(**RECIPES[preset], dtype="float64", **options)
+    except FilterParameterError as exc:  # the served physics itself fails the model's checks: no unit to serve
+        return {**row, "verdict": f"served physics refused: {str(exc)[:120]}"}
+    start = near_tune(served, unit, seed)
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp, LoopbackBench(filter_model=served, unit_seed=unit, start=start,
+                                                            lifetime_s=900) as loop:
+        if fixture:
+            loop.unit.fixture = fixture
+        bench = loop.bench(fsync=False, touchstone=False, journal=str(Path(tmp) / "journal"))
+        bench.resolve_spec()
+        bench.connect()
+        try:
+            result = identify_bench(bench, recipe, {"kind": "coupling-matrix", **RECIPES[preset]},
+                                    IdentifySettings(**settings))
+            error = None
+        except IdentificationError as exc:
+            result, error = getattr(exc, "identification", None), exc
+        finally:
+            bench.close()
+        truth = screw_rates(served, loop.unit.units, start)
+    row["seconds"] = round(time.perf_counter() - started, 1)
+    row["verdict"] = "explained" if error is None else f"refused ({type(error).__name__}): {str(error)[:160]}"
+    if result is not None:
+        m = truth.shape[0]
+        err = np.linalg.norm((result.rates - truth).reshape(m, -1), axis=1) / np.linalg.norm(truth.reshape(m, -1), axis=1)
+        r = result.report
+        row.update(measurements=r["measurements"], moves=r.get("moves"), jacobian_error_max=float(err.max()),
+                   jacobian_error_median=float(np.median(err)), held_out_s11_rms_db=r["held_out_s11_rms_error_db"],
+                   fit_s11_rms_db=r["fit_s11_rms_error_db"], twin=result.twin)
+    return row
+
+
+def run_identify(args) -> list[dict]:
+    rows = []
+    for preset in args.presets:
+        for name, (options, fixture, settings) in MISMATCHES[preset].items():
+            if args.mismatches and name not in args.mismatches:
+                continue
+            for seed in args.seeds:
+                row = identify_once(preset, options, fixture, settings, 1000 + seed, seed)
+                row["mismatch"] = name
+                row.pop("twin", None)
+                rows.append(row)
+                print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
+    print("\n| preset | mismatch | seed | measurements | moves | Jacobian error max / median | held-out S11 rms dB | verdict |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        jac = (f"{100 * r['jacobian_error_max']:.2f} / {100 * r['jacobian_error_median']:.2f} %"
+               if "jacobian_error_max" in r else "-")
+        s11 = f"{r['held_out_s11_rms_db']:.3f}" if r.get("held_out_s11_rms_db") is not None else "-"
+        print(f"| {r['preset']} | {r['mismatch']} | {r['unit'] - 1000} | {r.get('measurements', '-')} | {r.get('moves', '-')} "
+              f"| {jac} | {s11} | {r['verdict'][:90]} |")
+    return rows
+
+
+def tune_units(preset: str, model_of_agent, served, fixture, seeds: list[int], max_steps: int) -> dict:
+    import dataclasses
+
+    import torch
+
+    from tunekit.agents.model_tuner import ModelTuner
+    from tunekit.env.build import env_info_of
+    from tunekit.env.tuning_env import TuningEnv
+    from tunekit.observations.s11 import S11Db
+    from tunekit.rewards.terms import Goal
+
+    class NearTune(TuningEnv):
+        def _draw_starts(self, env_ids, episodes):
+            tuned = self.filter.tuned_screws(self.units[env_ids - self.first_env_id]).double().cpu().numpy()
+            out = [near_tune_from(tuned[i], int(self.unit_seeds[int(e) - self.first_env_id]), self.screw_low.numpy(),
+                                  self.screw_high.numpy()) for i, e in enumerate(env_ids.tolist())]
+            return torch.as_tensor(np.stack(out), dtype=self.dtype)
+
+    env = NearTune(served, S11Db(), {"goal": (1.0, Goal())}, {"num_envs": len(seeds), "max_steps": max_steps,
+                                                               "randomize_units": False},
+                   unit_seeds=seeds, auto_reset=False, seed=1)
+    oracle = env.oracle_steps().cpu().numpy()
+    agent = ModelTuner()
+    agent.setup(dataclasses.replace(env_info_of(env), filter_model=model_of_agent), 1)
+    agent.reset(torch.arange(len(seeds)))
+    obs = env.get_observations()
+    for _ in range(max_steps):
+        obs, _, _, _ = env.step(agent.act(obs))
+        if bool(env.finished.all()):
+            break
+    stats = env.episode_stats()
+    return {"success": stats["success"].cpu().numpy().astype(bool), "steps": stats["steps"].cpu().numpy(),
+            "oracle": oracle}
+
+
+def near_tune_from(tuned: np.ndarray, unit: int, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    return np.clip(tuned + SIGMA * np.random.default_rng(unit).standard_normal(tuned.shape), low + 0.6, high - 0.6)
+
+
+def run_tune(args) -> list[dict]:
+    from tunekit.filters.coupling_matrix import CouplingMatrixFilter
+    from tunekit.identification.procedure import _build_filter
+
+    rows = []
+    for preset in args.presets:
+        options, fixture = ALL_AT_ONCE[preset]
+        ident = identify_once(preset, options, fixture, {}, 1001, 1)
+        print(json.dumps({k: v for k, v in ident.items() if k != "twin"}), flush=True)
+        bench = {"port_phase_deg": [fixture[0]] * 2, "cable_delay_ns": [fixture[1]] * 2}
+        served = CouplingMatrixFilter(**RECIPES[preset], dtype="float64", **options, bench=bench)
+        seeds = list(range(2000, 2000 + args.units))
+        agents = {"preset": CouplingMatrixFilter(**RECIPES[preset], dtype="float64")}
+        if "twin" in ident:
+            agents["twin"] = _build_filter({**ident["twin"], "dtype": "float64"})
+        for label, model in agents.items():
+            started = time.perf_counter()
+            out = tune_units(preset, model, served, fixture, seeds, args.max_steps)
+            ok = out["success"]
+            steps = out["steps"].astype(float)
+            oracle = out["oracle"].astype(float)
+            row = {"preset": preset, "model": label, "tuned": int(ok.sum()), "units": len(seeds),
+                   "moves_mean": float(steps[ok].mean()) if ok.any() else None,
+                   "moves_all_mean": float(np.where(ok, steps, args.max_steps).mean()),
+                   "oracle_mean": float(oracle.mean()),
+                   "over_oracle_median": float(statistics.median((steps[ok] / np.maximum(oracle[ok], 1)).tolist())) if ok.any() else None,
+                   "identification_moves": ident.get("moves") if label == "twin" else 0,
+                   "seconds": round(time.perf_counter() - started, 1)}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    print("\n| preset | model tuner's model | tuned | moves (mean, tuned units) | + identification moves of one unit | oracle moves | median / oracle |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        mm = f"{r['moves_mean']:.1f}" if r["moves_mean"] is not None else "-"
+        plus = f"{r['moves_mean'] + r['identification_moves']:.1f}" if r["moves_mean"] is not None and r["identification_moves"] else "-"
+        ratio = f"{r['over_oracle_median']:.2f}" if r["over_oracle_median"] is not None else "-"
+        print(f"| {r['preset']} | {r['model']} | {r['tuned']}/{r['units']} | {mm} | {plus} | {r['oracle_mean']:.1f} | {ratio} |")
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("part", choices=["identify", "tune"])
+    parser.add_argument("--presets", default="paper-4,chebyshev-6")
+    parser.add_argument("--mismatches", default="", help="comma-separated names of MISMATCHES (default all)")
+    parser.add_argument("--seeds", default="1,2,3")
+    parser.add_argument("--units", type=int, default=10)
+    parser.add_argument("--max-steps", type=int, default=40)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--sigma", type=float, default=0.6, help="starts at z* + N(0, sigma) screw units")
+    parser.add_argument("--json")
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    global SIGMA
+    SIGMA = args.sigma
+    args.presets = [p for p in args.presets.split(",") if p]
+    args.mismatches = [m for m in args.mismatches.split(",") if m]
+    args.seeds = [int(s) for s in args.seeds.split(",") if s]
+    rows = run_identify(args) if args.part == "identify" else run_tune(args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
