@@ -22,7 +22,7 @@ from tensordict import TensorDict
 from tunekit.contracts import finite_or_none
 from tunekit.env.evaluation import evaluate
 from tunekit.env.tuning_env import TuningEnv
-from tunekit.events import publish_test
+from tunekit.events import publish, publish_test, trace_payload, watched
 from tunekit.runfolder import RunFolder
 from tunekit.runs.build import Built, fingerprint
 from tunekit.runs.checkpoint import CHECKPOINT_FORMAT, env_state, rng_state
@@ -32,6 +32,7 @@ DEFAULT_EPISODES = 400  # the paper's M_train, when [train] sets no budget
 NUM_FIXED_STATES = 64  # states of the fixed Q-value set (the paper's Fig. 10b)
 FIXED_STATES_SEED_OFFSET = 7_777_777
 WALL_CLOCK_KEYS = ("seconds", "env_steps_per_s")  # the only row fields that differ between identical runs
+WATCH_SWEEP_EVERY_S = 0.25  # how often watchers (tunekit view) are shown env 0's sweep
 
 
 class StopTraining(Exception):
@@ -72,6 +73,15 @@ class TrainingLoop:
         self._stats: dict[str, Any] = {}  # the last test's success rate and mean steps, for the progress bar
         self.fixed_states = self._fixed_states()
         self.pairs = None  # tunekit.transfer.recorder.PairRecorder when [train] record_pairs > 0
+        self._last_watch = 0.0
+        if watched():
+            model = built.filter_model
+            publish("train.start", {
+                "run": str(folder.path), "recipe": recipe.name, "agent": recipe.component("agent").component.name,
+                "unit": self.unit, "total": self.total, "num_envs": int(built.env.num_envs),
+                "spec": {"passband_mhz": list(model.spec.passband_mhz), "return_loss_db": model.spec.return_loss_db},
+                "screw_names": list(model.screw_names), "screw_low": model.screw_low.tolist(),
+                "screw_high": model.screw_high.tolist()})
 
     # -- what own-loop agents read --------------------------------------------------------------
     @property
@@ -132,6 +142,8 @@ class TrainingLoop:
             finished = dones.nonzero().squeeze(1)
         if finished.numel() > 0:
             self._episode_rows(finished, extras["episode"])
+        if watched() and time.perf_counter() - self._last_watch >= WATCH_SWEEP_EVERY_S:
+            self._publish_sweep()
         if self.episodes >= self.next_test_at:
             self.test()
             self.next_test_at = (self.episodes // self.settings.eval_every_episodes + 1) * self.settings.eval_every_episodes
@@ -241,6 +253,23 @@ class TrainingLoop:
     def _write(self, row: dict[str, Any]) -> None:
         self.folder.log(row)
         self.metrics_rows += 1
+        if watched():
+            publish("train.row", row)
+
+    def _publish_sweep(self) -> None:
+        """``train.sweep``: env 0's screws and sweep now, measured again without bench effects (the
+        filter model is deterministic; the RNG is left as it was, so watching changes no result)."""
+        self._last_watch = time.perf_counter()
+        env, model = self.built.env, self.built.filter_model
+        with torch.no_grad(), torch.random.fork_rng(devices=[]):
+            screws = env.screws[:1]
+            sweep = model.measure(screws.to(model.dtype), env.units[:1])
+        trace = trace_payload(sweep.frequencies_mhz.cpu().numpy(), sweep.s11[0].cpu().numpy(),
+                              None if sweep.s21 is None else sweep.s21[0].cpu().numpy(), model.spec.passband_mhz)
+        margin = float(model.spec.margin_db(sweep)[0])
+        publish("train.sweep", {"env_steps": self.env_steps, "episodes": self.episodes, "episode_step": int(env.episode_steps[0]),
+                                "positions": screws[0].cpu().double().tolist(), "margin_db": margin,
+                                "worst_return_loss_db": float(model.spec.worst_return_loss_db(sweep)[0]), "trace": trace})
 
     def attach_progress(self, progress) -> None:
         self._progress = progress

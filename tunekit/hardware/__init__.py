@@ -19,14 +19,8 @@ from tunekit.hookspecs import hookimpl
 
 @hookimpl
 def register_hardware_backends(register):
-    from tunekit.hardware.bench import Bench
-    from tunekit.hardware.gantry_robot import GantryRobot
-    from tunekit.hardware.multi_robot import MultiRobot
-    from tunekit.hardware.scpi_vna import ScpiVna
-    from tunekit.hardware.serial_robot import SerialRobot
-
-    register(Bench, "bench")
-    register(ScpiVna, "scpi-vna")
-    register(SerialRobot, "serial-robot")
-    register(MultiRobot, "robots")
-    register(GantryRobot, "gantry-robot")
+    register("tunekit.hardware.bench:Bench", "bench")
+    register("tunekit.hardware.scpi_vna:ScpiVna", "scpi-vna")
+    register("tunekit.hardware.serial_robot:SerialRobot", "serial-robot")
+    register("tunekit.hardware.multi_robot:MultiRobot", "robots")
+    register("tunekit.hardware.gantry_robot:GantryRobot", "gantry-robot")

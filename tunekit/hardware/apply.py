@@ -53,6 +53,7 @@ from pydantic import AfterValidator, Field
 from tunekit.env.build import env_info_of
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError, unknown_name_message
+from tunekit.events import publish, trace_payload, watched
 from tunekit.hardware.errors import BenchConfigError, HardwareError
 from tunekit.hardware.journal import last_positions as journal_positions
 from tunekit.hardware.journal import plain_json, read_journal, write_touchstone
@@ -270,6 +271,15 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
         margin = float(spec.margin_db(bench.as_sweep(model.last_sweep))[0])  # float64, commanded grid
         report["start_positions"] = bench.last_positions().tolist()
         display.start(bench, model, margin, steps_done, budget)
+        if watched():
+            publish("apply.start", plain_json({
+                "run": str(run_dir), "bench": str(bench_path), "out": str(out), "agent": report["agent"],
+                "spec": report["spec"], "budget": budget, "guard_band_db": margin_db, "steps": steps_done,
+                "screw_names": list(bench.screw_names), "screw_low": bench.screw_low, "screw_high": bench.screw_high,
+                "history": report["history"], "dry_run": bench.dry_run}))
+            _publish_sweep(model, spec, step=steps_done, margin_db=margin,
+                           worst_return_loss_db=float(spec.worst_return_loss_db(bench.as_sweep(model.last_sweep))[0]),
+                           positions=bench.last_positions())
         reached = margin >= margin_db
         with display:
             for step in range(steps_done + 1, budget + 1):
@@ -295,9 +305,14 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
                 _write_report(out, {**report, "seconds": seconds_before + time.perf_counter() - started,
                                     "resume": f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"})
                 display.step(model, row)
+                if watched():
+                    _publish_sweep(model, spec, **row)
                 reached = margin >= margin_db
         verification = verify(bench, model, spec, margin_db)
         report["verification"] = verification
+        if watched():
+            _publish_sweep(model, spec, step=report["steps"], verification=True, margin_db=verification["margin_db"],
+                           worst_return_loss_db=verification["worst_return_loss_db"], positions=bench.last_positions())
         margin = verification["margin_db"]
         if bench.dry_run:
             status = "dry-run"
@@ -334,12 +349,23 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
             _write_report(out, report)
         finally:
             bench.close()
+            if watched():
+                publish("apply.end", plain_json({key: report.get(key) for key in (
+                    "status", "steps", "seconds", "margin_db", "worst_return_loss_db", "passed", "error", "resume")}
+                    | {"out": str(out)}))
     if error is not None:
         if "resume" in report:
             console.print(f"[yellow]resume with:[/] {report['resume']}", highlight=False)
         raise error
     display.finish(report)
     return ApplyResult(out, status, int(report["steps"]), float(report.get("margin_db", math.nan)), report)
+
+
+def _publish_sweep(model, spec, **fields) -> None:
+    """``apply.sweep`` for watchers: the last sweep (dB) with the step's figures."""
+    sweep = model.last_sweep
+    publish("apply.sweep", plain_json({**fields, "trace": trace_payload(sweep.frequencies_mhz, sweep.s11, sweep.s21,
+                                                                        spec.passband_mhz)}))
 
 
 def verify(bench, model, spec, margin_db: float) -> dict[str, Any]:

@@ -167,6 +167,15 @@ class GrblServer(TcpServer):
             self._advance(time.monotonic())
             return self._position.copy()
 
+    def place(self, position) -> None:
+        """The axes stand at ``position`` (machine units) from now on: another unit was mounted, its
+        screws where they are (the loopback's unit swap). Refused while a move is under way."""
+        with self._motion_lock:
+            self._advance(time.monotonic())
+            if self._queue:
+                raise RuntimeError("the robot is moving; a unit is swapped only while it stands still")
+            self._position = np.asarray(position, dtype=np.float64).reshape(self._position.shape).copy()
+
     def _planned_end(self) -> np.ndarray:
         return self._queue[-1].target.copy() if self._queue else self._position.copy()
 
