@@ -30,8 +30,9 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("env", ("tunekit.env",)),
     ("agents", ("tunekit.agents",)),
     ("runs", ("tunekit.runs",)),  # a trained run: build, checkpoint, load, the step loop
-    ("applications", ("tunekit.transfer", "tunekit.hardware")),
+    ("applications", ("tunekit.transfer", "tunekit.hardware", "tunekit.identification")),
     ("experiment", ("tunekit.experiment",)),
+    ("view", ("tunekit.view",)),  # the operator's page: reads run folders, apply and production records
     ("commands", ("tunekit.commands", "tunekit.cli", "tunekit.__main__", "tunekit.testing")),
 ]
 

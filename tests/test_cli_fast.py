@@ -96,3 +96,30 @@ def test_a_plugin_command_is_listed_and_runs(fresh_plugins, monkeypatch):
     listing = CliRunner().invoke(cli, ["--help"])
     assert "greet" in listing.output and "Say hello to WHO." in listing.output
     assert CliRunner().invoke(cli, ["greet", "filters"]).output == "hello filters\n"
+
+
+@pytest.mark.parametrize("argv", [("list", "agent"), ("plugins",), ("plugins", "--json")])
+def test_listing_agents_and_plugins_does_not_import_torch(argv):
+    # the built-ins register by "module:Class" path with torch-free parameter models (tunekit.agents.params)
+    assert modules_after(*argv) == {"code": 0, "torch": False, "plugins": True, "pydantic": True}
+
+
+def test_building_a_lazily_registered_component_imports_its_class():
+    code = ("import sys\nfrom tunekit.plugins import get_plugins\n"
+            "td3 = get_plugins().registry('agent').get('td3')\n"
+            "before = td3.loaded, 'torch' in sys.modules\n"
+            "agent = td3.build({'hidden': [8]})\n"
+            "print(before, td3.loaded, 'torch' in sys.modules, type(agent).__name__, agent.hidden)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.stdout.split("\n")[0] == "(False, False) True True TD3 [8]", out.stderr
+
+
+def test_validate_without_building_still_reports_every_table_problem(tmp_path):
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[filter]\nkind = "coupling-matrix"\npreset = "paper-4"\n[agent]\nkind = "td3"\nlr_actr = 1e-3\n')
+    result = CliRunner().invoke(cli, ["validate", str(recipe), "--no-build"])
+    assert result.exit_code == 2 and "agent.lr_actr" in result.output and "did you mean 'lr_actor'" in result.output
+    recipe.write_text('[filter]\nkind = "coupling-matrix"\npreset = "paper-4"\n[agent]\nkind = "td3"\n')
+    result = CliRunner().invoke(cli, ["validate", str(recipe), "--no-build"])
+    assert result.exit_code == 0 and "components not built (--no-build)" in result.output

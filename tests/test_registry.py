@@ -124,3 +124,62 @@ def test_build_passes_runtime_arguments_the_class_accepts():
     component = registry.add(Cavity, "cavity", "tunekit")
     built = component.build({"q_unloaded": 500.0}, device="cuda", unrelated=1)
     assert (built.q_unloaded, built.device) == (500.0, "cuda")
+
+
+# -- lazy registration: "module:Class" with the declared model ---------------------------------------
+
+class LazyParams(ComponentParams):
+    """Parameters of a lazily registered cavity."""
+
+    gap_mm: float = Field(1.0, gt=0, description="gap")
+
+
+class LazyCavity:
+    """A cavity registered by path.
+
+    More text.
+    """
+
+    Params = LazyParams
+
+    def __init__(self, **params):
+        self.params = validate_params(LazyParams, params, "filter")
+
+
+class OtherParams(ComponentParams):
+    gap_mm: float = 2.0
+
+
+def test_a_component_registered_by_path_is_imported_only_when_built():
+    registry = Registry("filter")
+    component = registry.add(f"{__name__}:LazyCavity", "lazy", "me", params=LazyParams)
+    assert not component.loaded
+    assert component.params is LazyParams and component.description == "A cavity registered by path."
+    assert not component.loaded  # params and description came without importing
+    built = component.build({"gap_mm": 3.0})
+    assert component.loaded and isinstance(built, LazyCavity) and built.params.gap_mm == 3.0
+
+
+def test_a_path_registration_without_params_derives_them_from_the_class():
+    component = Registry("filter").add(f"{__name__}:Cavity", "cavity", "me")
+    assert set(component.params.model_fields) == set(params_model(Cavity).model_fields)
+    assert component.loaded
+
+
+def test_a_path_registration_whose_model_is_not_the_classes_is_refused_when_loaded():
+    component = Registry("filter").add(f"{__name__}:LazyCavity", "lazy", "me", params=OtherParams)
+    with pytest.raises(TunekitError, match="registered with params=OtherParams.*takes LazyParams"):
+        component.cls
+
+
+@pytest.mark.parametrize("target, message", [
+    ("not a path", "not a class or a 'module:Class' path"),
+    ("tunekit_no_such_module:Thing", "does not import"),
+    (f"{__name__}:NoSuchClass", "has no 'NoSuchClass'"),
+    (f"{__name__}:validate_params", "is not a class"),
+])
+def test_a_bad_path_is_named(target, message):
+    registry = Registry("filter")
+    with pytest.raises(TunekitError, match=message):
+        component = registry.add(target, "thing", "me")
+        component.cls

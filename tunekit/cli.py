@@ -16,6 +16,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from tunekit.errors import TunekitError
+from tunekit.commands.view import view_options  # click options only: light for --help
 from tunekit.safety import redact_text
 
 console = Console()
@@ -51,11 +52,13 @@ BUILTIN_COMMANDS = {
     "dataset": "tunekit.commands.data:dataset",
     "diagnose": "tunekit.commands.diagnose:diagnose_command",
     "eval": "tunekit.experiment.commands:eval_command",
+    "identify": "tunekit.commands.identify:identify_command",
     "new-plugin": "tunekit.commands.new_plugin:new_plugin",
     "response": "tunekit.commands.response:response_command",
     "schema": "tunekit.commands.schema:schema",
     "surrogate": "tunekit.commands.data:surrogate",
     "transfer": "tunekit.commands.transfer:transfer",
+    "view": "tunekit.commands.view:view_command",
 }
 
 
@@ -137,18 +140,24 @@ def load_command_recipe(recipe: str, overrides: tuple[str, ...]):
 @click.argument("recipe", type=click.Path(dir_okay=False))
 @click.argument("overrides", nargs=-1)
 @click.option("--device", help="torch device to build on (default the recipe's, or cpu where it is absent)")
-def validate(recipe, overrides, device):
+@click.option("--no-build", is_flag=True, help="check the tables only (keys, types, ranges, kinds, how parameters fit "
+              "together); skip building the components, which imports torch")
+def validate(recipe, overrides, device, no_build):
     """Check RECIPE (and dotted key=value OVERRIDES): the preflight of 'tunekit run', building every
     component (observation fit, env, agent networks) without training."""
-    from tunekit.experiment.preflight import preflight
-    from tunekit.experiment.runner import resolve_device
-
     loaded = load_command_recipe(recipe, overrides)
-    if loaded.has("hardware") and not loaded.has("filter"):
+    # --no-build skips what only building checks: the observation's fit, the env, the agent's networks
+    # and a bench's instruments (all of which import torch)
+    if no_build:
+        pass
+    elif loaded.has("hardware") and not loaded.has("filter"):
         # a bench file (tunekit apply --bench): build the bench, its VNA and robot (nothing connects), which
         # checks what the tables alone cannot (soft limits within the robot's travel, axes, screw names)
         loaded.build("hardware")
     elif not loaded.has("transfer"):  # a transfer recipe is built against its source run by 'tunekit transfer'
+        from tunekit.experiment.preflight import preflight
+        from tunekit.experiment.runner import resolve_device
+
         wanted = device or loaded.device
         try:
             wanted = resolve_device(wanted)
@@ -165,7 +174,8 @@ def validate(recipe, overrides, device):
         weight = f" (weight {spec.weight:g})" if spec.weight is not None else ""
         table.add_row(path, spec.component.name + weight, spec.component.owner)
     console.print(table)
-    console.print(f"seed {loaded.seed}, device {loaded.device}")
+    console.print(f"seed {loaded.seed}, device {loaded.device}"
+                  + ("; components not built (--no-build)" if no_build else ""))
 
 
 @cli.command()
@@ -176,20 +186,24 @@ def validate(recipe, overrides, device):
               help="where new run folders go")
 @click.option("--resume", "resume_dir", type=click.Path(file_okay=False), help="continue this interrupted run")
 @click.option("--device", help="torch device (cpu, cuda, cuda:1); overrides the recipe's")
-def run(recipe, overrides, out, runs_root, resume_dir, device):
+@view_options
+def run(recipe, overrides, out, runs_root, resume_dir, device, view, view_host, view_port):
     """Train and evaluate RECIPE, writing a run folder."""
+    from tunekit.commands.view import watched_by_page
     from tunekit.experiment import runner
 
     if resume_dir:
         if recipe or overrides:
             raise click.UsageError("--resume continues a run with its own recipe; give no RECIPE or overrides")
         loaded_plugins()
-        result = runner.resume(resume_dir, device=device, console=err_console)
+        with watched_by_page(view, view_host, view_port, err_console):
+            result = runner.resume(resume_dir, device=device, console=err_console)
     else:
         if not recipe:
             raise click.UsageError("give a RECIPE file, or --resume RUN_DIR")
         loaded = load_command_recipe(recipe, overrides)
-        result = runner.run(loaded, out=out, runs_root=runs_root, device=device, console=err_console)
+        with watched_by_page(view, view_host, view_port, err_console):
+            result = runner.run(loaded, out=out, runs_root=runs_root, device=device, console=err_console)
     print_summary(result.summary, result.folder.path)
 
 

@@ -4,6 +4,11 @@ Every hook receives one ``register(cls, name)`` callable. Built-in components re
 very same hooks (see ``tunekit.plugins.BUILTIN_PLUGINS``). A hook implementation may take fewer
 arguments than its spec, so specs can grow without breaking plugins.
 
+``register("module:Class", name, params=Model)`` registers a class without importing it: its module
+is imported when the component is built, so a plugin whose classes need torch keeps ``tunekit list``
+and ``tunekit validate --no-build`` fast by declaring ``Model`` (the class's ``Params``) in a module
+that does not import torch.
+
 Example plugin module::
 
     from tunekit import hookimpl

@@ -4,9 +4,12 @@ Built-in components register through exactly the hooks a third-party plugin impl
 in ``BUILTIN_PLUGINS`` are registered with the plugin manager like any entry point of group
 ``tunekit``. Set ``TUNEKIT_DISABLE_PLUGIN_AUTOLOAD=1`` to load only the built-ins (tests do).
 
-The built-in modules (which import torch) are registered when the registries are first built, not
-when ``Plugins`` is made: listing and adding plugin commands (``tunekit --help``) imports only the
-third-party plugin modules, which should therefore import their heavy modules inside the hooks.
+The built-in modules are registered when the registries are first built, not when ``Plugins`` is
+made: listing and adding plugin commands (``tunekit --help``) imports only the third-party plugin
+modules, which should therefore import their heavy modules inside the hooks. The built-ins register
+their classes by ``"module:Class"`` path with torch-free parameter models (``tunekit.registry``), so
+building the registries imports no torch either: ``tunekit list``, ``plugins``, ``schema`` and
+``validate --no-build`` answer without it.
 
 A plugin that fails to import, or whose hook raises, is recorded in ``failures`` with its
 distribution name; the other plugins load as usual.
@@ -211,12 +214,13 @@ class Plugins:
         return out
 
 
-def _register_into(registry: Registry, owner: str, cls, name: str | None = None) -> None:
+def _register_into(registry: Registry, owner: str, cls, name: str | None = None, *, params=None) -> None:
+    """``register(cls, name)``; ``register("module:Class", name, params=Model)`` imports the class when it is built."""
     if name is None:
-        name = getattr(cls, "name", None)
+        name = getattr(cls, "name", None) if not isinstance(cls, str) else None
         if not isinstance(name, str):
             raise PluginError(f"plugin {owner!r}: register({cls!r}) needs a name: register(cls, 'my-name')")
-    registry.add(cls, name, owner)
+    registry.add(cls, name, owner, params=params)
 
 
 def _describe(exc: BaseException) -> str:

@@ -562,12 +562,11 @@ def validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, p
         return None
     # a component may check how its parameters fit together: check_params(params) -> problems,
     # each "kind.key: message" or a plain message about the whole table
-    check = getattr(component.cls, "check_params", None)
-    if callable(check):
-        try:
-            found = check(params) or []
-        except TunekitError as exc:
-            found = [str(exc)]
+    try:
+        found = component.check_params(params)
+    except TunekitError as exc:
+        found = [str(exc)]
+    if found:
         for message in found:
             head, sep, rest = str(message).partition(": ")
             if sep and head.startswith(f"{kind}.") and " " not in head:

@@ -12,6 +12,14 @@ parameters are declared once, in one of two ways:
 
 Either way ``tunekit list``, ``tunekit schema`` and recipe validation read the same model.
 
+A component may be registered lazily, by the ``"module:Class"`` path of its class, with its
+declared parameter model beside it (``register("pkg.models:Cavity", "cavity", params=CavityParams)``):
+the class's module is then imported only when the component is built (or its class asked for), so
+``tunekit list``, ``tunekit validate --no-build`` and ``tunekit schema`` never import what the
+implementation needs (torch) when the parameter model lives in a module that does not. Its
+description is the class docstring's first paragraph, read from the module's source without
+importing it; checks of how parameters fit together (``check_params``) then live on the model.
+
 Parameters named in ``RUNTIME_PARAMETERS`` (the torch device) are supplied by the runner, never by
 the recipe.
 """
@@ -21,7 +29,6 @@ from __future__ import annotations
 import inspect
 import re
 import typing
-from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import pydantic
@@ -41,28 +48,77 @@ KINDS = {
 }
 
 
-@dataclass(frozen=True)
 class Component:
     """A registered component class.
 
     Attributes:
         kind: registry it lives in (``filter``, ``reward``, ...).
         name: the ``kind = "..."`` value a recipe uses.
-        cls: the class.
-        params: pydantic model of its recipe parameters.
         owner: plugin that registered it (distribution name, or ``tunekit`` for built-ins).
+        target: ``"module:Class"``, where the class lives.
     """
 
-    kind: str
-    name: str
-    cls: type
-    params: type[BaseModel]
-    owner: str
+    def __init__(self, kind: str, name: str, owner: str, *, cls: type | None = None, target: str | None = None,
+                 params: type[BaseModel] | None = None):
+        if (cls is None) == (target is None):
+            raise ValueError("give a component's class or its 'module:Class' target, not both or neither")
+        self.kind, self.name, self.owner = kind, name, owner
+        self.target = target or f"{cls.__module__}:{cls.__qualname__}"
+        self._cls = cls
+        self._declared = params  # the model given at lazy registration (None: the class's own)
+        self._params = params if params is not None else (params_model(cls) if cls is not None else None)
+
+    def __repr__(self) -> str:
+        return f"Component({self.kind!r}, {self.name!r}, {self.target!r}, owner={self.owner!r})"
+
+    @property
+    def loaded(self) -> bool:
+        """Whether the class has been imported (a lazily registered one is, once built)."""
+        return self._cls is not None
+
+    @property
+    def cls(self) -> type:
+        """The class, its module imported on first use."""
+        if self._cls is None:
+            cls = _import_target(self.target, f"{self.owner!r}'s {KINDS.get(self.kind, self.kind)} {self.name!r}")
+            if self._declared is not None:
+                own = params_model(cls)
+                if own is not self._declared:
+                    raise TunekitError(
+                        f"plugin {self.owner!r}: {self.kind} {self.name!r} was registered with params="
+                        f"{self._declared.__qualname__}, but {self.target} takes {own.__qualname__}; set "
+                        f"{cls.__qualname__}.Params = {self._declared.__qualname__} so the recipe is validated by the "
+                        "model the class is built with")
+                check = getattr(cls, "check_params", None)
+                if check is not None and check != getattr(self._declared, "check_params", None):
+                    raise TunekitError(
+                        f"plugin {self.owner!r}: {self.target} has check_params, which a lazily registered component "
+                        f"keeps on its params model ({self._declared.__qualname__}.check_params) so that validation "
+                        "runs it without importing the class")
+            self._cls = cls
+        return self._cls
+
+    @property
+    def params(self) -> type[BaseModel]:
+        """The pydantic model of its recipe parameters (a lazy one without a declared model imports the class)."""
+        if self._params is None:
+            self._params = params_model(self.cls)
+        return self._params
+
+    def check_params(self, params: BaseModel) -> list[str]:
+        """Problems with how ``params`` fit together (``check_params`` of the model, else of the class)."""
+        check = getattr(self.params, "check_params", None)
+        if check is None and self._declared is None:
+            check = getattr(self.cls, "check_params", None)
+        return list(check(params) or []) if callable(check) else []
 
     @property
     def description(self) -> str:
-        doc = inspect.getdoc(self.cls) or ""
-        return doc.strip().split("\n\n")[0].replace("\n", " ")
+        """The first paragraph of the class docstring (read from source for a class not yet imported)."""
+        doc = inspect.getdoc(self._cls) if self._cls is not None else _source_docstring(self.target)
+        if doc is None:
+            doc = inspect.getdoc(self.cls)
+        return (doc or "").strip().split("\n\n")[0].replace("\n", " ")
 
     def build(self, params: BaseModel | dict[str, Any], **runtime: Any):
         """Instantiate with validated ``params`` plus the runtime arguments the class accepts."""
@@ -72,6 +128,52 @@ class Component:
         accepted = inspect.signature(self.cls.__init__).parameters
         kwargs.update({k: v for k, v in runtime.items() if k in accepted})
         return self.cls(**kwargs)
+
+
+_TARGET = re.compile(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*")
+
+
+def _import_target(target: str, what: str) -> type:
+    import importlib
+
+    module_name, _, qualname = target.partition(":")
+    try:
+        obj: Any = importlib.import_module(module_name)
+        for part in qualname.split("."):
+            obj = getattr(obj, part)
+    except ImportError as exc:
+        raise TunekitError(f"{what}: its module {module_name!r} does not import ({type(exc).__name__}: {exc})") from exc
+    except AttributeError:
+        raise TunekitError(f"{what}: module {module_name!r} has no {qualname!r} (registered as {target!r})") from None
+    if not inspect.isclass(obj):
+        raise TunekitError(f"{what}: {target!r} is not a class, got {obj!r}")
+    return obj
+
+
+_DOCSTRINGS: dict[str, str | None] = {}
+
+
+def _source_docstring(target: str) -> str | None:
+    """The docstring of the class ``target`` from its module's source, not importing the module (None if not found)."""
+    if target not in _DOCSTRINGS:
+        import ast
+        import importlib.util
+
+        module_name, _, qualname = target.partition(":")
+        doc = None
+        try:
+            spec = importlib.util.find_spec(module_name)
+            origin = spec.origin if spec is not None else None
+            if origin and origin.endswith(".py"):
+                with open(origin, encoding="utf-8") as handle:
+                    node: Any = ast.parse(handle.read())
+                for part in qualname.split("."):
+                    node = next(n for n in node.body if isinstance(n, ast.ClassDef) and n.name == part)
+                doc = ast.get_docstring(node)
+        except (ImportError, OSError, SyntaxError, StopIteration, ValueError):
+            doc = None
+        _DOCSTRINGS[target] = doc
+    return _DOCSTRINGS[target]
 
 
 # inf and NaN are refused (a learning rate, a weight, a limit at inf switches a check off); a
@@ -150,22 +252,41 @@ class Registry:
         self._components: dict[str, Component] = {}
         self.notes: list[str] = []  # e.g. plugins that failed to load, shown with unknown names
 
-    def add(self, cls: type, name: str, owner: str) -> Component:
-        """Register ``cls`` as ``name``; a name already taken is an error naming both owners."""
+    def add(self, cls: type | str, name: str, owner: str, params: type[BaseModel] | None = None) -> Component:
+        """Register ``cls`` as ``name``; a name already taken is an error naming both owners.
+
+        ``cls`` is the class, or ``"module:Class"`` to import it only when it is built; ``params`` is
+        then its declared parameter model (without it, asking for the parameters imports the class).
+        """
         if not isinstance(name, str) or not re.fullmatch(r"[a-z0-9][a-z0-9._-]*", name):
             raise TunekitError(
                 f"plugin {owner!r}: {self.label} name {name!r} is not valid; use lower-case letters, digits, '-', '_' or '.'"
             )
-        if not inspect.isclass(cls):
+        if isinstance(cls, str):
+            if not _TARGET.fullmatch(cls):
+                raise TunekitError(f"plugin {owner!r}: {self.label} {name!r} is registered as {cls!r}, which is not a "
+                                   "class or a 'module:Class' path (e.g. 'my_plugin.models:Cavity')")
+        elif not inspect.isclass(cls):
             raise TunekitError(f"plugin {owner!r}: {self.label} {name!r} must be registered as a class, got {cls!r}")
+        if params is not None:
+            if isinstance(cls, str):
+                if not (inspect.isclass(params) and issubclass(params, BaseModel)) or params.model_config.get("extra") != "forbid":
+                    raise TunekitError(f"plugin {owner!r}: {self.label} {name!r}: params must be a "
+                                       f"tunekit.registry.ComponentParams subclass, got {params!r}")
+            else:
+                raise TunekitError(f"plugin {owner!r}: {self.label} {name!r}: params= goes with a 'module:Class' "
+                                   "registration; a class registered directly declares its model as its Params attribute")
+        target = cls if isinstance(cls, str) else f"{cls.__module__}:{cls.__qualname__}"
         if name in self._components:
             first = self._components[name]
             raise DuplicateComponentError(
-                f"{self.label} {name!r} is registered twice: by {first.owner!r} ({first.cls.__module__}."
-                f"{first.cls.__qualname__}) and by {owner!r} ({cls.__module__}.{cls.__qualname__}); "
-                "rename one of them or uninstall one of the plugins"
+                f"{self.label} {name!r} is registered twice: by {first.owner!r} ({first.target.replace(':', '.')}) "
+                f"and by {owner!r} ({target.replace(':', '.')}); rename one of them or uninstall one of the plugins"
             )
-        component = Component(self.kind, name, cls, params_model(cls), owner)
+        if isinstance(cls, str):
+            component = Component(self.kind, name, owner, target=cls, params=params)
+        else:
+            component = Component(self.kind, name, owner, cls=cls)
         self._components[name] = component
         return component
 

@@ -19,7 +19,11 @@ def test_sample_save_load_gives_back_the_measured_arrays(tmp_path):
     model = easy_recipe().build("filter")
     units = model.units(torch.tensor([0]))
     expected = uniform_screws(model.screw_low.double().numpy(), model.screw_high.double().numpy(), 3, 0, 150, 64)
-    sweep = model.measure(torch.as_tensor(expected, dtype=model.dtype), units.expand(150))
+    # measured in the sampler's chunks of 64: the last 22 take the small-batch response path, which
+    # agrees with the large-batch one to float tolerance, not bit for bit
+    screws = torch.as_tensor(expected, dtype=model.dtype)
+    parts = [model.measure(screws[i:i + 64], units.expand(len(screws[i:i + 64]))) for i in range(0, 150, 64)]
+    sweep = type(parts[0])(parts[0].frequencies_mhz, torch.cat([p.s11 for p in parts]), torch.cat([p.s21 for p in parts]))
 
     assert data.num_pairs == 150 and data.screws.shape == (150, 2)
     np.testing.assert_array_equal(data.screws, expected)

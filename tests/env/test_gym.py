@@ -115,13 +115,37 @@ def test_vector_env_is_the_batched_env_with_final_observations_in_infos(parts):
     core = TuningEnv(model, obs, rewards, settings, seed=2)
     vec = TuningVectorEnv(env=TuningEnv(model, obs, rewards, settings, seed=2))
     v_obs, _ = vec.reset()
-    assert np.allclose(v_obs, core.get_observations()["policy"].numpy())
+    # 4 units step their physics on the small-batch (numpy) path, the core on torch's: equal to float tolerance
+    close = {"rtol": 1e-4, "atol": 1e-4}
+    assert np.allclose(v_obs, core.get_observations()["policy"].numpy(), **close)
     actions = np.full((4, model.num_screws), 0.5, np.float32)
     for step in range(3):
         v_obs, v_reward, v_term, v_trunc, infos = vec.step(actions)
         c_obs, c_reward, _, extras = core.step(torch.as_tensor(actions))
-        assert np.allclose(v_obs, c_obs["policy"].numpy()) and np.allclose(v_reward, c_reward.numpy())
+        assert np.allclose(v_obs, c_obs["policy"].numpy(), **close) and np.allclose(v_reward, c_reward.numpy(), **close)
     assert v_trunc.all() and infos["_final_obs"].all()
     final = np.stack(list(infos["final_obs"]))
-    assert np.allclose(final, extras["final_observation"]["policy"].numpy())
+    assert np.allclose(final, extras["final_observation"]["policy"].numpy(), **close)
     assert infos["final_info"]["steps"].tolist() == [3] * 4
+
+
+def test_a_single_env_steps_like_the_batched_physics_path(monkeypatch):
+    # gym.make's one env takes the small-batch response path; with it switched off (every state on
+    # the torch blocks of a 1,024-env batch) the episode is the same to float tolerance
+    from tunekit.filters import response as module
+
+    def episode():
+        env = gymnasium.make("tunekit/CouplingMatrix-paper-4-v0")
+        obs, _ = env.reset(seed=3)
+        rng = np.random.default_rng(0)
+        seen = [obs]
+        for _ in range(12):
+            obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+            seen += [obs, np.array([reward]), info["s11_db"]]
+        return seen
+
+    small = episode()
+    monkeypatch.setattr(module, "SMALL_BATCH_STATES", 0)
+    batched = episode()
+    for a, b in zip(small, batched, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)

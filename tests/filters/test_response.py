@@ -158,3 +158,46 @@ def test_repeated_eigenvalues_and_exact_lossless_poles_stay_exact():
     odd = torch.as_tensor(chebyshev_chain_matrix(7, 20.0))
     s = response(odd, torch.tensor([0.0], dtype=torch.float64))
     assert s.s11.abs().item() < 1e-6 and abs(s.s21.abs().item() - 1) < 1e-12
+
+
+@pytest.mark.parametrize("dtype, tolerance", [(torch.float64, 1e-10), (torch.float32, 2e-4)])
+@pytest.mark.parametrize("loss", [0.0, 0.013, "per-state"])
+def test_the_small_batch_path_equals_the_batched_path(dtype, tolerance, loss, monkeypatch):
+    # a few CPU states take the numpy twin of the fast path; more take the torch blocks: same numbers
+    from tunekit.filters import response as module
+
+    calls = []
+    twin = module._fast_block_numpy
+    monkeypatch.setattr(module, "_fast_block_numpy", lambda *args: calls.append(len(args[0])) or twin(*args))
+
+    n = module.SMALL_BATCH_STATES + 8
+    for order in (1, 2, 4, 8):
+        m = random_matrices(n, order, seed=20 + order, dtype=dtype)
+        g = torch.linspace(0.0, 0.05, n, dtype=dtype) if loss == "per-state" else loss
+        lam = LAM.to(dtype)
+        batched = response(m, lam, g)
+        with module.small_batches():
+            small = [response(m[i:i + 5], lam, g[i:i + 5] if loss == "per-state" else g) for i in range(0, n, 5)]
+            assert torch.equal(response(m, lam, g).s11, batched.s11)  # above SMALL_BATCH_STATES: the torch blocks
+        assert calls[-8:] == [5] * 8  # each chunk of 5 took the numpy twin, the whole batch did not
+        for name, whole in zip(("s11", "s21", "s22"), batched):
+            parts = torch.cat([getattr(s, name) for s in small])
+            assert (parts - whole).abs().max() < tolerance, (name, order)
+        flat_loss = torch.as_tensor(g, dtype=dtype).expand(n)
+        for a, b in zip(module._fast_block_numpy(m[:3], lam, flat_loss[:3]), module._fast_block(m[:3], lam, flat_loss[:3])):
+            assert a.dtype == b.dtype and (a - b).abs().max() < tolerance
+
+
+def test_the_small_batch_path_hands_repeated_eigenvalues_to_the_direct_solve():
+    m = torch.zeros(2, 4, 4, dtype=torch.float64)
+    m[:, 0, 1:3] = m[:, 1:3, 0] = torch.tensor([0.6, 0.4], dtype=torch.float64)
+    m[:, 3, 1:3] = m[:, 1:3, 3] = torch.tensor([0.5, -0.3], dtype=torch.float64)
+    m[:, 1, 1] = m[:, 2, 2] = 0.25
+    m[1, 2, 2] = 0.7  # the second state has distinct eigenvalues
+    from tunekit.filters.response import small_batches
+
+    with small_batches():
+        fast = response(m, LAM, 0.01, method="fast")
+    direct = response(m, LAM, 0.01, method="direct")
+    for a, b in zip(fast, direct):
+        assert (a - b).abs().max() < 1e-12

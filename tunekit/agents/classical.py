@@ -17,13 +17,14 @@ from __future__ import annotations
 from abc import abstractmethod
 
 import math
-from typing import Annotated, Literal
+from typing import Any
 
 import torch
-from pydantic import Field
 from tensordict import TensorDict
 
 from tunekit.agents.base import Agent, EnvInfo
+from tunekit.agents.params import CoordinateSearchParams, RandomSearchParams
+from tunekit.registry import validate_params
 
 # A move that changes nothing measurable, dB: the env refused it (screw limit).
 _UNCHANGED_DB = 1e-7
@@ -148,31 +149,16 @@ class CoordinateSearch(_MeasuredSearch):
     the search sits in a local optimum that fails the spec; it then starts over at ``initial_move``.
     """
 
-    def __init__(
-        self,
-        initial_move: Annotated[float, Field(gt=0, description=(
-            "first probe of every screw, action units (1.0 = one full step_size)"))] = 1.0,
-        max_move: Annotated[float, Field(gt=0, description=(
-            "largest probe, action units; above 1.0 a probe takes several steps"))] = 1.0,
-        expand: Annotated[float, Field(ge=1.0, description=(
-            "factor on ``h_k`` after a probe that improved the margin"))] = 1.5,
-        shrink: Annotated[float, Field(gt=0, lt=1, description=(
-            "factor on ``h_k`` when a screw's visit ends (both ways failed or a run ended)"))] = 0.5,
-        min_move: Annotated[float, Field(gt=0, description=(
-            "probes below this, action units, are not worth a measurement"))] = 0.05,
-        objective: Annotated[Literal["soft-worst", "worst"], Field(description=(
-            "what is maximised: ``worst`` in-band margin (``margin_db``), or ``soft-worst``, its log-sum-exp "
-            "smoothing over the passband (needs the env's passband; falls back to worst)"))] = "soft-worst",
-        temperature_db: Annotated[float, Field(gt=0, description=(
-            "log-sum-exp temperature of ``soft-worst``, dB"))] = 1.0,
-        device: str = "cpu",
-    ):
-        super().__init__(objective, temperature_db, device)
-        self.initial_move = initial_move
-        self.max_move = max(max_move, initial_move)
-        self.expand = expand
-        self.shrink = shrink
-        self.min_move = min_move
+    Params = CoordinateSearchParams
+
+    def __init__(self, *, device: str = "cpu", **params: Any):
+        p = validate_params(CoordinateSearchParams, params, "agent")
+        super().__init__(p.objective, p.temperature_db, device)
+        self.initial_move = p.initial_move
+        self.max_move = max(p.max_move, p.initial_move)
+        self.expand = p.expand
+        self.shrink = p.shrink
+        self.min_move = p.min_move
 
     def _setup_search(self, n: int, m: int) -> None:
         self._screw = torch.zeros(n, dtype=torch.long, device=self.device)
@@ -228,20 +214,13 @@ class RandomSearch(_MeasuredSearch):
     makes it random search rather than an evolution strategy.
     """
 
-    def __init__(
-        self,
-        mode: Annotated[Literal["walk", "keep-best"], Field(description="``walk`` or ``keep-best``")] = "keep-best",
-        radius: Annotated[float, Field(gt=0, description=(
-            "largest probe per screw, action units (``keep-best``)"))] = 0.5,
-        objective: Annotated[Literal["soft-worst", "worst"], Field(description=(
-            "``worst`` in-band margin or its ``soft-worst`` smoothing (see coordinate-search)"))] = "soft-worst",
-        temperature_db: Annotated[float, Field(gt=0, description=(
-            "log-sum-exp temperature of ``soft-worst``, dB"))] = 1.0,
-        device: str = "cpu",
-    ):
-        super().__init__(objective, temperature_db, device)
-        self.mode = mode
-        self.radius = radius
+    Params = RandomSearchParams
+
+    def __init__(self, *, device: str = "cpu", **params: Any):
+        p = validate_params(RandomSearchParams, params, "agent")
+        super().__init__(p.objective, p.temperature_db, device)
+        self.mode = p.mode
+        self.radius = p.radius
 
     def act(self, observations: TensorDict, explore: bool = False) -> torch.Tensor:
         if self.mode == "walk":

@@ -26,18 +26,18 @@ Acting (tests, ``tunekit eval``, ``tunekit apply``): the student's move, clipped
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import torch
-from pydantic import Field
 from tensordict import TensorDict
 
 from tunekit.agents.base import Agent, EnvInfo, check_checkpoint, env_info_summary
 from tunekit.agents.networks import adam_options, mlp
 from tunekit.agents.normalization import RunningNormalizer
+from tunekit.agents.params import DAggerParams
 from tunekit.agents.replay import ReplayBuffer
 from tunekit.errors import TunekitError
-from tunekit.settings import LayerWidths
+from tunekit.registry import validate_params
 
 LOG_EVERY_STEPS = 50  # vector steps between logged losses (each log syncs a GPU once)
 
@@ -45,47 +45,21 @@ LOG_EVERY_STEPS = 50  # vector steps between logged losses (each log syncs a GPU
 class DAgger(Agent):
     """A student policy on the measured sweep, trained by DAgger on the z*-aware oracle's moves.
 
-    Args:
-        hidden_dims: widths of the student's hidden layers.
-        activation: activation after each hidden layer (relu, elu, tanh, ...).
-        learning_rate: Adam learning rate.
-        weight_decay: Adam's L2 penalty.
-        batch_size: states per gradient step.
-        updates_per_step: gradient steps after each vector env step.
-        replay_size: labelled states kept (the most recent; each is one observation and one move).
-        learning_starts: labelled states collected before the first gradient step.
-        beta_start: probability that the teacher's move is made, at the start of training.
-        beta_end: the same, after ``beta_decay_env_steps``.
-        beta_decay_env_steps: env steps over which beta falls linearly from start to end.
-        loss: ``mse`` or ``huber`` (delta 0.1 action units) against the teacher's move.
-        obs_normalization: normalise the observation by running statistics of the collected states.
+    Keyword parameters: the fields of ``DAggerParams`` (``tunekit list agent`` shows them).
     """
 
-    def __init__(
-        self,
-        hidden_dims: LayerWidths = (512, 256),
-        activation: str = "elu",
-        learning_rate: Annotated[float, Field(gt=0)] = 1e-3,
-        weight_decay: Annotated[float, Field(ge=0)] = 0.0,
-        batch_size: Annotated[int, Field(ge=1)] = 512,
-        updates_per_step: Annotated[int, Field(ge=1, le=64)] = 1,
-        replay_size: Annotated[int, Field(ge=1)] = 50_000,
-        learning_starts: Annotated[int, Field(ge=1)] = 2048,
-        beta_start: Annotated[float, Field(ge=0, le=1)] = 1.0,
-        beta_end: Annotated[float, Field(ge=0, le=1)] = 0.0,
-        beta_decay_env_steps: Annotated[int, Field(ge=0)] = 100_000,
-        loss: Literal["mse", "huber"] = "mse",
-        obs_normalization: bool = True,
-        device: str = "cpu",
-    ):
-        self.hidden_dims = list(hidden_dims)
-        self.activation = activation
-        self.learning_rate, self.weight_decay = learning_rate, weight_decay
-        self.batch_size, self.updates_per_step = batch_size, updates_per_step
-        self.replay_size, self.learning_starts = replay_size, learning_starts
-        self.beta_start, self.beta_end, self.beta_decay_env_steps = beta_start, beta_end, beta_decay_env_steps
-        self.loss = loss
-        self.obs_normalization = obs_normalization
+    Params = DAggerParams
+
+    def __init__(self, *, device: str = "cpu", **params: Any):
+        p = validate_params(DAggerParams, params, "agent")
+        self.hidden_dims = list(p.hidden_dims)
+        self.activation = p.activation
+        self.learning_rate, self.weight_decay = p.learning_rate, p.weight_decay
+        self.batch_size, self.updates_per_step = p.batch_size, p.updates_per_step
+        self.replay_size, self.learning_starts = p.replay_size, p.learning_starts
+        self.beta_start, self.beta_end, self.beta_decay_env_steps = p.beta_start, p.beta_end, p.beta_decay_env_steps
+        self.loss = p.loss
+        self.obs_normalization = p.obs_normalization
         self.device = torch.device(device)
         self.env_steps = 0
         self.updates = 0

@@ -27,12 +27,9 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from tunekit.agents.off_policy import OffPolicyAgent, OffPolicyParams
+from tunekit.agents.off_policy import OffPolicyAgent
+from tunekit.agents.params import DDPGParams
 from tunekit.agents.networks import soft_update
-
-
-class DDPGParams(OffPolicyParams):
-    """DDPG's parameters: the off-policy ones, with the paper's defaults (section 4.1, Table A1)."""
 
 
 class DDPG(OffPolicyAgent):

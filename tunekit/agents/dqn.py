@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import copy
 import itertools
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import torch
-from pydantic import Field
 from tensordict import TensorDict
 from torch import nn
 
@@ -26,9 +25,10 @@ from tunekit.agents.base import Agent, EnvInfo, check_checkpoint, env_info_summa
 from tunekit.agents.networks import mlp, soft_update
 from tunekit.agents.noise import LinearSchedule
 from tunekit.agents.normalization import RunningNormalizer
+from tunekit.agents.params import DQNParams
 from tunekit.agents.replay import ReplayBuffer, UpdateRatio
 from tunekit.errors import TunekitError
-from tunekit.settings import LayerWidths
+from tunekit.registry import validate_params
 
 MAX_ACTIONS = 4096
 
@@ -65,55 +65,25 @@ def move_table(num_screws: int, moves: list[float], action_set: str) -> torch.Te
 class DQN(Agent):
     """Double DQN with a target network and epsilon-greedy exploration over discretised screw moves."""
 
+    Params = DQNParams
 
-    def __init__(
-        self,
-        action_set: Annotated[Literal["single-screw", "grid"], Field(description=(
-            "``single-screw`` (no-op or one screw by +-move: 2m+1 actions per magnitude) or ``grid`` (every screw by "
-            "one of {0, +-moves} at once)"))] = "single-screw",
-        moves: Annotated[list[Annotated[float, Field(gt=0, le=1)]], Field(min_length=1, description=(
-            "move magnitudes in action units (1.0 = one full step_size), each in (0, 1]"))] = [1.0],
-        hidden: Annotated[LayerWidths, Field(description="widths of the Q network's hidden layers")] = (128, 128),
-        activation: Annotated[str, Field(description="activation of the hidden layers")] = "relu",
-        learning_rate: Annotated[float, Field(gt=0, description="Adam learning rate")] = 5e-4,
-        gamma: Annotated[float, Field(ge=0, lt=1, description="discount factor")] = 0.95,
-        buffer_size: Annotated[int, Field(ge=1, description="replay capacity, transitions")] = 100_000,
-        batch_size: Annotated[int, Field(ge=1, description="transitions per gradient update")] = 256,
-        learning_starts: Annotated[int, Field(ge=0, description=(
-            "transitions collected before the first update"))] = 1_000,
-        updates_per_step: Annotated[float, Field(ge=0, description=(
-            "gradient updates per stored transition (update-to-data ratio; fractions carry over)"))] = 0.25,
-        tau: Annotated[float, Field(gt=0, le=1, description=(
-            "Polyak factor of the target network after every update (1.0 = hard copy)"))] = 0.005,
-        epsilon_start: Annotated[float, Field(ge=0, le=1, description="exploration rate at frame 0")] = 1.0,
-        epsilon_end: Annotated[float, Field(ge=0, le=1, description=(
-            "exploration rate after ``explore_frames``"))] = 0.05,
-        explore_frames: Annotated[int, Field(ge=0, description=(
-            "frames (transitions, summed over envs) over which epsilon anneals"))] = 20_000,
-        double: Annotated[bool, Field(description=(
-            "double DQN (online net selects, target net evaluates); False for vanilla DQN"))] = True,
-        max_grad_norm: Annotated[float, Field(gt=0, description="gradient norm clip")] = 10.0,
-        normalize_observations: Annotated[bool, Field(description=(
-            "scale features by running mean and variance"))] = True,
-        device: str = "cpu",
-    ):
-        if not moves:
-            raise TunekitError("agent.moves is empty; give at least one move magnitude, e.g. moves = [1.0]")
-        self.action_set = action_set
-        self.moves = [float(v) for v in moves]
-        self.hidden = list(hidden)
-        self.activation = activation
-        self.learning_rate = learning_rate
-        self.gamma = gamma
-        self.buffer_size = buffer_size
-        self.batch_size = batch_size
-        self.learning_starts = learning_starts
-        self.update_ratio = UpdateRatio(updates_per_step, max(learning_starts, batch_size))
-        self.tau = tau
-        self.epsilon = LinearSchedule(epsilon_start, epsilon_end, explore_frames)
-        self.double = double
-        self.max_grad_norm = max_grad_norm
-        self.normalize_observations = normalize_observations
+    def __init__(self, *, device: str = "cpu", **params: Any):
+        p = validate_params(DQNParams, params, "agent")
+        self.action_set = p.action_set
+        self.moves = [float(v) for v in p.moves]
+        self.hidden = list(p.hidden)
+        self.activation = p.activation
+        self.learning_rate = p.learning_rate
+        self.gamma = p.gamma
+        self.buffer_size = p.buffer_size
+        self.batch_size = p.batch_size
+        self.learning_starts = p.learning_starts
+        self.update_ratio = UpdateRatio(p.updates_per_step, max(p.learning_starts, p.batch_size))
+        self.tau = p.tau
+        self.epsilon = LinearSchedule(p.epsilon_start, p.epsilon_end, p.explore_frames)
+        self.double = p.double
+        self.max_grad_norm = p.max_grad_norm
+        self.normalize_observations = p.normalize_observations
         self.device = torch.device(device)
 
     def setup(self, env_info: EnvInfo, seed: int) -> None:

@@ -19,13 +19,14 @@ It needs the recipe's filter model (``EnvInfo.filter_model``: design, plan, scre
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Any
 
 import torch
-from pydantic import Field
 from tensordict import TensorDict
 
 from tunekit.agents.base import Agent, EnvInfo
+from tunekit.agents.params import ModelTunerParams
+from tunekit.registry import validate_params
 from tunekit.errors import TunekitError
 
 
@@ -34,28 +35,16 @@ class ModelTuner(Agent):
 
     learns = False
 
-    def __init__(
-        self,
-        gain: Annotated[float, Field(gt=0, le=2, description=(
-            "fraction of the computed move applied (1.0: all of it, travelled at one action per step)"))] = 1.0,
-        broyden: Annotated[bool, Field(description=(
-            "update the Jacobian after each move from the extracted change (aggressive space mapping)"))] = True,
-        noise_db: Annotated[float, Field(gt=0, description=(
-            "trace noise of |S| the extraction judges its residual against, dB"))] = 0.05,
-        noise_deg: Annotated[float, Field(gt=0, description="trace noise of the phase, degrees")] = 0.5,
-        fit_phase: Annotated[bool, Field(description=(
-            "fit port phase loading (off when the sweep is known to be de-embedded)"))] = True,
-        iterations: Annotated[int, Field(ge=1, le=1000, description="LM iterations per stage of each extraction")] = 40,
-        jacobian_units: Annotated[int, Field(ge=1, le=4096, description=(
-            "seeded units the starting Jacobian is averaged over"))] = 32,
-        device: str = "cpu",
-    ):
-        self.gain = gain
-        self.broyden = broyden
-        self.noise_db, self.noise_deg = noise_db, noise_deg
-        self.fit_phase = fit_phase
-        self.iterations = iterations
-        self.jacobian_units = jacobian_units
+    Params = ModelTunerParams
+
+    def __init__(self, *, device: str = "cpu", **params: Any):
+        p = validate_params(ModelTunerParams, params, "agent")
+        self.gain = p.gain
+        self.broyden = p.broyden
+        self.noise_db, self.noise_deg = p.noise_db, p.noise_deg
+        self.fit_phase = p.fit_phase
+        self.iterations = p.iterations
+        self.jacobian_units = p.jacobian_units
         self.device = torch.device(device)
 
     def setup(self, env_info: EnvInfo, seed: int) -> None:
@@ -69,7 +58,7 @@ class ModelTuner(Agent):
         model = require_coupling_model(env_info.filter_model, "model-tuner")
         if model.num_screws != env_info.num_screws:
             raise TunekitError(f"model-tuner: the filter model has {model.num_screws} screws, the environment "
-                               f"{spec.num_screws}")
+                               f"{env_info.num_screws}")
         self.model = model
         self.device = torch.device(env_info.device)
         dev = self.device
@@ -82,7 +71,8 @@ class ModelTuner(Agent):
         self._noise = NoiseModel(self.noise_db, self.noise_deg)
         self._frequencies = model.frequencies_mhz.detach().to(dev, torch.float64)
         self._passband = (model.plan.f1_mhz, model.plan.f2_mhz)
-        self._q = float(getattr(model, "values", {}).get("q_unloaded", float("inf")))
+        q = getattr(model, "values", {}).get("q_unloaded", float("inf"))
+        self._q = float(sum(q) / len(q)) if isinstance(q, list | tuple) else float(q)  # one Qu per resonator: the start's mean
         self._allocate(env_info.num_envs)
 
     def _allocate(self, n: int) -> None:

@@ -15,11 +15,11 @@ so at epsilon = 1 it pulls the action toward ``mu`` by the fraction ``theta`` an
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
 import torch
 
-NoiseKind = Literal["gaussian", "ou", "paper"]
+from tunekit.agents.params import NoiseKind
 
 
 class LinearSchedule:

@@ -15,82 +15,20 @@ from __future__ import annotations
 
 import copy
 from abc import abstractmethod
-from typing import Annotated, Any, ClassVar
+from typing import Any, ClassVar
 
 import torch
-from pydantic import Field
 from tensordict import TensorDict
 
 from tunekit.agents.actions import ActionBounds
 from tunekit.agents.base import Agent, EnvInfo, check_checkpoint, env_info_summary
 from tunekit.agents.networks import adam_options, init_output_layer, mlp
-from tunekit.agents.noise import LinearSchedule, NoiseKind, make_noise
+from tunekit.agents.noise import LinearSchedule, make_noise
 from tunekit.agents.normalization import RunningNormalizer
+from tunekit.agents.params import OffPolicyParams
 from tunekit.agents.replay import ReplayBuffer, UpdateRatio, transition_fields
 from tunekit.errors import TunekitError
-from tunekit.registry import ComponentParams, validate_params
-from tunekit.settings import LayerWidths
-
-
-PositiveFloat = Annotated[float, Field(gt=0)]
-UnitFloat = Annotated[float, Field(ge=0, le=1)]
-PerScrew = Annotated[float, Field(ge=0)] | tuple[Annotated[float, Field(ge=0)], ...]
-
-# Field types shared by the models below; a subclass that changes a default redeclares the field
-# with the same type, so constraints and descriptions stay in this one place.
-Hidden = Annotated[LayerWidths, Field(description="hidden layer widths of the actor and of each critic")]
-LrActor = Annotated[PositiveFloat, Field(description="actor learning rate (Adam)")]
-LrCritic = Annotated[PositiveFloat, Field(description="critic learning rate (Adam), of every critic")]
-Tau = Annotated[float, Field(gt=0, le=1, description=(
-    "soft target update rate, ``target <- tau * online + (1 - tau) * target``"))]
-BatchSize = Annotated[int, Field(ge=1, description="minibatch size")]
-LearningStarts = Annotated[int, Field(ge=0, description="transitions stored before the first update")]
-NoiseSigma = Annotated[PerScrew, Field(description=(
-    "exploration noise scale at epsilon = 1, as a fraction of each screw's half action range; one value "
-    "or one per screw"))]
-ExploreFrames = Annotated[int, Field(ge=0, description=(
-    "frames (transitions) over which epsilon anneals from epsilon_start to epsilon_end (0: constant "
-    "epsilon_end)"))]
-EpsilonEnd = Annotated[UnitFloat, Field(description="epsilon after ``explore_frames``")]
-
-
-class OffPolicyParams(ComponentParams):
-    """Parameters of an off-policy deterministic actor-critic; the defaults are the DDPG paper's."""
-
-    hidden: Hidden = (300, 600)
-    activation: str = Field("relu", description="activation of the hidden layers")
-    lr_actor: LrActor = 1e-4
-    lr_critic: LrCritic = 1e-3
-    gamma: UnitFloat = Field(0.9, description="discount factor")
-    tau: Tau = 0.001
-    buffer_size: Annotated[int, Field(ge=1)] = Field(100_000, description="replay capacity, transitions")
-    batch_size: BatchSize = 32
-    learning_starts: LearningStarts = 32
-    updates_per_step: Annotated[float, Field(ge=0, le=1000)] = Field(1.0, description=(
-        "gradient updates per stored transition (update-to-data ratio); with ``num_envs`` envs a vector "
-        "step runs ``updates_per_step * num_envs`` updates"))
-    noise: NoiseKind = Field("gaussian", description=(
-        "exploration noise: ``gaussian``, Ornstein-Uhlenbeck (``ou``), or ``paper``, the Keras DDPG code's "
-        "``theta * (mu - u) + sigma * N(0, 1)`` drawn from the actor's current action ``u`` (see "
-        "``tunekit.agents.noise.PaperNoise``)"))
-    noise_sigma: NoiseSigma = 0.3
-    ou_theta: Annotated[float, Field(ge=0)] = Field(0.15, description="mean reversion of the OU noise")
-    paper_theta: PerScrew = Field(0.6, description=(
-        "the ``paper`` noise's pull toward ``paper_mu``, one value or one per screw (the Keras code's "
-        "steering, a symmetric tanh action like a screw's: 0.6)"))
-    paper_mu: float | tuple[float, ...] = Field(0.0, description=(
-        "the action the ``paper`` noise pulls toward, actor units, one value or one per screw (the Keras "
-        "code's steering: 0)"))
-    explore_frames: ExploreFrames = 100_000
-    epsilon_start: UnitFloat = Field(1.0, description="epsilon at the first frame")
-    epsilon_end: EpsilonEnd = 0.0
-    random_frames: Annotated[int, Field(ge=0)] = Field(0, description=(
-        "frames at the start whose actions are uniform random (0: none)"))
-    normalize_observations: bool = Field(False, description="feed the networks running-normalised features")
-    max_grad_norm: PositiveFloat | None = Field(None, description="clip gradient norms to this (None: no clipping)")
-    output_init_scale: PositiveFloat | None = Field(None, description=(
-        "draw the actor's output-layer weights from ``N(0, scale^2)`` with a zero bias (the Keras code: "
-        "1e-4); None keeps PyTorch's default initialisation"))
+from tunekit.registry import validate_params
 
 
 class OffPolicyAgent(Agent):

@@ -16,16 +16,16 @@ import contextlib
 import copy
 import io
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import torch
-from pydantic import Field
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from tunekit.agents.base import Agent, EnvInfo, check_checkpoint, env_info_summary
+from tunekit.agents.params import PPOParams
 from tunekit.errors import TunekitError
-from tunekit.settings import LayerWidths
+from tunekit.registry import validate_params
 
 LOG_FOLDER = "rsl_rl"
 
@@ -71,55 +71,13 @@ class RslRlEnv(VecEnv):
 class PPO(Agent):
     """Proximal policy optimisation, trained by rsl-rl-lib's ``OnPolicyRunner`` on many envs."""
 
-    def __init__(
-        self,
-        num_steps_per_env: Annotated[int, Field(ge=1, description=(
-            "rollout length per env and iteration (batch = num_envs x this)"))] = 16,
-        learning_rate: Annotated[float, Field(gt=0, description=(
-            "Adam learning rate (start value with the adaptive schedule)"))] = 1e-3,
-        schedule: Annotated[Literal["adaptive", "fixed"], Field(description=(
-            "``adaptive`` (learning rate follows the KL divergence) or ``fixed``"))] = "adaptive",
-        desired_kl: Annotated[float, Field(gt=0, description="target KL divergence of the adaptive schedule")] = 0.01,
-        entropy_coef: Annotated[float, Field(ge=0, description="weight of the entropy bonus")] = 0.005,
-        clip_param: Annotated[float, Field(gt=0, description="PPO ratio clip (also the value clip)")] = 0.2,
-        num_learning_epochs: Annotated[int, Field(ge=1, description="passes over each rollout")] = 5,
-        num_mini_batches: Annotated[int, Field(ge=1, description="mini-batches per pass")] = 4,
-        gamma: Annotated[float, Field(ge=0, le=1, description="discount factor")] = 0.95,
-        lam: Annotated[float, Field(ge=0, le=1, description="GAE lambda")] = 0.95,
-        value_loss_coef: Annotated[float, Field(ge=0, description="weight of the value loss")] = 1.0,
-        max_grad_norm: Annotated[float, Field(gt=0, description="gradient norm clip")] = 1.0,
-        actor_hidden_dims: Annotated[LayerWidths, Field(description="widths of the actor's hidden layers")] = (128, 128),
-        critic_hidden_dims: Annotated[LayerWidths, Field(description="widths of the critic's hidden layers")] = (128, 128),
-        activation: Annotated[str, Field(description=(
-            "activation of both networks (rsl-rl names: elu, relu, tanh, ...)"))] = "elu",
-        init_noise_std: Annotated[float, Field(gt=0, description=(
-            "initial standard deviation of the Gaussian policy, action units"))] = 0.5,
-        obs_normalization: Annotated[bool, Field(description=(
-            "normalise observations by running statistics (rsl-rl's)"))] = True,
-        save_interval: Annotated[int, Field(ge=1, description=(
-            "iterations between rsl-rl's own model files in the log folder"))] = 100,
-        device: str = "cpu",
-    ):
-        self.params = {
-            "num_steps_per_env": num_steps_per_env,
-            "learning_rate": learning_rate,
-            "schedule": schedule,
-            "desired_kl": desired_kl,
-            "entropy_coef": entropy_coef,
-            "clip_param": clip_param,
-            "num_learning_epochs": num_learning_epochs,
-            "num_mini_batches": num_mini_batches,
-            "gamma": gamma,
-            "lam": lam,
-            "value_loss_coef": value_loss_coef,
-            "max_grad_norm": max_grad_norm,
-            "actor_hidden_dims": list(actor_hidden_dims),
-            "critic_hidden_dims": list(critic_hidden_dims),
-            "activation": activation,
-            "init_noise_std": init_noise_std,
-            "obs_normalization": obs_normalization,
-            "save_interval": save_interval,
-        }
+    Params = PPOParams
+
+    def __init__(self, *, device: str = "cpu", **params: Any):
+        p = validate_params(PPOParams, params, "agent")
+        self.params = p.model_dump()
+        self.params["actor_hidden_dims"] = list(p.actor_hidden_dims)
+        self.params["critic_hidden_dims"] = list(p.critic_hidden_dims)
         self.device = torch.device(device)
         self.runner = None
         self._pending_state: dict[str, Any] | None = None

@@ -15,34 +15,15 @@ tensors; noise scales are fractions of each screw's half range.
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Any
 
 import torch
 import torch.nn.functional as F
-from pydantic import Field
 
-from tunekit.agents.off_policy import (BatchSize, EpsilonEnd, ExploreFrames, Hidden, LearningStarts, LrActor, LrCritic,
-                                       NoiseSigma, OffPolicyAgent, OffPolicyParams, Tau)
+from tunekit.agents.off_policy import OffPolicyAgent
+from tunekit.agents.params import TD3Params
 from tunekit.agents.base import EnvInfo
 from tunekit.agents.networks import soft_update
-
-
-class TD3Params(OffPolicyParams):
-    """TD3's parameters: the off-policy ones (the defaults of Fujimoto et al.'s code) plus its three."""
-
-    hidden: Hidden = (256, 256)
-    lr_actor: LrActor = 3e-4
-    lr_critic: LrCritic = 3e-4
-    tau: Tau = 0.005
-    batch_size: BatchSize = 256
-    learning_starts: LearningStarts = 256
-    noise_sigma: NoiseSigma = 0.2
-    explore_frames: ExploreFrames = 0
-    epsilon_end: EpsilonEnd = 1.0
-    policy_delay: Annotated[int, Field(ge=1)] = Field(2, description="critic updates per actor (and target) update")
-    target_noise: Annotated[float, Field(ge=0)] = Field(0.2, description=(
-        "std of the target policy smoothing noise, fraction of the half action range"))
-    target_noise_clip: Annotated[float, Field(ge=0)] = Field(0.5, description="the smoothing noise is clipped to +- this")
 
 
 class TD3(OffPolicyAgent):

@@ -8,6 +8,12 @@
 Commands: ``tunekit dataset sample|import|info`` and ``tunekit surrogate fit|info``.
 """
 
-from tunekit.data.dataset import Dataset, DatasetError, DatasetWriter, read_dataset, write_dataset
+import importlib
 
 __all__ = ["Dataset", "DatasetError", "DatasetWriter", "read_dataset", "write_dataset"]
+
+
+def __getattr__(name: str):  # imported on first use: the plugin manager imports this package
+    if name in __all__:
+        return getattr(importlib.import_module("tunekit.data.dataset"), name)
+    raise AttributeError(f"module 'tunekit.data' has no attribute {name!r}")

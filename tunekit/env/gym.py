@@ -21,6 +21,11 @@ accepts 1 and names the ``make_vec`` call for more). To lengthen
 episodes give ``max_steps=N`` and, for ``gym.make``, ``max_episode_steps=N`` (gymnasium's own
 time limit, which ``gym.make`` applies on top).
 
+With at most ``tunekit.filters.response.SMALL_BATCH_STATES`` (32) units on the CPU, both step their
+physics through the numpy twin of the fast response path (``small_batches``), which agrees with the
+batched torch path of ``TuningEnv`` to float tolerance; ``tunekit run`` keeps the torch path, so
+seeded runs keep their bits.
+
 Observation: the ``policy`` features (``Box(-inf, inf, (dim,), float32)``); action:
 ``Box(-1, 1, (m,), float32)``. The measured curve and spec margin are in ``info``
 (``s11_db``, ``margin_db``), with the step's ``limit_hits`` and the episode's ``episode_steps`` and
@@ -43,6 +48,7 @@ from tunekit.env.build import build_env
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError, closest
 from tunekit.filters.presets import PRESETS
+from tunekit.filters.response import SMALL_BATCH_STATES, small_batches
 from tunekit.settings import EnvSettings
 
 
@@ -123,6 +129,7 @@ class TuningGymEnv(gymnasium.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (m,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (dim,), np.float32)
         self._started = False
+        self._small = self.core.num_envs <= SMALL_BATCH_STATES  # the physics' numpy path (filters.response)
 
     def _info(self, obs) -> dict[str, Any]:
         return {"s11_db": _numpy(obs["s11_db"][0]), "margin_db": float(obs["margin_db"][0])}
@@ -132,12 +139,14 @@ class TuningGymEnv(gymnasium.Env):
         if seed is None and not self._started:
             seed = self.core.seed  # the first episode is episode 0, as in the batched env
         self._started = True
-        obs, _ = self.core.reset(seed=seed)
+        with small_batches(self._small):
+            obs, _ = self.core.reset(seed=seed)
         return _numpy(obs["policy"][0]), self._info(obs)
 
     def step(self, action):
         a = torch.as_tensor(np.asarray(action, dtype=np.float32).reshape(1, -1))
-        obs, reward, done, extras = self.core.step(a)
+        with small_batches(self._small):
+            obs, reward, done, extras = self.core.step(a)
         info = self._info(obs)
         info["limit_hits"] = int(extras["limit_hits"][0].sum())
         info["episode_invalid_actions"] = int(self.core.episode_invalid_actions[0])
@@ -184,18 +193,21 @@ class TuningVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._started = False
+        self._small = self.core.num_envs <= SMALL_BATCH_STATES
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         if seed is None and not self._started:
             seed = self.core.seed
         self._started = True
-        obs, _ = self.core.reset(seed=seed)
+        with small_batches(self._small):
+            obs, _ = self.core.reset(seed=seed)
         return _numpy(obs["policy"]), {"margin_db": _numpy(obs["margin_db"])}
 
     def step(self, actions):
         a = torch.as_tensor(np.asarray(actions, dtype=np.float32))
-        obs, reward, done, extras = self.core.step(a)
+        with small_batches(self._small):
+            obs, reward, done, extras = self.core.step(a)
         done_np = done.cpu().numpy()
         infos: dict[str, Any] = {"margin_db": _numpy(obs["margin_db"]), "_margin_db": np.ones(self.num_envs, bool)}
         if done_np.any():

@@ -35,6 +35,8 @@ frequencies; every output is ``(..., P)`` complex.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 from typing import Literal, NamedTuple
 
@@ -47,6 +49,24 @@ Method = Literal["auto", "fast", "direct"]
 _DIRECT_CHUNK_ENTRIES = 1 << 22
 # The fast path's CPU blocks: states x (N+2) x points, about 1 MB per float64 temporary.
 _FAST_BLOCK_ENTRIES = 1 << 17
+# Up to this many states, inside ``small_batches()``, the CPU fast path runs in numpy
+# (``_fast_block_numpy``): for a few states the ~60 torch operations of ``_fast_block`` cost their
+# dispatch overhead (microseconds each), not arithmetic, and a single-env step (gymnasium, SB3) is
+# made of them. The two agree to float tolerance, not bit for bit, so the choice is made per env
+# (the gymnasium envs of ``tunekit.env.gym`` with at most this many units), not per call: a data set
+# sampled in chunks gets the same bits whatever the size of its last chunk, a seeded run its pinned ones.
+SMALL_BATCH_STATES = 32
+_small_batches: contextvars.ContextVar[bool] = contextvars.ContextVar("tunekit_small_batches", default=False)
+
+
+@contextlib.contextmanager
+def small_batches(enabled: bool = True):
+    """Within the block, CPU fast-path responses of at most ``SMALL_BATCH_STATES`` states take numpy."""
+    token = _small_batches.set(enabled)
+    try:
+        yield
+    finally:
+        _small_batches.reset(token)
 
 
 class SParameters(NamedTuple):
@@ -150,6 +170,9 @@ def _fast(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
     tens of MB cost page faults that outweigh the arithmetic); a GPU takes the batch at once.
     """
     n, size, _ = matrix.shape
+    needs_grad = torch.is_grad_enabled() and (matrix.requires_grad or loss.requires_grad)
+    if _small_batches.get() and matrix.device.type == "cpu" and n <= SMALL_BATCH_STATES and not needs_grad:
+        return _fast_block_numpy(matrix, lam, loss)
     block = n if matrix.device.type != "cpu" else max(1, _FAST_BLOCK_ENTRIES // (size * lam.shape[0]))
     if n <= block:
         return _fast_block(matrix, lam, loss)
@@ -247,6 +270,71 @@ def _fast_block(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
     s11, s21, s22 = two_j_over_det(2, True), two_j_over_det(1, False), two_j_over_det(0, True)
     if order > 1 and bool(repeated.any()):
         idx = repeated.nonzero().flatten()
+        d11, d21, d22 = _direct(matrix[idx], lam, loss[idx])
+        s11, s21, s22 = (t.index_put((idx,), d) for t, d in ((s11, d11), (s21, d21), (s22, d22)))
+    return s11, s21, s22
+
+
+def _fast_block_numpy(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
+    """``_fast_block`` in numpy, in the input's dtype, for a few CPU states without autograd.
+
+    The same formulas step for step (see ``_fast_block``; ``tests/filters/test_response.py`` holds
+    the two to float tolerance); the eigenvector signs numpy picks do not matter, every term is even
+    in each mode's ``s_k``, ``l_k``.
+    """
+    import numpy as np
+
+    m = matrix.detach().numpy()
+    lam_np = lam.detach().numpy()
+    g_np = loss.detach().numpy()
+    dtype = m.dtype
+    eps = float(np.finfo(dtype).eps)
+    mu, vectors = np.linalg.eigh(m[:, 1:-1, 1:-1])  # (n, N), (n, N, N)
+    u = m[:, [0, -1], 1:-1] @ vectors  # (n, 2, N)
+    s, l = u[:, 0], u[:, 1]
+    a, b, c = m[:, 0, 0, None], m[:, -1, -1, None], m[:, 0, -1, None]
+    n, order = mu.shape
+    num_points = lam_np.shape[0]
+    gap = mu[:, None, :] - mu[:, :, None]
+    scale = np.maximum(np.abs(mu).max(axis=1, keepdims=True), 1.0)
+    off = ~np.eye(order, dtype=bool)
+    repeated = ((np.abs(gap) < dtype.type(eps ** (1 / 3)) * scale[:, :, None]) & off).any(axis=(1, 2))
+    safe_gap = np.where(off, gap, dtype.type(1.0))
+    if order > 1:
+        safe_gap = np.where(repeated[:, None, None], dtype.type(1.0), safe_gap)
+    cross = (s[:, :, None] * l[:, None, :] - l[:, :, None] * s[:, None, :]) ** 2
+    rho = (cross / safe_gap).sum(axis=2)
+    rows = np.zeros((n, 5, order + 2), dtype=dtype)
+    rows[:, 0, :order], rows[:, 0, order], rows[:, 0, order + 1] = -s * s, a[:, 0], -1.0  # Z_SS
+    rows[:, 1, :order], rows[:, 1, order] = -s * l, c[:, 0]  # Z_SL
+    rows[:, 2, :order], rows[:, 2, order], rows[:, 2, order + 1] = -l * l, b[:, 0], -1.0  # Z_LL
+    rows[:, 3, :order] = 2 * c * s * l - a * l * l - b * s * s + rho  # det Z = R3 + j R4
+    rows[:, 3, order] = (a * b - 1.0 - c * c)[:, 0]
+    rows[:, 4, :order], rows[:, 4, order] = s * s + l * l, -(a + b)[:, 0]
+    x = mu[:, :, None] + lam_np[None, None, :]
+    if not bool((g_np > 0).all()):
+        x = np.where(x == 0, dtype.type(eps * eps), x)
+    g = g_np[:, None, None]
+    inv = 1.0 / (g * g + x * x)
+    terms = np.zeros((n, order + 2, 2 * num_points), dtype=dtype)
+    np.multiply(x, inv, out=terms[:, :order, :num_points])
+    np.multiply(inv, g, out=terms[:, :order, num_points:])
+    terms[:, order, :num_points] = 1.0
+    terms[:, order + 1, num_points:] = 1.0
+    sums = rows @ terms  # (n, 5, 2P)
+    re, im = sums[:, :, :num_points], sums[:, :, num_points:]
+    dr = re[:, 3] - im[:, 4]
+    di = re[:, 4] + im[:, 3]
+    k = 2.0 / (dr * dr + di * di)
+    kr, ki = dr * k, di * k
+    out = np.empty((3, n, num_points), dtype=np.complex128 if dtype == np.float64 else np.complex64)
+    for target, row, plus_one in zip(out, (2, 1, 0), (1.0, 0.0, 1.0)):
+        zr, zi = re[:, row], im[:, row]
+        target.real = zr * ki - zi * kr + plus_one
+        target.imag = zr * kr + zi * ki
+    s11, s21, s22 = (torch.from_numpy(t) for t in out)
+    if order > 1 and bool(repeated.any()):
+        idx = torch.from_numpy(np.flatnonzero(repeated))
         d11, d21, d22 = _direct(matrix[idx], lam, loss[idx])
         s11, s21, s22 = (t.index_put((idx,), d) for t, d in ((s11, d11), (s21, d21), (s22, d22)))
     return s11, s21, s22

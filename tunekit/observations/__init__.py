@@ -1,19 +1,29 @@
-"""Observations: what the agent sees of a sweep."""
+"""Observations: what the agent sees of a sweep.
+
+The classes are registered by ``"module:Class"`` path and the names below are imported on first
+use, so importing the package (the plugin manager does) imports no torch.
+"""
+
+import importlib
 
 from tunekit.hookspecs import hookimpl
-from tunekit.observations.base import Observation
-from tunekit.observations.coupling import CouplingDeviation
-from tunekit.observations.pca import PCA
-from tunekit.observations.s11 import S11Db
-from tunekit.observations.time_domain import S11TimeDomain
-from tunekit.observations.window import Window, resolve_window
 
+_EXPORTS = {"Observation": "tunekit.observations.base", "CouplingDeviation": "tunekit.observations.coupling",
+            "PCA": "tunekit.observations.pca", "S11Db": "tunekit.observations.s11",
+            "S11TimeDomain": "tunekit.observations.time_domain", "Window": "tunekit.observations.window",
+            "resolve_window": "tunekit.observations.window"}
 __all__ = ["CouplingDeviation", "Observation", "PCA", "S11Db", "S11TimeDomain", "Window", "resolve_window"]
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'tunekit.observations' has no attribute {name!r}")
 
 
 @hookimpl
 def register_observations(register):
-    register(S11Db, "s11-db")
-    register(PCA, "pca")
-    register(CouplingDeviation, "coupling-deviation")
-    register(S11TimeDomain, "s11-time")
+    register("tunekit.observations.s11:S11Db", "s11-db")
+    register("tunekit.observations.pca:PCA", "pca")
+    register("tunekit.observations.coupling:CouplingDeviation", "coupling-deviation")
+    register("tunekit.observations.time_domain:S11TimeDomain", "s11-time")

@@ -1,10 +1,17 @@
-"""Reward terms: how an expert judges a screw move."""
+"""Reward terms: how an expert judges a screw move.
+
+The classes are registered by ``"module:Class"`` path and the names below are imported on first
+use, so importing the package (the plugin manager does) imports no torch.
+"""
+
+import importlib
 
 from tunekit.hookspecs import hookimpl
-from tunekit.rewards.base import RewardTerm, Transition, passband_index, worst_return_loss_db
-from tunekit.rewards.direction import Direction
-from tunekit.rewards.terms import Distance, Goal, Limit, ReturnLossShaping
 
+_EXPORTS = {"RewardTerm": "tunekit.rewards.base", "Transition": "tunekit.rewards.base",
+            "passband_index": "tunekit.rewards.base", "worst_return_loss_db": "tunekit.rewards.base",
+            "Direction": "tunekit.rewards.direction", "Distance": "tunekit.rewards.terms", "Goal": "tunekit.rewards.terms",
+            "Limit": "tunekit.rewards.terms", "ReturnLossShaping": "tunekit.rewards.terms"}
 __all__ = [
     "Direction",
     "Distance",
@@ -18,10 +25,16 @@ __all__ = [
 ]
 
 
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'tunekit.rewards' has no attribute {name!r}")
+
+
 @hookimpl
 def register_reward_terms(register):
-    register(Goal, "goal")
-    register(Limit, "limit")
-    register(Direction, "direction")
-    register(Distance, "distance")
-    register(ReturnLossShaping, "return-loss-shaping")
+    register("tunekit.rewards.terms:Goal", "goal")
+    register("tunekit.rewards.terms:Limit", "limit")
+    register("tunekit.rewards.direction:Direction", "direction")
+    register("tunekit.rewards.terms:Distance", "distance")
+    register("tunekit.rewards.terms:ReturnLossShaping", "return-loss-shaping")

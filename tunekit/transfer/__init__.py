@@ -7,16 +7,26 @@
 - ``policy``: the transferring phase, the old policy acting on the new unit;
 - ``recorder``: the (screw positions -> sweep) pairs a training run keeps for g;
 - ``procedure``: ``tunekit transfer RECIPE``, fit and evaluate into a run folder.
+
+The strategies are registered by ``"module:Class"`` path and the names below are imported on first
+use, so importing the package (the plugin manager does) imports no torch.
 """
 
+import importlib
+
 from tunekit.hookspecs import hookimpl
-from tunekit.transfer.strategies import LinearMapping, MLPMapping, MappingError, NoTransfer, TransferStrategy
 
 __all__ = ["LinearMapping", "MLPMapping", "MappingError", "NoTransfer", "TransferStrategy"]
 
 
+def __getattr__(name: str):
+    if name in __all__:
+        return getattr(importlib.import_module("tunekit.transfer.strategies"), name)
+    raise AttributeError(f"module 'tunekit.transfer' has no attribute {name!r}")
+
+
 @hookimpl
 def register_transfer_strategies(register):
-    register(NoTransfer, "none")
-    register(LinearMapping, "linear")
-    register(MLPMapping, "mlp")
+    register("tunekit.transfer.strategies:NoTransfer", "none")
+    register("tunekit.transfer.strategies:LinearMapping", "linear")
+    register("tunekit.transfer.strategies:MLPMapping", "mlp")

@@ -26,6 +26,6 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_filter_models(register):
-    from tunekit_lc_ladder.ladder import LCLadderFilter
-
-    register(LCLadderFilter, "lc-ladder")
+    # by path: the class (and torch) is imported when a recipe builds it or its parameters are read,
+    # not for `tunekit plugins` or a recipe that uses another filter
+    register("tunekit_lc_ladder.ladder:LCLadderFilter", "lc-ladder")

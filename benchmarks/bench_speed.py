@@ -1,0 +1,276 @@
+"""The figures of issue 24 ("fast where users feel it"), each as a ratio against its reference, all in one run.
+
+    python benchmarks/bench_speed.py                  # every section (about 3 minutes on a shared 2-core machine)
+    python benchmarks/bench_speed.py --only gym cli   # some of them: gym, cli, physics, sb3
+
+Every ratio's two sides are measured in this process, one after the other, so they hold on a
+machine other jobs share (absolute times do not; the load average is printed). One torch thread.
+
+- ``gym``: one ``gymnasium.make("tunekit/CouplingMatrix-paper-4-v0")`` step (physics, observation,
+  reward, info; by this process's CPU time, the two gym variants timed in turns) against a plain numpy solve of the same 6 x 6 system over the sweep's 201 points,
+  both ways: ``np.linalg.solve`` point by point (``bench_response.numpy_loop``, the issue's
+  reference) and one batched ``np.linalg.solve`` over the 201 points; and the same gym step with the
+  small-batch response path switched off (``tunekit.filters.response.SMALL_BATCH_STATES = 0``,
+  every state on the torch blocks that serve large batches: the implementation before it).
+- ``cli``: ``tunekit list agent``, ``validate --no-build``, ``schema`` and ``plugins`` against
+  ``tunekit --help`` (fresh interpreters, best of ``--repeats``; ``bench_cli._time``), and whether
+  each imported torch.
+- ``physics``: batched ``filter.measure`` at 1,024 envs for N = 4, 8, 12 (paper-4, chebyshev-8,
+  cavity-12; float32 as the env runs it), evaluations/s, the fast path's estimated FLOP/s and its
+  fraction of one core's float32 GEMM rate (torch ``mm`` of 1024 x 1024, one thread: the practical
+  peak), plus the FLOPs a direct complex LU solve per point would need (what the fast path avoids).
+- ``sb3``: stable-baselines3 PPO env steps/s on the gymnasium env (``model.learn``), against the
+  bare gym step rate; skipped where stable-baselines3 is not installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+for _threads in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one core each side, numpy too
+    os.environ.setdefault(_threads, "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from bench_cli import _time as time_command  # noqa: E402
+from bench_env import _rate  # noqa: E402
+from bench_response import numpy_loop  # noqa: E402
+
+ROOT = HERE.parent
+SECTIONS = ("gym", "cli", "physics", "sb3")
+PHYSICS_PRESETS = {4: "paper-4", 8: "chebyshev-8", 12: "cavity-12"}
+
+
+def best_seconds(fn, repeats: int = 5, min_time: float = 0.5) -> float:
+    """Best wall time of one ``fn()`` over at least ``repeats`` calls and ``min_time`` seconds."""
+    fn()
+    best, spent, count = float("inf"), 0.0, 0
+    while count < repeats or spent < min_time:
+        start = time.perf_counter()
+        fn()
+        elapsed = time.perf_counter() - start
+        best, spent, count = min(best, elapsed), spent + elapsed, count + 1
+    return best
+
+
+def gym_env():
+    """``gymnasium.make("tunekit/CouplingMatrix-paper-4-v0")``, reset, and a stepping function of ``steps`` random steps."""
+    import gymnasium
+
+    import tunekit.env  # noqa: F401  (registers the ids)
+
+    env = gymnasium.make("tunekit/CouplingMatrix-paper-4-v0")
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(256, 4)).astype(np.float32)
+
+    def run(steps: int) -> None:
+        for k in range(steps):
+            _, _, terminated, truncated, _ = env.step(actions[k % 256])
+            if terminated or truncated:
+                env.reset()
+
+    return env, run
+
+
+def interleaved(variants: dict, rounds: int = 8, steps: int = 150) -> dict[str, tuple[float, float]]:
+    """Best (wall, CPU) seconds per step of each ``variants[name]() -> run`` setting, timed in turns.
+
+    Taking turns, round after round, exposes both variants to the same load; the CPU-time figure
+    leaves out the time other processes took from this one.
+    """
+    best = {name: (float("inf"), float("inf")) for name in variants}
+    for _ in range(rounds):
+        for name, prepare in variants.items():
+            run = prepare()
+            run(10)
+            start, cpu = time.perf_counter(), time.process_time()
+            run(steps)
+            wall, cpu = (time.perf_counter() - start) / steps, (time.process_time() - cpu) / steps
+            best[name] = (min(best[name][0], wall), min(best[name][1], cpu))
+    return best
+
+
+def section_gym() -> None:
+    from tunekit.filters import response as module
+
+    env, run = gym_env()
+    saved = module.SMALL_BATCH_STATES
+
+    def small():
+        module.SMALL_BATCH_STATES = saved
+        return run
+
+    def off():
+        module.SMALL_BATCH_STATES = 0
+        return run
+
+    try:
+        steps = interleaved({"small": small, "off": off})
+    finally:
+        module.SMALL_BATCH_STATES = saved
+    core = env.unwrapped.core
+    model = core.filter
+    matrix = model.matrix(core.screws, core.units)[0].double().numpy()
+    lam = model.lam.double().numpy()
+    loss = float(model.loss)
+    size = matrix.shape[0]
+    w = np.eye(size)
+    w[0, 0] = w[-1, -1] = 0.0
+    r = np.zeros((size, size))
+    r[0, 0] = r[-1, -1] = 1.0
+    a = (matrix - 1j * r - 1j * loss * w)[None] + lam[:, None, None] * w[None]  # (201, 6, 6)
+    rhs = np.zeros((len(lam), size, 2), dtype=complex)
+    rhs[:, 0, 0] = rhs[:, -1, 1] = 1.0
+    loop, batched = (lambda: numpy_loop(matrix[None], lam, loss)), (lambda: np.linalg.solve(a, rhs))
+    wall_loop, wall_batched = best_seconds(loop, repeats=20), best_seconds(batched, repeats=20)
+    cpu_loop, cpu_batched = _cpu_best(loop), _cpu_best(batched)
+    (wall, cpu), (wall_off, cpu_off) = steps["small"], steps["off"]
+    print("## one gymnasium step, paper-4 (target: <= 1x a numpy solve)")
+    print("| what | ms (wall) | ms (CPU) | gym step / this (CPU) |")
+    print("|---|---:|---:|---:|")
+    print(f"| gym step (small-batch path) | {1e3 * wall:.3f} | {1e3 * cpu:.3f} | 1.00 |")
+    print(f"| gym step, small-batch path off (torch blocks, the earlier implementation) | {1e3 * wall_off:.3f} | "
+          f"{1e3 * cpu_off:.3f} | {cpu / cpu_off:.2f} |")
+    print(f"| numpy solve point by point, 201 x np.linalg.solve(6 x 6) | {1e3 * wall_loop:.3f} | "
+          f"{1e3 * cpu_loop:.3f} | {cpu / cpu_loop:.2f} |")
+    print(f"| numpy solve batched, np.linalg.solve((201, 6, 6)) | {1e3 * wall_batched:.3f} | "
+          f"{1e3 * cpu_batched:.3f} | {cpu / cpu_batched:.2f} |")
+    print(f"gym steps/s by CPU time: {1 / cpu:,.0f} (small-batch path), {1 / cpu_off:,.0f} (off); the two gym rows "
+          "were timed in turns, best of 8 rounds of 150 steps")
+    print()
+
+
+def _cpu_best(fn, repeats: int = 20) -> float:
+    """Best CPU seconds of one ``fn()`` (this process's time: robust to other load)."""
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.process_time()
+        fn()
+        best = min(best, time.process_time() - start)
+    return max(best, 1e-9)
+
+
+def section_cli(repeats: int) -> None:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    rows = [["--help"], ["list", "agent"], ["validate", "recipes/quickstart.toml", "--no-build"], ["schema"], ["plugins"],
+            ["validate", "recipes/quickstart.toml"]]
+    results = {}
+    for argv in rows:
+        median, best, cpu, imported_torch = time_command(argv, env, ROOT, repeats)
+        results[" ".join(argv)] = (median, best, imported_torch)
+    help_best = results["--help"][1]
+    print(f"## command line (target: <= 2x `tunekit --help`; best of {repeats} fresh interpreters)")
+    print("| command | best s | median s | / --help (best) | torch imported |")
+    print("|---|---:|---:|---:|---|")
+    for label, (median, best, imported_torch) in results.items():
+        print(f"| tunekit {label} | {best:.3f} | {median:.3f} | {best / help_best:.2f} | {'yes' if imported_torch else 'no'} |")
+    print()
+
+
+def fast_path_flops(order: int, points: int) -> float:
+    """Estimated floating-point operations of one state's fast-path response (``response._fast_block``).
+
+    A symmetric eigendecomposition of N x N (about 9 N^3), the port couplings (8 N^2), the pole
+    weights (about 10 N^2), the rational terms (4 N P), the (5, N+2) @ (N+2, 2P) product
+    (20 (N+2) P) and the closing 2 x 2 algebra (about 30 P).
+    """
+    return 9 * order ** 3 + 18 * order ** 2 + 4 * order * points + 20 * (order + 2) * points + 30 * points
+
+
+def direct_solve_flops(order: int, points: int) -> float:
+    """FLOPs of a complex LU solve of the (N+2) x (N+2) system with two right-hand sides at every point."""
+    k = order + 2
+    return points * (8 / 3 * k ** 3 + 16 * k * k)
+
+
+def gemm_flops_per_s() -> float:
+    """One thread's float32 GEMM rate (1024 x 1024 @ 1024 x 1024), the practical peak of a core."""
+    a = torch.randn(1024, 1024)
+    b = torch.randn(1024, 1024)
+    return 2 * 1024 ** 3 / best_seconds(lambda: a @ b, repeats=5)
+
+
+def section_physics(num_envs: int) -> None:
+    from tunekit.filters import CouplingMatrixFilter
+
+    peak = gemm_flops_per_s()
+    print(f"## batched physics, {num_envs} envs, float32 (one-thread float32 GEMM: {peak / 1e9:.1f} GFLOP/s)")
+    print("| N | preset | evals/s | fast-path GFLOP/s | fraction of GEMM | direct-solve FLOPs / fast-path FLOPs |")
+    print("|---:|---|---:|---:|---:|---:|")
+    for order, preset in PHYSICS_PRESETS.items():
+        model = CouplingMatrixFilter(preset=preset)
+        units = model.units(torch.arange(num_envs))
+        screws = model.sample_screws(num_envs, torch.Generator().manual_seed(0))
+        with torch.inference_mode():
+            seconds = best_seconds(lambda: model.measure(screws, units), repeats=3, min_time=1.0)
+        rate = num_envs / seconds
+        points = int(model.lam.numel())
+        flops = fast_path_flops(order, points)
+        print(f"| {order} | {preset} | {rate:,.0f} | {rate * flops / 1e9:.2f} | {rate * flops / peak:.3f} | "
+              f"{direct_solve_flops(order, points) / flops:.1f} |")
+    print("(the large-batch physics is the implementation as it was: reference and measurement are the same code, "
+          "so no speed-up is claimed here)")
+    print()
+
+
+def section_sb3(steps: int) -> None:
+    try:
+        from stable_baselines3 import PPO
+    except ImportError:
+        print("## stable-baselines3 PPO: skipped (stable-baselines3 is not installed: pip install stable-baselines3)")
+        print()
+        return
+    import gymnasium
+
+    import tunekit.env  # noqa: F401
+
+    step_s = interleaved({"gym": lambda: gym_env()[1]}, rounds=3)["gym"][0]
+    env = gymnasium.make("tunekit/CouplingMatrix-paper-4-v0")
+    model = PPO("MlpPolicy", env, n_steps=512, batch_size=64, n_epochs=4, seed=0, device="cpu", verbose=0)
+    model.learn(512)  # warm-up: first rollout and update
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    rate = steps / (time.perf_counter() - start)
+    print("## stable-baselines3 PPO on the gymnasium env (target: >= 1,000 env steps/s)")
+    print("| what | env steps/s | / bare gym step rate |")
+    print("|---|---:|---:|")
+    print(f"| PPO('MlpPolicy', n_steps=512, batch_size=64, n_epochs=4).learn({steps}) | {rate:,.0f} | "
+          f"{rate * step_s:.2f} |")
+    print(f"| bare gym step loop | {1 / step_s:,.0f} | 1.00 |")
+    print()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    parser.add_argument("--repeats", type=int, default=5, help="fresh interpreters per command line (cli)")
+    parser.add_argument("--num-envs", type=int, default=1024, help="batch of the physics section")
+    parser.add_argument("--sb3-steps", type=int, default=4096, help="env steps SB3 PPO is timed over")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    print(f"tunekit speed figures: torch {torch.__version__}, numpy {np.__version__}, {os.cpu_count()} CPUs "
+          f"({platform.processor() or platform.machine()}), one torch thread, load average {os.getloadavg()[0]:.1f}")
+    print()
+    with torch.inference_mode(False):
+        if "gym" in args.only:
+            section_gym()
+        if "cli" in args.only:
+            section_cli(args.repeats)
+        if "physics" in args.only:
+            section_physics(args.num_envs)
+        if "sb3" in args.only:
+            section_sb3(args.sb3_steps)
+
+
+if __name__ == "__main__":
+    main()
