@@ -108,6 +108,15 @@ def main(argv=None) -> int:
                   "filter": {"kind": "coupling-matrix", "preset": "none", "passband_mhz": [12705.0, 12755.0],
                              "span_mhz": 140.0, "num_points": 401, "matrix": design.round(6).tolist(),
                              "q_unloaded": [float(round(v, 1)) for v in q], "return_loss_db": 17.0}}
+        # a twin is a design its screws can tune: the median of detuned units need not be one
+        from tunekit.filters import CouplingMatrixFilter
+        from tunekit.errors import TunekitError
+
+        try:
+            CouplingMatrixFilter(**{k: v for k, v in recipe["filter"].items() if k != "kind"})
+        except (TunekitError, ValueError) as exc:
+            print(f"twin not written to {args.twin}: the median matrix is not a design that meets the spec ({exc})")
+            return 1
         Path(args.twin).write_text(f"# python benchmarks/em_population.py {args.fits} --twin {args.twin}\n"
                                    + tomli_w.dumps(recipe))
         print(f"twin written to {args.twin}")

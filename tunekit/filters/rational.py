@@ -510,7 +510,8 @@ def rational_start(frequencies_mhz: torch.Tensor, s11: torch.Tensor, s21: torch.
         iterations: Levenberg-Marquardt iterations of the polish.
         max_points: the fits use at most this many of the window's points, evenly spread (default
             ``max(128, 8 N)``; the cost of the admittance fit grows with points x (4N)^2, and the LM that
-            refines the start fits every point: on the 200 CST sweeps 128 points give the same fits as 256).
+            refines the start fits every point: on the 200 CST sweeps 128 points give every fit the same S11 and
+            S21 rms, to 0.001 dB, as 256).
         starts_per_phase: starts per shortlisted (or given) port phase: the phase itself, then with both
             ports' delays moved by -0.05 and +0.05 rad and their offsets by +0.2 and -0.2 rad (up to 5).
 
