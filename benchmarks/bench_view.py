@@ -140,6 +140,7 @@ def long_journal(path: Path, steps: int, preset: str) -> None:
 
     from tunekit.data.dataset import spec_to_dict
     from tunekit.filters.coupling_matrix import CouplingMatrixFilter
+    from tunekit.filters.export import write_touchstone
     from tunekit.hardware.journal import Journal
 
     model = CouplingMatrixFilter(preset=preset, dtype="float64")
@@ -150,16 +151,15 @@ def long_journal(path: Path, steps: int, preset: str) -> None:
     low, high = model.screw_low.numpy(), model.screw_high.numpy()
     journal.record("session", format="tunekit-bench-journal", format_version=1, screw_names=model.screw_names,
                    screw_low=low, screw_high=high, spec=spec_to_dict(model.spec), positions=z)
-    f = model.frequencies_mhz.numpy()
     for step in range(steps + 1):
         if step:
             delta = g.normal(0, 0.05, z.shape)
             journal.record("move", requested=delta, applied=delta, before=z, after=np.clip(z + delta, low, high))
             z = np.clip(z + delta, low, high)
         sweep = model.measure(torch.as_tensor(z[None]), units)
-        s11, s21 = sweep.s11[0].numpy(), sweep.s21[0].numpy()
         worst = float(model.spec.worst_return_loss_db(sweep)[0])
-        touchstone = journal.touchstone(f, s11, s21, z)
+        written = write_touchstone(sweep, journal.touchstone_stem(), positions=z, screw_names=list(model.screw_names))
+        touchstone = written.relative_to(journal.folder).as_posix()
         journal.record("measure", positions=z, touchstone=touchstone, worst_return_loss_db=worst,
                        margin_db=worst - model.spec.return_loss_db)
         if step:

@@ -52,11 +52,6 @@ class EnvInfo:
     filter_model: Any = None
 
 
-#: the former name of ``EnvInfo`` ("spec" also named the filter's spec and a recipe's component
-#: table); kept for plugins that import it, deprecated
-EnvSpec = EnvInfo
-
-
 @runtime_checkable
 class AgentProtocol(Protocol):
     """What the step loop, the evaluation protocol and ``load_trained`` call on an agent.

@@ -109,9 +109,6 @@ class ComponentTable:
         return table
 
 
-ComponentSpec = ComponentTable  # the former name ("spec" also named the filter's spec), deprecated
-
-
 @dataclass
 class Recipe:
     """A validated recipe.

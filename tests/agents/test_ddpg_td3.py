@@ -141,17 +141,6 @@ def test_paper_noise_and_init_options_are_checked():
         agent.setup(_spec(), seed=0)
 
 
-def test_the_former_names_still_import_for_plugins_written_against_them():
-    from tunekit.agents import EnvInfo, EnvSpec
-    from tunekit.agents.actor_critic import ActorCritic
-    from tunekit.agents.off_policy import OffPolicyAgent
-
-    assert ActorCritic is OffPolicyAgent and EnvSpec is EnvInfo and issubclass(TD3, OffPolicyAgent)
-    agent = DDPG(hidden=(8,))
-    agent.setup(_spec(), seed=0)
-    assert agent.spec is agent.env_info and agent.spec.num_screws == 3
-
-
 def test_td3_params_inherit_the_off_policy_fields_and_change_only_their_defaults():
     from tunekit.agents.ddpg import DDPGParams
     from tunekit.agents.off_policy import OffPolicyParams

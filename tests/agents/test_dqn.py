@@ -7,8 +7,7 @@ from tunekit.agents import DQN
 from tunekit.agents.dqn import move_table
 from tunekit.errors import TunekitError
 from tunekit.experiment.runner import run
-from tunekit.experiment.training import env_info_of
-from tunekit.env.build import build_env
+from tunekit.env.build import build_env, env_info_of
 from tunekit.recipe import recipe_from_dict
 
 

@@ -5,10 +5,9 @@ import torch
 
 from tunekit.agents import PPO
 from tunekit.agents.ppo import LOG_FOLDER, RslRlEnv
-from tunekit.env.build import build_env
+from tunekit.env.build import build_env, env_info_of
 from tunekit.errors import TunekitError
 from tunekit.experiment.runner import run
-from tunekit.experiment.training import env_info_of
 from tunekit.recipe import recipe_from_dict
 
 

@@ -19,7 +19,7 @@ class StillTuner(Agent):
     learns = False
 
     def act(self, observations, explore=False):
-        return torch.zeros(observations.batch_size[0], self.spec.num_screws)
+        return torch.zeros(observations.batch_size[0], self.env_info.num_screws)
 
 
 class OwnLoop(Agent):
@@ -29,7 +29,7 @@ class OwnLoop(Agent):
         self.calls = 0
 
     def act(self, observations, explore=False):
-        return torch.zeros(observations.batch_size[0], self.spec.num_screws)
+        return torch.zeros(observations.batch_size[0], self.env_info.num_screws)
 
     def train_with(self, env, loop):
         assert loop.remaining_env_steps == 480 and not loop.done

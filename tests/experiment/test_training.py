@@ -15,7 +15,8 @@ from tunekit.experiment import runner
 from tunekit.events import listening
 from tunekit.runfolder import RunFolder
 from tunekit.env.evaluation import evaluate
-from tunekit.experiment.training import WALL_CLOCK_KEYS, train_summary
+from tunekit.experiment.loop import WALL_CLOCK_KEYS
+from tunekit.experiment.summary import train_summary
 from tunekit.runs import load_trained
 
 SUMMARY_KEYS = {

@@ -126,7 +126,8 @@ def test_chart_marks_the_spec_line():
 def test_apply_loads_a_trained_checkpoint(plugins, bench_file, tmp_path):
     """A learner's run folder: the agent state and the PCA fit come from checkpoints/final.pt."""
     from tunekit.runfolder import RunFolder
-    from tunekit.experiment.training import CHECKPOINT_FORMAT, build, fingerprint
+    from tunekit.runs.build import build, fingerprint
+    from tunekit.runs.checkpoint import CHECKPOINT_FORMAT
     from tunekit.hardware.apply import apply
     from tunekit.recipe import recipe_from_dict
 

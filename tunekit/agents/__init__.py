@@ -11,12 +11,12 @@ from tunekit.agents import params as _params
 from tunekit.hookspecs import hookimpl
 
 _EXPORTS = {
-    "Agent": "tunekit.agents.base", "EnvInfo": "tunekit.agents.base", "EnvSpec": "tunekit.agents.base",
+    "Agent": "tunekit.agents.base", "EnvInfo": "tunekit.agents.base",
     "DDPG": "tunekit.agents.ddpg", "TD3": "tunekit.agents.td3", "DQN": "tunekit.agents.dqn", "PPO": "tunekit.agents.ppo",
     "CoordinateSearch": "tunekit.agents.classical", "RandomSearch": "tunekit.agents.classical",
     "ModelTuner": "tunekit.agents.model_tuner", "DAgger": "tunekit.agents.dagger",
 }
-__all__ = ["Agent", "EnvInfo", "EnvSpec", "DDPG", "TD3", "DQN", "PPO", "CoordinateSearch", "RandomSearch", "ModelTuner",
+__all__ = ["Agent", "EnvInfo", "DDPG", "TD3", "DQN", "PPO", "CoordinateSearch", "RandomSearch", "ModelTuner",
            "DAgger"]
 
 

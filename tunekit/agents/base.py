@@ -18,7 +18,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
-from tunekit.contracts import EnvInfo, EnvSpec  # noqa: F401  (agents import them from here)
+from tunekit.contracts import EnvInfo
 
 
 class Agent(ABC):
@@ -31,15 +31,6 @@ class Agent(ABC):
         """Build networks and buffers for this environment; called once before training."""
         self.env_info = env_info
         self.seed = seed
-
-    @property
-    def spec(self) -> EnvInfo:
-        """Deprecated name of ``env_info`` (plugins written against it keep working)."""
-        return self.env_info
-
-    @spec.setter
-    def spec(self, value: EnvInfo) -> None:
-        self.env_info = value
 
     @abstractmethod
     def act(self, observations: TensorDict, explore: bool = False) -> torch.Tensor:
@@ -89,9 +80,9 @@ class Agent(ABC):
     #
     # and drive ``env`` (the training env, rsl-rl VecEnv contract) themselves until ``loop.done``.
     # Every ``env.step`` they make is counted and logged by the loop (episode rows, periodic tests,
-    # checkpoints); a step past the budget raises ``tunekit.experiment.training.StopTraining``, which
+    # checkpoints); a step past the budget raises ``tunekit.experiment.loop.StopTraining``, which
     # the loop catches, so an external runner cannot overrun. ``loop.log({...})`` adds the agent's own
-    # scalars to metrics.jsonl and TensorBoard. See ``tunekit.experiment.training.TrainingLoop``.
+    # scalars to metrics.jsonl and TensorBoard. See ``tunekit.experiment.loop.TrainingLoop``.
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue bit for bit: networks, optimisers, buffers, RNG states."""
@@ -123,6 +114,3 @@ def check_checkpoint(algorithm: str, state: dict[str, Any], env_info: EnvInfo) -
 def env_info_summary(env_info: EnvInfo) -> dict[str, int]:
     """What ``check_checkpoint`` compares, for an agent's ``state_dict``."""
     return {"observation_dim": env_info.observation_dim, "num_screws": env_info.num_screws, "num_envs": env_info.num_envs}
-
-
-spec_summary = env_info_summary  # the former name, deprecated

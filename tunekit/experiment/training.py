@@ -46,7 +46,7 @@ steps, so a resumed own-loop agent continues from its saved weights (bit for bit
 The modules: ``tunekit.runs`` builds the components, saves and checks checkpoints and holds the
 step loop; ``tunekit.experiment.loop`` the ``TrainingLoop`` (counting, rows, tests, checkpoints);
 ``tunekit.experiment.summary`` the final evaluation and ``summary.json``. This module trains and
-re-evaluates; the names the others define are importable from here as before.
+re-evaluates; import the others' names from their own modules.
 """
 
 from __future__ import annotations
@@ -56,19 +56,16 @@ from typing import Any
 
 import torch
 
-from tunekit.env.build import env_info_of  # noqa: F401  (imported from here by older code)
 from tunekit.env.evaluation import evaluate
-from tunekit.experiment.loop import (WALL_CLOCK_KEYS, CountingEnv, StopTraining,  # noqa: F401
-                                     TrainingLoop)
+from tunekit.experiment.loop import CountingEnv, StopTraining, TrainingLoop
 from tunekit.experiment.progress import TrainingProgress
-from tunekit.experiment.summary import CONVERGE_MIN_TESTS, eval_summary, finish, train_summary  # noqa: F401
+from tunekit.experiment.summary import finish
 from tunekit.recipe import Recipe
 from tunekit.runfolder import RunFolder, write_json_atomic
-from tunekit.runs.build import Built, build, fingerprint  # noqa: F401
-from tunekit.runs.checkpoint import (CHECKPOINT_FORMAT, check_fingerprint, check_resumable,  # noqa: F401
-                                     load_checkpoint, load_env_state, load_policy_weights, load_rng_state, loaded,
-                                     store_observation, stored_observation)
-from tunekit.runs.loading import TrainedRun, load_trained  # noqa: F401
+from tunekit.runs.build import Built, build
+from tunekit.runs.checkpoint import (check_fingerprint, check_resumable, load_checkpoint, load_env_state,
+                                     load_rng_state, loaded, store_observation, stored_observation)
+from tunekit.runs.loading import load_trained
 from tunekit.runs.loop import step_loop
 from tunekit.settings import EvalSettings, held_out_problem
 from tunekit.transfer.recorder import recorder_for

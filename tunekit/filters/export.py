@@ -27,20 +27,26 @@ def _require_float64(sweep: Sweep, what: str) -> None:
         )
 
 
-def write_touchstone(sweep: Sweep, path: str | Path, index: int = 0, name: str | None = None) -> Path:
+def write_touchstone(sweep: Sweep, path: str | Path, index: int = 0, name: str | None = None, *,
+                     positions=None, screw_names: list[str] | None = None, comment: str = "") -> Path:
     """Write one unit of a float64 ``sweep`` as Touchstone through scikit-rf (50 ohm reference, MHz, RI).
 
     Frequencies and S-parameters are written at full float64 precision, so a file read back gives
     the sweep's frequencies exactly and a lossless filter's ``|S11|^2 + |S21|^2 = 1`` to ~1e-15.
 
-    A sweep with S21 and S22 gives a reciprocal two-port ``.s2p`` (S12 = S21); one with S11 only a
-    ``.s1p``. The suffix of ``path`` is replaced by the right one.
+    A sweep with S21 gives a reciprocal two-port ``.s2p`` (S12 = S21; S22 = S11 where the sweep has
+    no S22, as a VNA reading S11 and S21 only, and the file says so); one with S11 only a ``.s1p``.
+    The suffix of ``path`` is replaced by the right one. With ``positions`` the file starts with
+    ``! Parameters = {R1=0.25; R2=-1.5}``, which ``tunekit dataset import`` reads as CST exports.
 
     Args:
         sweep: ``(n, P)`` sweep (or unbatched ``(P,)``).
         path: file to write.
         index: which of the n units.
         name: network name written in the file (default: the file stem).
+        positions: ``(m,)`` screw positions of this sweep, written as the Parameters comment.
+        screw_names: names of those screws (default ``screw0``, ``screw1``, ...).
+        comment: a further comment line.
 
     Returns:
         The path written.
@@ -61,6 +67,16 @@ def write_touchstone(sweep: Sweep, path: str | Path, index: int = 0, name: str |
     path = Path(path).with_suffix(f".s{s.shape[1]}p")
     path.parent.mkdir(parents=True, exist_ok=True)
     network = skrf.Network(frequency=skrf.Frequency.from_f(f_mhz, unit="mhz"), s=s, name=name or path.stem)
+    lines = []
+    if positions is not None:
+        names = screw_names or [f"screw{i}" for i in range(len(positions))]
+        lines.append("Parameters = {" + "; ".join(f"{n}={float(p):.6f}" for n, p in zip(names, positions)) + "}")
+    if comment:
+        lines.append(comment)
+    if one.s21 is not None and one.s22 is None:
+        lines.append("S22 is not known: it is written as S11, S12 as S21 (reciprocal)")
+    if lines:
+        network.comments = "\n".join(lines)
     network.write_touchstone(str(path))
     return path
 

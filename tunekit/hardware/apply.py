@@ -54,9 +54,10 @@ from tunekit.env.build import env_info_of
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError, unknown_name_message
 from tunekit.events import publish, trace_payload, watched
+from tunekit.filters.export import write_touchstone
 from tunekit.hardware.errors import BenchConfigError, HardwareError
 from tunekit.hardware.journal import last_positions as journal_positions
-from tunekit.hardware.journal import plain_json, read_journal, write_touchstone
+from tunekit.hardware.journal import plain_json, read_journal
 from tunekit.recipe import load_recipe
 from tunekit.records import Record, read_json_record
 from tunekit.runfolder import RunFolder
@@ -339,10 +340,11 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
             last = getattr(locals().get("model"), "last_sweep", None)
             if last is not None:
                 with writing(out / "final", "free some space, then continue with --resume"):
-                    write_touchstone(out / "final", last.frequencies_mhz, last.s11, last.s21, bench.last_positions(),
-                                     bench.screw_names, comment=f"tunekit apply: {status} after {report['steps']} steps")
-                report["final_touchstone"] = "final.s2p" if last.s21 is not None else "final.s1p"
-                torch_sweep = bench.as_sweep(last)
+                    torch_sweep = bench.as_sweep(last)
+                    written = write_touchstone(torch_sweep, out / "final", positions=bench.last_positions(),
+                                               screw_names=bench.screw_names,
+                                               comment=f"tunekit apply: {status} after {report['steps']} steps")
+                report["final_touchstone"] = written.name
                 report["margin_db"] = float(spec.margin_db(torch_sweep)[0])
                 report["worst_return_loss_db"] = float(spec.worst_return_loss_db(torch_sweep)[0])
                 report["passed"] = bool(report["margin_db"] >= 0) and status in ("tuned", "marginal")

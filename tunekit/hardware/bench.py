@@ -45,6 +45,7 @@ from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Spec, Sweep
+from tunekit.filters.export import write_touchstone
 from tunekit.hardware.base import HardwareBackend, Robot, Vna, VnaSweep
 from tunekit.hardware.errors import BenchConfigError, HardwareError, RobotError, SoftLimitError
 from tunekit.hardware.journal import Journal
@@ -178,7 +179,7 @@ class Bench(HardwareBackend):
         self.dry_run = dry_run
         self.journal_folder = journal
         self.fsync = fsync
-        self.write_touchstone = touchstone
+        self.touchstone_files = touchstone
         if isinstance(fixture, dict):
             fixture = Fixture(**fixture)
         self.fixture: dict | None = None if fixture is None else fixture.model_dump()
@@ -456,12 +457,15 @@ class Bench(HardwareBackend):
             fields: dict[str, Any] = {"positions": positions, "points": int(sweep.frequencies_mhz.shape[0]),
                                       "start_mhz": float(sweep.frequencies_mhz[0]), "stop_mhz": float(sweep.frequencies_mhz[-1]),
                                       "timings_s": sweep.timings_s, "attempts": sweep.attempts}
+            torch_sweep = self.as_sweep(sweep)
             if self.spec is not None:
-                torch_sweep = self.as_sweep(sweep)
                 fields["worst_return_loss_db"] = float(self.spec.worst_return_loss_db(torch_sweep)[0])
                 fields["margin_db"] = float(self.spec.margin_db(torch_sweep)[0])
-            if self.write_touchstone:
-                fields["touchstone"] = self.journal.touchstone(sweep.frequencies_mhz, sweep.s11, sweep.s21, positions)
+            if self.touchstone_files:
+                written = write_touchstone(torch_sweep, self.journal.touchstone_stem(), positions=positions,
+                                           screw_names=self.journal.screw_names,
+                                           comment=f"tunekit journal seq {self.journal.seq + 1}")
+                fields["touchstone"] = written.relative_to(self.journal.folder).as_posix()
             self.journal.record("measure", **fields)
         self.timings_s["measure"] = time.perf_counter() - start
         self.timings_s["vna"] = sweep.timings_s.get("total", 0.0)

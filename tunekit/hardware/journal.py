@@ -137,7 +137,7 @@ class Journal:
         self.screw_names = screw_names
         self._t0 = time.monotonic()
         self._file = self.path.open("a", encoding="utf-8")
-        self.timings_s: dict[str, float] = {"record": 0.0, "touchstone": 0.0}
+        self.timings_s: dict[str, float] = {"record": 0.0}
 
     def record(self, type: str, **fields: Any) -> dict[str, Any]:
         """Append one record (flushed before this returns); the record written."""
@@ -158,50 +158,17 @@ class Journal:
         self.timings_s["record"] = time.perf_counter() - start
         return record
 
-    def touchstone(self, frequencies_mhz: np.ndarray, s11: np.ndarray, s21: np.ndarray | None,
-                   positions: np.ndarray) -> str:
-        """Write the sweep of the *next* record as Touchstone; its path relative to the folder."""
-        start = time.perf_counter()
-        name = f"{self.seq + 1:06d}"
-        relative = write_touchstone(self.folder / TOUCHSTONE_DIR / name, frequencies_mhz, s11, s21,
-                                    positions, self.screw_names, comment=f"tunekit journal seq {self.seq + 1}")
-        self.timings_s["touchstone"] = time.perf_counter() - start
-        return f"{TOUCHSTONE_DIR}/{relative.name}"
+    def touchstone_stem(self) -> Path:
+        """Where the Touchstone file of the *next* record goes, without its suffix (``touchstone/000013``).
+
+        The caller writes it (``tunekit.filters.export.write_touchstone``) and records the path
+        relative to ``folder``.
+        """
+        return self.folder / TOUCHSTONE_DIR / f"{self.seq + 1:06d}"
 
     def close(self) -> None:
         if not self._file.closed:
             self._file.close()
-
-
-def write_touchstone(stem: str | Path, frequencies_mhz, s11, s21=None, positions=None, screw_names=None,
-                     comment: str = "") -> Path:
-    """Write a 1-port (S11) or 2-port (reciprocal: S12 = S21, S22 unknown = S11) Touchstone file.
-
-    Returns the path written (``stem`` + ``.s1p`` or ``.s2p``).
-    """
-    import skrf
-
-    stem = Path(stem)
-    f_hz = np.asarray(frequencies_mhz, dtype=np.float64) * 1e6
-    s11 = np.asarray(s11, dtype=np.complex128).reshape(-1)
-    if s21 is None:
-        s = s11[:, None, None]
-    else:
-        s21 = np.asarray(s21, dtype=np.complex128).reshape(-1)
-        s = np.zeros((s11.shape[0], 2, 2), dtype=np.complex128)
-        s[:, 0, 0], s[:, 1, 0], s[:, 0, 1], s[:, 1, 1] = s11, s21, s21, s11
-    network = skrf.Network(frequency=skrf.Frequency.from_f(f_hz, unit="hz"), s=s, z0=50, name=stem.name)
-    lines = []
-    if positions is not None:
-        names = screw_names or [f"screw{i}" for i in range(len(positions))]
-        lines.append("Parameters = {" + "; ".join(f"{n}={float(p):.6f}" for n, p in zip(names, positions)) + "}")
-    if comment:
-        lines.append(comment)
-    if s21 is not None:
-        lines.append("S22 was not measured: it is written as S11, S12 as S21 (reciprocal)")
-    network.comments = "\n".join(lines)
-    network.write_touchstone(filename=stem.name, dir=str(stem.parent))
-    return stem.with_suffix(".s2p" if s21 is not None else ".s1p")
 
 
 def last_positions(records: list[dict[str, Any]]) -> list[np.ndarray] | None:
