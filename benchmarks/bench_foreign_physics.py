@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -98,6 +100,13 @@ def main() -> None:
     parser.add_argument("--start-sigma", type=float, default=0.6)
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--identify", action="store_true",
+                        help="also the model tuner with a twin as its model: identified once per design on unit "
+                             "IDENTIFY_UNIT of the combline physics over the loopback bench (benchmarks/bench_identify.py)")
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_identify import add_identification_options
+
+    add_identification_options(parser)
     parser.add_argument("--set", dest="options", action="append", default=[], metavar="KEY=VALUE",
                         help="a combline parameter, TOML value (port_delay_ps=30); repeatable")
     args = parser.parse_args()
@@ -112,6 +121,7 @@ def main() -> None:
         seeds = torch.arange(UNIT_SEED0, UNIT_SEED0 + args.units)
         units = model.units(seeds)
         found = units["tuned_found"]
+        twin = identify_twin(args, design, options) if args.identify else None
         tuned = units["tuned_screws"].double()
         low, high = model.screw_low.double(), model.screw_high.double()
         for start_kind in args.starts:
@@ -123,10 +133,36 @@ def main() -> None:
             else:
                 starts = (low + (high - low) * torch.as_tensor(rng.random(tuple(tuned.shape)))).to(model.dtype)
                 where = f"{design} uniform"
-            evaluate_starts(args, model, design, where, units, seeds, found, starts)
+            evaluate_starts(args, model, design, where, units, seeds, found, starts, twin)
 
 
-def evaluate_starts(args, model, design, where, units, seeds, found, starts) -> None:
+IDENTIFY_UNIT = 1001  # not one of the held-out units UNIT_SEED0 + k
+
+
+def identify_twin(args, design: str, options: dict):
+    """``(twin filter or None, identification row)``: one combline unit identified over the loopback bench."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_identify import identification_settings, identify_once, recipe_options
+
+    from tunekit.identification.procedure import _build_filter
+
+    settings = identification_settings(args)
+    row = identify_once(design, options, None, settings, IDENTIFY_UNIT, 1, physics="combline",
+                        recipe_options=recipe_options(args))
+    shown = {k: v for k, v in row.items() if k not in ("twin", "error_text")}
+    print(f"identification of combline {design} unit {IDENTIFY_UNIT}: {json.dumps(shown)}", flush=True)
+    if "error_text" in row:
+        print(f"  refused: {row['error_text']}", flush=True)
+    if row.get("twin") is None or "error_text" in row:
+        return None, row
+    return _build_filter({**row["twin"], "dtype": "float64"}), row
+
+
+def evaluate_starts(args, model, design, where, units, seeds, found, starts, twin=None) -> None:
     from tunekit.filters.coupling_matrix import CouplingMatrixFilter
     from tunekit.runs import load_trained
 
@@ -138,10 +174,18 @@ def evaluate_starts(args, model, design, where, units, seeds, found, starts) -> 
     oracle = oracle.double()
     print(f"{where:<24} {'oracle (combline z*)':<40} {'':>7} {float(oracle.mean()):>6.1f}")
     rows = [(name, None) for name in args.agents] + [(path, "run") for path in args.run]
+    if twin is not None and twin[0] is not None:
+        rows.append(("model-tuner", "twin"))
     for name, kind in rows:
         t0 = time.process_time()
         setup_model = None
-        if kind == "run":
+        if kind == "twin":
+            agent = registry("agent").get(name).build(AGENTS[name])
+            observation = registry("observation").get("s11-db").build({})
+            state = None
+            setup_model = twin[0]
+            label = f"model-tuner (twin, +{twin[1].get('moves')} ident. moves)"
+        elif kind == "run":
             built = load_trained(name).built
             agent, observation = built.agent, built.env.observation
             state = observation.state_dict() if hasattr(observation, "state_dict") else None

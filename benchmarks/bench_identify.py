@@ -68,17 +68,23 @@ def near_tune(model, unit: int, seed: int) -> np.ndarray:
     return np.clip(tuned + SIGMA * np.random.default_rng(seed).standard_normal(tuned.shape), low, high)
 
 
-def identify_once(preset: str, options: dict, fixture, settings: dict, unit: int, seed: int) -> dict:
+def identify_once(preset: str, options: dict, fixture, settings: dict, unit: int, seed: int,
+                  physics: str = "coupling-matrix", recipe_options: dict | None = None) -> dict:
+    """Identify unit ``unit`` of the served physics (``coupling-matrix`` with ``options``, or ``combline``: the
+    second physics of that design, ``options`` its parameters) against the recipe's coupling-matrix preset."""
+    from tunekit.filters.combline import ComblineFilter
     from tunekit.filters.coupling_matrix import CouplingMatrixFilter
     from tunekit.hardware.loopback import LoopbackBench
     from tunekit.identification import IdentificationError, IdentifySettings, identify_bench, screw_rates
 
     from tunekit.filters.coupling_matrix import FilterParameterError
 
-    recipe = CouplingMatrixFilter(**RECIPES[preset], dtype="float64")
-    row = {"preset": preset, "unit": unit}
+    recipe_table = {**RECIPES[preset], **(recipe_options or {})}  # the recipe's [filter] (--recipe-set)
+    recipe = CouplingMatrixFilter(**recipe_table, dtype="float64")
+    row = {"preset": preset, "unit": unit, "physics": physics}
     try:
-        served = CouplingMatrixFilter(**RECIPES[preset], dtype="float64", **options)
+        served = (ComblineFilter(preset=preset, dtype="float64", **options) if physics == "combline" else
+                  CouplingMatrixFilter(**RECIPES[preset], dtype="float64", **options))
     except FilterParameterError as exc:  # the served physics itself fails the model's checks: no unit to serve
         return {**row, "verdict": f"served physics refused: {str(exc)[:120]}"}
     start = near_tune(served, unit, seed)
@@ -91,29 +97,66 @@ def identify_once(preset: str, options: dict, fixture, settings: dict, unit: int
         bench.resolve_spec()
         bench.connect()
         try:
-            result = identify_bench(bench, recipe, {"kind": "coupling-matrix", **RECIPES[preset]},
+            result = identify_bench(bench, recipe, {"kind": "coupling-matrix", **recipe_table},
                                     IdentifySettings(**settings))
             error = None
         except IdentificationError as exc:
             result, error = getattr(exc, "identification", None), exc
         finally:
             bench.close()
-        truth = screw_rates(served, loop.unit.units, start)
+        # the combline circuit has no coupling matrix: no per-screw Jacobian truth to compare with
+        truth = screw_rates(served, loop.unit.units, start) if physics != "combline" else None
     row["seconds"] = round(time.perf_counter() - started, 1)
     row["verdict"] = "explained" if error is None else f"refused ({type(error).__name__}): {str(error)[:160]}"
+    if error is not None:
+        row["error_text"] = str(error)
     if result is not None:
-        m = truth.shape[0]
-        err = np.linalg.norm((result.rates - truth).reshape(m, -1), axis=1) / np.linalg.norm(truth.reshape(m, -1), axis=1)
         r = result.report
-        row.update(measurements=r["measurements"], moves=r.get("moves"), jacobian_error_max=float(err.max()),
-                   jacobian_error_median=float(np.median(err)), held_out_s11_rms_db=r["held_out_s11_rms_error_db"],
+        row.update(measurements=r["measurements"], moves=r.get("moves"), held_out_s11_rms_db=r["held_out_s11_rms_error_db"],
                    fit_s11_rms_db=r["fit_s11_rms_error_db"], twin=result.twin)
+        if truth is not None:
+            m = truth.shape[0]
+            err = np.linalg.norm((result.rates - truth).reshape(m, -1), axis=1) / np.linalg.norm(truth.reshape(m, -1), axis=1)
+            row.update(jacobian_error_max=float(err.max()), jacobian_error_median=float(np.median(err)))
     return row
+
+
+def add_identification_options(parser) -> None:
+    """The options of a combline identification, shared with ``bench_foreign_physics.py --identify``."""
+    parser.add_argument("--coupling", nargs="*", default=[], help="combline identification: parasitic couplings to fit (i-j)")
+    parser.add_argument("--model-tolerance", type=float, default=0.0,
+                        help="combline identification: what the coupling matrix may leave unexplained per point, linear |dS|")
+    parser.add_argument("--dispersion", action="store_true", help="combline identification: fit dispersion_slope")
+    parser.add_argument("--recipe-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a [filter] option of the recipe identified against (offset_spread=0.1); repeatable")
+
+
+def identification_settings(args) -> dict:
+    """The ``[diagnosis]``-style settings those options ask for."""
+    return {**({"dispersion": True} if args.dispersion else {}), **({"couplings": args.coupling} if args.coupling else {}),
+            **({"model_tolerance": args.model_tolerance} if args.model_tolerance else {})}
+
+
+def recipe_options(args) -> dict:
+    """``--recipe-set KEY=VALUE`` (TOML values): the recipe's [filter] options the twin starts from."""
+    import tomllib
+
+    return {k.strip(): tomllib.loads(f"v = {v}")["v"] for k, _, v in (o.partition("=") for o in args.recipe_set)}
 
 
 def run_identify(args) -> list[dict]:
     rows = []
-    for preset in args.presets:
+    if args.physics == "combline":  # the second physics, as served: its own spread, no mismatch knobs
+        for preset in args.presets:
+            for seed in args.seeds:
+                settings = identification_settings(args)
+                row = identify_once(preset, {}, None, settings, 1000 + seed, seed, physics="combline",
+                                    recipe_options=recipe_options(args))
+                row["mismatch"] = "combline" + (" --dispersion" if args.dispersion else "") + "".join(f" --coupling {c}" for c in args.coupling)
+                row.pop("twin", None)
+                rows.append(row)
+                print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
+    for preset in args.presets if args.physics != "combline" else []:
         for name, (options, fixture, settings) in MISMATCHES[preset].items():
             if args.mismatches and name not in args.mismatches:
                 continue
@@ -223,6 +266,9 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=40)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--sigma", type=float, default=0.6, help="starts at z* + N(0, sigma) screw units")
+    parser.add_argument("--physics", default="coupling-matrix", choices=["coupling-matrix", "combline"],
+                        help="identify: the served physics (combline: the second physics, no Jacobian truth)")
+    add_identification_options(parser)
     parser.add_argument("--json")
     args = parser.parse_args()
     import torch
