@@ -61,19 +61,6 @@ OPTION_NAME = {"screw-law": "nonlinearity", "cross-talk": "leakage", "dispersion
                "noise": "noise_db"}
 
 
-class ServedUnits(CouplingMatrixFilter):
-    """The units tuned: a ``CouplingMatrixFilter`` without the screw-travel corner check.
-
-    That check (``_check_corners``: every screw at one end of its travel must leave the filter below 3 dB)
-    guards a *training* task against near-tuned traps at the corners; it refuses the preset's sensitivity
-    already at nonlinearity 0.1 or leakage 0.05. The starts here are within a few tenths of z*, so the
-    corners are never visited; the physics (``matrix``, ``measure``) is the class's own.
-    """
-
-    def _check_corners(self) -> None:
-        pass
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--mismatches", nargs="+", default=list(MISMATCHES), choices=list(MISMATCHES))
@@ -119,7 +106,9 @@ def load_run(path: str):
 
 def evaluate(args, options: dict, trained) -> tuple[list[str], str]:
     """``(one cell per agent, "pass at z* | oracle moves")`` on the units with ``options``."""
-    model = ServedUnits(preset=PRESET, **options)
+    # the corner check guards a training task against near-tuned traps at the ends of travel; it refuses the
+    # preset's sensitivity already at nonlinearity 0.1 or leakage 0.05, and these starts never visit the corners
+    model = CouplingMatrixFilter(preset=PRESET, check_corners=False, **options)
     seeds = torch.arange(UNIT_SEED0, UNIT_SEED0 + args.units)
     units = model.units(seeds)
     tuned = units["tuned_screws"].double()

@@ -80,6 +80,21 @@ def test_an_option_takes_the_presets_screw_model_for_it_unless_the_recipe_gives_
         CouplingMatrixFilter(preset="chebyshev-8", coupling_screws=True, sensitivity=0.1)
 
 
+def test_units_built_only_for_evaluation_may_skip_the_corner_check_and_keep_their_physics():
+    # a robustness sweep serves mismatched physics the training check would refuse; the units, their
+    # z* and their sweeps are the same as the checked model's wherever that one builds
+    with pytest.raises(FilterParameterError, match="near-tuned"):
+        CouplingMatrixFilter(preset="chebyshev-8", coupling_screws=True, sensitivity=0.1)
+    served = CouplingMatrixFilter(preset="chebyshev-8", coupling_screws=True, sensitivity=0.1, check_corners=False)
+    units = served.units(torch.arange(8))
+    assert served.spec.passes(served.measure(served.tuned_screws(units), units)).all()
+    checked, unchecked = (CouplingMatrixFilter(preset="paper-4", check_corners=flag) for flag in (True, False))
+    units = checked.units(torch.arange(4))
+    z = checked.tuned_screws(units)
+    assert torch.equal(z, unchecked.tuned_screws(unchecked.units(torch.arange(4))))
+    assert torch.equal(checked.measure(z, units).s11, unchecked.measure(z, unchecked.units(torch.arange(4))).s11)
+
+
 def test_the_corner_check_covers_the_manufacturing_spread_not_only_the_nominal_unit():
     # the old easy-2 (sensitivity 0.55, offset spread 0.5): the nominal unit is at 2.7 dB at the low
     # corner, but units tuned nearer that end stay up to 5.3 dB there (the worst of 200): refused ...
