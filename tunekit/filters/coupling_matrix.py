@@ -246,10 +246,10 @@ class CouplingMatrixFilter(FilterModel):
             "what a measurement bench adds (``[filter.bench]``: backlash, hysteresis, positioning_error, drift_mhz, "
             "noise_db, noise_deg, port_phase_deg, cable_delay_ns; see ``tunekit.filters.bench``); none (the default) "
             "is the plain simulator"))] = None,
-        check_corners: Annotated[bool, Field(description=(
+        check_corners: Annotated[bool | None, Field(description=(
             "refuse a screw model whose travel corners (every screw at one end) leave a unit near-tuned (at most 3 dB "
-            "is valid): a trap for training. False for units that are only evaluated from starts near z*, such as a "
-            "robustness sweep over mismatched physics"))] = True,
+            "is valid): a trap for training. None (the default) or true: checked; false for units that are only "
+            "evaluated from starts near z*, such as a robustness sweep over mismatched physics"))] = None,
         dtype: Annotated[Literal["float32", "float64"], Field(description=(
             "torch dtype of every tensor the model returns"))] = "float32",
         device: str | torch.device = "cpu",
@@ -318,7 +318,7 @@ class CouplingMatrixFilter(FilterModel):
         self.ideal_matrix = torch.as_tensor(design, dtype=self.dtype, device=self.device)
         self._basis = screw_basis(screw_model, self.dtype, self.device)
         self._check_nominal_unit()
-        if check_corners:
+        if check_corners is not False:
             self._check_corners()
 
     # -- FilterModel ---------------------------------------------------------------------------
