@@ -19,6 +19,37 @@ if TYPE_CHECKING:
     from tunekit.filters.bench import BenchEffects
 
 
+
+class FilterParameterProblems(TunekitError):
+    """Parameters of a filter model that do not fit together; holds every problem found.
+
+    Each filter model subclasses it with its ``kind`` (the registry name), which heads the message.
+    """
+
+    kind = "filter"
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        if len(self.problems) == 1:
+            text = f"filter ({self.kind}): {self.problems[0]}"
+        else:
+            text = f"filter ({self.kind}): {len(self.problems)} problems\n" + "\n".join(f"  - {p}" for p in self.problems)
+        super().__init__(text)
+
+
+def validate_filter_fields(cls: type, given: dict, error: type[FilterParameterProblems]) -> None:
+    """The recipe validator's checks of ``cls``'s parameters, for a filter built directly in Python: every
+    field problem raised at once as ``error``."""
+    import pydantic
+
+    from tunekit.registry import params_model
+
+    try:
+        params_model(cls)(**given)
+    except pydantic.ValidationError as exc:
+        problems = [f"filter.{'.'.join(str(p) for p in e['loc'])}: {e['msg']}, got {e.get('input')!r}" for e in exc.errors()]
+        raise error(problems) from None
+
 @dataclass
 class Sweep:
     """One VNA sweep per unit.

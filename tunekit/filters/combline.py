@@ -51,17 +51,15 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, replace
-from functools import cache
 from typing import Annotated, Any, Literal
 
 import numpy as np
-import pydantic
 import torch
 from pydantic import AfterValidator, Field
 from tensordict import TensorDict
 
 from tunekit.errors import TunekitError, unknown_name_message
-from tunekit.filters.base import FilterModel, Sweep
+from tunekit.filters.base import FilterModel, FilterParameterProblems, Sweep, validate_filter_fields
 from tunekit.filters.frequency import FrequencyPlan
 from tunekit.filters.presets import PRESETS
 from tunekit.filters.screws import hash_normal
@@ -104,16 +102,10 @@ COMBLINE_PRESETS: dict[str, dict[str, Any]] = {
 _STREAM_LENGTH, _STREAM_GAP, _STREAM_Q, _STREAM_TAP, _STREAM_COUPLING, _STREAM_PARASITIC, _STREAM_DELAY = range(40, 47)
 
 
-class ComblineParameterError(TunekitError):
+class ComblineParameterError(FilterParameterProblems):
     """Parameters of the combline model that do not fit together; holds every problem found."""
 
-    def __init__(self, problems: list[str]):
-        self.problems = list(problems)
-        if len(self.problems) == 1:
-            text = f"filter (combline): {self.problems[0]}"
-        else:
-            text = f"filter (combline): {len(self.problems)} problems\n" + "\n".join(f"  - {p}" for p in self.problems)
-        super().__init__(text)
+    kind = "combline"
 
 
 class UntunedUnitsWarning(UserWarning):
@@ -361,7 +353,7 @@ class ComblineFilter(FilterModel):
         device: str | torch.device = "cpu",
     ):
         given = {k: v for k, v in locals().items() if k not in ("self", "device", "__class__") and v is not None}
-        _validate_fields(type(self), given)
+        validate_filter_fields(type(self), given, ComblineParameterError)
         self.preset = preset
         base = dict(PRESETS[COMBLINE_PRESETS[preset]["base"]])
         values: dict[str, Any] = {**COMBLINE_GENERIC, **{k: v for k, v in COMBLINE_PRESETS[preset].items() if k != "base"}}
@@ -814,21 +806,3 @@ class ComblineFilter(FilterModel):
             parts.append(d_c)
         return -2.0 * torch.cat(parts, dim=-1)
 
-
-@cache
-def _params_model(cls: type):
-    from tunekit.registry import params_model
-
-    return params_model(cls)
-
-
-def _validate_fields(cls: type, given: dict[str, Any]) -> None:
-    """The recipe validator's checks, for a filter built directly in Python."""
-    try:
-        _params_model(cls)(**given)
-    except pydantic.ValidationError as exc:
-        problems = []
-        for error in exc.errors():
-            loc = ".".join(str(p) for p in error["loc"])
-            problems.append(f"filter.{loc}: {error['msg']}, got {error.get('input')!r}")
-        raise ComblineParameterError(problems) from None

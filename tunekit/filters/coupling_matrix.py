@@ -3,17 +3,15 @@
 from __future__ import annotations
 
 import math
-from functools import cache
 from typing import Annotated, Any, Literal
 
 import numpy as np
-import pydantic
 import torch
 from pydantic import AfterValidator, Field
 from tensordict import TensorDict
 
 from tunekit.errors import TunekitError, unknown_name_message
-from tunekit.filters.base import FilterModel, Sweep
+from tunekit.filters.base import FilterModel, FilterParameterProblems, Sweep, validate_filter_fields
 from tunekit.filters.bench import BenchEffects
 from tunekit.filters.designer import (
     add_port_coupling_screws,
@@ -54,16 +52,10 @@ CORNER_RETURN_LOSS_DB = 3.0
 CORNER_SPREAD_SIGMAS = 2.0
 
 
-class FilterParameterError(TunekitError):
+class FilterParameterError(FilterParameterProblems):
     """Parameters of a filter model that do not fit together; holds every problem found."""
 
-    def __init__(self, problems: list[str]):
-        self.problems = list(problems)
-        if len(self.problems) == 1:
-            text = f"filter (coupling-matrix): {self.problems[0]}"
-        else:
-            text = f"filter (coupling-matrix): {len(self.problems)} problems\n" + "\n".join(f"  - {p}" for p in self.problems)
-        super().__init__(text)
+    kind = "coupling-matrix"
 
 
 class NonFiniteResponseError(TunekitError):
@@ -255,7 +247,7 @@ class CouplingMatrixFilter(FilterModel):
         device: str | torch.device = "cpu",
     ):
         given = {k: v for k, v in locals().items() if k not in ("self", "device", "__class__") and v is not None}
-        _validate_fields(type(self), given)
+        validate_filter_fields(type(self), given, FilterParameterError)
         self.bench_effects = None if bench is None else BenchEffects.model_validate(bench)
         given.pop("bench", None)
         preset = None if preset == "none" else preset
@@ -566,24 +558,6 @@ class CouplingMatrixFilter(FilterModel):
             "a finite state giving this is a bug in the filter model"
         )
 
-
-@cache
-def _params_model(cls: type):
-    from tunekit.registry import params_model
-
-    return params_model(cls)
-
-
-def _validate_fields(cls: type, given: dict[str, Any]) -> None:
-    """The recipe validator's checks, for a filter built directly in Python."""
-    try:
-        _params_model(cls)(**given)
-    except pydantic.ValidationError as exc:
-        problems = []
-        for error in exc.errors():
-            loc = ".".join(str(p) for p in error["loc"])
-            problems.append(f"filter.{loc}: {error['msg']}, got {error.get('input')!r}")
-        raise FilterParameterError(problems) from None
 
 
 def _frequency_plan(values, given, preset, problems) -> FrequencyPlan | None:
