@@ -11,11 +11,12 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import torch
-from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
 
 if TYPE_CHECKING:
+    from tensordict import TensorDict
+
     from tunekit.filters.bench import BenchEffects
 
 
@@ -207,5 +208,7 @@ class FilterModel(ABC):
 
     def single_unit(self, seeds: torch.Tensor) -> TensorDict:
         """``units`` of a model with one unit whatever the seed (measured data): just the seeds, batch ``(n,)``."""
+        from tensordict import TensorDict  # imported here: diagnosis imports this module without tensordict (~1.3 s)
+
         seeds = torch.as_tensor(seeds, dtype=torch.int64, device=self.device).reshape(-1)
         return TensorDict({"seed": seeds}, batch_size=[seeds.shape[0]], device=self.device)

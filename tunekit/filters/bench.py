@@ -40,11 +40,11 @@ from typing import TYPE_CHECKING
 import pydantic
 import torch
 from pydantic import ConfigDict, Field
-from tensordict import TensorDict
 
 from tunekit.filters.screws import hash_normal
 
 if TYPE_CHECKING:
+    from tensordict import TensorDict
     from tunekit.filters.base import Sweep
 
 # Sub-streams of one measurement key (``tunekit.env.seeding.measurement_keys``).
@@ -107,6 +107,7 @@ def initial_state(commanded: torch.Tensor) -> TensorDict:
     ``direction`` ``(n, m)`` (+-1, 0 before any move), ``drift_mhz`` ``(n,)``, ``measurements`` ``(n,)`` int64.
     """
     n = commanded.shape[0]
+    from tensordict import TensorDict  # lazy: diagnosis imports this module, not tensordict
     return TensorDict(
         {
             "actual": commanded.clone(),
@@ -137,6 +138,7 @@ def advance(
     drift = state["drift_mhz"]
     if effects.drift_mhz > 0:
         drift = drift + effects.drift_mhz * _normal(keys, _SUB_DRIFT, 1, drift.dtype)[:, 0]
+    from tensordict import TensorDict  # lazy: diagnosis imports this module, not tensordict
     return TensorDict(
         {"actual": actual, "error": error, "direction": direction, "drift_mhz": drift,
          "measurements": state["measurements"] + 1},

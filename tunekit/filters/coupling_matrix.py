@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import torch
 from pydantic import AfterValidator, Field
-from tensordict import TensorDict
 
 from tunekit.errors import TunekitError, unknown_name_message
 from tunekit.filters.base import FilterModel, FilterParameterProblems, Sweep, validate_filter_fields
@@ -42,6 +41,9 @@ from tunekit.filters.screws import (
 )
 from tunekit.filters.synthesis import generalised_chebyshev_matrix, matrix_problems
 from tunekit.limits import MAX_SWEEP_POINTS
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
 
 
 # A screw set pushed to one end of its travel must leave the filter far out of tune: its worst
@@ -318,6 +320,13 @@ class CouplingMatrixFilter(FilterModel):
     def units(self, seeds: torch.Tensor | list[int] | int) -> TensorDict:
         """Units with these ``(n,)`` int64 seeds, batch ``(n,)``: ``seed``, ``tuned_screws`` ``(n, m)``,
         ``sensitivity`` ``(n, m)``, ``coupling_error`` ``(n, N+2, N+2)``. Deterministic per seed."""
+        from tensordict import TensorDict  # here, not at the top: diagnosis needs only unit_fields
+
+        fields = self.unit_fields(seeds)
+        return TensorDict(fields, batch_size=[fields["seed"].shape[0]], device=self.device)
+
+    def unit_fields(self, seeds: torch.Tensor | list[int] | int) -> dict[str, torch.Tensor]:
+        """``units`` as a plain dict of the same tensors (what ``matrix`` and ``tuned_screws`` read)."""
         v = self.values
         units = manufacture(
             torch.as_tensor(seeds, dtype=torch.int64).reshape(-1),
@@ -464,14 +473,11 @@ class CouplingMatrixFilter(FilterModel):
             """``(k,)`` corner return loss of the units at ``(k, 2m)`` standardised draws."""
             shift = draws * spreads
             tuned = np.clip(nominal_tuned + shift[:, :m], tuned_low, tuned_high)
-            units = TensorDict(
-                {
-                    "tuned_screws": torch.as_tensor(tuned),
-                    "sensitivity": torch.as_tensor(np.exp(shift[:, m:])),
-                    "coupling_error": torch.zeros(len(draws), *self.design.shape, dtype=torch.float64),
-                },
-                batch_size=[len(draws)],
-            )
+            units = {  # the three keys screw_matrix reads (a plain dict: no tensordict import at validation)
+                "tuned_screws": torch.as_tensor(tuned),
+                "sensitivity": torch.as_tensor(np.exp(shift[:, m:])),
+                "coupling_error": torch.zeros(len(draws), *self.design.shape, dtype=torch.float64),
+            }
             screws = torch.as_tensor(np.broadcast_to(corner, (len(draws), m)).copy())
             s = self._response(screw_matrix(screws, units, torch.as_tensor(self.design), basis), lam)
             return self.spec.worst_return_loss_db(Sweep(frequencies, s.s11, s.s21, s.s22)).numpy()

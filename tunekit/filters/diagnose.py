@@ -147,7 +147,9 @@ def screw_jacobian(model, num_units: int = 32) -> torch.Tensor:
     cached = getattr(model, "_screw_jacobian", None)
     if cached is not None and cached[0] == num_units:
         return cached[1]
-    units = model.units(torch.arange(num_units, dtype=torch.int64) + 7_000_000)
+    seeds = torch.arange(num_units, dtype=torch.int64) + 7_000_000
+    # A plain dict where the model offers one: building a TensorDict imports tensordict (~1.3 s).
+    units = model.unit_fields(seeds) if hasattr(model, "unit_fields") else model.units(seeds)
     tuned = model.tuned_screws(units).detach().to(torch.float64)
     screws = tuned.clone().requires_grad_(True)
     with torch.enable_grad():

@@ -30,11 +30,15 @@ batched integer computation, the same unit for the same seed whatever else is in
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-from tensordict import TensorDict
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
 
 _MASK32 = 0xFFFFFFFF
 
@@ -141,7 +145,7 @@ def screw_basis(model: ScrewModel, dtype: torch.dtype, device: torch.device) -> 
 
 
 def screw_matrix(
-    screws: torch.Tensor, units: TensorDict, ideal: torch.Tensor, basis: torch.Tensor
+    screws: torch.Tensor, units: TensorDict | Mapping[str, torch.Tensor], ideal: torch.Tensor, basis: torch.Tensor
 ) -> torch.Tensor:
     """``(n, N+2, N+2)`` matrices of units at ``(n, m)`` screw positions (the module's ``M(z)``).
 
@@ -219,8 +223,9 @@ def manufacture(
     tuned_margin: float,
     dtype: torch.dtype,
     device: torch.device,
-) -> TensorDict:
-    """Units of the design with these seeds, batch ``(n,)``.
+) -> dict[str, torch.Tensor]:
+    """The fields of the units of the design with these seeds, each with leading dim ``n`` (the
+    filter model wraps them into its ``units`` TensorDict).
 
     Fields:
         seed: ``(n,)`` int64.
@@ -252,13 +257,9 @@ def manufacture(
     c = torch.as_tensor(cols, device=device)
     delta[:, r, c] = errors
     delta[:, c, r] = errors
-    return TensorDict(
-        {
-            "seed": seeds,
-            "tuned_screws": tuned.to(dtype),
-            "sensitivity": sensitivity.to(dtype),
-            "coupling_error": delta.to(dtype),
-        },
-        batch_size=[n],
-        device=device,
-    )
+    return {
+        "seed": seeds,
+        "tuned_screws": tuned.to(dtype),
+        "sensitivity": sensitivity.to(dtype),
+        "coupling_error": delta.to(dtype),
+    }

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
-from tensordict import TensorDict
 
 from tunekit.filters.base import FilterModel, Sweep
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
 
 
 class Observation(ABC):

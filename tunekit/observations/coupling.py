@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import torch
 from pydantic import Field
-from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep
 from tunekit.observations.base import Observation
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
 
 
 class CouplingDeviation(Observation):

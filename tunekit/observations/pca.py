@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import torch
 from pydantic import Field
-from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep
 from tunekit.observations.base import Observation
 from tunekit.observations.window import Window, WindowName, resolve_window
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
 
 
 class PCA(Observation):

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import torch
-from tensordict import TensorDict
 from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep, db
 from tunekit.observations.base import Observation
 from tunekit.observations.window import Window, WindowName, resolve_window
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
 
 
 class S11Db(Observation):

@@ -12,15 +12,17 @@ screw into every point.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import torch
-from tensordict import TensorDict
 from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep, db
 from tunekit.observations.base import Observation
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
 
 
 class S11TimeDomain(Observation):
