@@ -66,7 +66,7 @@ kind = "direction"
 weight = 10.0
 [agent]
 kind = "td3"
-hidden = [8]
+hidden_dims = [8]
 buffer_size = 200
 batch_size = 8
 learning_starts = 8
@@ -88,7 +88,7 @@ TUNE = TINY.replace('name = "tiny"', 'name = "tiny-study"') + """
 trials = 1
 [[tune.objectives]]
 metric = "eval.success_rate"
-[tune.space."agent.lr_actor"]
+[tune.space."agent.actor_learning_rate"]
 low = 1e-4
 high = 1e-3
 log = true
@@ -215,20 +215,20 @@ def recipe_cases() -> list[Case]:
 
 
 def value_cases() -> list[Case]:
-    bad = ["agent.lr_actor=nan", "agent.lr_actor=inf", "agent.lr_actor=-1", "agent.lr_actor=0", "agent.lr_critic=nan",
+    bad = ["agent.actor_learning_rate=nan", "agent.actor_learning_rate=inf", "agent.actor_learning_rate=-1", "agent.actor_learning_rate=0", "agent.critic_learning_rate=nan",
            "reward.direction.weight=inf", "reward.direction.weight=nan", "agent.gamma=2", "agent.gamma=-0.1",
-           "agent.batch_size=0", "agent.batch_size=-5", "agent.hidden=[0]", "agent.hidden=[-3, 8]", "agent.tau=0",
+           "agent.batch_size=0", "agent.batch_size=-5", "agent.hidden_dims=[0]", "agent.hidden_dims=[-3, 8]", "agent.tau=0",
            "agent.tau=2", "agent.updates_per_step=inf", "agent.updates_per_step=-1", "agent.noise_sigma=nan",
            "agent.buffer_size=0", "agent.buffer_size=1000000000000", "env.num_envs=1000000000", "env.num_envs=0",
            "env.step_size=inf", "env.step_size=0", "env.step_size=nan", "env.max_steps=0", "eval.episodes=0",
            "eval.num_envs=1000000000", "train.env_steps=-1", "observation.n_components=0",
            "observation.n_components=1000", "observation.num_samples=0", "observation.num_samples=2",
-           'agent.noise="pink"', 'filter.preset="paper-99"', 'agent.hidden="wide"', "seed=1.5",
+           'agent.noise="pink"', 'filter.preset="paper-99"', 'agent.hidden_dims="wide"', "seed=1.5",
            'device="tpu"', "agent.epsilon_start=7", "agent.max_grad_norm=-1"]
     cases = [Case("recipe values", o, with_files({"r.toml": TINY}, cli("validate", "r.toml", o))) for o in bad]
     cases += [Case("recipe values", f"run {o}", with_files({"r.toml": TINY}, cli("run", "r.toml", o)), lost=_left_runs)
               for o in ("agent.gamma=2", "env.num_envs=1000000000", "observation.n_components=1000")]
-    cases.append(Case("recipe values", "agent.lr_actor=1e-3 (valid)", with_files({"r.toml": TINY}, cli("validate", "r.toml", "agent.lr_actor=1e-3")), valid=True))
+    cases.append(Case("recipe values", "agent.actor_learning_rate=1e-3 (valid)", with_files({"r.toml": TINY}, cli("validate", "r.toml", "agent.actor_learning_rate=1e-3")), valid=True))
     return cases
 
 
@@ -790,7 +790,7 @@ def summary_study_cases() -> list[Case]:
 
 
 def _hidden_file(layers: int) -> str:
-    return TINY.replace("hidden = [8]", "hidden = [" + ", ".join(["8"] * layers) + "]")
+    return TINY.replace("hidden_dims = [8]", "hidden_dims = [" + ", ".join(["8"] * layers) + "]")
 
 
 def _touchstone_points(points: int) -> Callable[[pathlib.Path], None]:
@@ -826,13 +826,13 @@ def _hdf5_declaring(tmp: pathlib.Path) -> None:
 def resource_cases() -> list[Case]:
     validate = cli("validate", "r.toml")
     cases = [
-        Case("resources", "agent.hidden of 10**6 layers (file)", with_files({"r.toml": _hidden_file(10**6)}, validate)),
-        Case("resources", "run: agent.hidden of 10**6 layers", with_files({"r.toml": _hidden_file(10**6)}, cli("run", "r.toml")),
+        Case("resources", "agent.hidden_dims of 10**6 layers (file)", with_files({"r.toml": _hidden_file(10**6)}, validate)),
+        Case("resources", "run: agent.hidden_dims of 10**6 layers", with_files({"r.toml": _hidden_file(10**6)}, cli("run", "r.toml")),
              lost=_left_runs),
-        Case("resources", "agent.hidden of 17 layers", with_files({"r.toml": _hidden_file(17)}, validate)),
-        Case("resources", "agent.hidden = [5000]", with_files({"r.toml": TINY}, cli("validate", "r.toml", "agent.hidden=[5000]"))),
-        Case("resources", "agent.hidden = [4096, 4096, 4096]",
-             with_files({"r.toml": TINY}, cli("validate", "r.toml", "agent.hidden=[4096, 4096, 4096]"))),
+        Case("resources", "agent.hidden_dims of 17 layers", with_files({"r.toml": _hidden_file(17)}, validate)),
+        Case("resources", "agent.hidden_dims = [5000]", with_files({"r.toml": TINY}, cli("validate", "r.toml", "agent.hidden_dims=[5000]"))),
+        Case("resources", "agent.hidden_dims = [4096, 4096, 4096]",
+             with_files({"r.toml": TINY}, cli("validate", "r.toml", "agent.hidden_dims=[4096, 4096, 4096]"))),
         Case("resources", "train.env_steps = 10**18",
              with_files({"r.toml": TINY}, cli("validate", "r.toml", "train.env_steps=1000000000000000000"))),
         Case("resources", "eval.unit_seeds = []", with_files({"r.toml": TINY}, cli("validate", "r.toml", "eval.unit_seeds=[]"))),
@@ -847,8 +847,8 @@ def resource_cases() -> list[Case]:
         Case("resources", "HDF5 declaring 15 GiB it never stored", prepared(_hdf5_declaring, cli("dataset", "info", "d.h5"))),
         Case("resources", ".pt zip bomb read as an observation fit (2 GiB declared)",
              prepared(_steps(_trained, lambda t: _zip_bomb(t / "run" / "observation.pt")), api(_read_observation))),
-        Case("resources", "agent.hidden = [300, 600] (valid)",
-             with_files({"r.toml": TINY}, cli("validate", "r.toml", "agent.hidden=[300, 600]")), valid=True),
+        Case("resources", "agent.hidden_dims = [300, 600] (valid)",
+             with_files({"r.toml": TINY}, cli("validate", "r.toml", "agent.hidden_dims=[300, 600]")), valid=True),
         Case("resources", "Touchstone of 100,001 points (valid)",
              prepared(_steps(_touchstone_points(100_001), lambda t: (t / "sweeps" / "b.s1p").write_text(
                  (t / "sweeps" / "a.s1p").read_text().replace(" 0.1 0.0", " 0.2 0.0")),

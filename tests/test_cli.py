@@ -45,7 +45,7 @@ kind = "direction"
 weight = 10
 [agent]
 kind = "td3"
-hidden = [8]
+hidden_dims = [8]
 buffer_size = 100
 [env]
 num_envs = 2

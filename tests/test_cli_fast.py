@@ -108,8 +108,8 @@ def test_building_a_lazily_registered_component_imports_its_class():
     code = ("import sys\nfrom tunekit.plugins import get_plugins\n"
             "td3 = get_plugins().registry('agent').get('td3')\n"
             "before = td3.loaded, 'torch' in sys.modules\n"
-            "agent = td3.build({'hidden': [8]})\n"
-            "print(before, td3.loaded, 'torch' in sys.modules, type(agent).__name__, agent.hidden)\n")
+            "agent = td3.build({'hidden_dims': [8]})\n"
+            "print(before, td3.loaded, 'torch' in sys.modules, type(agent).__name__, agent.hidden_dims)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert out.stdout.split("\n")[0] == "(False, False) True True TD3 [8]", out.stderr
@@ -117,9 +117,10 @@ def test_building_a_lazily_registered_component_imports_its_class():
 
 def test_validate_without_building_still_reports_every_table_problem(tmp_path):
     recipe = tmp_path / "r.toml"
-    recipe.write_text('[filter]\nkind = "coupling-matrix"\npreset = "paper-4"\n[agent]\nkind = "td3"\nlr_actr = 1e-3\n')
+    recipe.write_text('[filter]\nkind = "coupling-matrix"\npreset = "paper-4"\n[agent]\nkind = "td3"\nactor_learnig_rate = 1e-3\n')
     result = CliRunner().invoke(cli, ["validate", str(recipe), "--no-build"])
-    assert result.exit_code == 2 and "agent.lr_actr" in result.output and "did you mean 'lr_actor'" in result.output
+    assert result.exit_code == 2 and "agent.actor_learnig_rate" in result.output
+    assert "did you mean 'actor_learning_rate'" in result.output
     recipe.write_text('[filter]\nkind = "coupling-matrix"\npreset = "paper-4"\n[agent]\nkind = "td3"\n')
     result = CliRunner().invoke(cli, ["validate", str(recipe), "--no-build"])
     assert result.exit_code == 0 and "components not built (--no-build)" in result.output

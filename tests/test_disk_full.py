@@ -33,7 +33,7 @@ n_components = 4
 num_samples = 40
 [agent]
 kind = "td3"
-hidden = [8]
+hidden_dims = [8]
 buffer_size = 200
 batch_size = 8
 learning_starts = 8

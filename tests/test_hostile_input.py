@@ -37,7 +37,7 @@ kind = "direction"
 weight = 10.0
 [agent]
 kind = "td3"
-hidden = [8]
+hidden_dims = [8]
 gamma = 0.9
 [env]
 num_envs = 2
@@ -94,7 +94,7 @@ def test_random_and_mutated_recipes_validate_or_are_refused_with_a_message(tmp_p
 
 
 @FAST
-@given(key=st.sampled_from(["agent.gamma", "agent.lr_actor", "agent.batch_size", "agent.hidden", "env.step_size",
+@given(key=st.sampled_from(["agent.gamma", "agent.actor_learning_rate", "agent.batch_size", "agent.hidden_dims", "env.step_size",
                             "env.num_envs", "reward.direction.weight", "observation.n_components", "seed", "name"]),
        value=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**12, 10**12),
                        st.text(max_size=20), st.lists(st.integers(-5, 5), max_size=3)))

@@ -45,13 +45,13 @@ def test_every_limit_is_a_positive_integer_named_in_capitals():
 
 
 def test_a_network_of_a_hundred_thousand_layers_is_refused_before_any_model_sees_it(fresh_plugins, write):
-    path = write("r.toml", RECIPE + "hidden = [" + ", ".join(["8"] * 100_000) + "]\n")
+    path = write("r.toml", RECIPE + "hidden_dims = [" + ", ".join(["8"] * 100_000) + "]\n")
     message, peak = refused(lambda: load_recipe(path))
-    assert "agent.hidden (r.toml line 7): a list of 100,000 items, more than the 4,096 a recipe list may hold" in message
+    assert "agent.hidden_dims (r.toml line 7): a list of 100,000 items, more than the 4,096 a recipe list may hold" in message
     assert peak < 200 << 20
 
 
-@pytest.mark.parametrize("kind, key", [("td3", "hidden"), ("ddpg", "hidden"), ("dqn", "hidden"),
+@pytest.mark.parametrize("kind, key", [("td3", "hidden_dims"), ("ddpg", "hidden_dims"), ("dqn", "hidden_dims"),
                                        ("ppo", "actor_hidden_dims"), ("ppo", "critic_hidden_dims"),
                                        ("dagger", "hidden_dims")])
 @pytest.mark.parametrize("value, said", [
@@ -68,8 +68,8 @@ def test_every_agent_network_is_capped_in_layers_units_and_weights_naming_its_ke
 
 
 def test_the_paper_network_and_the_shipped_ones_stay_within_the_caps(fresh_plugins, write):
-    load_recipe(write("r.toml", RECIPE), ["agent.hidden=[300, 600]"])
-    load_recipe(write("r.toml", RECIPE), ["agent.hidden=[4096, 4096]"])  # exactly at the weight cap
+    load_recipe(write("r.toml", RECIPE), ["agent.hidden_dims=[300, 600]"])
+    load_recipe(write("r.toml", RECIPE), ["agent.hidden_dims=[4096, 4096]"])  # exactly at the weight cap
 
 
 def test_the_transfer_inverse_model_is_capped_too():

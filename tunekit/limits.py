@@ -19,7 +19,7 @@ MAX_DEPTH = 32
 #: items of any one list in a recipe (``eval.unit_seeds``, ``transfer.pairs``; the longest shipped list has 6)
 MAX_LIST_ITEMS = 4096
 
-# -- networks (every MLP a recipe declares: agent.hidden, actor_hidden_dims, transfer.inverse.hidden) -----
+# -- networks (every MLP a recipe declares: agent.hidden_dims, actor_hidden_dims, transfer.inverse.hidden) -----
 
 #: hidden layers of one network (the shipped recipes use 2)
 MAX_HIDDEN_LAYERS = 16

@@ -41,7 +41,7 @@ from tunekit.limits import MAX_DEPTH, MAX_EXTENDS, MAX_LIST_ITEMS, MAX_RECIPE_BY
 from tunekit.safety import SLUG_RULE, is_slug as _is_slug
 from tunekit.settings import (DEVICE_PATTERN, DEVICE_RULE, DiagnosisSettings, EnvSettings, EvalSettings,  # noqa: F401
                               TrainSettings, TransferSettings, TuneSettings, held_out_problem)
-from tunekit.registry import Component
+from tunekit.registry import Component, rename_keys, renamed_key_message
 
 COMPONENT_TABLES = ("filter", "observation", "agent", "transfer", "hardware")
 SETTINGS_TABLES: dict[str, type[BaseModel]] = {
@@ -212,8 +212,12 @@ class _Source:
         return ""
 
 
-def load_recipe(path: str | Path, overrides: list[str] | tuple[str, ...] = (), plugins=None) -> Recipe:
+def load_recipe(path: str | Path, overrides: list[str] | tuple[str, ...] = (), plugins=None, *,
+                saved: bool = False) -> Recipe:
     """Read, merge (``extends``), override and validate a recipe file.
+
+    ``saved``: the file is a run folder's ``recipe.toml``, written by an earlier tunekit; keys a
+    component has since renamed (``ComponentParams.renamed``) are read under their new names.
 
     Raises:
         RecipeError: with every problem found, each naming its dotted path and line.
@@ -223,7 +227,8 @@ def load_recipe(path: str | Path, overrides: list[str] | tuple[str, ...] = (), p
     data = _read_chain(path, source, [])
     problems: list[str] = []
     data = apply_overrides(data, overrides, source, problems)
-    return validate(data, path=path, source=source, overrides=list(overrides), plugins=plugins, problems=problems)
+    return validate(data, path=path, source=source, overrides=list(overrides), plugins=plugins, problems=problems,
+                    saved=saved)
 
 
 def recipe_from_dict(data: dict[str, Any], overrides: list[str] | tuple[str, ...] = (), plugins=None) -> Recipe:
@@ -371,7 +376,7 @@ def apply_overrides(data: dict[str, Any], overrides, source: _Source, problems: 
         key, sep, raw = override.partition("=")
         key = key.strip()
         if not sep or not key or not re.fullmatch(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*", key):
-            problems.append(f"override {override!r} is not of the form dotted.key=value (e.g. agent.lr_actor=1e-4)")
+            problems.append(f"override {override!r} is not of the form dotted.key=value (e.g. agent.actor_learning_rate=1e-4)")
             continue
         try:
             value = tomllib.loads(f"v = {raw}")["v"]
@@ -411,8 +416,10 @@ def validate(
     overrides: list[str] | None = None,
     plugins=None,
     problems: list[str] | None = None,
+    saved: bool = False,
 ) -> Recipe:
-    """Validate merged recipe data; every problem is reported at once in one RecipeError."""
+    """Validate merged recipe data; every problem is reported at once in one RecipeError (``saved``: see
+    ``load_recipe``)."""
     from tunekit.plugins import get_plugins
 
     plugins = plugins or get_plugins()
@@ -464,7 +471,7 @@ def validate(
                 parsed = _validate_model(model, {k: raw.pop(k) for k in also if k in raw}, table, problem)
                 if parsed is not None:
                     settings[table] = parsed
-            spec = validate_component(table, table, raw, plugins, problem, also)
+            spec = validate_component(table, table, raw, plugins, problem, also, saved=saved)
             if spec:
                 components[table] = spec
     rewards = tables.get("reward")
@@ -478,7 +485,8 @@ def validate(
             weight = _validate_model(RewardWeight, {k: table.pop(k) for k in RewardWeight.model_fields if k in table},
                                      dotted, problem)
             table.setdefault("kind", term)
-            spec = validate_component("reward", dotted, table, plugins, problem, list(RewardWeight.model_fields))
+            spec = validate_component("reward", dotted, table, plugins, problem, list(RewardWeight.model_fields),
+                                      saved=saved)
             if spec and weight is not None:
                 spec.weight = weight.weight
                 components[dotted] = spec
@@ -540,9 +548,10 @@ def _long_lists(value: Any, dotted: str = "") -> list[tuple[str, int]]:
 
 
 def validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, problem,
-                       also: list[str] = ()) -> ComponentTable | None:
+                       also: list[str] = (), *, saved: bool = False) -> ComponentTable | None:
     """The ``ComponentTable`` of the component table ``table`` at ``dotted`` (its ``kind`` popped), or None
-    after reporting each problem through ``problem(path, message)``."""
+    after reporting each problem through ``problem(path, message)``; ``saved``: a run folder's table,
+    whose renamed keys are read under their new names."""
     registry = plugins.registry(kind)
     name = table.pop("kind", None)
     if name is None:
@@ -554,6 +563,8 @@ def validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, p
         problem(f"{dotted}.kind", message)
         return None
     component = registry.get(name)
+    if saved:
+        table = rename_keys(component.params, table)
     params = _validate_model(component.params, table, dotted, problem, also)
     if params is None:
         return None
@@ -582,7 +593,10 @@ def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, 
         for error in exc.errors():
             loc = ".".join(f'"{p}"' if "." in str(p) else str(p) for p in error["loc"])
             key = f"{dotted}.{loc}" if loc else dotted
-            if error["type"] == "extra_forbidden":
+            renamed = renamed_key_message(model, str(error["loc"][-1]), key) if len(error["loc"]) == 1 else None
+            if error["type"] == "extra_forbidden" and renamed:
+                problem(key, renamed)
+            elif error["type"] == "extra_forbidden":
                 bad = str(error["loc"][-1])
                 valid = fields if len(error["loc"]) == 1 else _nested_fields(model, error["loc"])
                 suggestion = closest(bad, valid)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import inspect
 import re
 import typing
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import pydantic
 from pydantic import BaseModel, ConfigDict
@@ -191,6 +191,30 @@ class ComponentParams(BaseModel):
 
     model_config = PARAMS_CONFIG
 
+    renamed: ClassVar[dict[str, str]] = {}
+    """Keys this component took before (old -> new). A recipe that writes an old key is refused with
+    the new name (``renamed_key_message``); a run folder's saved recipe is read with its keys renamed
+    (``rename_keys``), so runs trained before a rename still load."""
+
+
+def renamed_key_message(model: type[BaseModel], key: str, dotted: str) -> str | None:
+    """``"renamed to ..."`` for a key the model took under another name, else None."""
+    new = getattr(model, "renamed", {}).get(key)
+    if new is None:
+        return None
+    return (f"renamed: write {dotted.rpartition('.')[0]}.{new} (the same value; tunekit's agents now share "
+            f"one name for each parameter); {key} is no longer read")
+
+
+def rename_keys(model: type[BaseModel], table: dict[str, Any]) -> dict[str, Any]:
+    """``table`` with its old keys under their new names (a key given under both keeps the new one)."""
+    renamed = getattr(model, "renamed", {})
+    out = {k: v for k, v in table.items() if k not in renamed}
+    for old, new in renamed.items():
+        if old in table and new not in table:
+            out[new] = table[old]
+    return out
+
 
 P = TypeVar("P", bound=BaseModel)
 
@@ -204,7 +228,8 @@ def validate_params(model: type[P], values: dict[str, Any], table: str) -> P:
         for error in exc.errors():
             key = ".".join(str(p) for p in (table, *error["loc"]))
             got = "" if error["type"] in ("missing", "extra_forbidden") else f" = {error.get('input')!r}"
-            problems.append(f"{key}{got}: {error['msg']}")
+            renamed = renamed_key_message(model, str(error["loc"][-1]), key) if len(error["loc"]) == 1 else None
+            problems.append(f"{key}{got}: {renamed if error['type'] == 'extra_forbidden' and renamed else error['msg']}")
         raise TunekitError("; ".join(problems)) from None
 
 

@@ -33,7 +33,7 @@ def _feed(agent, steps, n=2, obs_dim=5, m=3, seed=0):
 @pytest.mark.parametrize("cls", [DDPG, TD3])
 def test_paper_defaults_where_the_paper_gives_them(cls):
     ddpg = DDPG()
-    assert (ddpg.hidden, ddpg.lr_actor, ddpg.lr_critic, ddpg.gamma) == ([300, 600], 1e-4, 1e-3, 0.9)
+    assert (ddpg.hidden_dims, ddpg.actor_learning_rate, ddpg.critic_learning_rate, ddpg.gamma) == ([300, 600], 1e-4, 1e-3, 0.9)
     assert (ddpg.buffer_size, ddpg.batch_size, ddpg.epsilon(0), ddpg.epsilon(100_000)) == (100_000, 32, 1.0, 0.0)
     agent = cls()
     agent.setup(_spec(), seed=0)
@@ -62,14 +62,14 @@ def test_an_action_space_it_cannot_drive_is_a_clear_error(cls):
 
 @pytest.mark.parametrize("cls", [DDPG, TD3])
 def test_updates_follow_the_update_to_data_ratio(cls):
-    agent = cls(batch_size=8, learning_starts=8, updates_per_step=0.5, hidden=(16,))
+    agent = cls(batch_size=8, learning_starts=8, updates_per_step=0.5, hidden_dims=(16,))
     agent.setup(_spec(num_envs=2), seed=0)
     _feed(agent, 10)  # 20 transitions; updates start once 8 are stored: 0.5 * 2 per vector step
     assert agent.updates == 0.5 * 2 * (10 - 3)
 
 
 def test_time_outs_bootstrap_and_terminal_states_do_not():
-    agent = DDPG(batch_size=2, learning_starts=10**6, hidden=(8,))
+    agent = DDPG(batch_size=2, learning_starts=10**6, hidden_dims=(8,))
     agent.setup(_spec(num_envs=2), seed=0)
     obs = _obs(torch.zeros(2, 5))
     agent.observe(obs, torch.zeros(2, 3), torch.ones(2), _obs(torch.ones(2, 5)),
@@ -82,7 +82,7 @@ def test_time_outs_bootstrap_and_terminal_states_do_not():
 @pytest.mark.parametrize("cls", [DDPG, TD3])
 def test_checkpoint_round_trip_continues_bit_for_bit(cls):
     def make():
-        agent = cls(batch_size=8, learning_starts=8, hidden=(16, 16), noise="ou")
+        agent = cls(batch_size=8, learning_starts=8, hidden_dims=(16, 16), noise="ou")
         agent.setup(_spec(), seed=1)
         return agent
 
@@ -98,13 +98,13 @@ def test_checkpoint_round_trip_continues_bit_for_bit(cls):
 
 
 def test_a_checkpoint_of_another_shape_or_algorithm_is_refused():
-    a = DDPG(hidden=(8,))
+    a = DDPG(hidden_dims=(8,))
     a.setup(_spec(obs_dim=5), seed=0)
-    b = DDPG(hidden=(8,))
+    b = DDPG(hidden_dims=(8,))
     b.setup(_spec(obs_dim=6), seed=0)
     with pytest.raises(TunekitError, match="observation_dim = 5"):
         b.load_state_dict(a.state_dict())
-    c = TD3(hidden=(8,))
+    c = TD3(hidden_dims=(8,))
     c.setup(_spec(obs_dim=5), seed=0)
     with pytest.raises(TunekitError, match="saved by 'ddpg'"):
         c.load_state_dict(a.state_dict())
@@ -148,7 +148,7 @@ def test_td3_params_inherit_the_off_policy_fields_and_change_only_their_defaults
 
     shared, td3 = OffPolicyParams.model_fields, TD3Params.model_fields
     assert set(td3) - set(shared) == {"policy_delay", "target_noise", "target_noise_clip"}
-    assert DDPGParams.model_fields.keys() == shared.keys() and DDPGParams().hidden == (300, 600)
-    assert td3["hidden"].description == shared["hidden"].description and TD3Params().hidden == (256, 256)
+    assert DDPGParams.model_fields.keys() == shared.keys() and DDPGParams().hidden_dims == (300, 600)
+    assert td3["hidden_dims"].description == shared["hidden_dims"].description and TD3Params().hidden_dims == (256, 256)
     with pytest.raises(TunekitError, match=r"agent.tau = 0.0: Input should be greater than 0"):
         TD3(tau=0.0)

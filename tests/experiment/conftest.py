@@ -14,7 +14,7 @@ TINY = {
         "limit": {"kind": "limit", "weight": 1.0},
         "direction": {"kind": "direction", "weight": 10.0},
     },
-    "agent": {"kind": "td3", "hidden": [32, 32], "batch_size": 32, "learning_starts": 32, "updates_per_step": 0.25},
+    "agent": {"kind": "td3", "hidden_dims": [32, 32], "batch_size": 32, "learning_starts": 32, "updates_per_step": 0.25},
     "env": {"num_envs": 4, "max_steps": 30},
     "train": {"env_steps": 480, "eval_every_episodes": 4, "eval_episodes": 4, "checkpoint_every_episodes": 4},
     "eval": {"episodes": 8},

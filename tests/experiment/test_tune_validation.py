@@ -44,7 +44,7 @@ def test_a_valid_space_resolves_every_key(fresh_plugins, write):
     [
         ('"reward.direction.wieght" = { low = 1, high = 2 }', "did you mean 'weight'?"),
         ('"reward.shaping.weight" = { low = 1, high = 2 }', "unknown reward term 'shaping'"),
-        ('"agent.lr_actor" = { low = 1e-5, high = 1e-3 }', "no [agent] table"),
+        ('"agent.actor_learning_rate" = { low = 1e-5, high = 1e-3 }', "no [agent] table"),
         ('"env.step_sise" = { low = 0.1, high = 0.2 }', "did you mean 'step_size'?"),
         ('"reward.goal.weight" = { low = 5, high = 1 }', "low (5) is greater than high (1)"),
         ('"reward.goal.weight" = { low = 0, high = 1, log = true }', "log range needs low > 0"),

@@ -62,7 +62,7 @@ grace_s = 3
 metric = "eval.success_rate"
 direction = "maximize"
 [tune.space]
-"agent.lr_actor" = {{ low = 1e-4, high = 1e-3, log = true }}
+"agent.actor_learning_rate" = {{ low = 1e-4, high = 1e-3, log = true }}
 """
 
 

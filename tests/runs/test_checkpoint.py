@@ -22,7 +22,7 @@ SMALL = {
     "filter": {"kind": "coupling-matrix", "preset": "easy-2"},
     "observation": {"kind": "pca", "n_components": 4, "num_samples": 40},
     "reward": {"goal": {"kind": "goal"}, "direction": {"kind": "direction", "weight": 10.0}},
-    "agent": {"kind": "td3", "hidden": [8], "buffer_size": 200, "batch_size": 8, "learning_starts": 8},
+    "agent": {"kind": "td3", "hidden_dims": [8], "buffer_size": 200, "batch_size": 8, "learning_starts": 8},
     "env": {"num_envs": 2, "max_steps": 5},
     "train": {"env_steps": 20, "eval_every_episodes": 2, "eval_episodes": 1, "checkpoint_every_episodes": 2},
     "eval": {"episodes": 2, "num_envs": 2},

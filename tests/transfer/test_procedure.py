@@ -27,8 +27,8 @@ n_components = 8
 num_samples = 400
 [agent]
 kind = "ddpg"
-hidden = [64, 64]
-lr_actor = 1e-3
+hidden_dims = [64, 64]
+actor_learning_rate = 1e-3
 batch_size = 128
 explore_frames = 3000
 updates_per_step = 0.25

@@ -59,7 +59,7 @@ class DAgger(Agent):
         self.replay_size, self.learning_starts = p.replay_size, p.learning_starts
         self.beta_start, self.beta_end, self.beta_decay_env_steps = p.beta_start, p.beta_end, p.beta_decay_env_steps
         self.loss = p.loss
-        self.obs_normalization = p.obs_normalization
+        self.normalize_observations = p.normalize_observations
         self.device = torch.device(device)
         self.env_steps = 0
         self.updates = 0
@@ -81,7 +81,7 @@ class DAgger(Agent):
 
     # -- acting ---------------------------------------------------------------------------------
     def _forward(self, features: torch.Tensor) -> torch.Tensor:
-        if self.obs_normalization:
+        if self.normalize_observations:
             features = self.normalizer(features)
         return self.student(features)
 
@@ -122,7 +122,7 @@ class DAgger(Agent):
             features = obs["policy"].to(self.device, torch.float32)
             teacher = self._clip(env.oracle_action().to(self.device, torch.float32))
             self.replay.add(observations=features, teacher_actions=teacher)
-            if self.obs_normalization:
+            if self.normalize_observations:
                 self.normalizer.update(features)
             with torch.no_grad():
                 student = self._clip(self._forward(features))

@@ -71,7 +71,7 @@ class DQN(Agent):
         p = validate_params(DQNParams, params, "agent")
         self.action_set = p.action_set
         self.moves = [float(v) for v in p.moves]
-        self.hidden = list(p.hidden)
+        self.hidden_dims = list(p.hidden_dims)
         self.activation = p.activation
         self.learning_rate = p.learning_rate
         self.gamma = p.gamma
@@ -96,7 +96,7 @@ class DQN(Agent):
         self.num_actions = self.table.shape[0]
         with torch.random.fork_rng(devices=[]):  # seeded weights without touching the global RNG
             torch.manual_seed(seed)
-            self.q = mlp(env_info.observation_dim, self.hidden, self.num_actions, self.activation)
+            self.q = mlp(env_info.observation_dim, self.hidden_dims, self.num_actions, self.activation)
         self.q = self.q.to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=self.learning_rate)

@@ -44,9 +44,9 @@ class OffPolicyAgent(Agent):
 
     def __init__(self, *, device: str = "cpu", **params: Any):
         self.params = p = validate_params(self.Params, params, "agent")
-        self.hidden = list(p.hidden)
+        self.hidden_dims = list(p.hidden_dims)
         self.activation = p.activation
-        self.lr_actor, self.lr_critic = p.lr_actor, p.lr_critic
+        self.actor_learning_rate, self.critic_learning_rate = p.actor_learning_rate, p.critic_learning_rate
         self.gamma, self.tau = p.gamma, p.tau
         self.buffer_size, self.batch_size = p.buffer_size, p.batch_size
         self.update_ratio = UpdateRatio(p.updates_per_step, p.learning_starts)
@@ -72,17 +72,17 @@ class OffPolicyAgent(Agent):
         obs_dim, m = env_info.observation_dim, env_info.num_screws
         with torch.random.fork_rng(devices=[]):  # initial weights depend on the seed only
             torch.manual_seed(seed)
-            self.actor = mlp(obs_dim, self.hidden, m, self.activation, "tanh").to(self.device)
+            self.actor = mlp(obs_dim, self.hidden_dims, m, self.activation, "tanh").to(self.device)
             if self.output_init_scale is not None:
                 init_output_layer(self.actor, self.output_init_scale)
             for name in self.CRITICS:
-                setattr(self, name, mlp(obs_dim + m, self.hidden, 1, self.activation).to(self.device))
+                setattr(self, name, mlp(obs_dim + m, self.hidden_dims, 1, self.activation).to(self.device))
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         for name in self.CRITICS:
             setattr(self, f"{name}_target", copy.deepcopy(getattr(self, name)).requires_grad_(False))
         self.critic_parameters = [p for name in self.CRITICS for p in getattr(self, name).parameters()]
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.lr_actor, **adam_options(self.device))
-        self.critic_optimizer = torch.optim.Adam(self.critic_parameters, lr=self.lr_critic, **adam_options(self.device))
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.actor_learning_rate, **adam_options(self.device))
+        self.critic_optimizer = torch.optim.Adam(self.critic_parameters, lr=self.critic_learning_rate, **adam_options(self.device))
         self.normalizer = RunningNormalizer(obs_dim).to(self.device) if self.normalize_observations else None
         # Actions are stored in the actor's [-1, 1] units.
         self.replay = ReplayBuffer(self.buffer_size, transition_fields(obs_dim, m), self.device)

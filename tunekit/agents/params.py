@@ -8,7 +8,7 @@ without importing torch. A default lives here and nowhere else.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import Field
 
@@ -27,6 +27,11 @@ PerScrew = Annotated[float, Field(ge=0)] | tuple[Annotated[float, Field(ge=0)], 
 Hidden = Annotated[LayerWidths, Field(description="hidden layer widths of the actor and of each critic")]
 LrActor = Annotated[PositiveFloat, Field(description="actor learning rate (Adam)")]
 LrCritic = Annotated[PositiveFloat, Field(description="critic learning rate (Adam), of every critic")]
+
+# One name per parameter across the agents: hidden_dims (the widths of each network's hidden
+# layers; PPO has two networks, actor_hidden_dims and critic_hidden_dims), learning_rate (one
+# network; actor_learning_rate and critic_learning_rate where there are two), normalize_observations.
+OFF_POLICY_RENAMED = {"hidden": "hidden_dims", "lr_actor": "actor_learning_rate", "lr_critic": "critic_learning_rate"}
 Tau = Annotated[float, Field(gt=0, le=1, description=(
     "soft target update rate, ``target <- tau * online + (1 - tau) * target``"))]
 BatchSize = Annotated[int, Field(ge=1, description="minibatch size")]
@@ -43,10 +48,12 @@ EpsilonEnd = Annotated[UnitFloat, Field(description="epsilon after ``explore_fra
 class OffPolicyParams(ComponentParams):
     """Parameters of an off-policy deterministic actor-critic; the defaults are the DDPG paper's."""
 
-    hidden: Hidden = (300, 600)
+    renamed: ClassVar[dict[str, str]] = OFF_POLICY_RENAMED
+
+    hidden_dims: Hidden = (300, 600)
     activation: str = Field("relu", description="activation of the hidden layers")
-    lr_actor: LrActor = 1e-4
-    lr_critic: LrCritic = 1e-3
+    actor_learning_rate: LrActor = 1e-4
+    critic_learning_rate: LrCritic = 1e-3
     gamma: UnitFloat = Field(0.9, description="discount factor")
     tau: Tau = 0.001
     buffer_size: Annotated[int, Field(ge=1)] = Field(100_000, description="replay capacity, transitions")
@@ -86,9 +93,9 @@ class DDPGParams(OffPolicyParams):
 class TD3Params(OffPolicyParams):
     """TD3's parameters: the off-policy ones (the defaults of Fujimoto et al.'s code) plus its three."""
 
-    hidden: Hidden = (256, 256)
-    lr_actor: LrActor = 3e-4
-    lr_critic: LrCritic = 3e-4
+    hidden_dims: Hidden = (256, 256)
+    actor_learning_rate: LrActor = 3e-4
+    critic_learning_rate: LrCritic = 3e-4
     tau: Tau = 0.005
     batch_size: BatchSize = 256
     learning_starts: LearningStarts = 256
@@ -109,7 +116,9 @@ class DQNParams(ComponentParams):
         "one of {0, +-moves} at once)"))] = "single-screw"
     moves: Annotated[list[Annotated[float, Field(gt=0, le=1)]], Field(min_length=1, description=(
         "move magnitudes in action units (1.0 = one full step_size), each in (0, 1]"))] = [1.0]
-    hidden: Annotated[LayerWidths, Field(description="widths of the Q network's hidden layers")] = (128, 128)
+    renamed: ClassVar[dict[str, str]] = {"hidden": "hidden_dims"}
+
+    hidden_dims: Annotated[LayerWidths, Field(description="widths of the Q network's hidden layers")] = (128, 128)
     activation: Annotated[str, Field(description="activation of the hidden layers")] = "relu"
     learning_rate: Annotated[float, Field(gt=0, description="Adam learning rate")] = 5e-4
     gamma: Annotated[float, Field(ge=0, lt=1, description="discount factor")] = 0.95
@@ -136,6 +145,8 @@ class DQNParams(ComponentParams):
 class PPOParams(ComponentParams):
     """PPO's parameters, which become rsl-rl-lib's train config."""
 
+    renamed: ClassVar[dict[str, str]] = {"obs_normalization": "normalize_observations"}
+
     num_steps_per_env: Annotated[int, Field(ge=1, description=(
         "rollout length per env and iteration (batch = num_envs x this)"))] = 16
     learning_rate: Annotated[float, Field(gt=0, description=(
@@ -157,7 +168,7 @@ class PPOParams(ComponentParams):
         "activation of both networks (rsl-rl names: elu, relu, tanh, ...)"))] = "elu"
     init_noise_std: Annotated[float, Field(gt=0, description=(
         "initial standard deviation of the Gaussian policy, action units"))] = 0.5
-    obs_normalization: Annotated[bool, Field(description=(
+    normalize_observations: Annotated[bool, Field(description=(
         "normalise observations by running statistics (rsl-rl's)"))] = True
     save_interval: Annotated[int, Field(ge=1, description=(
         "iterations between rsl-rl's own model files in the log folder"))] = 100
@@ -165,6 +176,8 @@ class PPOParams(ComponentParams):
 
 class DAggerParams(ComponentParams):
     """DAgger's parameters: the student network, its training and the teacher's share of the moves."""
+
+    renamed: ClassVar[dict[str, str]] = {"obs_normalization": "normalize_observations"}
 
     hidden_dims: Annotated[LayerWidths, Field(description="widths of the student's hidden layers")] = (512, 256)
     activation: Annotated[str, Field(description="activation after each hidden layer (relu, elu, tanh, ...)")] = "elu"
@@ -183,7 +196,7 @@ class DAggerParams(ComponentParams):
         "env steps over which beta falls linearly from start to end"))] = 100_000
     loss: Annotated[Literal["mse", "huber"], Field(description=(
         "``mse`` or ``huber`` (delta 0.1 action units) against the teacher's move"))] = "mse"
-    obs_normalization: Annotated[bool, Field(description=(
+    normalize_observations: Annotated[bool, Field(description=(
         "normalise the observation by running statistics of the collected states"))] = True
 
 

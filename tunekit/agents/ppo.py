@@ -120,14 +120,14 @@ class PPO(Agent):
                 "class_name": "MLPModel",
                 "hidden_dims": p["actor_hidden_dims"],
                 "activation": p["activation"],
-                "obs_normalization": p["obs_normalization"],
+                "obs_normalization": p["normalize_observations"],
                 "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": p["init_noise_std"], "std_type": "scalar"},
             },
             "critic": {
                 "class_name": "MLPModel",
                 "hidden_dims": p["critic_hidden_dims"],
                 "activation": p["activation"],
-                "obs_normalization": p["obs_normalization"],
+                "obs_normalization": p["normalize_observations"],
             },
         }
 

@@ -88,7 +88,7 @@ def resume(run_dir: str | Path, device: str | None = None, console=None) -> RunR
         console.print(f"[yellow]note:[/] {escape(folder.stale_note() or '')}", highlight=False)
     if not folder.recipe_path.exists():
         raise TunekitError(f"run {str(folder.path)!r} has no recipe.toml, so it cannot be resumed")
-    recipe = load_recipe(folder.recipe_path)
+    recipe = load_recipe(folder.recipe_path, saved=True)
     device = resolve_device(device or info.device or recipe.device)
     if recipe.has("agent"):  # refuse before run.json or metrics are touched
         check_resumable(recipe, folder)

@@ -143,7 +143,7 @@ class FittedTransfer:
 def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | None = None) -> FittedTransfer:
     """The mapping ``mapping`` (default: the one fitted on the most pairs) of a transfer run."""
     folder = RunFolder.open(transfer_dir)
-    recipe = load_recipe(folder.recipe_path)
+    recipe = load_recipe(folder.recipe_path, saved=True)
     if "transfer" not in recipe.settings or not recipe.has("transfer"):
         raise TunekitError(f"--transfer {str(transfer_dir)!r}: its recipe has no [transfer] table; is it a tunekit transfer run?")
     settings = recipe.settings["transfer"]

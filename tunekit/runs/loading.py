@@ -93,7 +93,7 @@ def load_trained(run_dir: str | Path, device: str = "cpu", *, key: str | None = 
     folder = RunFolder.open(path)
     if not folder.recipe_path.is_file():
         raise TunekitError(f"{where}: the run folder has no recipe.toml, so its policy cannot be rebuilt")
-    recipe = load_recipe(folder.recipe_path)
+    recipe = load_recipe(folder.recipe_path, saved=True)
     if not recipe.has("agent"):
         raise TunekitError(f"{where}: the run trained no agent (its recipe has no [agent]); there is no policy to load")
     checkpoint = folder.policy_checkpoint()
