@@ -12,15 +12,20 @@ Registered components (``[hardware]`` tables; ``tunekit list hardware``):
 
 Commands: ``tunekit bench serve`` (the loopback bench for a person to try), ``tunekit bench
 journal-to-dataset``, ``tunekit apply`` (tune one unit with a trained policy).
+
+The components are registered by ``"module:Class"`` path with their parameter models
+(``tunekit.hardware.params``, no torch): importing the package (the plugin manager does) and
+reading the registry import neither torch nor the instrument code.
 """
 
+from tunekit.hardware import params as _params
 from tunekit.hookspecs import hookimpl
 
 
 @hookimpl
 def register_hardware_backends(register):
-    register("tunekit.hardware.bench:Bench", "bench")
-    register("tunekit.hardware.scpi_vna:ScpiVna", "scpi-vna")
-    register("tunekit.hardware.serial_robot:SerialRobot", "serial-robot")
-    register("tunekit.hardware.multi_robot:MultiRobot", "robots")
-    register("tunekit.hardware.gantry_robot:GantryRobot", "gantry-robot")
+    register("tunekit.hardware.bench:Bench", "bench", params=_params.BenchParams)
+    register("tunekit.hardware.scpi_vna:ScpiVna", "scpi-vna", params=_params.ScpiVnaParams)
+    register("tunekit.hardware.serial_robot:SerialRobot", "serial-robot", params=_params.SerialRobotParams)
+    register("tunekit.hardware.multi_robot:MultiRobot", "robots", params=_params.MultiRobotParams)
+    register("tunekit.hardware.gantry_robot:GantryRobot", "gantry-robot", params=_params.GantryRobotParams)

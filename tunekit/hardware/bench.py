@@ -35,12 +35,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
-import pydantic
 import torch
-from pydantic import AfterValidator, Field
 from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
@@ -49,6 +47,7 @@ from tunekit.filters.export import write_touchstone
 from tunekit.hardware.base import HardwareBackend, Robot, Vna, VnaSweep
 from tunekit.hardware.errors import BenchConfigError, HardwareError, RobotError, SoftLimitError
 from tunekit.hardware.journal import Journal
+from tunekit.hardware.params import BenchParams, Fixture, RobotTable, VnaTable, defaults  # noqa: F401  (re-exported)
 
 TOLERANCE = 1e-9
 #: float32 rounding of a screw position the policy computes (|z| <= a few units): a few ulps of 4.0
@@ -58,36 +57,7 @@ FLOAT32_SLACK = 4 * float(np.finfo(np.float32).eps) * 4.0
 POSITION_TOLERANCE = 0.01
 
 
-def _check_table(role: str):
-    """A ``[hardware.<role>]`` table: its kind must be a registered component of that role."""
-
-    def check(table: dict[str, Any]) -> dict[str, Any]:
-        from tunekit.plugins import registry
-        from tunekit.recipe import validate_component
-
-        problems: list[str] = []
-        hardware = registry("hardware")
-        kind = table.get("kind")
-        if isinstance(kind, str) and kind in hardware and getattr(hardware.get(kind).cls, "role", None) != role:
-            fitting = [c.name for c in hardware if getattr(c.cls, "role", None) == role]
-            raise ValueError(f"kind {kind!r} is not a {role}; {role}s installed: {', '.join(fitting) or 'none'}")
-        spec = validate_component("hardware", role, dict(table), _Plugins(), lambda path, msg: problems.append(f"{path}: {msg}"))
-        if problems:
-            raise ValueError("; ".join(problems))
-        return {"kind": spec.component.name, **spec.params.model_dump()}
-
-    return check
-
-
-class _Plugins:
-    def registry(self, kind: str):
-        from tunekit.plugins import registry
-
-        return registry(kind)
-
-
-VnaTable = Annotated[dict[str, Any], AfterValidator(_check_table("vna"))]
-RobotTable = Annotated[dict[str, Any], AfterValidator(_check_table("robot"))]
+_DEFAULTS = defaults(BenchParams)
 
 
 def build_part(table: dict[str, Any], role: str):
@@ -98,54 +68,28 @@ def build_part(table: dict[str, Any], role: str):
     return component.build(table)
 
 
-class Fixture(pydantic.BaseModel):
-    """The fixture between the VNA's reference plane and the filter's port 1, as measured
-    (``tunekit bench fixture``) or read off the VNA's port extension."""
-
-    model_config = pydantic.ConfigDict(extra="forbid")
-
-    port_phase_deg: float = Field(0.0, ge=-180, le=180, allow_inf_nan=False, description="port phase loading theta, degrees")
-    cable_delay_ns: float = Field(0.0, ge=-100, le=100, allow_inf_nan=False, description=(
-        "one-way delay tau from the reference plane to the port, ns"))
-    source: str = Field("bench file", max_length=200, description="where the numbers come from")
-
-
 class Bench(HardwareBackend):
     """A VNA and a screw robot behind soft limits, a maximum move per step and a journal."""
 
+    Params = BenchParams
+
     def __init__(
         self,
-        vna: Annotated[VnaTable, Field(description="the hardware.vna table: kind = \"scpi-vna\" and its parameters")],
-        robot: Annotated[RobotTable, Field(description=(
-            "the hardware.robot table: kind = \"serial-robot\" and its parameters"))],
-        screw_low: Annotated[float | list[float], Field(description=(
-            "soft lower limit, one value or one per screw, normalised screw units"))] = -3.0,
-        screw_high: Annotated[float | list[float], Field(description=(
-            "soft upper limit, one value or one per screw, normalised screw units"))] = 3.0,
-        max_move: Annotated[Annotated[float, Field(gt=0)] | list[float], Field(description=(
-            "largest move of one screw in one step, normalised units (the paper's step is 0.25)"))] = 0.25,
-        on_limit: Annotated[Literal["clip", "stop"], Field(description=(
-            "a move past a soft limit: clip (cut it at the limit, record the screws cut) or stop (refuse the whole "
-            "move with SoftLimitError)"))] = "clip",
-        wide_steps: Annotated[Literal["split", "refuse"], Field(description=(
-            "a policy step wider than max_move: split (several moves of at most max_move, then one sweep) or "
-            "refuse (tunekit apply stops before the first move, naming the step and max_move)"))] = "split",
-        passband_mhz: Annotated[tuple[float, float] | None, Field(description=(
-            "spec passband (f1, f2), MHz (none: the trained filter's)"))] = None,
-        return_loss_db: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "spec return loss, dB (none: the trained filter's)"))] = None,
-        insertion_loss_db: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "spec insertion loss, dB (none: none, or the trained filter's)"))] = None,
-        dry_run: Annotated[bool, Field(description="record and print the moves, send none to the robot")] = False,
-        journal: Annotated[str | None, Field(description=(
-            "journal folder (none: no journal; ``tunekit apply`` puts one in its output folder)"))] = None,
-        fsync: Annotated[bool, Field(description=(
-            "fsync every journal record (survives a power cut; costs a disk sync per record)"))] = True,
-        touchstone: Annotated[bool, Field(description=(
-            "write a Touchstone snapshot of every measurement into the journal"))] = True,
-        fixture: Annotated[Fixture | None, Field(description=(
-            "the fixture at port 1 (port_phase_deg, cable_delay_ns, source), from tunekit bench fixture or the VNA's "
-            "port extension; apply compares it with the fixture a phase-reading policy trained behind (none: unknown)"))] = None,
+        vna: dict[str, Any] | Vna,
+        robot: dict[str, Any] | Robot,
+        screw_low: float | list[float] = _DEFAULTS["screw_low"],
+        screw_high: float | list[float] = _DEFAULTS["screw_high"],
+        max_move: float | list[float] = _DEFAULTS["max_move"],
+        on_limit: str = _DEFAULTS["on_limit"],
+        wide_steps: str = _DEFAULTS["wide_steps"],
+        passband_mhz: tuple[float, float] | None = _DEFAULTS["passband_mhz"],
+        return_loss_db: float | None = _DEFAULTS["return_loss_db"],
+        insertion_loss_db: float | None = _DEFAULTS["insertion_loss_db"],
+        dry_run: bool = _DEFAULTS["dry_run"],
+        journal: str | None = _DEFAULTS["journal"],
+        fsync: bool = _DEFAULTS["fsync"],
+        touchstone: bool = _DEFAULTS["touchstone"],
+        fixture: Fixture | dict | None = _DEFAULTS["fixture"],
     ):
         self.vna: Vna = vna if isinstance(vna, Vna) else build_part(vna, "vna")
         self.robot: Robot = robot if isinstance(robot, Robot) else build_part(robot, "robot")

@@ -27,17 +27,19 @@ last read-back says; when the link is gone too, the error names the screw that w
 from __future__ import annotations
 
 import time
-from typing import Annotated
 
 import numpy as np
-from pydantic import Field
 
 from tunekit.hardware.base import Robot, RobotMove
 from tunekit.hardware.errors import BenchConfigError, HardwareError, RobotError
+from tunekit.hardware.params import GantryRobotParams, defaults
 from tunekit.hardware.serial_robot import AXIS_LETTERS, SerialRobot
 
 #: how close (mm) a read-back must be to where the head was sent before the screw is turned
 ARRIVAL_MM = 0.01
+
+
+_DEFAULTS = defaults(GantryRobotParams)
 
 
 class GantryRobot(Robot):
@@ -45,39 +47,28 @@ class GantryRobot(Robot):
 
     dead_reckoned = True
 
+    Params = GantryRobotParams
+    check_params = GantryRobotParams.check_params  # builds the robot; on the model, so validation needs no import
+
     def __init__(
         self,
-        url: Annotated[str, Field(description=(
-            "pyserial URL: ``/dev/ttyUSB0``, ``COM3``, ``socket://127.0.0.1:PORT``, ``rfc2217://host:port``"))],
-        screw_xy_mm: Annotated[list[tuple[float, float]], Field(min_length=1, description=(
-            "[x, y] machine position of each screw head, mm, in screw order"))],
-        screw_names: Annotated[list[str] | None, Field(description=(
-            "a name per screw (default S1, S2, ...)"))] = None,
-        rotary_axis: Annotated[str, Field(description="the axis that turns the screwdriver, degrees")] = "A",
-        lift_axis: Annotated[str, Field(description="the axis that raises (+) and lowers (-) the screwdriver, mm")] = "Z",
-        units_per_screw: Annotated[float, Field(gt=0, description=(
-            "degrees of the rotary axis per normalised screw unit; 180 maps the simulator's +-3 to +-540 degrees"))] = 180.0,
-        engage_mm: Annotated[float, Field(description=(
-            "lift-axis position at which the screwdriver sits in a screw head, mm"))] = -10.0,
-        clear_mm: Annotated[float, Field(description=(
-            "lift-axis position at which the head travels clear of every screw, mm (above engage_mm)"))] = 0.0,
-        start_positions: Annotated[list[float] | None, Field(description=(
-            "the screws' positions when the bench connects, normalised units (none: all zero); a resumed apply "
-            "restores the journal's instead"))] = None,
-        travel_feed_mm_per_min: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "feed of the X, Y and lift moves, mm/min; none moves them with G0 (rapid)"))] = None,
-        turn_feed_deg_per_min: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "feed of the turns, degrees/min; none turns with G0 (rapid)"))] = None,
-        baudrate: Annotated[int, Field(gt=0, description="serial speed (ignored by socket:// URLs)")] = 115200,
-        timeout_s: Annotated[float, Field(gt=0, description="how long to wait for a reply to one line, seconds")] = 2.0,
-        motion_timeout_s: Annotated[float, Field(gt=0, description=(
-            "how long one leg (travel to a screw, or a turn) may take until Idle, seconds"))] = 30.0,
-        poll_interval_s: Annotated[float, Field(gt=0, description=(
-            "status polling period while the gantry moves, seconds"))] = 0.002,
-        startup_s: Annotated[float, Field(ge=0, description=(
-            "how long to wait for the banner after opening (GRBL resets when the port opens)"))] = 2.0,
-        home_timeout_s: Annotated[float, Field(gt=0, description=(
-            "how long the homing cycle may take, seconds"))] = 120.0,
+        url: str,
+        screw_xy_mm: list[tuple[float, float]],
+        screw_names: list[str] | None = _DEFAULTS["screw_names"],
+        rotary_axis: str = _DEFAULTS["rotary_axis"],
+        lift_axis: str = _DEFAULTS["lift_axis"],
+        units_per_screw: float = _DEFAULTS["units_per_screw"],
+        engage_mm: float = _DEFAULTS["engage_mm"],
+        clear_mm: float = _DEFAULTS["clear_mm"],
+        start_positions: list[float] | None = _DEFAULTS["start_positions"],
+        travel_feed_mm_per_min: float | None = _DEFAULTS["travel_feed_mm_per_min"],
+        turn_feed_deg_per_min: float | None = _DEFAULTS["turn_feed_deg_per_min"],
+        baudrate: int = _DEFAULTS["baudrate"],
+        timeout_s: float = _DEFAULTS["timeout_s"],
+        motion_timeout_s: float = _DEFAULTS["motion_timeout_s"],
+        poll_interval_s: float = _DEFAULTS["poll_interval_s"],
+        startup_s: float = _DEFAULTS["startup_s"],
+        home_timeout_s: float = _DEFAULTS["home_timeout_s"],
     ):
         rotary, lift = rotary_axis.upper(), lift_axis.upper()
         if rotary == lift or {rotary, lift} & {"X", "Y"} or not {rotary, lift} <= set(AXIS_LETTERS):

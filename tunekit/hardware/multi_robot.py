@@ -28,14 +28,14 @@ socket://...)``), its type kept (``RobotAlarmError`` and its code, ...).
 from __future__ import annotations
 
 import time
-from typing import Annotated, Any
+from typing import Any
 
 import numpy as np
-from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.hardware.base import Robot, RobotMove
 from tunekit.hardware.errors import BenchConfigError, RobotError, RobotTimeoutError
+from tunekit.hardware.params import MultiRobotParams, component_role
 
 
 def build_controllers(tables: list[Any]) -> tuple[list[Robot], list[str]]:
@@ -48,7 +48,10 @@ def build_controllers(tables: list[Any]) -> tuple[list[Robot], list[str]]:
     from tunekit.recipe import validate_component
 
     hardware = plugins.registry("hardware")
-    robots_installed = ", ".join(c.name for c in hardware if getattr(c.cls, "role", None) == "robot" and c.cls is not MultiRobot)
+
+    def robots_installed() -> str:  # for messages only: it imports the robots' classes
+        return ", ".join(c.name for c in hardware if component_role(c) == "robot" and c.cls is not MultiRobot)
+
     robots: list[Robot] = []
     problems: list[str] = []
     owner: dict[str, int] = {}  # screw name -> controller
@@ -63,12 +66,12 @@ def build_controllers(tables: list[Any]) -> tuple[list[Robot], list[str]]:
         else:
             kind = table.get("kind")
             component = hardware.get(kind) if isinstance(kind, str) and kind in hardware else None
-            if component is not None and getattr(component.cls, "role", None) != "robot":
-                problems.append(f"{where}.kind: {kind!r} is not a robot; robots installed: {robots_installed}")
+            if component is not None and component_role(component) != "robot":
+                problems.append(f"{where}.kind: {kind!r} is not a robot; robots installed: {robots_installed()}")
                 continue
             if component is not None and issubclass(component.cls, MultiRobot):
                 problems.append(f"{where}.kind: a controller cannot itself be {kind!r}; list every controller in this "
-                                f"table ({robots_installed})")
+                                f"table ({robots_installed()})")
                 continue
             found: list[str] = []
             spec = validate_component("hardware", where, dict(table), plugins, lambda path, msg: found.append(f"{path}: {msg}"))
@@ -96,17 +99,10 @@ def build_controllers(tables: list[Any]) -> tuple[list[Robot], list[str]]:
 class MultiRobot(Robot):
     """Several robot controllers as one robot: their screws in order, moving at the same time."""
 
-    @classmethod
-    def check_params(cls, params) -> list[str]:
-        """Each controller's table, checked at recipe validation as ``[hardware.robot]`` is."""
-        return [f"hardware.{problem}" for problem in build_controllers(params.controllers)[1]]
+    Params = MultiRobotParams
+    check_params = MultiRobotParams.check_params  # each controller's table; on the model, so validation needs no import
 
-    def __init__(
-        self,
-        controllers: Annotated[list[dict[str, Any]], Field(min_length=1, description=(
-            "one table per controller (``[[hardware.robot.controllers]]``), each a robot component: kind = "
-            "\"serial-robot\" and its parameters; the bench's screws are theirs, in this order"))],
-    ):
+    def __init__(self, controllers: list[dict[str, Any] | Robot]):
         robots, problems = build_controllers(controllers)
         if problems:
             raise BenchConfigError("robots: " + "; ".join(problems))

@@ -31,10 +31,8 @@ import errno
 import socket
 import time
 from dataclasses import dataclass
-from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field
 
 from tunekit.hardware import scpi
 from tunekit.hardware.base import Vna, VnaSweep
@@ -47,6 +45,7 @@ from tunekit.hardware.errors import (
     VnaStateError,
     VnaTimeoutError,
 )
+from tunekit.hardware.params import ScpiVnaParams, defaults
 
 TRACE_PREFIX = "TK_"
 
@@ -159,42 +158,33 @@ def _catalog_names(reply: str) -> list[str]:
     return items[0::2]
 
 
+_DEFAULTS = defaults(ScpiVnaParams)
+
+
 class ScpiVna(Vna):
     """A network analyzer over SCPI (PyVISA): one synchronised single sweep per measurement."""
 
+    Params = ScpiVnaParams
+
     def __init__(
         self,
-        resource: Annotated[str, Field(description=(
-            "VISA resource string: a raw socket ``TCPIP::192.168.0.10::5025::SOCKET`` (R&S and Keysight both listen "
-            "on 5025), or ``TCPIP::host::INSTR`` (VXI-11), ``USB::...``"))],
-        dialect: Annotated[Literal["rohde-schwarz", "keysight-ena", "keysight-pna"], Field(description=(
-            "command set: rohde-schwarz (ZNB/ZND/ZNA/ZVA), keysight-ena (E5071C) or keysight-pna (PNA, PNA-X, E5080)"))] = "rohde-schwarz",
-        start_mhz: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "sweep start, MHz (none: keep the instrument's, or take the filter model's)"))] = None,
-        stop_mhz: Annotated[Annotated[float, Field(gt=0)] | None, Field(description="sweep stop, MHz")] = None,
-        points: Annotated[Annotated[int, Field(ge=2, le=100_001)] | None, Field(description="sweep points")] = None,
-        if_bandwidth_hz: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "IF bandwidth, Hz (none: leave as set on the instrument)"))] = None,
-        channel: Annotated[int, Field(ge=1, description="measurement channel number")] = 1,
-        bits: Annotated[Literal[32, 64], Field(description="binary transfer precision: REAL,32 or REAL,64")] = 32,
-        measure_s21: Annotated[bool, Field(description=(
-            "also read S21 (needed for insertion-loss or rejection specs and for records)"))] = True,
-        timeout_s: Annotated[float, Field(gt=0, description=(
-            "reply timeout for every read except the sweep, seconds"))] = 2.0,
-        sweep_timeout_s: Annotated[float, Field(gt=0, description=(
-            "how long one sweep may take before *OPC? counts as lost, seconds"))] = 30.0,
-        open_timeout_s: Annotated[float, Field(gt=0, description="connection timeout, seconds")] = 3.0,
-        retries: Annotated[int, Field(ge=0, le=10, description=(
-            "reconnect-and-repeat attempts after a timeout, a dropped connection or a bad block"))] = 2,
-        retry_delay_s: Annotated[float, Field(ge=0, description=(
-            "pause before each retry, seconds (doubles each time)"))] = 0.05,
-        visa_library: Annotated[str, Field(description=(
-            "PyVISA backend: \"@py\" (pyvisa-py, pure Python) or \"\" for the system VISA (NI, Keysight)"))] = "@py",
-        require_correction: Annotated[bool, Field(description=(
-            "refuse to measure while the instrument's error correction (calibration) is off"))] = False,
-        grid_tolerance_hz: Annotated[float, Field(gt=0, le=1e6, description=(
-            "largest difference between a read-back stimulus point and the commanded grid, Hz (instruments "
-            "set frequencies to about 1 Hz)"))] = 1.0,
+        resource: str,
+        dialect: str = _DEFAULTS["dialect"],
+        start_mhz: float | None = _DEFAULTS["start_mhz"],
+        stop_mhz: float | None = _DEFAULTS["stop_mhz"],
+        points: int | None = _DEFAULTS["points"],
+        if_bandwidth_hz: float | None = _DEFAULTS["if_bandwidth_hz"],
+        channel: int = _DEFAULTS["channel"],
+        bits: int = _DEFAULTS["bits"],
+        measure_s21: bool = _DEFAULTS["measure_s21"],
+        timeout_s: float = _DEFAULTS["timeout_s"],
+        sweep_timeout_s: float = _DEFAULTS["sweep_timeout_s"],
+        open_timeout_s: float = _DEFAULTS["open_timeout_s"],
+        retries: int = _DEFAULTS["retries"],
+        retry_delay_s: float = _DEFAULTS["retry_delay_s"],
+        visa_library: str = _DEFAULTS["visa_library"],
+        require_correction: bool = _DEFAULTS["require_correction"],
+        grid_tolerance_hz: float = _DEFAULTS["grid_tolerance_hz"],
     ):
         if start_mhz is not None and stop_mhz is not None and not stop_mhz > start_mhz:
             raise BenchConfigError(f"scpi-vna: stop_mhz {stop_mhz} must exceed start_mhz {start_mhz}")

@@ -22,10 +22,8 @@ import re
 import select
 import socket
 import time
-from typing import Annotated
 
 import numpy as np
-from pydantic import Field
 
 from tunekit.hardware.base import Robot, RobotMove
 from tunekit.hardware.errors import (
@@ -39,6 +37,7 @@ from tunekit.hardware.errors import (
     grbl_alarm_text,
     grbl_error_text,
 )
+from tunekit.hardware.params import SerialRobotParams, defaults
 
 _STATUS = re.compile(r"<([A-Za-z]+)(?::(\d+))?\|([^>]*)>")
 _ALARM = re.compile(r"ALARM:(\d+)")
@@ -62,37 +61,30 @@ def parse_status(line: str) -> tuple[str, dict[str, list[float]]] | None:
     return state, fields
 
 
+_DEFAULTS = defaults(SerialRobotParams)
+
+
 class SerialRobot(Robot):
     """A GRBL-style screw robot over pyserial: one axis per screw, relative rapid moves."""
 
+    Params = SerialRobotParams
+    check_params = SerialRobotParams.check_params  # builds the robot; on the model, so validation needs no import
+
     def __init__(
         self,
-        url: Annotated[str, Field(description=(
-            "pyserial URL: ``/dev/ttyUSB0``, ``COM3``, ``socket://127.0.0.1:PORT``, ``rfc2217://host:port``"))],
-        axes: Annotated[list[str], Field(description=(
-            "one axis letter per screw, in screw order (X, Y, Z, A, B, C ...)"))] = ["X", "Y", "Z", "A"],
-        screw_names: Annotated[list[str] | None, Field(description=(
-            "a name per screw (default the axis letters)"))] = None,
-        units_per_screw: Annotated[float, Field(gt=0, description=(
-            "machine units (degrees of screw rotation, mm of lead) per normalised screw unit; 180 maps the "
-            "simulator's +-3 to +-540 degrees, as in the paper"))] = 180.0,
-        origin: Annotated[float | list[float], Field(description=(
-            "machine position of screw position 0, per axis or one value for all, machine units"))] = 0.0,
-        travel: Annotated[tuple[float, float] | None, Field(description=(
-            "(low, high) machine travel the controller enforces, machine units (for reports; the bench's soft limits "
-            "are the ones that guard)"))] = None,
-        feed_rate: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "none moves with G0 (rapid); a number moves with G1 at this feed, machine units/min"))] = None,
-        baudrate: Annotated[int, Field(gt=0, description="serial speed (ignored by socket:// URLs)")] = 115200,
-        timeout_s: Annotated[float, Field(gt=0, description="how long to wait for a reply to one line, seconds")] = 2.0,
-        motion_timeout_s: Annotated[float, Field(gt=0, description=(
-            "how long one move may take until Idle, seconds"))] = 30.0,
-        poll_interval_s: Annotated[float, Field(gt=0, description=(
-            "status polling period while a move runs, seconds"))] = 0.002,
-        startup_s: Annotated[float, Field(ge=0, description=(
-            "how long to wait for the banner after opening (GRBL resets when the port opens)"))] = 2.0,
-        home_timeout_s: Annotated[float, Field(gt=0, description=(
-            "how long the homing cycle may take, seconds"))] = 120.0,
+        url: str,
+        axes: list[str] = _DEFAULTS["axes"],
+        screw_names: list[str] | None = _DEFAULTS["screw_names"],
+        units_per_screw: float = _DEFAULTS["units_per_screw"],
+        origin: float | list[float] = _DEFAULTS["origin"],
+        travel: tuple[float, float] | None = _DEFAULTS["travel"],
+        feed_rate: float | None = _DEFAULTS["feed_rate"],
+        baudrate: int = _DEFAULTS["baudrate"],
+        timeout_s: float = _DEFAULTS["timeout_s"],
+        motion_timeout_s: float = _DEFAULTS["motion_timeout_s"],
+        poll_interval_s: float = _DEFAULTS["poll_interval_s"],
+        startup_s: float = _DEFAULTS["startup_s"],
+        home_timeout_s: float = _DEFAULTS["home_timeout_s"],
     ):
         axes = [a.upper() for a in axes]
         bad = [a for a in axes if len(a) != 1 or a not in AXIS_LETTERS]

@@ -1,12 +1,14 @@
 """Observations: what the agent sees of a sweep.
 
-The classes are registered by ``"module:Class"`` path and the names below are imported on first
-use, so importing the package (the plugin manager does) imports no torch.
+The classes are registered by ``"module:Class"`` path with their parameter models
+(``tunekit.observations.params``, no torch), and the names below are imported on first use:
+importing the package (the plugin manager does) and reading the registry import no torch.
 """
 
 import importlib
 
 from tunekit.hookspecs import hookimpl
+from tunekit.observations import params as _params
 
 _EXPORTS = {"Observation": "tunekit.observations.base", "CouplingDeviation": "tunekit.observations.coupling",
             "PCA": "tunekit.observations.pca", "S11Db": "tunekit.observations.s11",
@@ -23,7 +25,8 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_observations(register):
-    register("tunekit.observations.s11:S11Db", "s11-db")
-    register("tunekit.observations.pca:PCA", "pca")
-    register("tunekit.observations.coupling:CouplingDeviation", "coupling-deviation")
-    register("tunekit.observations.time_domain:S11TimeDomain", "s11-time")
+    register("tunekit.observations.s11:S11Db", "s11-db", params=_params.S11DbParams)
+    register("tunekit.observations.pca:PCA", "pca", params=_params.PCAParams)
+    register("tunekit.observations.coupling:CouplingDeviation", "coupling-deviation",
+             params=_params.CouplingDeviationParams)
+    register("tunekit.observations.time_domain:S11TimeDomain", "s11-time", params=_params.S11TimeDomainParams)

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Any
 
 import torch
-from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep
 from tunekit.observations.base import Observation
+from tunekit.observations.params import CouplingDeviationParams
+from tunekit.registry import validate_params
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -25,25 +26,20 @@ class CouplingDeviation(Observation):
     shows as one large feature, which a raw S11 curve does not say. With ``residual`` the last
     feature is ``log10`` of the fit's residual in noise units (high: the extraction is not to be
     trusted); with ``screw_moves`` the screw moves since the episode start follow.
+
+    Keyword parameters: the fields of ``CouplingDeviationParams`` (``tunekit list observation`` shows them).
     """
 
-    def __init__(
-        self,
-        scale: Annotated[float, Field(gt=0, description="deviation that reads 1.0, normalised coupling units")] = 0.05,
-        clip: Annotated[float, Field(gt=0, description="features are clipped to this magnitude")] = 10.0,
-        residual: Annotated[bool, Field(description="append the log10 fit residual (noise units)")] = True,
-        screw_moves: Annotated[bool, Field(description="append the screw moves since the episode start")] = False,
-        noise_db: Annotated[float, Field(gt=0, description=(
-            "trace noise of |S| the residual is measured against, dB"))] = 0.05,
-        noise_deg: Annotated[float, Field(gt=0, description="trace noise of the phase, degrees")] = 0.5,
-        iterations: Annotated[int, Field(ge=1, le=1000, description="LM iterations per extraction stage")] = 40,
-    ):
-        self.scale = scale
-        self.clip = clip
-        self.residual = residual
-        self.screw_moves = screw_moves
-        self.noise_db, self.noise_deg = noise_db, noise_deg
-        self.iterations = iterations
+    Params = CouplingDeviationParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(CouplingDeviationParams, params, self.key)
+        self.scale = p.scale
+        self.clip = p.clip
+        self.residual = p.residual
+        self.screw_moves = p.screw_moves
+        self.noise_db, self.noise_deg = p.noise_db, p.noise_deg
+        self.iterations = p.iterations
         self.model = None
 
     def setup(self, filter_model: FilterModel, units: TensorDict, generator: torch.Generator) -> None:

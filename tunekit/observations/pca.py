@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Any
 
 import torch
-from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep
 from tunekit.observations.base import Observation
-from tunekit.observations.window import Window, WindowName, resolve_window
+from tunekit.observations.params import PCAParams
+from tunekit.observations.window import Window, resolve_window
+from tunekit.registry import validate_params
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -24,34 +25,25 @@ class PCA(Observation):
     scale, window frequencies) so a run folder can store it and evaluation or transfer reuse it
     via ``load_state_dict`` instead of refitting. Component signs are fixed (largest entry
     positive), so the same samples give the same features.
+
+    Keyword parameters: the fields of ``PCAParams`` (``tunekit list observation`` shows them).
     """
 
-    def __init__(
-        self,
-        n_components: Annotated[int, Field(ge=1, description=(
-            "number of features; at most the window's points and the number of samples"))] = 20,
-        num_samples: Annotated[int, Field(ge=1, le=10_000_000, description=(
-            "random screw states the basis is fitted on"))] = 2000,
-        window: Annotated[WindowName, Field(description=(
-            "``full`` sweep or the spec's ``passband``; ignored when window_mhz or window_fraction is set"))] = "full",
-        window_mhz: Annotated[tuple[float, float] | None, Field(description=(
-            "``[start, stop]`` window in MHz, inside the sweep"))] = None,
-        window_fraction: Annotated[tuple[float, float] | None, Field(description=(
-            "``[start, stop]`` window as fractions of the sweep span"))] = None,
-        whiten: Annotated[bool, Field(description=(
-            "divide each feature by its standard deviation over the samples (unit variance, which networks prefer); "
-            "false gives raw projections in dB"))] = True,
-    ):
+    Params = PCAParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(PCAParams, params, self.key)
+        n_components, num_samples = p.n_components, p.num_samples
         if n_components < 1:
             raise TunekitError(f"{self.key}.n_components = {n_components}: must be at least 1")
         if num_samples < 2:
             raise TunekitError(f"{self.key}.num_samples = {num_samples}: must be at least 2")
         self.n_components = n_components
         self.num_samples = num_samples
-        self.window_name = window
-        self.window_mhz = window_mhz
-        self.window_fraction = window_fraction
-        self.whiten = whiten
+        self.window_name = p.window
+        self.window_mhz = p.window_mhz
+        self.window_fraction = p.window_fraction
+        self.whiten = p.whiten
         self.dim = n_components
         self.window: Window | None = None
         self.mean: torch.Tensor | None = None  # (W,)

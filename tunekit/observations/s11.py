@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Any
 
 import torch
-from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep, db
 from tunekit.observations.base import Observation
-from tunekit.observations.window import Window, WindowName, resolve_window
+from tunekit.observations.params import S11DbParams
+from tunekit.observations.window import Window, resolve_window
+from tunekit.registry import validate_params
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -23,32 +24,22 @@ class S11Db(Observation):
     real and imaginary parts of S11; with ``s21`` the same for S21; with ``screw_moves`` the screw
     positions relative to the episode start (normalised screw units), the only screw knowledge a
     real robot has.
+
+    Keyword parameters: the fields of ``S11DbParams`` (``tunekit list observation`` shows them).
     """
 
-    def __init__(
-        self,
-        window: Annotated[WindowName, Field(description=(
-            "``full`` sweep or the spec's ``passband``; ignored when window_mhz or window_fraction is set"))] = "full",
-        window_mhz: Annotated[tuple[float, float] | None, Field(description=(
-            "``[start, stop]`` window in MHz, inside the sweep"))] = None,
-        window_fraction: Annotated[tuple[float, float] | None, Field(description=(
-            "``[start, stop]`` window as fractions of the sweep span (``[0.25, 0.75]`` is the central half)"))] = None,
-        complex_s11: Annotated[bool, Field(description="also give Re and Im of S11 on the window")] = False,
-        s21: Annotated[bool, Field(description=(
-            "also give S21 (dB, and Re/Im with complex_s11); the filter model must measure S21"))] = False,
-        screw_moves: Annotated[bool, Field(description=(
-            "also give the screw moves since the episode start (off by default)"))] = False,
-        db_scale: Annotated[float, Field(description=(
-            "factor on dB values, so that -20 dB reads -1 at the default 0.05"))] = 0.05,
-    ):
-        self.window_name = window
-        self.window_mhz = window_mhz
-        self.window_fraction = window_fraction
-        self.complex_s11 = complex_s11
-        self.reads_phase = complex_s11
-        self.s21 = s21
-        self.screw_moves = screw_moves
-        self.db_scale = db_scale
+    Params = S11DbParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(S11DbParams, params, self.key)
+        self.window_name = p.window
+        self.window_mhz = p.window_mhz
+        self.window_fraction = p.window_fraction
+        self.complex_s11 = p.complex_s11
+        self.reads_phase = p.complex_s11
+        self.s21 = p.s21
+        self.screw_moves = p.screw_moves
+        self.db_scale = p.db_scale
         self.window: Window | None = None
         self.num_screws = 0
 

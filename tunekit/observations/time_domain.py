@@ -12,14 +12,15 @@ screw into every point.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import TYPE_CHECKING, Any
 
 import torch
-from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Sweep, db
 from tunekit.observations.base import Observation
+from tunekit.observations.params import S11TimeDomainParams
+from tunekit.registry import validate_params
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -38,29 +39,18 @@ class S11TimeDomain(Observation):
     delays (the phase between nulls); with ``sweep`` also the measured sweep as ``s11-db`` gives
     it with ``complex_s11`` and ``s21`` (``none``: only the time domain); with ``screw_moves`` the
     screw moves since the episode start.
+
+    Keyword parameters: the fields of ``S11TimeDomainParams`` (``tunekit list observation`` shows them).
     """
 
     reads_phase = True  # a cable delay shifts h(t) in delay
 
-    def __init__(
-        self,
-        band_bandwidths: Annotated[float, Field(description=(
-            "transformed band as a multiple of the passband width (2: twice it)"))] = 2.0,
-        num_delays: Annotated[int, Field(description="delays the response is read at")] = 64,
-        max_delay_bandwidths: Annotated[float, Field(description=(
-            "last delay, in units of 1/B (B in MHz gives microseconds); the default covers the reflections of a "
-            "filter of up to ~12 resonators at the default band"))] = 6.0,
-        taper: Annotated[Literal["kaiser", "hann", "none"], Field(description=(
-            "window over the band (``kaiser``: beta 6, the VNA's \"normal\" window; ``hann``; ``none``)"))] = "kaiser",
-        complex_response: Annotated[bool, Field(description="also give Re and Im of the normalised response")] = True,
-        sweep: Annotated[Literal["none", "s11-db", "complex"], Field(description=(
-            "also give the frequency-domain sweep: ``s11-db`` (|S11| dB), ``complex`` (dB, Re, Im of S11 and of S21, "
-            "what ``s11-db`` gives with ``complex_s11`` and ``s21``) or ``none``"))] = "none",
-        screw_moves: Annotated[bool, Field(description="also give the screw moves since the episode start")] = False,
-        db_scale: Annotated[float, Field(description="factor on dB values (-20 dB reads -1 at 0.05)")] = 0.05,
-        floor_db: Annotated[float, Field(description=(
-            "lowest level of the time response, dB (deep nulls would read -300)"))] = -80.0,
-    ):
+    Params = S11TimeDomainParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(S11TimeDomainParams, params, self.key)
+        band_bandwidths, num_delays, max_delay_bandwidths, floor_db = (
+            p.band_bandwidths, p.num_delays, p.max_delay_bandwidths, p.floor_db)
         if band_bandwidths <= 0:
             raise TunekitError(f"{self.key}.band_bandwidths = {band_bandwidths}: must be > 0 (the band is this many passband widths)")
         if num_delays < 2:
@@ -72,11 +62,11 @@ class S11TimeDomain(Observation):
         self.band_bandwidths = band_bandwidths
         self.num_delays = num_delays
         self.max_delay_bandwidths = max_delay_bandwidths
-        self.taper = taper
-        self.complex_response = complex_response
-        self.sweep = sweep
-        self.screw_moves = screw_moves
-        self.db_scale = db_scale
+        self.taper = p.taper
+        self.complex_response = p.complex_response
+        self.sweep = p.sweep
+        self.screw_moves = p.screw_moves
+        self.db_scale = p.db_scale
         self.floor_db = floor_db
         self.index: torch.Tensor | None = None  # (W,) band points of the sweep
         self.kernel: torch.Tensor | None = None  # (W, D) complex: taper * phase / sum(taper)

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import torch
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import Spec
-
-WindowName = Literal["full", "passband"]
+from tunekit.observations.params import WindowName
 
 
 @dataclass(frozen=True)

@@ -1,12 +1,14 @@
 """Reward terms: how an expert judges a screw move.
 
-The classes are registered by ``"module:Class"`` path and the names below are imported on first
-use, so importing the package (the plugin manager does) imports no torch.
+The classes are registered by ``"module:Class"`` path with their parameter models
+(``tunekit.rewards.params``, no torch), and the names below are imported on first use: importing
+the package (the plugin manager does) and reading the registry import no torch.
 """
 
 import importlib
 
 from tunekit.hookspecs import hookimpl
+from tunekit.rewards import params as _params
 
 _EXPORTS = {"RewardTerm": "tunekit.rewards.base", "Transition": "tunekit.rewards.base",
             "passband_index": "tunekit.rewards.base", "worst_return_loss_db": "tunekit.rewards.base",
@@ -33,8 +35,8 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_reward_terms(register):
-    register("tunekit.rewards.terms:Goal", "goal")
-    register("tunekit.rewards.terms:Limit", "limit")
-    register("tunekit.rewards.direction:Direction", "direction")
-    register("tunekit.rewards.terms:Distance", "distance")
-    register("tunekit.rewards.terms:ReturnLossShaping", "return-loss-shaping")
+    register("tunekit.rewards.terms:Goal", "goal", params=_params.GoalParams)
+    register("tunekit.rewards.terms:Limit", "limit", params=_params.LimitParams)
+    register("tunekit.rewards.direction:Direction", "direction", params=_params.DirectionParams)
+    register("tunekit.rewards.terms:Distance", "distance", params=_params.DistanceParams)
+    register("tunekit.rewards.terms:ReturnLossShaping", "return-loss-shaping", params=_params.ReturnLossShapingParams)

@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Any
 
 import torch
-from pydantic import Field
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel
-from tunekit.observations.window import Window, WindowName, resolve_window
+from tunekit.observations.window import Window, resolve_window
+from tunekit.registry import validate_params
 from tunekit.rewards.base import RewardTerm, Transition, cached_rows
-
-Variant = Literal["weighted", "share", "cosine", "projection"]
-Core = Literal["dip", "window"]
+from tunekit.rewards.params import Core, DirectionParams, Variant  # noqa: F401  (Variant, Core: re-exported)
 
 
 class Direction(RewardTerm):
@@ -59,29 +57,12 @@ class Direction(RewardTerm):
     negative. This is the case the paper's Figure 9 shows the Euclidean distance getting wrong.
     """
 
-    def __init__(
-        self,
-        variant: Annotated[Variant, Field(description=(
-            "``weighted`` (the paper's formula as we read it), ``share`` (its exact form, no reward for going back "
-            "and forth), ``cosine`` or ``projection``"))] = "weighted",
-        num_points: Annotated[int, Field(description="points each curve is resampled to (the paper's n)")] = 50,
-        core: Annotated[Core, Field(description=(
-            "``dip`` (the core follows the curve's dip) or ``window`` (a fixed frequency window)"))] = "dip",
-        core_depth: Annotated[float, Field(description=(
-            "for the dip core, the level that bounds it as a fraction of the curve's depth below its maximum (0.5: "
-            "half way between the curve's highest and lowest point)"))] = 0.5,
-        window: Annotated[WindowName | None, Field(description=(
-            "search window (dip core) or the core itself (window core): ``full`` or ``passband``; default full for "
-            "the dip core, passband for the window core"))] = None,
-        window_mhz: Annotated[tuple[float, float] | None, Field(description=(
-            "``[start, stop]`` window in MHz instead, inside the sweep"))] = None,
-        window_fraction: Annotated[tuple[float, float] | None, Field(description=(
-            "``[start, stop]`` window as fractions of the sweep span instead"))] = None,
-        db_per_mhz: Annotated[float | None, Field(description=(
-            "axis scaling, how many dB one MHz of horizontal movement counts as; default the spec's return loss "
-            "divided by the passband width"))] = None,
-        clip: Annotated[bool, Field(description="clip each point's share to [-1, 1] (weighted variant only)")] = True,
-    ):
+    Params = DirectionParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(DirectionParams, params, self.key)
+        variant, num_points, core, core_depth, window = p.variant, p.num_points, p.core, p.core_depth, p.window
+        window_mhz, window_fraction, db_per_mhz, clip = p.window_mhz, p.window_fraction, p.db_per_mhz, p.clip
         if num_points < 2:
             raise TunekitError(f"{self.key}.num_points = {num_points}: need at least 2 points")
         if not 0.0 < core_depth <= 1.0:

@@ -2,26 +2,25 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Any
 
 import torch
-from pydantic import Field
 
 from tunekit.errors import TunekitError
+from tunekit.registry import validate_params
 from tunekit.rewards.base import RewardTerm, Transition
+from tunekit.rewards.params import DistanceParams, GoalParams, LimitParams, ReturnLossShapingParams
 
 
 class Goal(RewardTerm):
     """``target`` on the move that meets the spec, ``penalty`` on every other move (the paper's r_goal)."""
 
-    def __init__(
-        self,
-        target: Annotated[float, Field(description="reward for reaching the spec (the paper: +10)")] = 10.0,
-        penalty: Annotated[float, Field(description=(
-            "reward for every move that does not (the paper: -0.01, a cost per step)"))] = -0.01,
-    ):
-        self.target = target
-        self.penalty = penalty
+    Params = GoalParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(GoalParams, params, self.key)
+        self.target = p.target
+        self.penalty = p.penalty
 
     def __call__(self, transition: Transition) -> torch.Tensor:
         s = transition.success
@@ -34,12 +33,11 @@ class Limit(RewardTerm):
     With all screws at a limit the term gives ``penalty`` in total.
     """
 
-    def __init__(
-        self,
-        penalty: Annotated[float, Field(description=(
-            "total reward when every screw hits a limit (the paper: -0.1)"))] = -0.1,
-    ):
-        self.penalty = penalty
+    Params = LimitParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(LimitParams, params, self.key)
+        self.penalty = p.penalty
 
     def __call__(self, transition: Transition) -> torch.Tensor:
         hits = transition.limit_hits
@@ -54,13 +52,12 @@ class Distance(RewardTerm):
     improvement.
     """
 
-    def __init__(
-        self,
-        improved: Annotated[float, Field(description="reward when delta decreased (the paper: 1)")] = 1.0,
-        otherwise: Annotated[float, Field(description="reward when it did not (the paper: 0)")] = 0.0,
-    ):
-        self.improved = improved
-        self.otherwise = otherwise
+    Params = DistanceParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(DistanceParams, params, self.key)
+        self.improved = p.improved
+        self.otherwise = p.otherwise
 
     @staticmethod
     def delta(s11_db: torch.Tensor, passband_index: torch.Tensor, return_loss_db: float) -> torch.Tensor:
@@ -85,12 +82,11 @@ class ReturnLossShaping(RewardTerm):
     A time-out is no terminal state: there ``phi(s')`` is the real next state's potential.
     """
 
-    def __init__(
-        self,
-        gamma: Annotated[float, Field(description="the agent's discount factor (the paper's DDPG: 0.9)")] = 0.9,
-        scale_db: Annotated[float | None, Field(description=(
-            "dB per unit of potential; default the spec's return loss, so phi lies in [-1, 0] for passive filters"))] = None,
-    ):
+    Params = ReturnLossShapingParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(ReturnLossShapingParams, params, self.key)
+        gamma, scale_db = p.gamma, p.scale_db
         if not 0.0 <= gamma <= 1.0:
             raise TunekitError(f"{self.key}.gamma = {gamma}: must lie in [0, 1]")
         if scale_db is not None and scale_db <= 0:

@@ -8,13 +8,15 @@
 - ``recorder``: the (screw positions -> sweep) pairs a training run keeps for g;
 - ``procedure``: ``tunekit transfer RECIPE``, fit and evaluate into a run folder.
 
-The strategies are registered by ``"module:Class"`` path and the names below are imported on first
-use, so importing the package (the plugin manager does) imports no torch.
+The strategies are registered by ``"module:Class"`` path with their parameter models
+(``tunekit.transfer.params``, no torch), and the names below are imported on first use: importing
+the package (the plugin manager does) and reading the registry import no torch.
 """
 
 import importlib
 
 from tunekit.hookspecs import hookimpl
+from tunekit.transfer import params as _params
 
 __all__ = ["LinearMapping", "MLPMapping", "MappingError", "NoTransfer", "TransferStrategy"]
 
@@ -27,6 +29,6 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_transfer_strategies(register):
-    register("tunekit.transfer.strategies:NoTransfer", "none")
-    register("tunekit.transfer.strategies:LinearMapping", "linear")
-    register("tunekit.transfer.strategies:MLPMapping", "mlp")
+    register("tunekit.transfer.strategies:NoTransfer", "none", params=_params.NoTransferParams)
+    register("tunekit.transfer.strategies:LinearMapping", "linear", params=_params.LinearMappingParams)
+    register("tunekit.transfer.strategies:MLPMapping", "mlp", params=_params.MLPMappingParams)

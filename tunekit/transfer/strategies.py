@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import Annotated, Any
+from typing import Any
 
 import torch
-from pydantic import Field
 
 from tunekit.agents.networks import mlp
 from tunekit.errors import TunekitError
-from tunekit.settings import LayerWidths
+from tunekit.registry import validate_params
+from tunekit.transfer.params import LinearMappingParams, MLPMappingParams, NoTransferParams
 
 
 class MappingError(TunekitError):
@@ -62,9 +62,10 @@ class NoTransfer(TransferStrategy):
     """The old policy as is: its moves run unchanged on the new unit (h = identity), the honest lower bound."""
 
     needs_pairs = False
+    Params = NoTransferParams
 
-    def __init__(self):
-        pass
+    def __init__(self, **params: Any):
+        validate_params(NoTransferParams, params, "transfer")
 
     def to_new(self, old: torch.Tensor) -> torch.Tensor:
         return old
@@ -91,11 +92,10 @@ class LinearMapping(TransferStrategy):
     some new screw. Either condition number above ``max_condition`` is an error naming it.
     """
 
-    def __init__(
-        self,
-        max_condition: Annotated[float, Field(description=(
-            "largest condition number accepted for the placements' design matrix and for A"))] = 1e4,
-    ):
+    Params = LinearMappingParams
+
+    def __init__(self, **params: Any):
+        max_condition = validate_params(LinearMappingParams, params, "transfer").max_condition
         if not max_condition > 1:
             raise TunekitError(f"transfer.max_condition = {max_condition}: must be > 1")
         self.max_condition = float(max_condition)
@@ -172,22 +172,17 @@ class MLPMapping(TransferStrategy):
     close to the linear map and elsewhere it learns the bend. A move is ``h(x + dx) - h(x)``.
     """
 
-    def __init__(
-        self,
-        hidden: Annotated[LayerWidths, Field(description="hidden layer widths of the residual network")] = (64, 64),
-        epochs: Annotated[int, Field(description="most full-batch training steps")] = 3000,
-        lr: Annotated[float, Field(description="Adam learning rate")] = 3e-3,
-        weight_decay: Annotated[float, Field(description="L2 penalty on the weights (AdamW)")] = 1e-4,
-        validation_fraction: Annotated[float, Field(description=(
-            "share of the pairs held out for early stopping (at least 2 pairs)"))] = 0.2,
-        patience: Annotated[int, Field(description="stop after this many steps without a better held-out error")] = 300,
-        max_condition: Annotated[float, Field(description="as for the linear map")] = 1e4,
-    ):
+    Params = MLPMappingParams
+
+    def __init__(self, **params: Any):
+        p = validate_params(MLPMappingParams, params, "transfer")
+        hidden, epochs, lr, weight_decay = p.hidden, p.epochs, p.lr, p.weight_decay
+        validation_fraction, patience, max_condition = p.validation_fraction, p.patience, p.max_condition
         if not 0 < validation_fraction < 1:
             raise TunekitError(f"transfer.validation_fraction = {validation_fraction}: must lie in (0, 1)")
         self.hidden, self.epochs, self.lr = list(hidden), int(epochs), float(lr)
         self.weight_decay, self.validation_fraction, self.patience = float(weight_decay), float(validation_fraction), int(patience)
-        self.linear = LinearMapping(max_condition)
+        self.linear = LinearMapping(max_condition=max_condition)
         self.net: torch.nn.Module | None = None
         self.scale: torch.Tensor | None = None  # (m,) typical screw spread, for unit-free training
         self.centre: torch.Tensor | None = None
