@@ -92,3 +92,102 @@ def test_builtin_reward_terms_pass():
 
     for name in ("goal", "limit", "return-loss-shaping"):
         check_reward_term(registry("reward").get(name).cls)
+
+
+# -- observations and agents ---------------------------------------------------------------------
+
+from tunekit.agents.base import Agent  # noqa: E402
+from tunekit.observations.base import Observation  # noqa: E402
+from tunekit.plugins import registry  # noqa: E402
+from tunekit.testing import check_agent, check_observation  # noqa: E402
+
+
+@pytest.mark.parametrize("name", ["s11-db", "pca", "s11-time", "coupling-deviation"])
+def test_builtin_observations_pass(name):
+    observation = check_observation(registry("observation").get(name).cls)
+    assert observation.dim >= 1
+
+
+class Peak(Observation):
+    """The in-band |S11| peak, dB; ``flaw`` breaks one rule."""
+
+    def __init__(self, flaw: str = "none"):
+        self.flaw = flaw
+
+    def setup(self, filter_model, units, generator):
+        self.dim = 1 if self.flaw != "no-dim" else 0
+        self.offset = float(torch.rand(1, generator=generator, device=filter_model.device)) if self.flaw == "unsaved-fit" else 0.0
+
+    def __call__(self, sweep, screw_moves):
+        peak = sweep.s11_db().amax(dim=1, keepdim=True) + self.offset
+        if self.flaw == "batch-norm":
+            peak = peak - peak.mean()
+        if self.flaw == "wrong-shape":
+            return peak[:, 0]
+        return peak
+
+
+def test_a_correct_observation_passes():
+    check_observation(Peak)
+
+
+@pytest.mark.parametrize("flaw, message", [
+    ("batch-norm", "a row must not depend on the other rows"),
+    ("wrong-shape", "it must return a (4, dim=1) tensor"),
+    ("no-dim", "dim must be an int >= 1"),
+    ("unsaved-fit", "state_dict must hold what setup fitted"),
+])
+def test_each_broken_observation_rule_is_named(flaw, message):
+    with pytest.raises(ContractError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        check_observation(Peak, {"flaw": flaw})
+
+
+@pytest.mark.parametrize("name, params", [("td3", {"batch_size": 8, "learning_starts": 8}), ("dqn", {"batch_size": 8}),
+                                          ("coordinate-search", None), ("model-tuner", None),
+                                          ("dagger", {"batch_size": 8, "learning_starts": 8})])
+def test_builtin_agents_pass(name, params):
+    check_agent(registry("agent").get(name).cls, params)
+
+
+class Nudge(Agent):
+    """Turns every screw by a learnt constant; ``flaw`` breaks one rule."""
+
+    def __init__(self, flaw: str = "none", device: str = "cpu"):
+        self.flaw = flaw
+
+    def setup(self, env_info, seed):
+        super().setup(env_info, seed)
+        self.bias = torch.full((env_info.num_screws,), 0.1 * (seed + 1))
+
+    def act(self, observations, explore=False):
+        n = observations["policy"].shape[0]
+        if self.flaw == "too-far":
+            return torch.full((n, self.env_info.num_screws), 2.0)
+        if self.flaw == "one-screw-short":
+            return self.bias[None, :-1].expand(n, -1)
+        return self.bias[None].expand(n, -1).clone()
+
+    def observe(self, observations, actions, rewards, next_observations, terminated, dones):
+        self.bias = (self.bias + 0.01 * rewards.mean()).clamp(-1, 1)
+        return {}
+
+    def state_dict(self):
+        return {} if self.flaw == "forgets" else {"bias": self.bias.clone()}
+
+    def load_state_dict(self, state):
+        if state:
+            self.bias = state["bias"].clone()
+
+
+def test_a_correct_agent_passes():
+    check_agent(Nudge)
+
+
+@pytest.mark.parametrize("flaw, message", [
+    ("too-far", "outside \\[action_low, action_high\\]"),
+    ("one-screw-short", "act must return a \\(4, 4\\) tensor"),
+    ("forgets", "state_dict must hold the policy"),
+])
+def test_each_broken_agent_rule_is_named(flaw, message):
+    with pytest.raises(ContractError, match=message):
+        check_agent(Nudge, {"flaw": flaw})

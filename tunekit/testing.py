@@ -4,6 +4,7 @@
 
     def test_my_filter_fits_tunekit():
         check_filter_model(MyFilter)             # or an instance, or MyFilter with params={...}
+                                                 # (check_agent, check_observation, check_reward_term alike)
 
     def test_my_plugin_registers_cleanly():
         check_plugin(my_plugin_module)
@@ -21,7 +22,7 @@ import torch
 
 from tunekit.errors import TunekitError
 
-__all__ = ["ContractError", "check_filter_model", "check_plugin", "check_reward_term"]
+__all__ = ["ContractError", "check_agent", "check_filter_model", "check_observation", "check_plugin", "check_reward_term"]
 
 
 class ContractError(TunekitError, AssertionError):
@@ -320,6 +321,170 @@ def check_reward_term(term, params: dict[str, Any] | None = None, *, filter_mode
     if problems:
         raise ContractError(what, problems)
     return term
+
+
+def _raise(what: str, problems: list[str]):
+    raise ContractError(what, problems)
+
+
+def _paper_4():
+    from tunekit.plugins import registry
+
+    return registry("filter").get("coupling-matrix").build({"preset": "paper-4"})
+
+
+def check_observation(observation, params: dict[str, Any] | None = None, *, filter_model=None, num_units: int = 4,
+                      seed: int = 0):
+    """Check an observation (class or instance) against the ``tunekit.observations.Observation`` contract.
+
+    Checked: it subclasses ``Observation``; its constructor is a valid recipe table; after ``setup``
+    on ``filter_model`` (default: ``coupling-matrix`` ``paper-4``) it has an integer ``dim`` >= 1; on a
+    batch of random states it returns ``(n, dim)`` finite floats, each row the same as when that
+    state is observed alone (no row reads another); and ``state_dict`` restores into a fresh
+    instance that observes the same features without refitting.
+
+    Returns:
+        The checked instance.
+    """
+    from tunekit.observations.base import Observation
+
+    what = f"observation {_describe(observation)}"
+    given_class = inspect.isclass(observation)
+    cls = observation if given_class else type(observation)
+    problems = [] if issubclass(cls, Observation) else ["it must subclass tunekit.observations.Observation"]
+    problems += _params_problems(cls)
+    if problems:
+        raise ContractError(what, problems)
+    if inspect.isclass(observation):
+        observation = _build(cls, params, "cpu")
+    filter_model = filter_model if filter_model is not None else _paper_4()
+    generator = torch.Generator(device=filter_model.device).manual_seed(seed)
+    units = filter_model.units(torch.arange(max(num_units, 2), dtype=torch.int64))
+    try:
+        observation.setup(filter_model, units, generator)
+    except Exception as exc:
+        raise ContractError(what, [f"setup raised {type(exc).__name__}: {exc}"]) from exc
+    dim = getattr(observation, "dim", None)
+    if not isinstance(dim, int) or isinstance(dim, bool) or dim < 1:
+        raise ContractError(what, [f"after setup, dim must be an int >= 1 (the feature length), got {dim!r}"])
+    low, high = filter_model.screw_low, filter_model.screw_high
+    cpu = torch.Generator().manual_seed(seed)
+    screws = low + torch.rand(num_units, filter_model.num_screws, generator=cpu).to(low) * (high - low)
+    units = units[:num_units]
+    sweep = filter_model.measure(screws, units)
+    moves = torch.zeros_like(screws)
+    try:
+        features = observation(sweep, moves)
+    except Exception as exc:
+        raise ContractError(what, [f"calling it on a sweep raised {type(exc).__name__}: {exc}"]) from exc
+    if not isinstance(features, torch.Tensor) or tuple(features.shape) != (num_units, dim):
+        raise ContractError(what, [f"it must return a ({num_units}, dim={dim}) tensor, got "
+                                   f"{getattr(features, 'shape', features)!r}"])
+    if not features.is_floating_point() or not bool(torch.isfinite(features).all()):
+        problems.append("its features must be finite floats")
+    alone = observation(filter_model.measure(screws[-1:], units[-1:]), moves[-1:])
+    if not torch.allclose(alone[0], features[-1], rtol=1e-4, atol=1e-5):
+        problems.append("a state observed alone gives other features than in a batch: a row must not depend on the "
+                        "other rows (normalise with statistics fitted in setup, not over the batch)")
+    state = observation.state_dict()
+    try:
+        # an instance's own parameters are unknown here: its fresh twin is built from the class's
+        # defaults plus params, so the round trip is checked for a class (or an instance with params)
+        fresh = _build(cls, params, "cpu") if given_class or params is not None else None
+        if fresh is None:
+            return observation if not problems else _raise(what, problems)
+        fresh.load_state_dict(state)
+        fresh.setup(filter_model, units, torch.Generator(device=filter_model.device).manual_seed(seed + 1))
+        again = fresh(sweep, moves)
+        if not torch.allclose(again, features, rtol=1e-4, atol=1e-5):
+            problems.append("a fresh instance given state_dict() (and set up with another seed) observes other "
+                            "features: state_dict must hold what setup fitted")
+    except Exception as exc:
+        problems.append(f"restoring state_dict() into a fresh instance raised {type(exc).__name__}: {exc}")
+    if problems:
+        raise ContractError(what, problems)
+    return observation
+
+
+def check_agent(agent, params: dict[str, Any] | None = None, *, filter_model=None, num_envs: int = 4, steps: int = 12,
+                seed: int = 0):
+    """Check an agent (class or instance) against the ``tunekit.agents.Agent`` contract, on a real env.
+
+    Checked: it subclasses ``Agent``; its constructor is a valid recipe table; set up on a
+    ``TuningEnv`` over ``filter_model`` (default: ``coupling-matrix`` ``paper-4``, the ``s11-db``
+    observation, the ``goal`` reward) it returns ``(num_envs, m)`` finite actions within the env's
+    action bounds for ``steps`` steps, with and without exploration; ``reset`` of some envs and
+    ``observe`` (for an agent that learns step by step) run; and ``state_dict`` restores into a fresh
+    instance that acts the same on the same observations.
+
+    Returns:
+        The checked instance (after the steps).
+    """
+    from tunekit.agents.base import Agent
+    from tunekit.env.build import env_info_of
+    from tunekit.env.tuning_env import TuningEnv
+    from tunekit.plugins import registry
+
+    what = f"agent {_describe(agent)}"
+    given_class = inspect.isclass(agent)
+    cls = agent if given_class else type(agent)
+    problems = [] if issubclass(cls, Agent) else ["it must subclass tunekit.agents.Agent"]
+    problems += _params_problems(cls)
+    if problems:
+        raise ContractError(what, problems)
+    if inspect.isclass(agent):
+        agent = _build(cls, params, "cpu")
+    filter_model = filter_model if filter_model is not None else _paper_4()
+    observation = registry("observation").get("s11-db").build({})
+    goal = registry("reward").get("goal").build({})
+    env = TuningEnv(filter_model, observation, {"goal": (1.0, goal)}, {"num_envs": num_envs, "max_steps": 4}, seed=seed)
+    info = env_info_of(env)
+    step_by_step = agent.learns and not hasattr(agent, "train_with")
+    try:
+        agent.setup(info, seed)
+        observations, _ = env.reset()
+        for step in range(steps):
+            actions = agent.act(observations, explore=step % 2 == 0)
+            if not isinstance(actions, torch.Tensor) or tuple(actions.shape) != (num_envs, info.num_screws):
+                raise ContractError(what, [f"act must return a ({num_envs}, {info.num_screws}) tensor, got "
+                                           f"{getattr(actions, 'shape', actions)!r}"])
+            if not bool(torch.isfinite(actions).all()):
+                raise ContractError(what, [f"act returned non-finite actions at step {step}: {actions!r}"])
+            if bool((actions < info.action_low - 1e-6).any() or (actions > info.action_high + 1e-6).any()):
+                raise ContractError(what, [f"act returned actions outside [action_low, action_high] = [-1, 1] at step "
+                                           f"{step}: {actions!r}"])
+            next_observations, rewards, dones, extras = env.step(actions)
+            if step_by_step:
+                final = extras.get("final_observation", next_observations)
+                agent.observe(observations, actions, rewards, final, extras["terminated"], dones)
+            if bool(dones.any()):
+                agent.reset(dones.nonzero().squeeze(1))
+            observations = next_observations
+    except ContractError:
+        raise
+    except Exception as exc:
+        raise ContractError(what, [f"stepping it on a TuningEnv raised {type(exc).__name__}: {exc}"]) from exc
+    state = agent.state_dict()
+    if not isinstance(state, dict):
+        raise ContractError(what, [f"state_dict must return a dict, got {type(state).__name__}"])
+    if not given_class and params is None:  # an instance's own parameters are unknown: no twin to compare
+        return agent
+    fresh = _build(cls, params, "cpu")
+    try:
+        fresh.setup(info, seed)
+        fresh.load_state_dict(state)
+        if agent.learns:
+            ids = torch.arange(num_envs)
+            agent.reset(ids)
+            fresh.reset(ids)
+            if not torch.allclose(agent.act(observations), fresh.act(observations), atol=1e-6):
+                problems.append("a fresh instance given state_dict() acts otherwise on the same observations: "
+                                "state_dict must hold the policy")
+    except Exception as exc:
+        problems.append(f"restoring state_dict() into a fresh instance raised {type(exc).__name__}: {exc}")
+    if problems:
+        raise ContractError(what, problems)
+    return agent
 
 
 def check_plugin(plugin, name: str = "plugin-under-test", *, build_filters: bool = True) -> dict[str, list[str]]:
