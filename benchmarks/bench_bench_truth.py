@@ -67,7 +67,7 @@ def one_apply(run_dir: Path, model, preset: str, unit: int, sigma: float, person
     import torch
     from rich.console import Console
 
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
     from tunekit.hardware.loopback import LoopbackBench
 
     units = model.units(torch.tensor([unit]))

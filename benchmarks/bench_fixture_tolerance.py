@@ -9,7 +9,7 @@ residual port phase loading (the S11 phase turned by 2 dtheta, flat across the b
 one-way delay (20 ps turn S11 by about 11 degrees at 750 MHz), on both ports; success, mean steps
 with failures counted at the step limit, and the S11 phase the residual adds at the band centre.
 ``tunekit apply`` warns and refuses at ``FIXTURE_WARN_DEG`` / ``FIXTURE_REFUSE_DEG`` of that phase
-(``tunekit/hardware/apply.py``); this benchmark is where those numbers come from.
+(``tunekit/procedures/apply.py``); this benchmark is where those numbers come from.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import torch
 
 from tunekit.env import TuningEnv
 from tunekit.env.evaluation import evaluate
-from tunekit.hardware.apply import FIXTURE_REFUSE_DEG, FIXTURE_WARN_DEG, s11_phase_deg
+from tunekit.procedures.apply import FIXTURE_REFUSE_DEG, FIXTURE_WARN_DEG, s11_phase_deg
 from tunekit.runs import load_trained
 
 # S11 phase residuals (degrees, flat) and one-way delays (ps)

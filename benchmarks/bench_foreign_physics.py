@@ -148,7 +148,7 @@ def identify_twin(args, design: str, options: dict):
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_identify import identification_settings, identify_once, recipe_options
 
-    from tunekit.identification.procedure import _build_filter
+    from tunekit.procedures.identification import _build_filter
 
     settings = identification_settings(args)
     row = identify_once(design, options, None, settings, IDENTIFY_UNIT, 1, physics="combline",

@@ -75,7 +75,7 @@ def identify_once(preset: str, options: dict, fixture, settings: dict, unit: int
     from tunekit.filters.combline import ComblineFilter
     from tunekit.filters.coupling_matrix import CouplingMatrixFilter
     from tunekit.hardware.loopback import LoopbackBench
-    from tunekit.identification import IdentificationError, IdentifySettings, identify_bench, screw_rates
+    from tunekit.procedures.identification import IdentificationError, IdentifySettings, identify_bench, screw_rates
 
     from tunekit.filters.coupling_matrix import FilterParameterError
 
@@ -218,7 +218,7 @@ def near_tune_from(tuned: np.ndarray, unit: int, low: np.ndarray, high: np.ndarr
 
 def run_tune(args) -> list[dict]:
     from tunekit.filters.coupling_matrix import CouplingMatrixFilter
-    from tunekit.identification.procedure import _build_filter
+    from tunekit.procedures.identification import _build_filter
 
     rows = []
     for preset in args.presets:

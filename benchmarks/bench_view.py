@@ -99,7 +99,7 @@ def pct(values, q):
 
 def latency(tmp: Path, preset: str, repeats: int) -> dict:
     from tunekit.events import watching
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
     from tunekit.hardware.loopback import LoopbackBench
     from tunekit.view.live import live_view
 
@@ -214,7 +214,7 @@ def load(tmp: Path, steps: int, preset: str) -> dict:
 def production_part(tmp: Path, units: int, preset: str) -> dict:
     from tunekit.hardware.handler import HandlerClient
     from tunekit.hardware.loopback import LoopbackBench
-    from tunekit.hardware.production import production
+    from tunekit.procedures.production import production
 
     run = coordinate_run(tmp, preset, name="coordinate-production")
     with LoopbackBench(preset=preset, lifetime_s=3600) as loop:

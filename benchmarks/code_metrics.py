@@ -1,4 +1,5 @@
-"""How the package is wired: lines of code, upward imports, cross-package private imports.
+"""How the package is wired: lines of code, upward imports, cross-package private imports, packages
+importing each other, the largest and the most branching function.
 
     python benchmarks/code_metrics.py [--root DIR] [--edges]
 
@@ -26,12 +27,16 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
               "tunekit.hookspecs", "tunekit.registry", "tunekit.plugins", "tunekit.recipe", "tunekit.runfolder",
               "tunekit.limits", "tunekit.records", "tunekit.writing")),
     # data: the data-set format and its samplers/importers, read by measured and surrogate filters
-    ("components", ("tunekit.filters", "tunekit.observations", "tunekit.rewards", "tunekit.data")),
+    # components: what a recipe table names. data: the data-set format and its samplers/importers,
+    # read by the measured and surrogate filters; hardware: the VNA and robot backends, the bench file
+    ("components", ("tunekit.filters", "tunekit.observations", "tunekit.rewards", "tunekit.data",
+                    "tunekit.hardware")),
     ("env", ("tunekit.env",)),
     ("agents", ("tunekit.agents",)),
+    ("transfer", ("tunekit.transfer",)),  # transfer strategies and their pieces (they train small networks)
     ("runs", ("tunekit.runs",)),  # a trained run: build, checkpoint, load, the step loop
-    ("applications", ("tunekit.transfer", "tunekit.hardware", "tunekit.identification")),
-    ("experiment", ("tunekit.experiment",)),
+    ("experiment", ("tunekit.experiment",)),  # training a recipe: runner, loop, summary
+    ("procedures", ("tunekit.procedures",)),  # apply, production, transfer experiment, identification, tune
     ("view", ("tunekit.view",)),  # the operator's page: reads run folders, apply and production records
     ("commands", ("tunekit.commands", "tunekit.cli", "tunekit.__main__", "tunekit.testing")),
 ]
@@ -142,6 +147,62 @@ class Metrics:
     def in_functions(self) -> list[Import]:
         return [i for i in self.imports if i.in_function]
 
+    @property
+    def two_way(self) -> list[tuple[str, str]]:
+        """Pairs of packages (or core modules) that import each other, at any depth: ``(a, b)``, a < b."""
+        edges = {(package_of(i.module), package_of(i.target)) for i in self.imports}
+        return sorted((a, b) for a, b in edges if a < b and (b, a) in edges)
+
+
+_BRANCHES = (ast.If, ast.For, ast.AsyncFor, ast.While, ast.ExceptHandler, ast.IfExp, ast.Assert, ast.comprehension,
+             ast.match_case)
+
+
+@dataclass(frozen=True)
+class FunctionSize:
+    """One function: ``where`` (module:line qualname), its ``lines`` and its cyclomatic complexity."""
+
+    where: str
+    lines: int
+    complexity: int
+
+
+def complexity(fn: ast.AST) -> int:
+    """McCabe's number of ``fn``'s own body: 1 + branches (if, loops, except, ternaries, comprehension
+    clauses, match cases, asserts) + the extra operands of each ``and``/``or``; nested functions count
+    on their own."""
+    count, stack = 1, list(ast.iter_child_nodes(fn))
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda | ast.ClassDef):
+            continue
+        if isinstance(node, _BRANCHES):
+            count += 1 + (len(node.ifs) if isinstance(node, ast.comprehension) else 0)
+        elif isinstance(node, ast.BoolOp):
+            count += len(node.values) - 1
+        stack.extend(ast.iter_child_nodes(node))
+    return count
+
+
+def function_sizes(root: Path) -> list[FunctionSize]:
+    """Every function and method under ``root/tunekit``."""
+    out = []
+    for path in sorted((root / "tunekit").rglob("*.py")):
+        module = module_name(root, path)
+
+        def visit(node: ast.AST, prefix: str) -> None:
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+                    name = f"{prefix}{child.name}"
+                    out.append(FunctionSize(f"{module}:{child.lineno} {name}", child.end_lineno - child.lineno + 1,
+                                            complexity(child)))
+                    visit(child, name + ".")
+                elif isinstance(child, ast.ClassDef):
+                    visit(child, f"{prefix}{child.name}.")
+
+        visit(ast.parse(path.read_text(encoding="utf-8")), "")
+    return out
+
 
 def measure(root: Path) -> Metrics:
     """Metrics of the package ``root/tunekit``."""
@@ -183,7 +244,13 @@ def main() -> None:
         ("cross-package private-name imports", len(m.private)),
         ("tunekit imports inside functions", len(m.in_functions)),
         ("all imports inside functions (any module)", all_function_imports(args.root)),
+        ("package pairs importing each other", len(m.two_way)),
     ]
+    sizes = function_sizes(args.root)
+    largest = max(sizes, key=lambda f: f.lines)
+    knottiest = max(sizes, key=lambda f: f.complexity)
+    rows += [(f"largest function, lines ({largest.where})", largest.lines),
+             (f"highest cyclomatic complexity ({knottiest.where})", knottiest.complexity)]
     width = max(len(r[0]) for r in rows)
     print(f"{'metric':<{width}}  value   ({args.root})")
     for label, value in rows:
@@ -192,6 +259,12 @@ def main() -> None:
         print("\nupward edges (importer layer -> imported layer):")
         for i in m.upward:
             print(f"  {i.where} -> {i.target}  ({LAYERS[layer_of(i.module)][0]} -> {LAYERS[layer_of(i.target)][0]})")
+        print("\npackages importing each other:")
+        for a, b in m.two_way:
+            print(f"  {a} <-> {b}")
+        print("\nthe ten largest functions (lines, complexity):")
+        for f in sorted(sizes, key=lambda f: -f.lines)[:10]:
+            print(f"  {f.lines:4d} {f.complexity:4d}  {f.where}")
         print("\ncross-package private imports:")
         for i, name in m.private:
             print(f"  {i.where} -> {i.target}.{name}")

@@ -475,7 +475,7 @@ def bench_cases() -> list[Case]:
 
     def load(*overrides):
         def call(tmp):
-            from tunekit.hardware.apply import load_bench
+            from tunekit.procedures.apply import load_bench
 
             load_bench(bench, list(overrides))
         return api(call)
@@ -532,7 +532,7 @@ _REPORT = {"steps": 2, "status": "fault", "history": [{"step": 1}, {"step": 2}],
 def _resume_report(content: dict | str) -> Callable[[pathlib.Path], Outcome]:
     """``tunekit apply --resume`` reading this ``report.json`` back (``_previous_report``)."""
     def call(tmp: pathlib.Path) -> None:
-        from tunekit.hardware.apply import _previous_report
+        from tunekit.procedures.apply import _previous_report
 
         (tmp / "out").mkdir()
         (tmp / "out" / "report.json").write_text(content if isinstance(content, str) else json.dumps(content))
@@ -542,7 +542,7 @@ def _resume_report(content: dict | str) -> Callable[[pathlib.Path], Outcome]:
 
 def _report_fills_disk(tmp: pathlib.Path) -> Outcome:
     """apply writes its report after each step; the disk is full at the second."""
-    from tunekit.hardware.apply import _write_report
+    from tunekit.procedures.apply import _write_report
 
     disk = _mount_small_disk(tmp, "1m")
     report = {"status": "running", "run": "r", "agent": "a", "checkpoint": None, "bench": "b", "dry_run": False,
@@ -557,7 +557,7 @@ def _report_fills_disk(tmp: pathlib.Path) -> Outcome:
 def _report_whole(tmp: pathlib.Path, outcome: Outcome) -> bool:
     """Data lost unless the report of the last step still reads back, and --resume can continue from it."""
     from tunekit.errors import TunekitError
-    from tunekit.hardware.apply import _previous_report
+    from tunekit.procedures.apply import _previous_report
 
     try:
         return _previous_report(tmp / "disk", resume=True).steps != 1
@@ -776,7 +776,7 @@ def summary_study_cases() -> list[Case]:
     cases += [Case("summary, study", f"tune show: study.json {name}", _study(content)) for name, content in studies.items()]
 
     def read_study(tmp):
-        from tunekit.experiment.tune import read_study_info
+        from tunekit.procedures.tune import read_study_info
 
         (tmp / "study.json").write_text(json.dumps({"study": "s", "recipe": "r.toml", "overrides": [], "trials": 2,
                                                     "objectives": [{"metric": "eval.success_rate"}]}))

@@ -272,7 +272,7 @@ def test_any_summary_json_reads_as_a_run_summary_or_is_refused_naming_the_file(t
                          st.binary(max_size=200)))
 @example(content={"study": "../../x"})
 def test_any_study_json_reads_as_a_study_info_or_is_refused_naming_the_file(tmp_path, content):
-    from tunekit.experiment.tune import read_study_info
+    from tunekit.procedures.tune import read_study_info
     from tunekit.safety import is_slug
 
     info = _read_record(tmp_path, "study.json", content, lambda: read_study_info(tmp_path))

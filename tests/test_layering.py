@@ -1,8 +1,8 @@
 """The package imports downward only, and no package uses another's private names.
 
 The layers are ``LAYERS`` in ``benchmarks/code_metrics.py`` (bottom first: the core, the components,
-env, agents, runs, transfer/hardware, experiment, commands); every module under ``tunekit/`` is read
-with ``ast``, imports inside functions included.
+env, agents, transfer, runs, experiment, procedures, view, commands); every module under ``tunekit/``
+is read with ``ast``, imports inside functions included, and no two packages import each other.
 """
 
 from pathlib import Path
@@ -29,6 +29,12 @@ def test_no_import_points_up_a_layer():
     upward = measure(ROOT).upward
     assert not upward, ("imports from a lower layer of a higher one (move the shared piece down, or the importer "
                         "up):\n" + describe(upward))
+
+
+def test_no_two_packages_import_each_other():
+    two_way = measure(ROOT).two_way
+    assert not two_way, ("packages that import each other (one of them must not know the other):\n"
+                         + "\n".join(f"  {a} <-> {b}" for a, b in two_way))
 
 
 def test_no_package_imports_another_packages_private_names():

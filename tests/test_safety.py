@@ -75,7 +75,7 @@ def test_a_run_folders_checkpoint_and_observation_fit_are_read_without_running_c
 
 
 def test_a_surrogate_file_with_code_is_refused(hostile_pt, tmp_path):
-    from tunekit.filters.surrogate import SurrogateFileError, read_surrogate_file
+    from tunekit.data.surrogate import SurrogateFileError, read_surrogate_file
 
     with pytest.raises(SurrogateFileError, match="can run code"):
         read_surrogate_file(hostile_pt(tmp_path / "s.pt", wrap=lambda payload: {"format": "tunekit-surrogate", "x": payload}))

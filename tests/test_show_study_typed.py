@@ -19,7 +19,7 @@ def _study(folder, info):
 
 def test_show_names_the_columns_after_the_objectives_of_study_json(tmp_path):
     from tunekit.cli import cli
-    from tunekit.experiment import tune as tuning
+    from tunekit.procedures import tune as tuning
 
     folder = tmp_path / "study"
     _study(folder, {"study": "typed", "objectives": [{"metric": "eval.success_rate"},
@@ -34,7 +34,7 @@ def test_show_names_the_columns_after_the_objectives_of_study_json(tmp_path):
 
 def test_show_without_study_json_numbers_the_objectives(tmp_path):
     from tunekit.cli import cli
-    from tunekit.experiment import tune as tuning
+    from tunekit.procedures import tune as tuning
 
     folder = tmp_path / "typed"  # no study.json: the folder names the study
     _study(folder, None)

@@ -8,39 +8,24 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import click
-from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
 from tunekit.errors import TunekitError
+from tunekit.commands.shared import (console, err_console, error_text, load_command_recipe, loaded_plugins,  # noqa: F401
+                                     print_summary)
 from tunekit.commands.view import view_options  # click options only: light for --help
 from tunekit.safety import redact_text
 
-console = Console()
-err_console = Console(stderr=True)
 
 KIND_ALIASES = {"filters": "filter", "observations": "observation", "rewards": "reward", "agents": "agent",
                 "transfers": "transfer", "backends": "hardware", "filter-model": "filter", "reward-term": "reward"}
 """Other names ``tunekit list`` accepts for a kind (besides the kinds themselves)."""
 
 
-def loaded_plugins():
-    """The installed plugins, each one that failed to load warned about on stderr."""
-    from tunekit.plugins import get_plugins
 
-    plugins = get_plugins()
-    plugins.registries  # noqa: B018  (record hook failures)
-    for failure in plugins.failures:
-        err_console.print(f"[yellow]warning:[/] {error_text(failure.message())}", highlight=False)
-    return plugins
-
-
-def error_text(error: BaseException | str) -> str:
-    """An error for the console: secrets redacted, rich markup in user values shown literally."""
-    return escape(redact_text(str(error)))
 
 
 # Built-in commands defined outside this module, imported when used: name -> "module:attribute".
@@ -129,19 +114,13 @@ def cli():
     """tunekit: train agents that tune microwave cavity filters."""
 
 
-def load_command_recipe(recipe: str, overrides: tuple[str, ...]):
-    """A command's RECIPE argument with its dotted ``key=value`` overrides, validated (plugins warned about)."""
-    from tunekit.recipe import load_recipe
-
-    return load_recipe(recipe, list(overrides), plugins=loaded_plugins())
-
-
 @cli.command()
 @click.argument("recipe", type=click.Path(dir_okay=False))
 @click.argument("overrides", nargs=-1)
 @click.option("--device", help="torch device to build on (default the recipe's, or cpu where it is absent)")
 @click.option("--no-build", is_flag=True, help="check the tables only (keys, types, ranges, kinds, how parameters fit "
-              "together); skip building the components, which imports torch")
+              "together); skip building the components, which imports torch, and so the checks only building "
+              "makes (a filter design that misses its own spec, screws that cannot detune it)")
 def validate(recipe, overrides, device, no_build):
     """Check RECIPE (and dotted key=value OVERRIDES): the preflight of 'tunekit run', building every
     component (observation fit, env, agent networks) without training."""
@@ -207,28 +186,6 @@ def run(recipe, overrides, out, runs_root, resume_dir, device, view, view_host, 
     print_summary(result.summary, result.folder.path)
 
 
-def print_summary(summary: dict, path: Path) -> None:
-    """A run's summary as a flat key/value table, and where its folder is."""
-    flat = _flatten(summary)
-    table = Table(title="result", show_header=False)
-    for key, value in flat.items():
-        if isinstance(value, float):
-            value = f"{value:.4g}"
-        table.add_row(key, str(value))
-    console.print(table)
-    console.print(f"run folder: {path}")
-
-
-def _flatten(data: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in data.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        elif not isinstance(value, list):
-            out[f"{prefix}{key}"] = value
-    return out
-
-
 class TuneCommand(click.Command):
     """``tunekit tune RECIPE ...``, and ``tunekit tune show STUDY`` with its own arguments and help."""
 
@@ -260,7 +217,7 @@ def tune(recipe, rest, trials, storage, study_name, workers, study_dir, device):
 
     RECIPE may be followed by dotted key=value overrides applied to every trial.
     """
-    from tunekit.experiment import tune as tuning
+    from tunekit.procedures import tune as tuning
 
     loaded_plugins()
     study, folder = tuning.tune(recipe, list(rest), trials=trials, storage=storage, study=study_name,
@@ -279,7 +236,7 @@ def tune_show(study, storage):
 def _show_study(target: str, storage: str | None, study=None) -> None:
     import optuna
 
-    from tunekit.experiment import tune as tuning
+    from tunekit.procedures import tune as tuning
 
     loaded, folder, info = tuning.load_for_show(target, storage)
     study = study or loaded
@@ -341,9 +298,11 @@ def plugins(as_json):
 
 @cli.command(name="list")
 @click.argument("kind")
+@click.argument("name", required=False)
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
-def list_components(kind, as_json):
-    """Components of KIND (filter, observation, reward, agent, transfer, hardware) and their parameters."""
+def list_components(kind, name, as_json):
+    """Components of KIND (filter, observation, reward, agent, transfer, hardware) and their parameters;
+    with NAME, that one component, with the value each parameter left None takes from each preset."""
     from tunekit.errors import unknown_name_message
 
     from tunekit.registry import KINDS  # imports pydantic: not at the top, so that --help stays fast
@@ -351,13 +310,18 @@ def list_components(kind, as_json):
     if kind not in KINDS and kind not in KIND_ALIASES:
         raise TunekitError(unknown_name_message("component kind", kind, KINDS))
     registry = loaded_plugins().registry(KIND_ALIASES.get(kind, kind))
+    components = [registry.get(name)] if name is not None else list(registry)
     rows = []
-    for component in registry:
+    for component in components:
         params = []
-        for name, field in component.params.model_fields.items():
+        for field_name, field in component.params.model_fields.items():
             default = None if field.is_required() else field.default
-            params.append({"name": name, "type": _type_name(field.annotation), "required": field.is_required(),
-                           "default": default, "description": field.description or ""})
+            param = {"name": field_name, "type": _type_name(field.annotation), "required": field.is_required(),
+                     "default": default, "description": field.description or ""}
+            extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
+            if isinstance(extra.get("preset_values"), dict):  # what None stands for (tunekit.filters.params)
+                param["preset_values"] = extra["preset_values"]
+            params.append(param)
         rows.append({"name": component.name, "owner": component.owner, "description": component.description,
                      "parameters": params})
     if as_json:
@@ -369,11 +333,21 @@ def list_components(kind, as_json):
         table = Table(title=f"{registry.label} [bold]{escape(row['name'])}[/] ({escape(row['owner'])})",
                       caption=escape(row["description"]),
                       title_justify="left", caption_justify="left")
-        for column in ("parameter", "type", "default", "description"):
+        shown = any("preset_values" in p for p in row["parameters"])
+        columns = ("parameter", "type", "default", "description") + (("presets that change it",) if name and shown else ())
+        for column in columns:
             table.add_column(column, overflow="fold")
         for p in row["parameters"]:
             default = "(required)" if p["required"] else repr(p["default"])
-            table.add_row(*(escape(cell) for cell in (p["name"], p["type"], default, p["description"])))
+            presets = p.get("preset_values") or {}
+            if presets.get("generic") is not None:
+                default += f" (the preset's; generic {presets['generic']!r})"
+            elif presets:
+                default += " (the preset's)"
+            cells = [p["name"], p["type"], default, p["description"]]
+            if len(columns) == 5:
+                cells.append("\n".join(f"{label}: {value!r}" for label, value in presets.items() if label != "generic"))
+            table.add_row(*(escape(cell) for cell in cells))
         console.print(table)
 
 

@@ -30,6 +30,26 @@ class RecipeError(TunekitError):
         super().__init__(text)
 
 
+class ParameterProblems(TunekitError):
+    """A component's parameters that do not fit together, found when it is built; holds every problem,
+    each ``"<table>.<key>: message"`` (or a message about the whole table).
+
+    A component kind subclasses it with the ``kind`` that heads the message (``FilterParameterProblems``).
+    Built from a recipe, the problems are reported as the recipe's, with their file and line.
+    """
+
+    kind = "component"
+    table = "component"
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        if len(self.problems) == 1:
+            text = f"{self.table} ({self.kind}): {self.problems[0]}"
+        else:
+            text = f"{self.table} ({self.kind}): {len(self.problems)} problems\n" + "\n".join(f"  - {p}" for p in self.problems)
+        super().__init__(text)
+
+
 class UnknownComponentError(TunekitError):
     """A component name that no installed plugin registered."""
 

@@ -36,7 +36,7 @@ from typing import Any
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from tunekit.errors import RecipeError, TunekitError, closest, unknown_name_message
+from tunekit.errors import ParameterProblems, RecipeError, TunekitError, closest, unknown_name_message
 from tunekit.limits import MAX_DEPTH, MAX_EXTENDS, MAX_LIST_ITEMS, MAX_RECIPE_BYTES, describe_bytes
 from tunekit.safety import SLUG_RULE, is_slug as _is_slug
 from tunekit.settings import (DEVICE_PATTERN, DEVICE_RULE, DiagnosisSettings, EnvSettings, EvalSettings,  # noqa: F401
@@ -96,10 +96,33 @@ class ComponentTable:
     component: Component
     params: BaseModel
     weight: float | None = None
+    located: Any = field(default=None, repr=False, compare=False)
+    """``(file, locate)`` of the recipe it came from, so that problems found at build name their line."""
 
     def build(self, **runtime: Any):
-        """Instantiate the component; runtime arguments (``device``) go where the class takes them."""
-        return self.component.build(self.params, **runtime)
+        """Instantiate the component; runtime arguments (``device``) go where the class takes them.
+
+        Raises:
+            RecipeError: the component found its parameters do not fit together (``ParameterProblems``),
+                each problem named by its recipe key and line, as validation names them.
+        """
+        try:
+            return self.component.build(self.params, **runtime)
+        except ParameterProblems as exc:
+            if self.located is None:
+                raise
+            source, locate = self.located
+            problems = []
+            for message in exc.problems:
+                head, sep, rest = str(message).partition(": ")
+                if sep and " " not in head and head.split(".")[0] == self.path.split(".")[0]:
+                    dotted = self.path + head[len(head.split(".")[0]):]
+                    where = locate(dotted)
+                    problems.append(f"{dotted}{f' ({where})' if where else ''}: {rest}")
+                else:
+                    where = locate(self.path)
+                    problems.append(f"{self.path}{f' ({where})' if where else ''}: {message}")
+            raise RecipeError(problems, source) from None
 
     def resolved(self) -> dict[str, Any]:
         table: dict[str, Any] = {"kind": self.component.name}
@@ -432,23 +455,8 @@ def validate(
 
     data = dict(data)
     data.pop("extends", None)
-    for key, value in data.items():
-        if key in SCALARS:
-            expected = SCALARS[key]
-            if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
-                problem(key, f"must be {'an integer' if expected is int else 'a string'}, got {value!r}")
-        elif key not in TABLES:
-            kind = "table" if isinstance(value, dict) else "key"
-            suggestion = closest(key, [*TABLES, *SCALARS])
-            hint = f"; did you mean {suggestion!r}?" if suggestion else ""
-            problem(key, f"unknown {kind} {key!r}{hint} Valid tables: {', '.join(TABLES)}; valid top-level keys: {', '.join(SCALARS)}")
-        elif not isinstance(value, dict):
-            problem(key, f"must be a table ([{key}]), got {value!r}")
-
+    _check_top_level(data, problem)
     device = data.get("device", "cpu")
-    if isinstance(device, str) and not DEVICE_PATTERN.match(device):
-        problem("device", f"{device!r} is not a torch device; {DEVICE_RULE}")
-
     long_lists = _long_lists(data)
     for dotted, length in long_lists:
         problem(dotted, f"a list of {length:,} items, more than the {MAX_LIST_ITEMS:,} a recipe list may hold "
@@ -462,60 +470,12 @@ def validate(
     tables.setdefault("observation", DEFAULT_OBSERVATION)
     if not tables.get("reward"):
         tables["reward"] = DEFAULT_REWARDS
-    for table in COMPONENT_TABLES:
-        if isinstance(tables.get(table), dict):
-            raw, also = dict(tables[table]), []
-            if table in COMPONENT_SETTINGS:
-                model = COMPONENT_SETTINGS[table]
-                also = list(model.model_fields)
-                parsed = _validate_model(model, {k: raw.pop(k) for k in also if k in raw}, table, problem)
-                if parsed is not None:
-                    settings[table] = parsed
-            spec = validate_component(table, table, raw, plugins, problem, also, saved=saved)
-            if spec:
-                components[table] = spec
-    rewards = tables.get("reward")
-    if isinstance(rewards, dict):
-        for term, table in rewards.items():
-            dotted = f"reward.{term}"
-            if not isinstance(table, dict):
-                problem(dotted, f"must be a table ([reward.{term}] with kind and weight), got {table!r}")
-                continue
-            table = dict(table)
-            weight = _validate_model(RewardWeight, {k: table.pop(k) for k in RewardWeight.model_fields if k in table},
-                                     dotted, problem)
-            table.setdefault("kind", term)
-            spec = validate_component("reward", dotted, table, plugins, problem, list(RewardWeight.model_fields),
-                                      saved=saved)
-            if spec and weight is not None:
-                spec.weight = weight.weight
-                components[dotted] = spec
-
-    for table, model in SETTINGS_TABLES.items():
-        if table in OPTIONAL_TABLES and table not in data:
-            continue
-        raw = data.get(table, {})
-        if isinstance(raw, dict):
-            parsed = _validate_model(model, raw, table, problem)
-            if parsed is not None:
-                settings[table] = parsed
-            elif table not in OPTIONAL_TABLES:
-                settings[table] = model()
-
-    if isinstance(settings.get("env"), EnvSettings) and isinstance(settings.get("eval"), EvalSettings):
-        message = held_out_problem(settings["env"], settings["eval"])
-        if message:
-            problem("eval.unit_seeds", message)
-
-    tune = settings.get("tune")
-    if isinstance(tune, TuneSettings):
-        for key in tune.space:
-            message = field_problem(key, components, settings, data)
-            if message:
-                problem(f"tune.space.{key}", message)
-
-    if isinstance(data.get("name"), str) and not _is_slug(data["name"]):
-        problem("name", f"{data['name']!r} is not a valid name: use {SLUG_RULE} (it names the run folder)")
+    _validate_component_tables(tables, plugins, problem, saved, components, settings)
+    _validate_reward_tables(tables.get("reward"), plugins, problem, saved, components)
+    _validate_settings_tables(data, problem, settings)
+    _check_across_tables(data, components, settings, problem)
+    for spec in components.values():
+        spec.located = (str(path) if path else None, source.locate)
     if problems:
         raise RecipeError(problems, str(path) if path else None)
     # A file stem is only a default: characters a folder name should not hold become '-'.
@@ -531,6 +491,96 @@ def validate(
         data=data,
         description=data.get("description", ""),
     )
+
+
+def _check_top_level(data: dict[str, Any], problem) -> None:
+    """The top-level keys: known tables and scalars of the right type, a torch device."""
+    for key, value in data.items():
+        if key in SCALARS:
+            expected = SCALARS[key]
+            if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
+                problem(key, f"must be {'an integer' if expected is int else 'a string'}, got {value!r}")
+        elif key not in TABLES:
+            kind = "table" if isinstance(value, dict) else "key"
+            suggestion = closest(key, [*TABLES, *SCALARS])
+            hint = f"; did you mean {suggestion!r}?" if suggestion else ""
+            problem(key, f"unknown {kind} {key!r}{hint} Valid tables: {', '.join(TABLES)}; valid top-level keys: "
+                         f"{', '.join(SCALARS)}")
+        elif not isinstance(value, dict):
+            problem(key, f"must be a table ([{key}]), got {value!r}")
+    device = data.get("device", "cpu")
+    if isinstance(device, str) and not DEVICE_PATTERN.match(device):
+        problem("device", f"{device!r} is not a torch device; {DEVICE_RULE}")
+
+
+def _validate_component_tables(tables: dict[str, Any], plugins, problem, saved: bool,
+                               components: dict[str, ComponentTable], settings: dict[str, BaseModel]) -> None:
+    """``[filter]``, ``[observation]``, ``[agent]``, ...: each table's settings keys and its component."""
+    for table in COMPONENT_TABLES:
+        if not isinstance(tables.get(table), dict):
+            continue
+        raw, also = dict(tables[table]), []
+        if table in COMPONENT_SETTINGS:
+            model = COMPONENT_SETTINGS[table]
+            also = list(model.model_fields)
+            parsed = _validate_model(model, {k: raw.pop(k) for k in also if k in raw}, table, problem)
+            if parsed is not None:
+                settings[table] = parsed
+        spec = validate_component(table, table, raw, plugins, problem, also, saved=saved)
+        if spec:
+            components[table] = spec
+
+
+def _validate_reward_tables(rewards: Any, plugins, problem, saved: bool,
+                            components: dict[str, ComponentTable]) -> None:
+    """``[reward.<name>]``: each term's weight and component (``kind`` defaults to the table's name)."""
+    if not isinstance(rewards, dict):
+        return
+    for term, table in rewards.items():
+        dotted = f"reward.{term}"
+        if not isinstance(table, dict):
+            problem(dotted, f"must be a table ([reward.{term}] with kind and weight), got {table!r}")
+            continue
+        table = dict(table)
+        weight = _validate_model(RewardWeight, {k: table.pop(k) for k in RewardWeight.model_fields if k in table},
+                                 dotted, problem)
+        table.setdefault("kind", term)
+        spec = validate_component("reward", dotted, table, plugins, problem, list(RewardWeight.model_fields),
+                                  saved=saved)
+        if spec and weight is not None:
+            spec.weight = weight.weight
+            components[dotted] = spec
+
+
+def _validate_settings_tables(data: dict[str, Any], problem, settings: dict[str, BaseModel]) -> None:
+    """``[env]``, ``[train]``, ``[eval]``, ...: defaults for a required table the recipe leaves out."""
+    for table, model in SETTINGS_TABLES.items():
+        if table in OPTIONAL_TABLES and table not in data:
+            continue
+        raw = data.get(table, {})
+        if isinstance(raw, dict):
+            parsed = _validate_model(model, raw, table, problem)
+            if parsed is not None:
+                settings[table] = parsed
+            elif table not in OPTIONAL_TABLES:
+                settings[table] = model()
+
+
+def _check_across_tables(data: dict[str, Any], components: dict[str, ComponentTable],
+                         settings: dict[str, BaseModel], problem) -> None:
+    """What no single table can check: held-out test units, the tune space's keys, the run name."""
+    if isinstance(settings.get("env"), EnvSettings) and isinstance(settings.get("eval"), EvalSettings):
+        message = held_out_problem(settings["env"], settings["eval"])
+        if message:
+            problem("eval.unit_seeds", message)
+    tune = settings.get("tune")
+    if isinstance(tune, TuneSettings):
+        for key in tune.space:
+            message = field_problem(key, components, settings, data)
+            if message:
+                problem(f"tune.space.{key}", message)
+    if isinstance(data.get("name"), str) and not _is_slug(data["name"]):
+        problem("name", f"{data['name']!r} is not a valid name: use {SLUG_RULE} (it names the run folder)")
 
 
 def _long_lists(value: Any, dotted: str = "") -> list[tuple[str, int]]:

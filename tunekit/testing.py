@@ -90,28 +90,48 @@ def check_filter_model(model, params: dict[str, Any] | None = None, *, device: s
     Raises:
         ContractError: listing every problem.
     """
-    from tensordict import TensorDict
-
-    from tunekit.filters.base import FilterModel, Spec, Sweep
+    from tunekit.filters.base import FilterModel
 
     what = f"filter model {_describe(model)}"
     cls = model if inspect.isclass(model) else type(model)
-    problems: list[str] = []
-    if not issubclass(cls, FilterModel):
-        problems.append("it must subclass tunekit.filters.FilterModel")
+    problems: list[str] = [] if issubclass(cls, FilterModel) else ["it must subclass tunekit.filters.FilterModel"]
     problems += _params_problems(cls)
     if inspect.isclass(model):
-        if problems:
-            raise ContractError(what, problems)
+        _raise_if(what, problems)
         try:
             model = _build(cls, params, device)
         except Exception as exc:
             raise ContractError(what, [f"building it with params {params or {}} raised {type(exc).__name__}: {exc}"]) from exc
+    low, high, freqs, spec = _filter_attributes(model, what, problems)
+    _raise_if(what, problems)
+    units = _filter_units(model, num_units, what, problems)
+    _filter_measure(model, units, low, high, freqs, seed, passive, problems)
+    _raise_if(what, problems)
+    _filter_tuned_screws(model, units, low, high, spec, tuned_meets_spec, problems)
+    _raise_if(what, problems)
+    if env_steps:
+        try:
+            _run_env(model, env_steps, seed)
+        except Exception as exc:
+            raise ContractError(what, [f"{env_steps} random steps of tunekit.env.TuningEnv over it raised "
+                                       f"{type(exc).__name__}: {exc}"]) from exc
+    return model
 
-    def fail(message: str) -> None:
-        problems.append(message)
 
-    # -- attributes ----------------------------------------------------------------------------
+def _raise_if(what: str, problems: list[str]) -> None:
+    if problems:
+        raise ContractError(what, problems)
+
+
+def _tolerance(dtype: torch.dtype) -> float:
+    return 1e-4 if dtype == torch.float32 else 1e-9
+
+
+def _filter_attributes(model, what: str, problems: list[str]):
+    """``(screw_low, screw_high, frequencies_mhz, spec)`` of ``model``, each problem appended."""
+    from tunekit.filters.base import Spec
+
+    fail = problems.append
     m = getattr(model, "num_screws", None)
     if not isinstance(m, int) or isinstance(m, bool) or m < 1:
         fail(f"num_screws must be a positive int, got {m!r}")
@@ -161,11 +181,14 @@ def check_filter_model(model, params: dict[str, Any] | None = None, *, device: s
                  f"{float(freqs[0]):g}-{float(freqs[-1]):g} MHz")
         elif not bool(spec.passband_mask(freqs).any()):
             fail(f"no sweep point lies in the spec's passband {spec.passband_mhz} MHz")
-    if problems:
-        raise ContractError(what, problems)
+    return low, high, freqs, spec
 
-    # -- units ---------------------------------------------------------------------------------
-    seeds = torch.arange(num_units, dtype=torch.int64, device=dev) + 11
+
+def _filter_units(model, num_units: int, what: str, problems: list[str]):
+    """``units`` of ``num_units`` seeds; deterministic per seed and independent of batch companions."""
+    from tensordict import TensorDict
+
+    seeds = torch.arange(num_units, dtype=torch.int64, device=model.device) + 11
     try:
         units = model.units(seeds)
         again = model.units(seeds)
@@ -173,92 +196,99 @@ def check_filter_model(model, params: dict[str, Any] | None = None, *, device: s
     except Exception as exc:
         raise ContractError(what, [f"units(seeds) raised {type(exc).__name__}: {exc}"]) from exc
     if not isinstance(units, TensorDict) or tuple(units.batch_size) != (num_units,):
-        fail(f"units(seeds) must return a TensorDict with batch size ({num_units},), got "
-             f"{type(units).__name__} {getattr(units, 'batch_size', '')}")
+        problems.append(f"units(seeds) must return a TensorDict with batch size ({num_units},), got "
+                        f"{type(units).__name__} {getattr(units, 'batch_size', '')}")
         raise ContractError(what, problems)
     for key in units.keys(include_nested=True, leaves_only=True):
         if not torch.equal(units[key], again[key]):
-            fail(f"units(seeds) must be deterministic per seed; field {key!r} changed between two calls")
+            problems.append(f"units(seeds) must be deterministic per seed; field {key!r} changed between two calls")
         elif not torch.equal(units[key][-1:], alone[key]):
-            fail(f"a unit must depend on its seed only; field {key!r} of seed {int(seeds[-1])} differs when drawn alone")
+            problems.append(f"a unit must depend on its seed only; field {key!r} of seed {int(seeds[-1])} differs "
+                            "when drawn alone")
+    return units
 
-    # -- measure -------------------------------------------------------------------------------
+
+def _sweep_problems(result, label: str, n: int, freqs: torch.Tensor, device: torch.device, passive: bool,
+                    tol: float) -> list[str]:
+    """What is wrong with one ``measure`` result at ``n`` states."""
+    from tunekit.filters.base import Sweep
+
+    if not isinstance(result, Sweep):
+        return [f"measure must return a tunekit.filters.Sweep, got {type(result).__name__}"]
+    found, p = [], freqs.shape[0]
+    if not torch.equal(result.frequencies_mhz, freqs):
+        found.append("measure(...).frequencies_mhz must be the model's frequencies_mhz")
+    for part in ("s11", "s21", "s22"):
+        s = getattr(result, part)
+        if s is None:
+            if part == "s11":
+                found.append("measure must return S11")
+        elif tuple(s.shape) != (n, p) or not s.is_complex():
+            found.append(f"{part} at {label} must be complex with shape ({n}, {p}), got {s.dtype} {tuple(s.shape)}")
+        elif not bool(torch.isfinite(torch.view_as_real(s)).all()):
+            found.append(f"{part} at {label} holds NaN or Inf")
+        elif s.device.type != device.type:
+            found.append(f"{part} must be on the model's device {device}, got {s.device}")
+    if passive and result.s11 is not None and result.s11.shape == (n, p):
+        power = result.s11.abs() ** 2 + (0 if result.s21 is None else result.s21.abs() ** 2)
+        if float(power.max()) > 1 + 1e3 * tol:
+            found.append(f"at {label} |S11|^2 + |S21|^2 reaches {float(power.max()):.6g} > 1: a passive filter cannot "
+                         "give back more power than it receives (pass passive=False for fitted surrogates)")
+    return found
+
+
+def _filter_measure(model, units, low, high, freqs, seed: int, passive: bool, problems: list[str]) -> None:
+    """``measure`` at random states and at the limits: shapes, finiteness, passivity, determinism, rows apart."""
+    m, dtype, dev = model.num_screws, model.dtype, model.device
     generator = torch.Generator().manual_seed(seed)
-    u = torch.rand(num_units, m, generator=generator, dtype=torch.float64).to(dev)
+    u = torch.rand(units.shape[0], m, generator=generator, dtype=torch.float64).to(dev)
     screws = (low.double() + u * (high - low).double()).to(dtype)
     corners = torch.stack([low, high, (low + high) / 2, torch.where(torch.arange(m, device=dev) % 2 == 0, low, high)])
-    tol = 1e-4 if dtype == torch.float32 else 1e-9
+    tol = _tolerance(dtype)
     sweep = None
     for label, z, unit_batch in (("random states", screws, units), ("the limits", corners, units[:1].expand(4))):
         try:
             result = model.measure(z, unit_batch)
         except Exception as exc:
-            fail(f"measure at {label} raised {type(exc).__name__}: {exc}")
+            problems.append(f"measure at {label} raised {type(exc).__name__}: {exc}")
             continue
-        if not isinstance(result, Sweep):
-            fail(f"measure must return a tunekit.filters.Sweep, got {type(result).__name__}")
-            continue
-        n, p = z.shape[0], freqs.shape[0]
-        if not torch.equal(result.frequencies_mhz, freqs):
-            fail("measure(...).frequencies_mhz must be the model's frequencies_mhz")
-        for part in ("s11", "s21", "s22"):
-            s = getattr(result, part)
-            if s is None:
-                if part == "s11":
-                    fail("measure must return S11")
-                continue
-            if tuple(s.shape) != (n, p) or not s.is_complex():
-                fail(f"{part} at {label} must be complex with shape ({n}, {p}), got {s.dtype} {tuple(s.shape)}")
-            elif not bool(torch.isfinite(torch.view_as_real(s)).all()):
-                fail(f"{part} at {label} holds NaN or Inf")
-            elif s.device.type != dev.type:
-                fail(f"{part} must be on the model's device {dev}, got {s.device}")
-        if passive and result.s11 is not None and result.s11.shape == (n, p):
-            power = result.s11.abs() ** 2 + (0 if result.s21 is None else result.s21.abs() ** 2)
-            if float(power.max()) > 1 + 1e3 * tol:
-                fail(f"at {label} |S11|^2 + |S21|^2 reaches {float(power.max()):.6g} > 1: a passive filter cannot "
-                     "give back more power than it receives (pass passive=False for fitted surrogates)")
-        if label == "random states":
+        found = _sweep_problems(result, label, z.shape[0], freqs, dev, passive, tol)
+        problems += found
+        if label == "random states" and not (found and found[0].startswith("measure must return a tunekit")):
             sweep = result
-    if sweep is not None and not problems:
-        again = model.measure(screws, units)
-        if not torch.equal(again.s11, sweep.s11):
-            fail("measure must be deterministic: two calls at the same states differ")
-        rows = torch.cat([model.measure(screws[i : i + 1], units[i : i + 1]).s11 for i in range(num_units)])
-        if not torch.allclose(rows, sweep.s11, rtol=tol, atol=tol):
-            worst = float((rows - sweep.s11).abs().max())
-            fail(f"measure of a batch must equal measure row by row (differs by {worst:.3g}); rows must not interact")
+    if sweep is None or problems:
+        return
+    again = model.measure(screws, units)
+    if not torch.equal(again.s11, sweep.s11):
+        problems.append("measure must be deterministic: two calls at the same states differ")
+    rows = torch.cat([model.measure(screws[i : i + 1], units[i : i + 1]).s11 for i in range(units.shape[0])])
+    if not torch.allclose(rows, sweep.s11, rtol=tol, atol=tol):
+        worst = float((rows - sweep.s11).abs().max())
+        problems.append(f"measure of a batch must equal measure row by row (differs by {worst:.3g}); rows must not "
+                        "interact")
 
-    if problems:
-        raise ContractError(what, problems)
 
-    # -- tuned screws --------------------------------------------------------------------------
+def _filter_tuned_screws(model, units, low, high, spec, tuned_meets_spec: bool, problems: list[str]) -> None:
+    """``tuned_screws``: None, or ``(n, m)`` within the limits where (with ``tuned_meets_spec``) the spec holds."""
+    from tunekit.filters.base import Spec
+
     try:
         tuned = model.tuned_screws(units)
     except Exception as exc:
-        fail(f"tuned_screws raised {type(exc).__name__}: {exc}")
-        tuned = None
-    if tuned is not None:
-        if not isinstance(tuned, torch.Tensor) or tuple(tuned.shape) != (num_units, m):
-            fail(f"tuned_screws must return None or a ({num_units}, {m}) tensor, got {getattr(tuned, 'shape', tuned)!r}")
-        elif bool(((tuned < low - tol) | (tuned > high + tol)).any()):
-            fail("tuned_screws must lie within screw_low..screw_high")
-        elif tuned_meets_spec and isinstance(spec, Spec):
-            margin = spec.margin_db(model.measure(tuned.to(dtype), units))
-            if not bool((margin >= 0).all()):
-                fail(f"at tuned_screws the spec must hold (worst margin {float(margin.min()):.2f} dB): a task whose "
-                     "tuned unit fails its spec cannot be solved")
-    if problems:
-        raise ContractError(what, problems)
-
-    # -- a few environment steps ---------------------------------------------------------------
-    if env_steps:
-        try:
-            _run_env(model, env_steps, seed)
-        except Exception as exc:
-            raise ContractError(what, [f"{env_steps} random steps of tunekit.env.TuningEnv over it raised "
-                                       f"{type(exc).__name__}: {exc}"]) from exc
-    return model
+        problems.append(f"tuned_screws raised {type(exc).__name__}: {exc}")
+        return
+    if tuned is None:
+        return
+    n, m, tol = units.shape[0], model.num_screws, _tolerance(model.dtype)
+    if not isinstance(tuned, torch.Tensor) or tuple(tuned.shape) != (n, m):
+        problems.append(f"tuned_screws must return None or a ({n}, {m}) tensor, got {getattr(tuned, 'shape', tuned)!r}")
+    elif bool(((tuned < low - tol) | (tuned > high + tol)).any()):
+        problems.append("tuned_screws must lie within screw_low..screw_high")
+    elif tuned_meets_spec and isinstance(spec, Spec):
+        margin = spec.margin_db(model.measure(tuned.to(model.dtype), units))
+        if not bool((margin >= 0).all()):
+            problems.append(f"at tuned_screws the spec must hold (worst margin {float(margin.min()):.2f} dB): a task "
+                            "whose tuned unit fails its spec cannot be solved")
 
 
 def _run_env(model, steps: int, seed: int) -> None:

@@ -93,7 +93,7 @@ def test_resume_refuses_a_run_whose_process_still_runs(fresh_plugins, tmp_path):
 
 
 def test_a_study_in_which_every_trial_failed_exits_1(fresh_plugins, tmp_path):
-    from tunekit.experiment import tune as tuning
+    from tunekit.procedures import tune as tuning
 
     recipe = tmp_path / "search.toml"
     recipe.write_text(tune_recipes.search(recipe, trials=2).replace("choices = [40, 40]", "choices = [0]"))
@@ -103,7 +103,7 @@ def test_a_study_in_which_every_trial_failed_exits_1(fresh_plugins, tmp_path):
 
 
 def test_a_refused_tune_start_leaves_no_folder(fresh_plugins, tmp_path, monkeypatch):
-    from tunekit.experiment import tune as tuning
+    from tunekit.procedures import tune as tuning
 
     monkeypatch.chdir(tmp_path)
     recipe = tmp_path / "search.toml"

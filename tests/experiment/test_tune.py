@@ -9,7 +9,7 @@ from click.testing import CliRunner
 from tests.experiment import tune_recipes
 from tunekit.cli import cli
 from tunekit.errors import TunekitError
-from tunekit.experiment import tune as tuning
+from tunekit.procedures import tune as tuning
 
 
 def test_a_local_study_runs_every_trial_into_its_own_run_folder(fresh_plugins, tmp_path):

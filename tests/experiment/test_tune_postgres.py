@@ -15,7 +15,7 @@ import optuna
 import pytest
 
 from tests.experiment import tune_recipes
-from tunekit.experiment import tune as tuning
+from tunekit.procedures import tune as tuning
 
 URL = os.environ.get("TUNEKIT_TEST_POSTGRES_URL")
 pytestmark = pytest.mark.skipif(not URL, reason="set TUNEKIT_TEST_POSTGRES_URL (CI starts a server)")

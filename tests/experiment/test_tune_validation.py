@@ -4,7 +4,7 @@ import optuna
 import pytest
 
 from tunekit.errors import RecipeError, TunekitError
-from tunekit.experiment import tune as tuning
+from tunekit.procedures import tune as tuning
 from tunekit.settings import TuneSettings
 from tunekit.recipe import load_recipe
 

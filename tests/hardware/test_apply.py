@@ -71,7 +71,7 @@ def test_apply_tunes_the_unit(run_dir, bench_file, loop, tmp_path):
 
 
 def test_dry_run_moves_nothing(run_dir, bench_file, loop, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     before = loop.screws()
     lines = len(loop.robot.lines)
@@ -82,7 +82,7 @@ def test_dry_run_moves_nothing(run_dir, bench_file, loop, tmp_path):
 
 
 def test_a_fault_stops_the_apply_and_resume_finishes_it(run_dir, bench_file, loop, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     out = tmp_path / "faulty"
     loop.vna.faults.arm("sweep_error")
@@ -102,7 +102,7 @@ def test_apply_through_a_transfer_run(run_dir, bench_file, plugins, tmp_path):
     """--transfer: the old policy acts through the transfer run's mapping (here: none, the identity)."""
     from tunekit.errors import TunekitError
     from tunekit.runfolder import RunFolder
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
     from tunekit.recipe import recipe_from_dict
 
     with pytest.raises(TunekitError, match=r"no \[transfer\] table"):
@@ -116,7 +116,7 @@ def test_apply_through_a_transfer_run(run_dir, bench_file, plugins, tmp_path):
 
 def test_chart_marks_the_spec_line():
     from tunekit.filters.base import Spec
-    from tunekit.hardware.apply import s11_chart
+    from tunekit.procedures.apply import s11_chart
 
     f = np.linspace(720, 760, 81)
     chart = s11_chart(f, -25 * np.exp(-((f - 739) / 6) ** 2), Spec((731.0, 747.0), 20.0), width=40, height=8)
@@ -128,7 +128,7 @@ def test_apply_loads_a_trained_checkpoint(plugins, bench_file, tmp_path):
     from tunekit.runfolder import RunFolder
     from tunekit.runs.build import build, fingerprint
     from tunekit.runs.checkpoint import CHECKPOINT_FORMAT
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
     from tunekit.recipe import recipe_from_dict
 
     recipe = recipe_from_dict({
@@ -158,7 +158,7 @@ def test_apply_loads_a_trained_checkpoint(plugins, bench_file, tmp_path):
     (["hardware.robot.travel=[-2.0, 2.0]"], "must lie within the robot's travel"),
 ])
 def test_the_bench_refuses_limits_that_switch_its_safety_off(bench_file, overrides, message):
-    from tunekit.hardware.apply import load_bench
+    from tunekit.procedures.apply import load_bench
 
     with pytest.raises(TunekitError, match=message):
         load_bench(bench_file, overrides)
@@ -192,7 +192,7 @@ def test_an_apply_killed_with_sigkill_leaves_a_report_that_resume_finishes(run_d
     import time
     from pathlib import Path
 
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     out = tmp_path / "killed"
     root = Path(__file__).resolve().parents[2]
@@ -219,7 +219,7 @@ def test_an_apply_killed_with_sigkill_leaves_a_report_that_resume_finishes(run_d
 
 
 def test_resume_stops_when_the_robot_stands_elsewhere_than_the_journal_left_it(run_dir, bench_file, loop, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
     from tunekit.hardware.errors import BenchConfigError
     from tunekit.hardware.serial_robot import SerialRobot
 

@@ -236,7 +236,7 @@ def true_margin(loop) -> float:
 
 
 def test_apply_tunes_to_the_guard_band_and_the_verification_sweep_decides(search_run, detuned_loop, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     result = apply(search_run, bench_file_of(detuned_loop, tmp_path / "bench.toml"), out=tmp_path / "out", margin_db=1.0)
     verification = result.report["verification"]
@@ -252,7 +252,7 @@ def test_apply_tunes_to_the_guard_band_and_the_verification_sweep_decides(search
 
 
 def test_a_unit_that_meets_the_spec_but_not_the_guard_band_is_marginal(search_run, detuned_loop, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     first = apply(search_run, bench_file_of(detuned_loop, tmp_path / "bench.toml"), out=tmp_path / "a", margin_db=0.0)
     assert first.status == "tuned"
@@ -262,7 +262,7 @@ def test_a_unit_that_meets_the_spec_but_not_the_guard_band_is_marginal(search_ru
 
 
 def test_an_apply_with_a_grid_off_the_commanded_one_stops_before_any_move(search_run, detuned_loop, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     detuned_loop.vna.sweep_type_locked = True
     detuned_loop.vna.sweep_type = "LOG"
@@ -275,7 +275,7 @@ def test_an_apply_with_a_grid_off_the_commanded_one_stops_before_any_move(search
 
 
 def test_a_max_move_below_the_policy_step_splits_or_refuses_before_the_first_move(search_run, detuned_loop, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     bench = bench_file_of(detuned_loop, tmp_path / "split.toml", max_move=0.1)
     result = apply(search_run, bench, out=tmp_path / "split", max_steps=3)
@@ -294,7 +294,7 @@ def test_a_max_move_below_the_policy_step_splits_or_refuses_before_the_first_mov
 def test_no_verdict_passes_a_sweep_that_fails_the_spec_at_any_commanded_frequency(chebyshev6, offsets, unit, bits, dialect):
     # units near their tuned screws, many right at the edge of the spec; the ground truth is the
     # simulator's own float64 margin on the commanded grid (its edge points 1805 and 1880 MHz included)
-    from tunekit.hardware.apply import verify
+    from tunekit.procedures.apply import verify
 
     units = chebyshev6.units(torch.tensor([unit]))
     positions = chebyshev6.tuned_screws(units)[0].numpy() + 0.75 * np.asarray(offsets)  # ~2/3 of them pass
@@ -334,7 +334,7 @@ class OnePointShort(LoopbackUnit):
        excess_db=st.floats(0.001, 3.0), bits=st.sampled_from([32, 64]),
        dialect=st.sampled_from(["rohde-schwarz", "keysight-ena", "keysight-pna"]))
 def test_a_sweep_failing_at_one_commanded_frequency_edges_included_is_never_passed(chebyshev6, where, excess_db, bits, dialect):
-    from tunekit.hardware.apply import verify
+    from tunekit.procedures.apply import verify
 
     grid = chebyshev6.frequencies_mhz.numpy()
     f1, f2 = chebyshev6.spec.passband_mhz
@@ -384,7 +384,7 @@ def phase_run(make_run):
 
 
 def test_a_phase_reading_policy_is_told_the_fixture_it_trained_with_and_the_benchs(phase_run, detuned_loop, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     unknown = apply(phase_run, bench_file_of(detuned_loop, tmp_path / "u.toml"), out=tmp_path / "unknown")
     assert unknown.report["fixture"]["verdict"] == "unknown"
@@ -409,7 +409,7 @@ def test_a_phase_reading_policy_is_told_the_fixture_it_trained_with_and_the_benc
 
 
 def test_a_policy_reading_only_the_magnitude_does_not_see_the_fixture(search_run, detuned_loop, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     result = apply(search_run, bench_file_of(detuned_loop, tmp_path / "b.toml", fixture={"cable_delay_ns": 2.5}),
                    out=tmp_path / "out", max_steps=2)

@@ -58,7 +58,7 @@ def written(path: Path) -> bool:
 
 
 def test_bench_serve_physics_combline_answers_a_sweep_over_the_real_protocols(tmp_path, fresh_plugins):
-    from tunekit.hardware.apply import load_bench
+    from tunekit.procedures.apply import load_bench
 
     path = tmp_path / "bench.toml"
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}

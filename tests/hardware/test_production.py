@@ -53,7 +53,7 @@ def test_mounting_a_serial_puts_another_unit_on_the_loopback(loop):
 def test_a_production_run_tunes_different_units_one_after_the_other(run_dir, bench_file, loop, tmp_path):
     from tunekit.hardware.handler import HandlerClient
     from tunekit.hardware.journal import read_journal
-    from tunekit.hardware.production import production, read_production
+    from tunekit.procedures.production import production, read_production
 
     out = tmp_path / "batch"
     result = production(run_dir, bench_file, units=3, handler=HandlerClient(loop.handler_url()), out=out, live=False)
@@ -77,7 +77,7 @@ def test_a_production_run_tunes_different_units_one_after_the_other(run_dir, ben
 
 def test_a_batch_stopped_by_a_fault_resumes_where_it_stopped(run_dir, bench_file, loop, tmp_path):
     from tunekit.hardware.handler import HandlerClient
-    from tunekit.hardware.production import production, read_production
+    from tunekit.procedures.production import production, read_production
 
     class FaultOnS2(HandlerClient):
         """The loopback's handler; the VNA reports an error at the first sweep of unit S2."""
@@ -106,7 +106,7 @@ def test_a_batch_stopped_by_a_fault_resumes_where_it_stopped(run_dir, bench_file
 
 def test_serials_are_checked_before_anything_moves(run_dir, bench_file, loop, tmp_path):
     from tunekit.hardware.handler import HandlerClient
-    from tunekit.hardware.production import production
+    from tunekit.procedures.production import production
 
     handler = HandlerClient(loop.handler_url())
     lines = len(loop.robot.lines)

@@ -135,7 +135,7 @@ def _report(tmp_path, **fields):
 
 
 def test_a_report_to_resume_reads_back_typed_unknown_keys_kept(tmp_path):
-    from tunekit.hardware.apply import ApplyReport, _previous_report
+    from tunekit.procedures.apply import ApplyReport, _previous_report
 
     previous = _previous_report(_report(tmp_path), resume=True)
     assert isinstance(previous, ApplyReport)
@@ -155,7 +155,7 @@ def test_a_report_to_resume_reads_back_typed_unknown_keys_kept(tmp_path):
     ({"seconds": float("inf")}, "seconds = inf must be a finite number of seconds >= 0"),
 ])
 def test_a_report_apply_never_writes_is_refused_naming_the_file_and_key(tmp_path, fields, says):
-    from tunekit.hardware.apply import _previous_report
+    from tunekit.procedures.apply import _previous_report
 
     out = _report(tmp_path, **fields)
     with pytest.raises(RecordError) as exc:
@@ -166,7 +166,7 @@ def test_a_report_apply_never_writes_is_refused_naming_the_file_and_key(tmp_path
 
 @pytest.mark.parametrize("missing", ["steps", "status"])
 def test_a_report_without_steps_or_status_is_refused(tmp_path, missing):
-    from tunekit.hardware.apply import _previous_report
+    from tunekit.procedures.apply import _previous_report
 
     out = _report(tmp_path)
     data = json.loads((out / "report.json").read_text())
@@ -177,7 +177,7 @@ def test_a_report_without_steps_or_status_is_refused(tmp_path, missing):
 
 
 def test_a_report_that_is_no_json_object_is_refused(tmp_path):
-    from tunekit.hardware.apply import _previous_report
+    from tunekit.procedures.apply import _previous_report
 
     out = _report(tmp_path)
     (out / "report.json").write_text("[]")
@@ -189,7 +189,7 @@ def test_a_report_that_is_no_json_object_is_refused(tmp_path):
 
 
 def test_a_tuned_report_has_nothing_to_resume(tmp_path):
-    from tunekit.hardware.apply import _previous_report
+    from tunekit.procedures.apply import _previous_report
 
     with pytest.raises(TunekitError, match="already tuned \\(3 steps\\)"):
         _previous_report(_report(tmp_path, status="tuned"), resume=True)
@@ -202,7 +202,7 @@ def _full_report():
 
 
 def test_the_report_is_written_atomically_and_reads_back(tmp_path):
-    from tunekit.hardware.apply import _previous_report, _write_report
+    from tunekit.procedures.apply import _previous_report, _write_report
 
     _write_report(tmp_path, _full_report())
     assert _previous_report(tmp_path, resume=True).steps == 1
@@ -211,7 +211,7 @@ def test_the_report_is_written_atomically_and_reads_back(tmp_path):
 
 
 def test_a_full_disk_writing_the_report_is_a_write_error_and_leaves_the_old_report_whole(tmp_path, monkeypatch):
-    from tunekit.hardware.apply import _write_report
+    from tunekit.procedures.apply import _write_report
 
     _write_report(tmp_path, _full_report())
     before = (tmp_path / "report.json").read_text()
@@ -231,7 +231,7 @@ def test_a_full_disk_writing_the_report_is_a_write_error_and_leaves_the_old_repo
 
 
 def test_the_default_output_folder_is_refused_when_apply_is_a_link(make_run, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     run = make_run("linked", {"filter": {"kind": "coupling-matrix", "preset": "easy-2", "dtype": "float64"},
                               "observation": {"kind": "s11-db"},
@@ -264,7 +264,7 @@ from .test_apply import bench_file, loop, run_dir  # noqa: E402,F401  (the loopb
 
 def test_a_disk_that_fills_during_apply_is_a_write_error_and_the_output_folder_resumes(run_dir, bench_file, tmp_path,  # noqa: F811
                                                                                        monkeypatch):
-    import tunekit.hardware.apply as applying
+    import tunekit.procedures.apply as applying
     from tunekit.writing import write_error
 
     out = tmp_path / "applied"

@@ -18,7 +18,7 @@ from tunekit.filters.coupling_matrix import CouplingMatrixFilter
 from tunekit.hardware.errors import HardwareError
 from tunekit.hardware.journal import read_journal
 from tunekit.hardware.loopback import LoopbackBench
-from tunekit.identification import (
+from tunekit.procedures.identification import (
     DeadScrewError,
     IdentifySettings,
     PokePlanError,
@@ -85,7 +85,7 @@ def test_identification_recovers_the_served_units_jacobian_to_one_percent(identi
 
 
 def test_a_journal_of_earlier_moves_identifies_the_same_screw_law_without_moving(identified, recipe_model):
-    from tunekit.identification import identify_journal
+    from tunekit.procedures.identification import identify_journal
 
     result, truth, *_, folder = identified
     again = identify_journal(folder, recipe_model, {"kind": "coupling-matrix", **RECIPE})

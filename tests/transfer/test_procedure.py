@@ -11,8 +11,8 @@ from tunekit.cli import main
 from tunekit.errors import RecipeError, TunekitError
 from tunekit.experiment import runner
 from tunekit.recipe import load_recipe
-from tunekit.experiment.runner import run_transfer
-from tunekit.transfer.procedure import TransferExperiment
+from tunekit.procedures.transfer import run_transfer
+from tunekit.procedures.transfer import TransferExperiment
 from tunekit.transfer.strategies import LinearMapping
 
 SOURCE = """

@@ -26,7 +26,7 @@ def open_live(driver, server):
 def test_the_page_follows_a_loopback_apply(browser, run_dir, bench_file, loop, tmp_path):
     import skrf
 
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
     from tunekit.view.live import live_view
 
     with live_view(port=0) as server:
@@ -85,7 +85,7 @@ def test_the_page_follows_a_short_training(browser, fresh_plugins, tmp_path):
 
 
 def test_a_finished_apply_replays_step_by_step(browser, run_dir, bench_file, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
     from tunekit.view.live import FolderView
 
     result = apply(run_dir, bench_file, out=tmp_path / "applied", live=False)

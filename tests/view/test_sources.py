@@ -12,7 +12,7 @@ from tunekit.errors import TunekitError
 
 @pytest.fixture
 def applied(run_dir, bench_file, tmp_path):
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     result = apply(run_dir, bench_file, out=tmp_path / "applied", live=False)
     return result

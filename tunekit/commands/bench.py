@@ -39,7 +39,7 @@ def serve(physics, preset, options, robot_layout, unit_seed, start_seed, persona
     """Run the loopback bench (a SCPI VNA and GRBL robots on 127.0.0.1) until Ctrl-C."""
     import torch
 
-    from tunekit.cli import console
+    from tunekit.commands.shared import console
     from tunekit.hardware.loopback import LoopbackBench
 
     torch.set_num_threads(1)  # one small sweep per request: threads only add contention
@@ -99,7 +99,7 @@ def parse_options(options) -> dict:
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="the tunekit data set (.h5) to write")
 def journal_to_dataset(journal, out):
     """Turn a bench JOURNAL folder into a tunekit data set (one pair per measured position)."""
-    from tunekit.cli import console
+    from tunekit.commands.shared import console
     from tunekit.hardware.journal import journal_dataset
 
     data = journal_dataset(journal, out)
@@ -121,8 +121,8 @@ def fixture_command(bench_path, standard, standard_delay_ps, start_mhz, stop_mhz
     Prints the [hardware.fixture] table to put in the bench file; tunekit apply compares it with
     the fixture a phase-reading policy trained behind. Nothing moves.
     """
-    from tunekit.cli import console
-    from tunekit.hardware.apply import load_bench
+    from tunekit.commands.shared import console
+    from tunekit.procedures.apply import load_bench
     from tunekit.hardware.fixture import measure_fixture
 
     bench = load_bench(bench_path, dry_run=True)
@@ -177,16 +177,16 @@ def apply_command(run_dir, overrides, bench_path, transfer_dir, mapping, out, ma
     """
     from pathlib import Path
 
-    from tunekit.cli import console, err_console
+    from tunekit.commands.shared import console, err_console
     from tunekit.commands.view import watched_by_page
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
 
     if resume and not out:
         raise click.UsageError("--resume continues an output folder: give it with --out")
     batch = units is not None or serials or serial_prompt or handler_url or (resume and (Path(out) / "production.json").exists())
     if batch:
         from tunekit.hardware.handler import HandlerClient
-        from tunekit.hardware.production import production
+        from tunekit.procedures.production import production
 
         if dry_run or transfer_dir:
             raise click.UsageError("a production run (--units, --serials, --serial-prompt, --handler) takes neither "

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 from rich.table import Table
 
-from tunekit.cli import load_command_recipe, console, err_console
+from tunekit.commands.shared import load_command_recipe, console, err_console
 
 
 def _floats(text: str | None, what: str) -> list[float] | None:
@@ -219,7 +219,7 @@ def fit(dataset_file, out, hidden, activation, target, pca_components, no_s21, v
 @click.argument("model", type=click.Path(dir_okay=False))
 def surrogate_info(model):
     """Summarise a surrogate file: screws, grid, spec, architecture, validation error."""
-    from tunekit.filters.surrogate import read_surrogate_file
+    from tunekit.data.surrogate import read_surrogate_file
 
     data = read_surrogate_file(model)
     table = Table(title=f"surrogate {model}", show_header=False)

@@ -74,7 +74,7 @@ def diagnose_command(arguments, as_json, out, noise_db, noise_deg, floor_db, mod
     from rich.console import Console
     from rich.table import Table
 
-    from tunekit.cli import load_command_recipe
+    from tunekit.commands.shared import load_command_recipe
     from tunekit.filters.diagnose import (
         NoReliableFitError, diagnose, model_sweep, plot_fit, print_diagnosis, read_touchstone, require_coupling_model,
     )

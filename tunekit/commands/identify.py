@@ -37,8 +37,8 @@ def identify_command(recipe, overrides, bench_path, journal, out, step, held_out
     """
     import torch
 
-    from tunekit.cli import console, err_console
-    from tunekit.identification import IdentifySettings, identify
+    from tunekit.commands.shared import console, err_console
+    from tunekit.procedures.identification import IdentifySettings, identify
 
     torch.set_num_threads(max(1, min(4, torch.get_num_threads())))
     settings = IdentifySettings(step=step, held_out=held_out, dispersion=dispersion, couplings=list(couplings),

@@ -590,7 +590,7 @@ def write_plugin(name: str, out: Path | str, kind: str = "filter") -> Path:
 @click.option("--out", type=click.Path(file_okay=False), help="folder to write (default ./tunekit-NAME)")
 def new_plugin(name, kind, out):
     """Write a working plugin package tunekit-NAME: one component NAME of --kind, its contract test, a recipe."""
-    from tunekit.cli import console
+    from tunekit.commands.shared import console
 
     root = write_plugin(name, out or f"tunekit-{name}", kind)
     console.print(f"wrote {root}/ ({KINDS[kind][0]} {name!r}). Next, from {root}/ (the package root):\n"

@@ -25,7 +25,7 @@ def response_command(recipe, overrides, screws, unit, outs):
     from rich.console import Console
     from rich.table import Table
 
-    from tunekit.cli import load_command_recipe
+    from tunekit.commands.shared import load_command_recipe
     from tunekit.filters.commands import response_of_recipe
     from tunekit.filters.export import plot_response, write_touchstone
 

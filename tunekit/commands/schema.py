@@ -93,7 +93,7 @@ def schema(out):
     Even Better TOML / taplo: put  #:schema ./recipe.schema.json  on a recipe's first line, or map
     recipes to the file in .taplo.toml ([[rule]] with schema.path).
     """
-    from tunekit.cli import loaded_plugins
+    from tunekit.commands.shared import loaded_plugins
 
     text = json.dumps(recipe_schema(loaded_plugins()), indent=2, default=str)
     if out:

@@ -1,4 +1,4 @@
-"""``tunekit transfer``: the command line over ``tunekit.transfer.procedure``."""
+"""``tunekit transfer``: the command line over ``tunekit.procedures.transfer``."""
 
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ def transfer(recipe, rest, out, runs_root, device):
     [transfer].pairs from k random placements of the new unit, evaluates the old policy through
     each (and the baselines) and writes a run folder with summary.json and plots/fig12_transfer.png.
     """
-    from tunekit.cli import load_command_recipe, print_summary, err_console
-    from tunekit.experiment.runner import run_transfer
+    from tunekit.commands.shared import load_command_recipe, print_summary, err_console
+    from tunekit.procedures.transfer import run_transfer
 
     loaded = load_command_recipe(recipe, rest)
     result = run_transfer(loaded, out=out, runs_root=runs_root, device=device, console=err_console)
@@ -32,7 +32,7 @@ def transfer(recipe, rest, out, runs_root, device):
 def _print_table(summary: dict) -> None:
     from rich.table import Table
 
-    from tunekit.cli import console
+    from tunekit.commands.shared import console
 
     table = Table(title=f"transfer ({summary['strategy']}) to unit {summary['target']['unit_seed']}")
     for column in ("mapping", "tuned", "mean steps", "steps / oracle"):

@@ -43,7 +43,7 @@ def view_command(path, host, port, open_browser):
     """
     from pathlib import Path
 
-    from tunekit.cli import err_console
+    from tunekit.commands.shared import err_console
     from tunekit.view.live import FolderView
     from tunekit.view.sources import ViewError
 

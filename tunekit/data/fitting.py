@@ -1,7 +1,7 @@
 """Fitting a neural surrogate to a data set: ``tunekit surrogate fit DATASET --out MODEL.pt``.
 
 A seeded split holds out ``validation_fraction`` of the pairs; Adam minimises the mean squared
-error of the standardised sweep features (``tunekit.filters.surrogate``) on the rest, halving the
+error of the standardised sweep features (``tunekit.data.surrogate``) on the rest, halving the
 learning rate when the validation loss stalls and stopping ``patience`` epochs after its best,
 whose weights are kept. The report gives the validation error in dB of S11 over every held-out
 point and frequency (mean, 95th percentile, worst), with both curves floored at
@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from tunekit.data.dataset import Dataset, DatasetError, spec_to_dict
-from tunekit.filters.surrogate import (ACTIVATIONS, FORMAT, FORMAT_VERSION, SurrogateNetwork, features_to_sweep,
+from tunekit.data.surrogate import (ACTIVATIONS, FORMAT, FORMAT_VERSION, SurrogateNetwork, features_to_sweep,
                                        sweep_to_features)
 
 
@@ -124,7 +124,7 @@ class FitResult:
         return {k: v.numpy().astype(np.complex128) for k, v in out.items()}
 
     def save(self, path: str | Path) -> Path:
-        """Write the surrogate file atomically (module docs of ``tunekit.filters.surrogate``)."""
+        """Write the surrogate file atomically (module docs of ``tunekit.data.surrogate``)."""
         import tunekit
 
         path = Path(path)

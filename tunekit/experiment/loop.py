@@ -25,7 +25,9 @@ from tunekit.env.tuning_env import TuningEnv
 from tunekit.events import publish, publish_test, trace_payload, watched
 from tunekit.runfolder import RunFolder
 from tunekit.runs.build import Built, fingerprint
-from tunekit.runs.checkpoint import CHECKPOINT_FORMAT, env_state, rng_state
+from tunekit.experiment.progress import TrainingProgress
+from tunekit.runs.checkpoint import CHECKPOINT_FORMAT, env_state, load_rng_state, loaded, rng_state
+from tunekit.runs.loop import step_loop
 from tunekit.settings import EvalSettings
 
 DEFAULT_EPISODES = 400  # the paper's M_train, when [train] sets no budget
@@ -286,6 +288,38 @@ class TrainingLoop:
         if now - mark_time > 5.0:
             self._rate_mark = (now, self.env_steps)
         self._progress.update(self.completed, steps_per_s=rate, **self._stats)
+
+    # -- the run ----------------------------------------------------------------------------------
+    def run(self, console=None) -> None:
+        """Train the agent until the budget is spent or the test rate stops it, then save ``final``.
+
+        A tuner that does not learn is not trained. An agent with ``train_with(env, loop)`` drives its
+        own loop over ``CountingEnv``; every other agent is stepped by ``tunekit.runs.loop.step_loop``.
+        ``console``: where the progress bar goes (None: rich's default).
+        """
+        agent = self.built.agent
+        if not agent.learns:
+            return
+        if not self.done:
+            with TrainingProgress(self.total, self.unit, console=console) as bar:
+                self.attach_progress(bar)
+                if hasattr(agent, "train_with"):
+                    try:
+                        agent.train_with(CountingEnv(self.built.env, self), self)
+                    except StopTraining:
+                        pass
+                else:
+                    step_loop(self.built.env, agent, lambda: self.done, self.record)
+                self._show_progress(force=True)
+        self.checkpoint("final")
+
+    def resume_from(self, path: Path, state: dict[str, Any]) -> None:
+        """Continue from checkpoint ``state`` (read from ``path``): counters, tests, RNG, and
+        ``metrics.jsonl`` cut back to the rows written when it was saved."""
+        loaded(path, "training loop state", lambda: self.load_state_dict(state["loop"]))
+        loaded(path, "random number generator state", lambda: load_rng_state(state["rng"]))
+        counter = iter(range(self.metrics_rows))
+        self.folder.truncate_metrics(lambda record: next(counter, None) is not None)
 
     # -- checkpoints --------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -21,7 +21,6 @@ from tunekit.recipe import Recipe, load_recipe
 from tunekit.runfolder import STATUS_COMPLETED, RunFolder
 from tunekit.runs.checkpoint import check_resumable
 from tunekit.settings import DEVICE_PATTERN, DEVICE_RULE
-from tunekit.transfer.procedure import TransferExperiment
 
 
 @dataclass
@@ -55,14 +54,14 @@ def run(
     device = resolve_device(device or recipe.device)
     built = preflight(recipe, device)
     folder = RunFolder.create(recipe.name, root=runs_root, out=out)
-    _start(folder, recipe, device)
+    start_run(folder, recipe, device)
     with folder.recording():
         summary = _execute(recipe, folder, device, console, resume=False, built=built)
         folder.write_summary(summary)
     return RunResult(folder, summary)
 
 
-def _start(folder: RunFolder, recipe: Recipe, device: str) -> None:
+def start_run(folder: RunFolder, recipe: Recipe, device: str) -> None:
     """``folder.start`` of a new run; where it cannot write (a full disk) the empty folder is removed again."""
     try:
         folder.start(recipe, get_plugins().versions(), device)
@@ -134,24 +133,3 @@ def _without_agent(recipe: Recipe, folder: RunFolder, device: str) -> dict[str, 
             summary["filter"]["tuned_worst_return_loss_db"] = float(model.spec.worst_return_loss_db(sweep)[0])
             summary["filter"]["tuned_passes_spec"] = bool(model.spec.passes(sweep)[0])
     return summary
-
-
-def run_transfer(recipe: Recipe, out: str | Path | None = None, runs_root: str | Path = "runs",
-                 device: str | None = None, console=None) -> RunResult:
-    """Run the transfer procedure of ``recipe`` (``tunekit.transfer.procedure``) into a new run folder."""
-    device = resolve_device(device or recipe.device)
-    threads = recipe.train.torch_threads if hasattr(recipe.train, "torch_threads") else None
-    previous = torch.get_num_threads()
-    if threads is not None:
-        torch.set_num_threads(threads)
-    try:
-        torch.manual_seed(recipe.seed)
-        experiment = TransferExperiment(recipe, device=device, console=console)  # bad input fails before a folder exists
-        folder = RunFolder.create(recipe.name, root=runs_root, out=out)
-        _start(folder, recipe, device)
-        with folder.recording():
-            summary = experiment.run(folder)
-            folder.write_summary(summary)
-        return RunResult(folder, summary)
-    finally:
-        torch.set_num_threads(previous)

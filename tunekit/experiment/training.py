@@ -51,22 +51,21 @@ re-evaluates; import the others' names from their own modules.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from tunekit.env.evaluation import evaluate
-from tunekit.experiment.loop import CountingEnv, StopTraining, TrainingLoop
-from tunekit.experiment.progress import TrainingProgress
+from tunekit.experiment.loop import TrainingLoop
 from tunekit.experiment.summary import finish
 from tunekit.recipe import Recipe
 from tunekit.runfolder import RunFolder, write_json_atomic
 from tunekit.runs.build import Built, build
-from tunekit.runs.checkpoint import (check_fingerprint, check_resumable, load_checkpoint, load_env_state,
-                                     load_rng_state, loaded, store_observation, stored_observation)
+from tunekit.runs.checkpoint import (check_fingerprint, check_resumable, load_checkpoint, load_env_state, loaded,
+                                     store_observation, stored_observation)
 from tunekit.runs.loading import load_trained
-from tunekit.runs.loop import step_loop
 from tunekit.settings import EvalSettings, held_out_problem
 from tunekit.transfer.recorder import recorder_for
 
@@ -75,62 +74,58 @@ def train(recipe: Recipe, folder: RunFolder, device: str = "cpu", console=None, 
           progress: bool = True, built: Built | None = None) -> dict[str, Any]:
     """Train and evaluate ``recipe``'s agent into ``folder``; returns the summary (see module doc).
 
-    ``built`` is what ``preflight`` built for a new run (seeded as training seeds); without it the
-    recipe is built here.
+    Three steps, each once: build (or restore from the last checkpoint with ``resume``), the
+    ``TrainingLoop`` steps, ``finish`` evaluates and reports. ``built`` is what ``preflight`` built
+    for a new run (seeded as training seeds); without it the recipe is built here.
     """
     from torch.utils.tensorboard import SummaryWriter
 
-    threads = recipe.train.torch_threads
-    previous_threads = torch.get_num_threads()
-    if threads is not None:
-        torch.set_num_threads(threads)
-    try:
-        state = None
-        if resume:
-            path = check_resumable(recipe, folder)
-            state = load_checkpoint(path)
-        elif built is None:
-            torch.manual_seed(recipe.seed)
-        if built is None or state is not None:
-            observation_state = state["observation"] if state else stored_observation(folder)
-            built = build(recipe, device, observation_state=observation_state)
-        if state is not None:
-            check_fingerprint(path, state["fingerprint"], built)
-            loaded(path, "agent state", lambda: built.agent.load_state_dict(state["agent"]))
-            loaded(path, "env state", lambda: load_env_state(built.env, state["env"]))
-        else:
-            store_observation(folder, built.observation)
+    with torch_threads(recipe.train.torch_threads):
+        built, checkpoint, state = _build_or_restore(recipe, folder, device, resume, built)
         writer = SummaryWriter(log_dir=str(folder.path), purge_step=(state["loop"]["env_steps"] + 1) if state else None,
                                flush_secs=10)
         try:
             loop = TrainingLoop(built, folder, writer, console)
             if state is not None:
-                loaded(path, "training loop state", lambda: loop.load_state_dict(state["loop"]))
-                loaded(path, "random number generator state", lambda: load_rng_state(state["rng"]))
-                keep = loop.metrics_rows
-                counter = iter(range(keep))
-                folder.truncate_metrics(lambda record: next(counter, None) is not None)
+                loop.resume_from(checkpoint, state)
             loop.pairs = recorder_for(built, folder, loop)
-            agent = built.agent
-            if agent.learns and not loop.done:
-                with TrainingProgress(loop.total, loop.unit, console=_progress_console(console, progress)) as bar:
-                    loop.attach_progress(bar)
-                    if hasattr(agent, "train_with"):
-                        try:
-                            agent.train_with(CountingEnv(built.env, loop), loop)
-                        except StopTraining:
-                            pass
-                    else:
-                        step_loop(built.env, agent, lambda: loop.done, loop.record)
-                    loop._show_progress(force=True)
-            if agent.learns:
-                loop.checkpoint("final")
-            summary = finish(built, folder, loop, writer)
+            loop.run(_progress_console(console, progress))
+            return finish(built, folder, loop, writer)
         finally:
             writer.close()
-        return summary
+
+
+@contextmanager
+def torch_threads(threads: int | None):
+    """torch's intra-op threads set to ``threads`` (None: left as they are) for the block."""
+    previous = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        yield
     finally:
-        torch.set_num_threads(previous_threads)
+        torch.set_num_threads(previous)
+
+
+def _build_or_restore(recipe: Recipe, folder: RunFolder, device: str, resume: bool, built: Built | None):
+    """``(built, checkpoint path, checkpoint state)``: the run's components, restored from its last
+    checkpoint with ``resume`` (path and state None for a new run, whose observation is stored)."""
+    path = state = None
+    if resume:
+        path = check_resumable(recipe, folder)
+        state = load_checkpoint(path)
+    elif built is None:
+        torch.manual_seed(recipe.seed)
+    if built is None or state is not None:
+        observation_state = state["observation"] if state else stored_observation(folder)
+        built = build(recipe, device, observation_state=observation_state)
+    if state is not None:
+        check_fingerprint(path, state["fingerprint"], built)
+        loaded(path, "agent state", lambda: built.agent.load_state_dict(state["agent"]))
+        loaded(path, "env state", lambda: load_env_state(built.env, state["env"]))
+    else:
+        store_observation(folder, built.observation)
+    return built, path, state
 
 
 def _progress_console(console, show: bool):

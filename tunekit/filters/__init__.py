@@ -1,11 +1,15 @@
-"""Filter models: screws in, S-parameter sweeps out.
+"""Filter models: screws in, S-parameter sweeps out (the models read from data, ``surrogate`` and
+``measured``, live in ``tunekit.data``, which imports this package, never the other way).
 
-The classes are registered by ``"module:Class"`` path and the names below are imported on first
-use, so importing the package (the plugin manager does) imports no torch.
+The classes are registered by ``"module:Class"`` path with their parameter models
+(``tunekit.filters.params``, no torch), and the names below are imported on first use: importing
+the package (the plugin manager does) and reading the registry (``tunekit list filter``, ``tunekit
+schema``, ``tunekit validate --no-build``) import no torch.
 """
 
 import importlib
 
+from tunekit.filters import params as _params
 from tunekit.hookspecs import hookimpl
 
 _EXPORTS = {"FilterModel": "tunekit.filters.base", "RejectionMask": "tunekit.filters.base", "Spec": "tunekit.filters.base",
@@ -22,7 +26,5 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_filter_models(register):
-    register("tunekit.filters.coupling_matrix:CouplingMatrixFilter", "coupling-matrix")
-    register("tunekit.filters.surrogate:SurrogateFilter", "surrogate")
-    register("tunekit.filters.measured:MeasuredFilter", "measured")
-    register("tunekit.filters.combline:ComblineFilter", "combline")
+    register("tunekit.filters.coupling_matrix:CouplingMatrixFilter", "coupling-matrix", params=_params.CouplingMatrixParams)
+    register("tunekit.filters.combline:ComblineFilter", "combline", params=_params.ComblineParams)

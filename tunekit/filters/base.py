@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from tunekit.errors import TunekitError
+from tunekit.errors import ParameterProblems, TunekitError
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -21,21 +21,14 @@ if TYPE_CHECKING:
 
 
 
-class FilterParameterProblems(TunekitError):
+class FilterParameterProblems(ParameterProblems):
     """Parameters of a filter model that do not fit together; holds every problem found.
 
     Each filter model subclasses it with its ``kind`` (the registry name), which heads the message.
     """
 
     kind = "filter"
-
-    def __init__(self, problems: list[str]):
-        self.problems = list(problems)
-        if len(self.problems) == 1:
-            text = f"filter ({self.kind}): {self.problems[0]}"
-        else:
-            text = f"filter ({self.kind}): {len(self.problems)} problems\n" + "\n".join(f"  - {p}" for p in self.problems)
-        super().__init__(text)
+    table = "filter"
 
 
 def validate_filter_fields(cls: type, given: dict, error: type[FilterParameterProblems]) -> None:

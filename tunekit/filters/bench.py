@@ -37,10 +37,9 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-import pydantic
 import torch
-from pydantic import ConfigDict, Field
 
+from tunekit.filters.params import BenchEffects  # noqa: F401  (declared without torch, used here)
 from tunekit.filters.screws import hash_normal
 
 if TYPE_CHECKING:
@@ -49,50 +48,6 @@ if TYPE_CHECKING:
 
 # Sub-streams of one measurement key (``tunekit.env.seeding.measurement_keys``).
 _SUB_POSITION, _SUB_DRIFT, _SUB_NOISE = 1, 2, 3
-
-
-class BenchEffects(pydantic.BaseModel):
-    """What a bench adds; every effect is off at its default (0)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    backlash: float = Field(0.0, ge=0, allow_inf_nan=False, description="lost travel when a screw reverses, screw units")
-    hysteresis: float = Field(
-        0.0, ge=0, allow_inf_nan=False,
-        description="a screw acts this far behind its position, on the side it came from, screw units",
-    )
-    positioning_error: float = Field(
-        0.0, ge=0, allow_inf_nan=False, description="std of where a moved screw ends, screw units (redrawn per move)"
-    )
-    drift_mhz: float = Field(
-        0.0, ge=0, allow_inf_nan=False, description="std of the response's frequency random walk per measurement, MHz"
-    )
-    noise_db: float = Field(0.0, ge=0, le=10, allow_inf_nan=False, description="std of the trace magnitude noise, dB")
-    noise_deg: float = Field(0.0, ge=0, le=180, allow_inf_nan=False, description="std of the trace phase noise, degrees")
-    port_phase_deg: tuple[float, float] = Field(
-        (0.0, 0.0), description="phase loading [theta1, theta2] of ports 1 and 2, degrees"
-    )
-    cable_delay_ns: tuple[float, float] = Field(
-        (0.0, 0.0), description="reference-plane delay [tau1, tau2] of ports 1 and 2, ns"
-    )
-
-    @pydantic.field_validator("port_phase_deg", "cable_delay_ns")
-    @classmethod
-    def _finite(cls, value: tuple[float, float]) -> tuple[float, float]:
-        if not all(math.isfinite(v) for v in value):
-            raise ValueError(f"must be two finite numbers [port 1, port 2], got {list(value)}")
-        return value
-
-    @property
-    def loads_phase(self) -> bool:
-        """Whether the fixture turns the trace's phase (port phase loading or cable delay; |S| unchanged)."""
-        return any(v != 0 for v in (*self.port_phase_deg, *self.cable_delay_ns))
-
-    @property
-    def enabled(self) -> bool:
-        """Whether any effect is on (an all-zero bench is the plain simulator)."""
-        scalars = (self.backlash, self.hysteresis, self.positioning_error, self.drift_mhz, self.noise_db, self.noise_deg)
-        return any(v != 0 for v in (*scalars, *self.port_phase_deg, *self.cable_delay_ns))
 
 
 def _normal(keys: torch.Tensor, sub: int, width: int, dtype: torch.dtype) -> torch.Tensor:

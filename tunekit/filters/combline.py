@@ -51,52 +51,23 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, replace
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
-from pydantic import AfterValidator, Field
 from tensordict import TensorDict
 
-from tunekit.errors import TunekitError, unknown_name_message
+from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, FilterParameterProblems, Sweep, validate_filter_fields
 from tunekit.filters.frequency import FrequencyPlan
-from tunekit.filters.presets import PRESETS
+from tunekit.filters.params import ComblineParams, combline_table_problems, keyword_values
+from tunekit.filters.presets import COMBLINE_GENERIC, COMBLINE_PRESETS, combline_values  # noqa: F401  (names kept here)
 from tunekit.filters.screws import hash_normal
 from tunekit.filters.synthesis import chebyshev_chain_matrix
-from tunekit.limits import MAX_SWEEP_POINTS
 
 PORT_OHM = 50.0
 
-# Values every combline design starts from (a preset replaces some; a recipe value replaces both).
-COMBLINE_GENERIC: dict[str, Any] = {
-    "line_length_deg": 45.0,
-    "line_impedance_ohm": 70.0,
-    "screw_contact": 8.0,
-    "screw_limit": 3.0,
-    "screw_fringe": 0.03,
-    "loading": 0.3,
-    "next_coupling": 0.02,
-    "electric_margin": 2.0,
-    "gap_spread": 0.03,
-    "q_spread": 0.1,
-    "tap_spread": 0.005,
-    "coupling_spread": 0.003,
-    "parasitic_coupling": 0.005,
-    "port_delay_ps": 5.0,
-    "port_delay_spread_ps": 2.0,
-}
-
-# The designs: passband, sweep, spec, order, Qu and screws of the coupling-matrix presets of the
-# same name (so a policy trained there sees the same observation and action shapes), with the
-# combline's own manufacturing spread. ``length_spread`` (relative std of every rod's electrical
-# length) is set per design so the tuned positions spread about 0.4 screw units: a narrower band
-# needs tighter rods for the same screws.
-COMBLINE_PRESETS: dict[str, dict[str, Any]] = {
-    "paper-4": {"base": "paper-4", "length_spread": 0.0025, "port_delay_ps": 10.0, "port_delay_spread_ps": 3.0},
-    "chebyshev-6": {"base": "chebyshev-6", "length_spread": 0.002, "port_delay_ps": 5.0, "port_delay_spread_ps": 2.0},
-    "cavity-12": {"base": "cavity-12", "length_spread": 0.0001, "port_delay_ps": 1.0, "port_delay_spread_ps": 0.5},
-}
+# COMBLINE_GENERIC and COMBLINE_PRESETS, the designs' values, live in tunekit.filters.presets (no torch).
 
 # Streams of the per-unit draws (tunekit.filters.screws.hash_normal); never renumber.
 _STREAM_LENGTH, _STREAM_GAP, _STREAM_Q, _STREAM_TAP, _STREAM_COUPLING, _STREAM_PARASITIC, _STREAM_DELAY = range(40, 47)
@@ -110,22 +81,6 @@ class ComblineParameterError(FilterParameterProblems):
 
 class UntunedUnitsWarning(UserWarning):
     """Some units' tuned screws z* were not found (the fit does not meet the spec)."""
-
-
-def _check_preset(name: str) -> str:
-    if name not in COMBLINE_PRESETS:
-        raise ValueError(unknown_name_message("combline preset", name, COMBLINE_PRESETS))
-    return name
-
-
-def _check_q(q: float) -> float:
-    if not q > 0:  # NaN compares false
-        raise ValueError("the unloaded Q must be greater than 0 (inf: lossless)")
-    return q
-
-
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-Spread = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
 # -- design -------------------------------------------------------------------------------------
@@ -282,98 +237,27 @@ class ComblineFilter(FilterModel):
     that bite harder deep in, coupling screws that load their rods, resonator screws that pull their
     neighbours, couplings that change across the band, a Qu per rod, parasitic couplings and a residual
     port delay. Each unit's tuned screws ``z*`` are solved for numerically (``solve_tuned``).
+
+    Keyword parameters: the fields of ``ComblineParams`` (``tunekit.filters.params``; ``tunekit list
+    filter combline`` shows them with the value each takes from the presets).
     """
 
-    @classmethod
-    def check_params(cls, params) -> list[str]:
-        """Problems between parameters (a screw that touches within its travel, a spec the nominal
-        design misses), found at recipe validation by building the model on the CPU."""
-        try:
-            cls(**{name: getattr(params, name) for name in type(params).model_fields})
-        except ComblineParameterError as exc:
-            return exc.problems
-        return []
+    Params = ComblineParams
 
-    def __init__(
-        self,
-        preset: Annotated[Annotated[str, AfterValidator(_check_preset)], Field(description=(
-            "design: paper-4, chebyshev-6 (11 screws, with coupling screws) or cavity-12 (23 screws): the passband, "
-            "sweep, spec, order and screws of the coupling-matrix preset of that name"))] = "paper-4",
-        return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
-            "spec: S11 <= -return_loss_db over the passband, dB (default the preset's)"))] = None,
-        design_return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
-            "return loss of the Chebyshev prototype the circuit is synthesised for, dB (default the preset's)"))] = None,
-        q_unloaded: Annotated[Annotated[float, Field(allow_inf_nan=True), AfterValidator(_check_q)] | None, Field(description=(
-            "unloaded Q of every rod at f0 (inf: lossless; default the preset's)"))] = None,
-        num_points: Annotated[Annotated[int, Field(ge=2, le=MAX_SWEEP_POINTS)] | None, Field(description=(
-            "points of the sweep (default the preset's)"))] = None,
-        line_length_deg: Annotated[Annotated[float, Field(gt=5, lt=85)] | None, Field(description=(
-            "electrical length of every rod at f0, degrees (combline: 30-60)"))] = None,
-        line_impedance_ohm: Annotated[Annotated[float, Field(gt=10, lt=200)] | None, Field(description=(
-            "characteristic impedance of every rod's line to ground, ohm"))] = None,
-        sensitivity: Annotated[Positive | None, Field(description=(
-            "resonator screw at mid travel: shift of its rod's resonance, normalised frequency units (the passband is "
-            "2 wide) per screw unit (default the coupling-matrix preset's)"))] = None,
-        coupling_sensitivity: Annotated[Positive | None, Field(description=(
-            "coupling screw at mid travel: change of its normalised coupling per screw unit (default the preset's)"))] = None,
-        loading: Annotated[Annotated[float, Field(gt=0, le=2)] | None, Field(description=(
-            "coupling screw at mid travel: shift of each of its two rods' resonance as a fraction of its coupling change"))] = None,
-        screw_contact: Annotated[Positive | None, Field(description=(
-            "screw position (screw units) at which a screw would touch: its capacitance goes as 1 / (contact - z), so "
-            "it bites (1 - z / contact)^-2 times its mid-travel rate; must lie beyond screw_limit"))] = None,
-        screw_fringe: Annotated[Annotated[float, Field(ge=0, le=0.2)] | None, Field(description=(
-            "fraction of each tuning screw's capacitance that ends on each neighbouring rod (cross-talk)"))] = None,
-        next_coupling: Annotated[Annotated[float, Field(ge=0, le=0.2)] | None, Field(description=(
-            "coupled-line admittance between rods two apart, fraction of their adjacent ones' (a parasitic coupling "
-            "of the design)"))] = None,
-        electric_margin: Annotated[Annotated[float, Field(ge=1, le=10)] | None, Field(description=(
-            "with coupling screws: the rods' design mutual capacitance, in units of what a coupling screw draws out of "
-            "it at its upper limit (> 1 keeps it positive)"))] = None,
-        screw_limit: Annotated[Positive | None, Field(description=(
-            "every screw moves within [-screw_limit, +screw_limit], normalised screw units"))] = None,
-        length_spread: Annotated[Spread | None, Field(description=(
-            "manufacturing: relative standard deviation of every rod's electrical length (default the preset's)"))] = None,
-        gap_spread: Annotated[Spread | None, Field(description=(
-            "manufacturing: relative standard deviation of every screw's gap at mid travel"))] = None,
-        q_spread: Annotated[Spread | None, Field(description=(
-            "manufacturing: log-normal spread of every rod's Qu"))] = None,
-        tap_spread: Annotated[Spread | None, Field(description=(
-            "manufacturing: relative standard deviation of both tap positions"))] = None,
-        coupling_spread: Annotated[Spread | None, Field(description=(
-            "manufacturing: relative standard deviation of every coupled-line admittance (rod spacing)"))] = None,
-        parasitic_coupling: Annotated[Spread | None, Field(description=(
-            "manufacturing: standard deviation of the seeded couplings between rods the design leaves uncoupled, "
-            "normalised coupling units"))] = None,
-        port_delay_ps: Annotated[Annotated[float, Field(allow_inf_nan=False)] | None, Field(description=(
-            "residual one-way delay at each port after calibration, ps (default the preset's)"))] = None,
-        port_delay_spread_ps: Annotated[Spread | None, Field(description=(
-            "manufacturing / fixture: standard deviation of each port's residual delay, ps"))] = None,
-        dtype: Annotated[Literal["float32", "float64"], Field(description=(
-            "torch dtype of every tensor the model returns (the circuit is solved in float64)"))] = "float32",
-        device: str | torch.device = "cpu",
-    ):
-        given = {k: v for k, v in locals().items() if k not in ("self", "device", "__class__") and v is not None}
+    def __init__(self, *, dtype: str = ComblineParams.model_fields["dtype"].default, device: str | torch.device = "cpu",
+                 **params: Any):
+        # dtype is named so that a caller may set it at build time (the response command builds in float64)
+        params["dtype"] = dtype
+        fields = keyword_values(ComblineParams, params, type(self).__name__)
+        preset, dtype = fields["preset"], fields["dtype"]
+        given = {k: v for k, v in fields.items() if v is not None}
         validate_filter_fields(type(self), given, ComblineParameterError)
         self.preset = preset
-        base = dict(PRESETS[COMBLINE_PRESETS[preset]["base"]])
-        values: dict[str, Any] = {**COMBLINE_GENERIC, **{k: v for k, v in COMBLINE_PRESETS[preset].items() if k != "base"}}
-        for key in ("order", "design_return_loss_db", "return_loss_db", "passband_mhz", "span_mhz", "num_points",
-                    "q_unloaded", "sensitivity"):
-            values[key] = base[key]
-        values["coupling_screws"] = bool(base.get("coupling_screws", False))
-        values["coupling_sensitivity"] = base.get("coupling_sensitivity", 0.05)
-        values.update({k: v for k, v in given.items() if k not in ("preset", "dtype")})
+        values = combline_values(preset, given)
         self.values = values
         self.device = torch.device(device)
         self.dtype = torch.float64 if dtype == "float64" else torch.float32
-        problems: list[str] = []
-        if values["return_loss_db"] > values["design_return_loss_db"]:
-            problems.append(f"filter.return_loss_db: the spec asks {values['return_loss_db']:g} dB but the circuit is "
-                            f"synthesised for filter.design_return_loss_db = {values['design_return_loss_db']:g} dB; give "
-                            "design_return_loss_db >= return_loss_db")
-        if not values["screw_contact"] > values["screw_limit"] * 1.2:
-            problems.append(f"filter.screw_contact: {values['screw_contact']:g} must lie beyond 1.2 x filter.screw_limit "
-                            f"= {1.2 * values['screw_limit']:g} screw units (a screw may not touch within its travel)")
+        problems = combline_table_problems(values)
         if problems:
             raise ComblineParameterError(problems)
 

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pydantic
 import torch
-from pydantic import AfterValidator, Field
 
-from tunekit.errors import TunekitError, unknown_name_message
+from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, FilterParameterProblems, Sweep, validate_filter_fields
 from tunekit.filters.bench import BenchEffects
 from tunekit.filters.designer import (
@@ -29,7 +29,8 @@ from tunekit.filters.identified import (
     spread_basis,
     spread_change,
 )
-from tunekit.filters.presets import PRESETS, preset_values
+from tunekit.filters.params import CouplingMatrixParams, keyword_values
+from tunekit.filters.presets import preset_values
 from tunekit.filters.response import resonator_loss, response
 from tunekit.filters.screws import (
     build_screw_model,
@@ -39,8 +40,7 @@ from tunekit.filters.screws import (
     screw_basis,
     screw_matrix,
 )
-from tunekit.filters.synthesis import generalised_chebyshev_matrix, matrix_problems
-from tunekit.limits import MAX_SWEEP_POINTS
+from tunekit.filters.synthesis import generalised_chebyshev_matrix
 
 if TYPE_CHECKING:
     from tensordict import TensorDict
@@ -66,57 +66,6 @@ class NonFiniteResponseError(TunekitError):
     exit_code = 1
 
 
-# -- field-level checks: these run in recipe validation, before anything is built -------------
-
-
-def _check_preset(name: str | None) -> str | None:
-    if name is not None and name != "none" and name not in PRESETS:
-        raise ValueError(unknown_name_message("preset", name, [*PRESETS, "none"]))
-    return name
-
-
-def _check_matrix(matrix: list[list[float]] | None) -> list[list[float]] | None:
-    if matrix is not None:
-        problems = matrix_problems(matrix)
-        if problems:
-            raise ValueError("; ".join(problems))
-    return matrix
-
-
-def _check_band(band: tuple[float, float] | None) -> tuple[float, float] | None:
-    if band is not None and not band[1] > band[0]:
-        raise ValueError(f"the upper edge must exceed the lower one, got [{band[0]}, {band[1]}] MHz")
-    return band
-
-
-def _check_masks(masks: list[tuple[float, float, float]] | None):
-    for i, (start, stop, level) in enumerate(masks or ()):
-        if not stop > start:
-            raise ValueError(f"mask {i}: stop {stop} MHz must exceed start {start} MHz ([start_mhz, stop_mhz, rejection_db])")
-        if not level > 0:
-            raise ValueError(f"mask {i}: rejection {level} dB must be > 0 ([start_mhz, stop_mhz, rejection_db])")
-    return masks
-
-
-def _check_limits(limits: list[tuple[float, float]] | None):
-    for i, (low, high) in enumerate(limits or ()):
-        if not high > low:
-            raise ValueError(f"screw {i}: the upper limit {high} must exceed the lower {low} ([low, high] per screw)")
-    return limits
-
-
-def _check_q(q: float | list[float]) -> float | list[float]:
-    values = q if isinstance(q, list) else [q]
-    if not values or not all(v > 0 for v in values):  # NaN compares false
-        raise ValueError("every unloaded Q must be greater than 0 (inf: lossless); give one number or one per resonator")
-    return q
-
-
-PositiveMHz = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-QFactor = Annotated[float, Field(allow_inf_nan=True)]  # inf: lossless; NaN is refused by _check_q
-Band = Annotated[tuple[PositiveMHz, PositiveMHz], AfterValidator(_check_band)]
-
-
 class CouplingMatrixFilter(FilterModel):
     """A cavity filter simulated by its N+2 coupling matrix, tuned by resonator and coupling screws.
 
@@ -129,126 +78,22 @@ class CouplingMatrixFilter(FilterModel):
     turns back within its travel, and screws too weak to detune the filter at the ends of their travel
     (all at the low limit, or all at the high limit, must leave the nominal unit's worst in-band
     return loss at most ``CORNER_RETURN_LOSS_DB`` = 3 dB).
+
+    Keyword parameters: the fields of ``CouplingMatrixParams`` (``tunekit.filters.params``; ``tunekit
+    list filter coupling-matrix`` shows them with the value each takes from the presets).
     """
 
-    @classmethod
-    def check_params(cls, params) -> list[str]:
-        """Problems between parameters (a zero in the passband, a screw-count mismatch, a spec the
-        tuned unit cannot meet), found at recipe validation by building the model on the CPU."""
-        try:
-            cls(**{name: getattr(params, name) for name in type(params).model_fields})
-        except FilterParameterError as exc:
-            return exc.problems
-        return []
+    Params = CouplingMatrixParams
 
-    def __init__(
-        self,
-        preset: Annotated[Annotated[str | None, AfterValidator(_check_preset)], Field(description=(
-            "named design: paper-4, easy-2, chebyshev-6, folded-4-2, folded-6-2, chebyshev-8 or cavity-12 (see "
-            "``tunekit.filters.presets``); \"none\" builds from the parameters given alone"))] = "paper-4",
-        order: Annotated[Annotated[int, Field(ge=1, le=32)] | None, Field(description="number of resonators N")] = None,
-        design_return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
-            "return loss the matrix is synthesised for, dB (above the spec's, so a tuned unit has margin)"))] = None,
-        return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
-            "spec: S11 <= -return_loss_db over the passband, dB"))] = None,
-        insertion_loss_db: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "spec: |S21| >= -insertion_loss_db over the passband, dB; none for no mask"))] = None,
-        rejection_masks: Annotated[Annotated[list[tuple[PositiveMHz, PositiveMHz, float]], AfterValidator(_check_masks)] | None, Field(description=(
-            "spec: stop bands ``[start_mhz, stop_mhz, rejection_db]`` where |S21| must stay at or below -rejection_db"))] = None,
-        centre_mhz: Annotated[PositiveMHz | None, Field(description=(
-            "geometric centre frequency f0 = sqrt(f1 f2) of the passband, MHz"))] = None,
-        bandwidth_mhz: Annotated[PositiveMHz | None, Field(description="passband width f2 - f1, MHz")] = None,
-        passband_mhz: Annotated[Band | None, Field(description=(
-            "passband edges ``[f1, f2]``, MHz (instead of centre_mhz and bandwidth_mhz)"))] = None,
-        span_mhz: Annotated[PositiveMHz | None, Field(description=(
-            "width of the VNA sweep, centred on the passband, MHz (default twice the bandwidth)"))] = None,
-        num_points: Annotated[Annotated[int, Field(ge=2, le=MAX_SWEEP_POINTS)] | None, Field(description=(
-            "points of the sweep"))] = None,
-        q_unloaded: Annotated[Annotated[QFactor | list[QFactor], AfterValidator(_check_q)] | None, Field(description=(
-            "unloaded quality factor of every resonator (inf: lossless), or a list of N, one per resonator (the "
-            "response then takes its complex-eigendecomposition path)"))] = None,
-        transmission_zeros_mhz: Annotated[list[PositiveMHz] | None, Field(description=(
-            "finite transmission zeros, MHz, outside the passband, at most order - 1"))] = None,
-        matrix: Annotated[Annotated[list[list[float]], AfterValidator(_check_matrix)] | None, Field(description=(
-            "explicit (N+2) x (N+2) symmetric coupling matrix, rows S, 1..N, L, normalised to the passband (replaces "
-            "the synthesis)"))] = None,
-        coupling_screws: Annotated[bool | None, Field(description=(
-            "also put a screw on every coupling between two resonators"))] = None,
-        num_screws: Annotated[Annotated[int, Field(ge=1)] | None, Field(description=(
-            "expected number of screws; a check against the design, none to skip it"))] = None,
-        screw_limit: Annotated[Annotated[float, Field(gt=0, allow_inf_nan=False)] | None, Field(description=(
-            "every screw moves within [-screw_limit, +screw_limit], normalised screw units"))] = None,
-        screw_limits: Annotated[Annotated[list[tuple[float, float]], AfterValidator(_check_limits)] | None, Field(description=(
-            "per-screw ``[low, high]`` limits, normalised units (replaces screw_limit)"))] = None,
-        sensitivity: Annotated[Annotated[float, Field(gt=0, allow_inf_nan=False)] | None, Field(description=(
-            "resonator screw: change of M[k,k] per screw unit (normalised frequency; the passband is 2 wide)"))] = None,
-        leakage: Annotated[Annotated[float, Field(ge=0, le=1)] | None, Field(description=(
-            "resonator screw: change of each adjacent coupling, as a fraction of its M[k,k] change"))] = None,
-        coupling_sensitivity: Annotated[Annotated[float, Field(gt=0, allow_inf_nan=False)] | None, Field(description=(
-            "coupling screw: change of its coupling per screw unit"))] = None,
-        loading: Annotated[Annotated[float, Field(ge=0, le=2)] | None, Field(description=(
-            "coupling screw: change of M[i,i] and M[j,j], as a fraction of its coupling change"))] = None,
-        nonlinearity: Annotated[Annotated[float, Field(ge=-1, le=1)] | None, Field(description=(
-            "depth law of every screw: at position z it bites (1 + nonlinearity * z) times as hard as at z = 0 "
-            "(deeper harder for > 0); refused unless that stays positive over the travel, so every screw is monotonic"
-            " (|nonlinearity| < 1/3 on [-3, 3])"))] = None,
-        offset_spread: Annotated[Annotated[float, Field(ge=0, allow_inf_nan=False)] | None, Field(description=(
-            "manufacturing: standard deviation of the tuned positions z*, screw units"))] = None,
-        sensitivity_spread: Annotated[Annotated[float, Field(ge=0, le=2)] | None, Field(description=(
-            "manufacturing: log-normal spread of each screw's sensitivity (0.1 = 10 %)"))] = None,
-        coupling_error: Annotated[Annotated[float, Field(ge=0, le=1)] | None, Field(description=(
-            "manufacturing: relative standard deviation of every coupling of the design"))] = None,
-        tuned_margin: Annotated[Annotated[float, Field(ge=0, allow_inf_nan=False)] | None, Field(description=(
-            "tuned positions z* stay at least this far inside the screw limits, screw units"))] = None,
-        non_resonating: Annotated[list[Annotated[int, Field(ge=1)]] | None, Field(description=(
-            "1-based nodes of an explicit ``matrix`` that are non-resonating (``W[k,k] = 0``: M[k,k] is a "
-            "frequency-independent reactance; its screw, ``N{k}``, moves that reactance)"))] = None,
-        port_coupling_screws: Annotated[bool | None, Field(description=(
-            "also put a screw on the input and output couplings M[S,1] and M[N,L] (``CS-1``, ``CN-L``, after the "
-            "others; coupling_sensitivity and loading as coupling screws)"))] = None,
-        parasitic_coupling: Annotated[Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None, Field(description=(
-            "manufacturing: standard deviation of the seeded couplings each unit has between resonators the design "
-            "leaves uncoupled, normalised coupling units (0: none)"))] = None,
-        dispersion_cutoff_mhz: Annotated[PositiveMHz | None, Field(description=(
-            "waveguide dispersion: cutoff of the guide's dominant mode, MHz, below the sweep; every coupling then "
-            "scales as ``sqrt(f^2 - fc^2) / sqrt(f0^2 - fc^2)`` (inductive irises, ``tunekit.filters.designer``). "
-            "None: frequency-independent couplings"))] = None,
-        dispersion_slope: Annotated[Annotated[float, Field(ge=-5, le=5, allow_inf_nan=False)] | None, Field(description=(
-            "dispersion as identified (``tunekit identify``): every coupling scales as ``1 + dispersion_slope * (f - f0) / "
-            "BW`` across the sweep, the extraction's linear form; instead of dispersion_cutoff_mhz. None: "
-            "frequency-independent couplings"))] = None,
-        screw_derivatives: Annotated[list[list[list[float]]] | None, Field(description=(
-            "identified screw model (a twin, ``tunekit identify``): one (N+2) x (N+2) symmetric matrix per screw, in "
-            "screw order, its matrix change per screw unit at z = 0 on every entry it touches (cross-talk, loading); "
-            "replaces sensitivity, leakage, coupling_sensitivity and loading (``tunekit.filters.identified``)"))] = None,
-        screw_curvatures: Annotated[list[list[list[float]]] | None, Field(description=(
-            "identified depth law: one (N+2) x (N+2) symmetric matrix per screw, the change of its rate per screw "
-            "unit (screw k moves the matrix at D_k + Q_k z); default nonlinearity times screw_derivatives"))] = None,
-        crosstalk_spread: Annotated[Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] | None, Field(description=(
-            "manufacturing / domain randomisation: log-normal spread of each unit's off-target screw effects (cross-talk, "
-            "leakage, loading), one draw per screw (0: none)"))] = None,
-        curvature_spread: Annotated[Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] | None, Field(description=(
-            "manufacturing / domain randomisation: log-normal spread of each unit's screw curvature (the depth law), one "
-            "draw per screw (0: none)"))] = None,
-        q_spread: Annotated[Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] | None, Field(description=(
-            "manufacturing / domain randomisation: log-normal spread of each unit's unloaded Q, one draw per resonator "
-            "(0: none)"))] = None,
-        delay_spread_ns: Annotated[Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] | None, Field(description=(
-            "domain randomisation: standard deviation of each unit's residual one-way port delay after calibration, "
-            "ns, one draw per port (0: none)"))] = None,
-        bench: Annotated[BenchEffects | None, Field(description=(
-            "what a measurement bench adds (``[filter.bench]``: backlash, hysteresis, positioning_error, drift_mhz, "
-            "noise_db, noise_deg, port_phase_deg, cable_delay_ns; see ``tunekit.filters.bench``); none (the default) "
-            "is the plain simulator"))] = None,
-        check_corners: Annotated[bool | None, Field(description=(
-            "refuse a screw model whose travel corners (every screw at one end) leave a unit near-tuned (at most 3 dB "
-            "is valid): a trap for training. None (the default) or true: checked; false for units that are only "
-            "evaluated from starts near z*, such as a robustness sweep over mismatched physics"))] = None,
-        dtype: Annotated[Literal["float32", "float64"], Field(description=(
-            "torch dtype of every tensor the model returns"))] = "float32",
-        device: str | torch.device = "cpu",
-    ):
-        given = {k: v for k, v in locals().items() if k not in ("self", "device", "__class__") and v is not None}
+    def __init__(self, *, dtype: str = CouplingMatrixParams.model_fields["dtype"].default, device: str | torch.device = "cpu",
+                 **params: Any):
+        # dtype is named so that a caller may set it at build time (the response command builds in float64)
+        params["dtype"] = dtype
+        if isinstance(params.get("bench"), pydantic.BaseModel):  # a BenchEffects
+            params["bench"] = params["bench"].model_dump()
+        fields = keyword_values(CouplingMatrixParams, params, type(self).__name__)
+        preset, bench, check_corners, dtype = (fields[k] for k in ("preset", "bench", "check_corners", "dtype"))
+        given = {k: v for k, v in fields.items() if v is not None}
         validate_filter_fields(type(self), given, FilterParameterError)
         self.bench_effects = None if bench is None else BenchEffects.model_validate(bench)
         given.pop("bench", None)

@@ -1,7 +1,7 @@
 """An identified screw model and the domain randomisation around it, as options of ``coupling-matrix``.
 
 A *twin* is a ``coupling-matrix`` filter whose screws were measured on a real unit
-(``tunekit identify``, ``tunekit.identification``) instead of built from ``sensitivity``,
+(``tunekit identify``, ``tunekit.procedures.identification``) instead of built from ``sensitivity``,
 ``leakage``, ``loading`` and ``nonlinearity``:
 
 - ``screw_derivatives`` ``(m, N+2, N+2)``: ``D_k``, the matrix change per screw unit of screw k at

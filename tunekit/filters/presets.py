@@ -251,3 +251,53 @@ def preset_values(name: str | None, given: dict[str, Any] | None = None) -> dict
             values.update({k: v for k, v in extra.items() if k not in given})
     return values
 
+
+# -- combline (``[filter] kind = "combline"``, ``tunekit.filters.combline``) ----------------------
+
+# Values every combline design starts from (a preset replaces some; a recipe value replaces both).
+COMBLINE_GENERIC: dict[str, Any] = {
+    "line_length_deg": 45.0,
+    "line_impedance_ohm": 70.0,
+    "screw_contact": 8.0,
+    "screw_limit": 3.0,
+    "screw_fringe": 0.03,
+    "loading": 0.3,
+    "next_coupling": 0.02,
+    "electric_margin": 2.0,
+    "gap_spread": 0.03,
+    "q_spread": 0.1,
+    "tap_spread": 0.005,
+    "coupling_spread": 0.003,
+    "parasitic_coupling": 0.005,
+    "port_delay_ps": 5.0,
+    "port_delay_spread_ps": 2.0,
+}
+
+# The designs: passband, sweep, spec, order, Qu and screws of the coupling-matrix presets of the
+# same name (so a policy trained there sees the same observation and action shapes), with the
+# combline's own manufacturing spread. ``length_spread`` (relative std of every rod's electrical
+# length) is set per design so the tuned positions spread about 0.4 screw units: a narrower band
+# needs tighter rods for the same screws.
+COMBLINE_PRESETS: dict[str, dict[str, Any]] = {
+    "paper-4": {"base": "paper-4", "length_spread": 0.0025, "port_delay_ps": 10.0, "port_delay_spread_ps": 3.0},
+    "chebyshev-6": {"base": "chebyshev-6", "length_spread": 0.002, "port_delay_ps": 5.0, "port_delay_spread_ps": 2.0},
+    "cavity-12": {"base": "cavity-12", "length_spread": 0.0001, "port_delay_ps": 1.0, "port_delay_spread_ps": 0.5},
+}
+
+# what a combline design takes from the coupling-matrix preset it is based on
+COMBLINE_FROM_BASE = ("order", "design_return_loss_db", "return_loss_db", "passband_mhz", "span_mhz", "num_points",
+                      "q_unloaded", "sensitivity")
+
+
+def combline_values(name: str, given: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The full parameter values of the combline preset ``name`` (KeyError for unknown names), with
+    ``given`` (the recipe's values other than ``preset`` and ``dtype``) replacing them."""
+    base = dict(PRESETS[COMBLINE_PRESETS[name]["base"]])
+    values: dict[str, Any] = {**COMBLINE_GENERIC, **{k: v for k, v in COMBLINE_PRESETS[name].items() if k != "base"}}
+    for key in COMBLINE_FROM_BASE:
+        values[key] = base[key]
+    values["coupling_screws"] = bool(base.get("coupling_screws", False))
+    values["coupling_sensitivity"] = base.get("coupling_sensitivity", 0.05)
+    values.update({k: v for k, v in (given or {}).items() if k not in ("preset", "dtype")})
+    return values
+

@@ -177,7 +177,7 @@ class ApplySource:
     """An apply output folder: ``report.json`` (run, spec, budget, verdict) and its ``journal/``."""
 
     def __init__(self, folder: Path):
-        from tunekit.hardware.apply import REPORT
+        from tunekit.procedures.apply import REPORT
 
         self.folder = Path(folder)
         self.report_path = self.folder / REPORT
@@ -186,7 +186,7 @@ class ApplySource:
         self.report = self._read_report()
 
     def _read_report(self) -> dict[str, Any]:
-        from tunekit.hardware.apply import ApplyReport
+        from tunekit.procedures.apply import ApplyReport
 
         report = read_json_record(self.report_path, ApplyReport, "apply report",
                                   hint="The file was edited or damaged, or a newer tunekit wrote it")
@@ -251,7 +251,7 @@ class ProductionSource:
     and the apply folder of the unit being tuned."""
 
     def __init__(self, folder: Path):
-        from tunekit.hardware.production import PRODUCTION_FILE
+        from tunekit.procedures.production import PRODUCTION_FILE
 
         self.folder = Path(folder)
         self.path = self.folder / PRODUCTION_FILE
@@ -263,12 +263,12 @@ class ProductionSource:
         self.ended: str | None = None
 
     def _read(self):
-        from tunekit.hardware.production import read_production
+        from tunekit.procedures.production import read_production
 
         return read_production(self.folder)
 
     def poll(self) -> list[Event]:
-        from tunekit.hardware.production import read_unit
+        from tunekit.procedures.production import read_unit
 
         events: list[Event] = []
         self.info = self._read()

@@ -6,8 +6,9 @@ Installed, it registers the filter model ``lc-ladder`` through the entry point g
     kind = "lc-ladder"
     order = 3
 
-This module holds only the hooks: the filter (and torch) is imported inside them and on first use
-of ``tunekit_lc_ladder.LCLadderFilter``, so ``tunekit --help`` stays fast with the plugin installed.
+This module holds only the hooks: the filter (and torch) is imported when a recipe builds it or on
+first use of ``tunekit_lc_ladder.LCLadderFilter``; its parameters (``params.py``) need no torch, so
+``tunekit --help`` and ``tunekit list filter`` stay fast with the plugin installed.
 """
 
 from tunekit import hookimpl
@@ -26,6 +27,8 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_filter_models(register):
-    # by path: the class (and torch) is imported when a recipe builds it or its parameters are read,
-    # not for `tunekit plugins` or a recipe that uses another filter
-    register("tunekit_lc_ladder.ladder:LCLadderFilter", "lc-ladder")
+    # by path, with its torch-free parameter model: the class (and torch) is imported only when a
+    # recipe builds it, not for `tunekit list`, `tunekit schema` or `tunekit validate --no-build`
+    from tunekit_lc_ladder.params import LCLadderParams
+
+    register("tunekit_lc_ladder.ladder:LCLadderFilter", "lc-ladder", params=LCLadderParams)

@@ -32,15 +32,17 @@ ABCD cascade per frequency, batched over units ``(n, P)``; with port impedances 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Any
 
 import torch
-from pydantic import Field
 from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
 from tunekit.filters import FilterModel, Spec, Sweep
 from tunekit.filters.synthesis import chebyshev_g_values  # the lowpass prototype, shared with the core
+from tunekit.registry import validate_params
+
+from tunekit_lc_ladder.params import LCLadderParams
 
 _MASK32 = 0xFFFFFFFF
 
@@ -64,37 +66,18 @@ class LCLadderFilter(FilterModel):
     sensitivities; it is tuned where every resonator resonates at the centre frequency again.
     """
 
-    def __init__(
-        self,
-        order: Annotated[int, Field(ge=1, le=15, description=(
-            "number of resonators N (= number of trimmer screws)"))] = 3,
-        centre_mhz: Annotated[float, Field(gt=0, description=(
-            "geometric centre frequency f0 = sqrt(f1 f2) of the passband, MHz"))] = 100.0,
-        bandwidth_mhz: Annotated[float, Field(gt=0, description="passband width f2 - f1, MHz")] = 20.0,
-        design_return_loss_db: Annotated[float, Field(gt=0, lt=60, description=(
-            "return loss the prototype is designed for, dB (above the spec's)"))] = 26.0,
-        return_loss_db: Annotated[float, Field(gt=0, lt=60, description=(
-            "spec: S11 <= -return_loss_db over the passband, dB"))] = 20.0,
-        span_mhz: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "width of the sweep, centred on the passband, MHz (default twice the bandwidth)"))] = None,
-        num_points: Annotated[int, Field(ge=2, le=100_000, description="points of the sweep")] = 201,
-        impedance_ohm: Annotated[float, Field(gt=0, description="source impedance Z0, ohm")] = 50.0,
-        q_inductor: Annotated[float, Field(gt=0, allow_inf_nan=True, description=(
-            "quality factor of every inductor (inf: lossless)"))] = 200.0,
-        trimmer_sensitivity: Annotated[float, Field(gt=0, lt=0.3, description=(
-            "relative capacitance change per screw unit"))] = 0.06,
-        cap_tolerance: Annotated[float, Field(ge=0, lt=0.5, description=(
-            "manufacturing: capacitors deviate uniformly within +-this fraction"))] = 0.03,
-        inductor_tolerance: Annotated[float, Field(ge=0, lt=0.5, description=(
-            "manufacturing: inductors deviate uniformly within +-this fraction"))] = 0.01,
-        sensitivity_spread: Annotated[float, Field(ge=0, le=1, description=(
-            "manufacturing: log-normal spread of each trimmer's sensitivity"))] = 0.1,
-        screw_limit: Annotated[float, Field(gt=0, description=(
-            "every trimmer turns within [-screw_limit, +screw_limit], normalised units"))] = 3.0,
-        dtype: Annotated[Literal["float32", "float64"], Field(description=(
-            "torch dtype of the returned tensors (the cascade runs in float64)"))] = "float32",
-        device: str | torch.device = "cpu",
-    ):
+    Params = LCLadderParams
+
+    def __init__(self, *, dtype: str = LCLadderParams.model_fields["dtype"].default, device: str | torch.device = "cpu",
+                 **params: Any):
+        # dtype is named so that a caller may set it at build time (tunekit response builds in float64)
+        p = validate_params(LCLadderParams, {**params, "dtype": dtype}, "filter")
+        order, centre_mhz, bandwidth_mhz = p.order, p.centre_mhz, p.bandwidth_mhz
+        design_return_loss_db, return_loss_db, span_mhz, num_points = (p.design_return_loss_db, p.return_loss_db,
+                                                                       p.span_mhz, p.num_points)
+        impedance_ohm, q_inductor, trimmer_sensitivity = p.impedance_ohm, p.q_inductor, p.trimmer_sensitivity
+        cap_tolerance, inductor_tolerance, sensitivity_spread = p.cap_tolerance, p.inductor_tolerance, p.sensitivity_spread
+        screw_limit, dtype = p.screw_limit, p.dtype
         if return_loss_db > design_return_loss_db:
             raise TunekitError(f"filter (lc-ladder): return_loss_db {return_loss_db} exceeds design_return_loss_db "
                              f"{design_return_loss_db}: even a perfectly tuned unit would fail the spec")

@@ -33,16 +33,18 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import torch
-from pydantic import Field
 from tensordict import TensorDict
 from torch import nn
 
 from tunekit.errors import TunekitError
 from tunekit.safety import UnsafeFileError, load_tensors
 from tunekit.filters.base import FilterModel, Spec, Sweep
+from tunekit.data.dataset import spec_from_dict
+from tunekit.data.params import SurrogateParams
+from tunekit.filters.params import keyword_values
 
 FORMAT = "tunekit-surrogate"
 FORMAT_VERSION = 1
@@ -136,25 +138,18 @@ class SurrogateFilter(FilterModel):
     All units are one unit: the unit the data were measured on. The network runs batched on the
     device like any filter; screw positions outside the fitted range extrapolate, so keep the
     environment's screws within ``screw_low``/``screw_high`` (the data set's range, as it does).
+
+    Keyword parameters: the fields of ``SurrogateParams`` (``tunekit.data.params``).
     """
 
-    def __init__(
-        self,
-        path: Annotated[str, Field(description="the surrogate file (``.pt``), relative to the current directory")],
-        num_screws: Annotated[Annotated[int, Field(ge=1)] | None, Field(description=(
-            "expected number of screws; the file must match (none to take the file's)"))] = None,
-        passband_mhz: Annotated[tuple[float, float] | None, Field(description=(
-            "spec passband ``[f1, f2]``, MHz; default the spec stored with the data set"))] = None,
-        return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
-            "spec return loss, dB; default the stored spec's (20 when only passband_mhz is given)"))] = None,
-        allow_other_version: Annotated[bool, Field(description=(
-            "load a file written by another tunekit version (with a warning)"))] = False,
-        dtype: Annotated[Literal["float32", "float64"], Field(description=(
-            "torch dtype the model computes and returns in"))] = "float32",
-        device: str | torch.device = "cpu",
-    ):
+    Params = SurrogateParams
+
+    def __init__(self, path: str, *, dtype: str = SurrogateParams.model_fields["dtype"].default,
+                 device: str | torch.device = "cpu", **params: Any):
+        fields = keyword_values(SurrogateParams, {"path": path, "dtype": dtype, **params}, type(self).__name__)
+        (num_screws, passband_mhz, return_loss_db, allow_other_version, dtype) = (
+            fields[k] for k in ("num_screws", "passband_mhz", "return_loss_db", "allow_other_version", "dtype"))
         import tunekit
-        from tunekit.data.dataset import spec_from_dict
 
         self.path = Path(path)
         data = read_surrogate_file(self.path)

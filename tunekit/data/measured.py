@@ -19,14 +19,16 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Any
 
 import torch
-from pydantic import Field
 from tensordict import TensorDict
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel, Spec, Sweep
+from tunekit.data.dataset import find_duplicate_states, read_dataset
+from tunekit.data.params import MeasuredParams
+from tunekit.filters.params import keyword_values
 
 
 class OutsideMeasuredHullError(TunekitError):
@@ -39,33 +41,19 @@ class MeasuredFilter(FilterModel):
     """A filter served straight from measured pairs, interpolated between measured screw states.
 
     k-nearest-neighbour inverse-distance weighting on complex S11/S21; exact on measured states;
-    refuses states outside the measured hull (see ``tunekit.filters.measured``).
+    refuses states outside the measured hull (see ``tunekit.data.measured``).
+
+    Keyword parameters: the fields of ``MeasuredParams`` (``tunekit.data.params``).
     """
 
-    def __init__(
-        self,
-        path: Annotated[str, Field(description=(
-            "the data set file (``.h5``; ``tunekit dataset sample`` or ``tunekit dataset import``)"))],
-        neighbours: Annotated[int, Field(ge=1, description="how many nearest measured states are blended (k)")] = 8,
-        power: Annotated[float, Field(gt=0, description="inverse-distance exponent (weights 1 / d^power)")] = 2.0,
-        beyond_hull: Annotated[Literal["error", "clamp"], Field(description=(
-            "``error`` refuses a state outside the measured hull; ``clamp`` projects it onto the bounding box of the "
-            "measurements, with a warning"))] = "error",
-        max_distance: Annotated[Annotated[float, Field(gt=0)] | None, Field(description=(
-            "the farthest a state may be from its nearest measurement, in screw ranges (1.0 = a screw's full range); "
-            "default twice the largest nearest-neighbour distance of the measurements"))] = None,
-        num_screws: Annotated[Annotated[int, Field(ge=1)] | None, Field(description=(
-            "expected number of screws; the data set must match (none to take its count)"))] = None,
-        passband_mhz: Annotated[tuple[float, float] | None, Field(description=(
-            "spec passband ``[f1, f2]``, MHz; default the data set's spec"))] = None,
-        return_loss_db: Annotated[Annotated[float, Field(gt=0, lt=100)] | None, Field(description=(
-            "spec return loss, dB; default the data set's (20 when only passband_mhz is given)"))] = None,
-        dtype: Annotated[Literal["float32", "float64"], Field(description=(
-            "torch dtype the model computes and returns in"))] = "float64",
-        device: str | torch.device = "cpu",
-    ):
-        from tunekit.data.dataset import find_duplicate_states, read_dataset
+    Params = MeasuredParams
 
+    def __init__(self, path: str, *, dtype: str = MeasuredParams.model_fields["dtype"].default,
+                 device: str | torch.device = "cpu", **params: Any):
+        fields = keyword_values(MeasuredParams, {"path": path, "dtype": dtype, **params}, type(self).__name__)
+        neighbours, power, beyond_hull, max_distance = (fields[k] for k in ("neighbours", "power", "beyond_hull", "max_distance"))
+        num_screws, passband_mhz, return_loss_db, dtype = (
+            fields[k] for k in ("num_screws", "passband_mhz", "return_loss_db", "dtype"))
         self.path = Path(path)
         data = read_dataset(self.path)
         where = f"data set {str(self.path)!r}"

@@ -44,6 +44,8 @@ from tunekit.data.dataset import read_dataset
 from tunekit.env.evaluation import evaluate
 from tunekit.env.tuning_env import TuningEnv
 from tunekit.errors import TunekitError
+from tunekit.experiment.runner import RunResult, resolve_device, start_run
+from tunekit.experiment.training import torch_threads
 from tunekit.recipe import Recipe
 from tunekit.runfolder import RunFolder
 from tunekit.runs.loading import TrainedRun, load_trained
@@ -405,3 +407,18 @@ class TransferExperiment:
 
 def _save(path: Path, state: Any) -> None:
     save_tensors_atomic(path, state)
+
+
+def run_transfer(recipe: Recipe, out: str | Path | None = None, runs_root: str | Path = "runs",
+                 device: str | None = None, console=None) -> RunResult:
+    """Run the transfer procedure of ``recipe`` (``tunekit.procedures.transfer``) into a new run folder."""
+    device = resolve_device(device or recipe.device)
+    with torch_threads(getattr(recipe.train, "torch_threads", None)):
+        torch.manual_seed(recipe.seed)
+        experiment = TransferExperiment(recipe, device=device, console=console)  # bad input fails before a folder exists
+        folder = RunFolder.create(recipe.name, root=runs_root, out=out)
+        start_run(folder, recipe, device)
+        with folder.recording():
+            summary = experiment.run(folder)
+            folder.write_summary(summary)
+        return RunResult(folder, summary)

@@ -661,7 +661,7 @@ def identify(recipe_path: str | Path, out: str | Path, *, bench_path: str | Path
     ``<out>.json`` (the report). The journal of a bench run goes to ``<out stem>.journal/``."""
     import tomli_w
 
-    from tunekit.hardware.apply import load_bench
+    from tunekit.procedures.apply import load_bench
     from tunekit.recipe import load_recipe
     from tunekit.writing import write_json_atomic, write_text_atomic
 

@@ -7,7 +7,7 @@ import torch
 import tunekit
 from tests.data.helpers import one_thread, sample_easy
 from tunekit.data.fitting import FitSettings, fit_surrogate, split_rows
-from tunekit.filters.surrogate import SurrogateFileError, SurrogateFilter
+from tunekit.data.surrogate import SurrogateFileError, SurrogateFilter
 from tunekit.recipe import recipe_from_dict
 from tunekit.testing import check_filter_model
 

@@ -8,7 +8,7 @@ from tests.data.helpers import sample_easy
 from tunekit.data.dataset import Dataset, write_dataset
 from tunekit.errors import TunekitError
 from tunekit.filters.base import Spec
-from tunekit.filters.measured import MeasuredFilter, OutsideMeasuredHullError
+from tunekit.data.measured import MeasuredFilter, OutsideMeasuredHullError
 from tunekit.recipe import recipe_from_dict
 from tunekit.testing import check_filter_model
 

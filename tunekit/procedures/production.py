@@ -145,7 +145,7 @@ def production(run_dir: str | Path, bench_path: str | Path, *, units: int | None
     """
     from rich.console import Console
 
-    from tunekit.hardware.apply import apply
+    from tunekit.procedures.apply import apply
     from tunekit.hardware.handler import OperatorHandler
 
     console = console or Console(stderr=True)
@@ -287,7 +287,7 @@ def _last_attempt(unit_folder: Path) -> Path:
 def _attempt(unit_folder: Path, handler, serial: str) -> tuple[Path | None, bool]:
     """Where to tune this unit and whether that resumes an apply: ``(None, False)`` when the last
     attempt already finished (only its record is missing)."""
-    from tunekit.hardware.apply import REPORT, ApplyReport
+    from tunekit.procedures.apply import REPORT, ApplyReport
 
     attempts = _attempts(unit_folder)
     if not attempts:
@@ -304,7 +304,7 @@ def _attempt(unit_folder: Path, handler, serial: str) -> tuple[Path | None, bool
 
 
 def _unit_record(out: Path, unit_folder: Path, attempt: Path, serial: str, index: int, handler) -> UnitRecord:
-    from tunekit.hardware.apply import REPORT
+    from tunekit.procedures.apply import REPORT
 
     report = read_json_record(attempt / REPORT, _Report, "apply report")
     data = report.model_dump()
@@ -411,7 +411,7 @@ def _version() -> str:
 def _batch_spec(out: Path, units: list[UnitRecord]) -> dict[str, Any] | None:
     import json
 
-    from tunekit.hardware.apply import REPORT
+    from tunekit.procedures.apply import REPORT
 
     for u in units:
         try:
