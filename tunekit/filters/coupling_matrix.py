@@ -29,7 +29,8 @@ from tunekit.filters.identified import (
     spread_basis,
     spread_change,
 )
-from tunekit.filters.params import CouplingMatrixParams, keyword_values
+from tunekit.filters.params import (CouplingMatrixParams, design_order, designer_option_problems, keyword_values,
+                                    plan_sweep)
 from tunekit.filters.presets import preset_values
 from tunekit.filters.response import resonator_loss, response
 from tunekit.filters.screws import (
@@ -113,7 +114,7 @@ class CouplingMatrixFilter(FilterModel):
         self.design: np.ndarray = design
         order = design.shape[0] - 2
         self.non_resonating = sorted({int(k) for k in given.get("non_resonating", ())})
-        _check_designer_options(values, given, plan, order, self.non_resonating, problems)
+        designer_option_problems(values, given, plan.start_mhz, order, self.non_resonating, problems)
         if problems:
             raise FilterParameterError(problems)
         screw_model = _screws(values, given, design, problems)
@@ -412,127 +413,30 @@ class CouplingMatrixFilter(FilterModel):
 
 
 def _frequency_plan(values, given, preset, problems) -> FrequencyPlan | None:
-    span, points = values["span_mhz"], int(values["num_points"])
-    edges = None  # the passband as given, kept exact (through f0 and back it gains ~1e-12 MHz)
-    if "passband_mhz" in given:
-        if "centre_mhz" in given or "bandwidth_mhz" in given:
-            problems.append("filter.passband_mhz: give either passband_mhz or centre_mhz and bandwidth_mhz, not both")
-            return None
-        f1, f2 = (float(x) for x in given["passband_mhz"])
-        centre, bandwidth = math.sqrt(f1 * f2), f2 - f1
-        edges = (f1, f2)
-    else:
-        base = preset_values(preset)
-        if base["passband_mhz"] is not None:
-            f1, f2 = base["passband_mhz"]
-            centre, bandwidth = math.sqrt(f1 * f2), f2 - f1
-        else:
-            centre, bandwidth = base["centre_mhz"], base["bandwidth_mhz"]
-        if base["passband_mhz"] is not None and "centre_mhz" not in given and "bandwidth_mhz" not in given:
-            edges = (float(f1), float(f2))
-        centre = given.get("centre_mhz", centre)
-        bandwidth = given.get("bandwidth_mhz", bandwidth)
-        missing = [k for k, v in (("centre_mhz", centre), ("bandwidth_mhz", bandwidth)) if v is None]
-        if missing:
-            problems.append(
-                f"filter.{missing[0]}: required without a preset; give passband_mhz = [f1, f2] or both "
-                "centre_mhz and bandwidth_mhz (MHz)"
-            )
-            return None
-    span = 2.0 * bandwidth if span is None else float(span)
-    if edges is None:
-        plan = FrequencyPlan.from_centre(float(centre), float(bandwidth), span, points)
-    else:
-        plan = FrequencyPlan.from_edges(*edges, span, points)
-    if span < bandwidth:
-        problems.append(
-            f"filter.span_mhz: a {span:g} MHz sweep does not cover the {bandwidth:g} MHz passband; "
-            f"give span_mhz >= {bandwidth:g} (twice the bandwidth shows the skirts)"
-        )
+    """The passband and sweep of the table (``tunekit.filters.params.plan_sweep`` checks them, as
+    validation does), or None after a problem."""
+    sweep = plan_sweep(values, given, preset, problems)
+    if sweep is None:
         return None
-    inband = ((plan.frequencies_mhz() >= plan.f1_mhz) & (plan.frequencies_mhz() <= plan.f2_mhz)).sum()
-    if int(inband) < 2:
-        problems.append(f"filter.num_points: {points} points leave fewer than 2 inside the passband; give more")
-        return None
-    return plan
+    f1, f2, start, stop = sweep
+    return FrequencyPlan(f1, f2, start, stop, int(values["num_points"]))
 
 
 def _design(values, given, plan: FrequencyPlan, problems) -> np.ndarray | None:
-    if values["matrix"] is not None:
-        design = np.asarray(values["matrix"], dtype=float)
-        if "order" in given and design.shape[0] != given["order"] + 2:
-            problems.append(
-                f"filter.matrix: {design.shape[0]} x {design.shape[0]} does not fit filter.order = {given['order']}; "
-                f"an order-{given['order']} matrix is {given['order'] + 2} x {given['order'] + 2} (rows S, 1..N, L)"
-            )
-            return None
-        if "transmission_zeros_mhz" in given:
-            problems.append("filter.transmission_zeros_mhz: not used with filter.matrix (the matrix fixes the zeros); drop one")
-            return None
-        return design
-    order = values["order"]
+    """The design matrix: the table's, or synthesised (``tunekit.filters.params.design_order`` checks
+    the order, the zeros and the spec against the design, as validation does); None after a problem."""
+    sweep = None if plan is None else (plan.f1_mhz, plan.f2_mhz, plan.start_mhz, plan.stop_mhz)
+    order = design_order(values, given, sweep, problems)
     if order is None:
-        problems.append("filter.order: required without a preset (number of resonators), or give filter.matrix")
         return None
-    if plan is None:
-        return None
+    if values["matrix"] is not None:
+        return np.asarray(values["matrix"], dtype=float)
     zeros_mhz = [float(z) for z in values["transmission_zeros_mhz"] or ()]
-    ok = True
-    for z in zeros_mhz:
-        if plan.f1_mhz <= z <= plan.f2_mhz:
-            problems.append(
-                f"filter.transmission_zeros_mhz: {z:g} MHz lies inside the passband {plan.f1_mhz:g}-{plan.f2_mhz:g} MHz; "
-                "transmission zeros must lie outside it"
-            )
-            ok = False
-    if len(zeros_mhz) > order - 1:
-        problems.append(
-            f"filter.transmission_zeros_mhz: {len(zeros_mhz)} zeros for order {order}; an order-{order} filter "
-            f"takes at most {order - 1}"
-        )
-        ok = False
-    if len(set(zeros_mhz)) != len(zeros_mhz):
-        problems.append("filter.transmission_zeros_mhz: the zeros must be distinct")
-        ok = False
-    rl_design, rl_spec = float(values["design_return_loss_db"]), float(values["return_loss_db"])
-    if rl_spec > rl_design:
-        problems.append(
-            f"filter.return_loss_db: the spec asks {rl_spec:g} dB but the design is synthesised for "
-            f"filter.design_return_loss_db = {rl_design:g} dB; a tuned unit could never pass. Give "
-            "design_return_loss_db >= return_loss_db (a few dB more leaves a tuning basin)"
-        )
-        ok = False
-    if not ok:
-        return None
     try:
-        return generalised_chebyshev_matrix(int(order), rl_design, [plan.lam(z) for z in zeros_mhz])
+        return generalised_chebyshev_matrix(order, float(values["design_return_loss_db"]), [plan.lam(z) for z in zeros_mhz])
     except (ValueError, np.linalg.LinAlgError) as exc:
         problems.append(f"filter.transmission_zeros_mhz: synthesis failed for zeros {zeros_mhz} MHz ({exc})")
         return None
-
-
-def _check_designer_options(values, given, plan: FrequencyPlan, order: int, non_resonating: list[int], problems) -> None:
-    q = values["q_unloaded"]
-    if isinstance(q, list | tuple) and len(q) != order:
-        problems.append(f"filter.q_unloaded: {len(q)} values for {order} resonators; give one number or {order}")
-    if non_resonating:
-        if values["matrix"] is None:
-            problems.append("filter.non_resonating: needs an explicit filter.matrix (a synthesised design has no "
-                            "non-resonating nodes); give the matrix with their M[k,k] reactances")
-        elif non_resonating[-1] > order:
-            problems.append(f"filter.non_resonating: node {non_resonating[-1]} does not exist; valid: 1..{order}")
-    cutoff = given.get("dispersion_cutoff_mhz")
-    if cutoff is not None and given.get("dispersion_slope") is not None:
-        problems.append("filter.dispersion_slope: give either dispersion_cutoff_mhz (a waveguide's dispersion) or "
-                        "dispersion_slope (the identified linear form), not both")
-    if given.get("screw_curvatures") is not None and given.get("screw_derivatives") is None:
-        problems.append("filter.screw_curvatures: needs filter.screw_derivatives (the identified rates the curvatures "
-                        "belong to)")
-    if cutoff is not None and not cutoff < plan.start_mhz:
-        problems.append(
-            f"filter.dispersion_cutoff_mhz: {cutoff:g} MHz is not below the sweep start {plan.start_mhz:g} MHz; "
-            "the guide must propagate over the whole sweep (a cutoff well below the passband)"
-        )
 
 
 def _screws(values, given, design: np.ndarray, problems):

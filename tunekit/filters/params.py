@@ -356,8 +356,9 @@ def _linspace(start: float, stop: float, steps: int) -> list[float]:
     return [start + step * i if i < half else stop - step * (steps - i - 1) for i in range(steps)]
 
 
-def _sweep(values, given, preset, problems) -> tuple[float, float, float, float] | None:
-    """``(f1, f2, start, stop)`` MHz, as ``coupling_matrix._frequency_plan`` plans them, or None after a problem."""
+def plan_sweep(values, given, preset, problems) -> tuple[float, float, float, float] | None:
+    """``(f1, f2, start, stop)`` MHz of the passband and the sweep the table asks for (the passband
+    given exactly, or from the centre and bandwidth; the sweep centred on it), or None after a problem."""
     span, points = values["span_mhz"], int(values["num_points"])
     edges = None
     if "passband_mhz" in given:
@@ -411,8 +412,9 @@ def _lam(f1: float, f2: float, f: float) -> float:
     return (f0 / (f2 - f1)) * (f / f0 - f0 / f)
 
 
-def _design_order(values, given, sweep, problems) -> int | None:
-    """The order of the design, after ``coupling_matrix._design``'s table checks (None after a problem)."""
+def design_order(values, given, sweep, problems) -> int | None:
+    """The order of the design after the table's checks of the matrix or of the synthesis it asks for
+    (order, transmission zeros, the spec against the design return loss); None after a problem."""
     if values["matrix"] is not None:
         size = len(values["matrix"])
         if "order" in given and size != given["order"] + 2:
@@ -476,26 +478,13 @@ def _inner_coupling_count(values, sweep, order: int) -> int | None:
     return sum(1 for i in range(1, order + 1) for j in range(i + 1, order + 1) if design[i, j] != 0.0)
 
 
-def coupling_matrix_table_problems(params: dict[str, Any]) -> list[str]:
-    """The problems of a ``coupling-matrix`` table that need no physics, worded as its constructor words them
-    (every one of them the constructor finds too): the frequency plan, the design's order and zeros, the
-    spec against the design's return loss, the designer options, the screw count and limits and the masks
-    against the sweep. ``params``: the field values (None: the preset's)."""
-    preset = params.get("preset", "paper-4")
-    preset = None if preset == "none" else preset
-    given = {k: v for k, v in params.items() if v is not None and k != "bench"}
-    values = preset_values(preset, given)
-    values.update({k: v for k, v in given.items() if k not in ("preset", "dtype")})
-    problems: list[str] = []
-    sweep = _sweep(values, given, preset, problems)
-    order = _design_order(values, given, sweep, problems)
-    if problems or order is None or sweep is None:
-        return problems
-    # _check_designer_options
+def designer_option_problems(values, given, sweep_start_mhz: float, order: int, non_resonating: list[int],
+                             problems: list[str]) -> None:
+    """How the designer's options fit the design: Qu per resonator, non-resonating nodes, the two
+    dispersion forms, curvatures without rates, a waveguide cutoff below the sweep."""
     q = values["q_unloaded"]
     if isinstance(q, list | tuple) and len(q) != order:
         problems.append(f"filter.q_unloaded: {len(q)} values for {order} resonators; give one number or {order}")
-    non_resonating = sorted({int(k) for k in given.get("non_resonating", ())})
     if non_resonating:
         if values["matrix"] is None:
             problems.append("filter.non_resonating: needs an explicit filter.matrix (a synthesised design has no "
@@ -509,12 +498,30 @@ def coupling_matrix_table_problems(params: dict[str, Any]) -> list[str]:
     if given.get("screw_curvatures") is not None and given.get("screw_derivatives") is None:
         problems.append("filter.screw_curvatures: needs filter.screw_derivatives (the identified rates the curvatures "
                         "belong to)")
-    start, stop = sweep[2], sweep[3]
-    if cutoff is not None and not cutoff < start:
+    if cutoff is not None and not cutoff < sweep_start_mhz:
         problems.append(
-            f"filter.dispersion_cutoff_mhz: {cutoff:g} MHz is not below the sweep start {start:g} MHz; "
+            f"filter.dispersion_cutoff_mhz: {cutoff:g} MHz is not below the sweep start {sweep_start_mhz:g} MHz; "
             "the guide must propagate over the whole sweep (a cutoff well below the passband)"
         )
+
+
+def coupling_matrix_table_problems(params: dict[str, Any]) -> list[str]:
+    """The problems of a ``coupling-matrix`` table that need no physics, worded as its constructor words them
+    (every one of them the constructor finds too): the frequency plan, the design's order and zeros, the
+    spec against the design's return loss, the designer options, the screw count and limits and the masks
+    against the sweep. ``params``: the field values (None: the preset's)."""
+    preset = params.get("preset", "paper-4")
+    preset = None if preset == "none" else preset
+    given = {k: v for k, v in params.items() if v is not None and k != "bench"}
+    values = preset_values(preset, given)
+    values.update({k: v for k, v in given.items() if k not in ("preset", "dtype")})
+    problems: list[str] = []
+    sweep = plan_sweep(values, given, preset, problems)
+    order = design_order(values, given, sweep, problems)
+    if problems or order is None or sweep is None:
+        return problems
+    non_resonating = sorted({int(k) for k in given.get("non_resonating", ())})
+    designer_option_problems(values, given, sweep[2], order, non_resonating, problems)
     if problems:
         return problems
     # _screws: the count and the limits (the screw law itself is checked when it is built)
@@ -546,7 +553,7 @@ def coupling_matrix_table_problems(params: dict[str, Any]) -> list[str]:
                     f"give the same matrix); with these screw limits the valid range is -{bound:.4g} < nonlinearity "
                     f"< {bound:.4g}")
     # _spec: the masks against the sweep
-    f1, f2 = sweep[0], sweep[1]
+    f1, f2, start, stop = sweep
     for i, mask in enumerate(values["rejection_masks"] or ()):
         mask_start, mask_stop = float(mask[0]), float(mask[1])
         if mask_stop <= start or mask_start >= stop:
