@@ -2,6 +2,7 @@
 
     python benchmarks/bench_identify.py identify [--presets paper-4,chebyshev-6] [--seeds 1,2,3] [--json out.json]
     python benchmarks/bench_identify.py tune [--presets paper-4,chebyshev-6] [--units 10] [--json out.json]
+    python benchmarks/bench_identify.py population [--presets paper-4,chebyshev-6] [--units 5] [--json out.json]
 
 ``identify``: for each preset (chebyshev-6 with its coupling screws) and each mismatch of the served
 unit's physics against the recipe's (``MISMATCHES``: a stronger depth law and bite, leakage,
@@ -18,6 +19,12 @@ at ``z* + N(0, 0.6)`` (in process, the served physics as the environment's filte
 as its bench effects) with the recipe's preset as its model vs the twin; against the oracle that
 knows the served units' z*. Moves: tuning steps, and with the twin also plus the identification's
 moves (the twin identified on this very unit's design once: a per-unit worst case).
+
+``population``: ``--units`` units of the served physics with the stronger screw law of ``MISMATCHES``,
+a fixture and a spread of Qu over units (``q_spread`` 0.1), each identified on the loopback bench (a
+unit refused is said and left out), then ``population_twin``:
+the spreads the twin reads off the units against the same statistic of the served units' own
+manufacturing draws (``sensitivity``, ``q_scale``), the truth it should find.
 """
 
 from __future__ import annotations
@@ -256,9 +263,62 @@ def run_tune(args) -> list[dict]:
     return rows
 
 
+def run_population(args) -> list[dict]:
+    """The twin of ``--units`` identified units: its spreads against the served units' draws."""
+    import torch
+
+    from tunekit.filters.coupling_matrix import CouplingMatrixFilter
+    from tunekit.hardware.loopback import LoopbackBench
+    from tunekit.procedures.identification import IdentificationError, IdentifySettings, identify_bench, population_twin
+
+    rows = []
+    print("| preset | units | spread | served units' draws | twin | from | seconds |")
+    print("|---|---|---|---|---|---|---|")
+    for preset in args.presets:
+        options, fixture = MISMATCHES[preset]["screw law"][0], (10.0, 0.05)
+        served = CouplingMatrixFilter(**RECIPES[preset], dtype="float64", q_spread=0.1, **options)
+        recipe = CouplingMatrixFilter(**RECIPES[preset], dtype="float64")
+        seeds = [900100 + i for i in range(args.units)]
+        started, results = time.perf_counter(), []
+        for unit in list(seeds):
+            with tempfile.TemporaryDirectory() as tmp, LoopbackBench(filter_model=served, unit_seed=unit,
+                                                                    start=near_tune(served, unit, 1), lifetime_s=900) as loop:
+                loop.unit.fixture = fixture
+                bench = loop.bench(fsync=False, touchstone=False, journal=str(Path(tmp) / "journal"))
+                bench.resolve_spec()
+                bench.connect()
+                try:
+                    results.append(identify_bench(bench, recipe, {"kind": "coupling-matrix", **RECIPES[preset]},
+                                                  IdentifySettings(**identification_settings(args))))
+                except IdentificationError as exc:  # a unit the coupling-matrix law does not explain: said, left out
+                    print(f"unit {unit}: refused ({type(exc).__name__}): {str(exc)[:200]}", flush=True)
+                    seeds = [s for s in seeds if s != unit]
+                finally:
+                    bench.close()
+        table, report = population_twin(recipe, {"kind": "coupling-matrix", **RECIPES[preset]}, results,
+                                        IdentifySettings(**identification_settings(args)))
+        seconds = time.perf_counter() - started
+        units = served.units(torch.tensor(seeds))
+
+        def pooled(logs: np.ndarray) -> float:  # (units, groups): the statistic population_twin computes
+            return float(np.sqrt(((logs - logs.mean(axis=0)) ** 2).sum() / (logs.size - logs.shape[1])))
+
+        truths = {"sensitivity_spread": pooled(np.log(units["sensitivity"].numpy())),
+                  "q_spread": pooled(np.log(units["q_scale"].numpy()))}
+        for name, value in report["spreads"].items():
+            truth = truths.get(name)
+            row = {"preset": preset, "units": len(results), "spread": name, "truth": truth, "twin": value,
+                   "source": report["spread_sources"][name], "seconds": round(seconds, 1)}
+            rows.append(row)
+            shown = "-" if truth is None else f"{truth:.4f}"
+            print(f"| {preset} | {len(results)} | {name} | {shown} | {value if value is None else f'{value:.4f}'} | "
+                  f"{row['source']} | {seconds:.0f} |")
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("part", choices=["identify", "tune"])
+    parser.add_argument("part", choices=["identify", "tune", "population"])
     parser.add_argument("--presets", default="paper-4,chebyshev-6")
     parser.add_argument("--mismatches", default="", help="comma-separated names of MISMATCHES (default all)")
     parser.add_argument("--seeds", default="1,2,3")
@@ -279,7 +339,7 @@ def main() -> None:
     args.presets = [p for p in args.presets.split(",") if p]
     args.mismatches = [m for m in args.mismatches.split(",") if m]
     args.seeds = [int(s) for s in args.seeds.split(",") if s]
-    rows = run_identify(args) if args.part == "identify" else run_tune(args)
+    rows = {"identify": run_identify, "tune": run_tune, "population": run_population}[args.part](args)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1, default=str))
 

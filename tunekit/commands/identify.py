@@ -10,8 +10,9 @@ import click
 @click.argument("overrides", nargs=-1)
 @click.option("--bench", "bench_path", type=click.Path(dir_okay=False, exists=True),
               help="the bench file ([hardware] kind = \"bench\"): poke the unit on it")
-@click.option("--journal", type=click.Path(file_okay=False, exists=True),
-              help="instead of --bench: identify from the measurements of an earlier journal (no move)")
+@click.option("--journal", "journals", multiple=True, type=click.Path(file_okay=False, exists=True),
+              help="instead of --bench: identify from the measurements of an earlier journal (no move); repeated, "
+                   "one journal per unit, the twin's spreads are measured over the units")
 @click.option("--out", required=True, type=click.Path(dir_okay=False),
               help="the twin recipe to write (its report goes beside it as .json, the bench journal as .journal/)")
 @click.option("--step", type=click.FloatRange(min=0, min_open=True, max=1), default=0.25, show_default=True,
@@ -26,7 +27,7 @@ import click
 @click.option("--model-tolerance", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="what a coupling matrix may leave unexplained per point, linear |dS| (a real filter: a few 1e-3)")
 @click.option("--seed", default=0, show_default=True, help="seed of the held-out pokes")
-def identify_command(recipe, overrides, bench_path, journal, out, step, held_out, dispersion, couplings, max_error_db,
+def identify_command(recipe, overrides, bench_path, journals, out, step, held_out, dispersion, couplings, max_error_db,
                      model_tolerance, seed):
     """Poke every screw of the unit on the bench, fit its screw model, Qu, fixture and dispersion, and write a
     twin recipe (the recipe with the identified [filter]) that tunekit run and tunekit apply use.
@@ -43,10 +44,11 @@ def identify_command(recipe, overrides, bench_path, journal, out, step, held_out
     torch.set_num_threads(max(1, min(4, torch.get_num_threads())))
     settings = IdentifySettings(step=step, held_out=held_out, dispersion=dispersion, couplings=list(couplings),
                                 max_s11_error_db=max_error_db, model_tolerance=model_tolerance, seed=seed)
-    source = f"--bench {bench_path}" if bench_path else f"--journal {journal}"
-    err_console.print(f"identifying the unit ({source}) against {recipe} ...", highlight=False)
-    result = identify(recipe, out, bench_path=bench_path, journal=journal, settings=settings, overrides=overrides,
-                      console=err_console)
+    source = f"--bench {bench_path}" if bench_path else " ".join(f"--journal {j}" for j in journals)
+    err_console.print(f"identifying the unit{'s' if len(journals) > 1 else ''} ({source}) against {recipe} ...",
+                      highlight=False)
+    result = identify(recipe, out, bench_path=bench_path, journal=list(journals) or None, settings=settings,
+                      overrides=overrides, console=err_console)
     r = result.report
     console.print(f"twin written: {out}   (report {r.get('twin', out)} -> .json)", highlight=False)
     console.print(f"  measurements {r['measurements']} ({r['held_out_measurements']} held out), moves {r.get('moves', 0)}",
@@ -59,6 +61,10 @@ def identify_command(recipe, overrides, bench_path, journal, out, step, held_out
                   f"{r['cable_delay_ns'][0] * 1e3:+.1f} / {r['cable_delay_ns'][1] * 1e3:+.1f} ps"
                   + (f"; dispersion slope {r['dispersion_slope']:+.4f}" if r.get("dispersion_slope") is not None else ""),
                   highlight=False)
+    if r.get("spreads"):
+        console.print(f"  {r['units']} units; spreads: " + ", ".join(
+            f"{name} {value:g} ({r['spread_sources'][name].split(' (')[0]})" for name, value in r["spreads"].items()
+            if value is not None), highlight=False)
     if r.get("curvature_limited"):
         console.print(f"  [yellow]note:[/] curvature cut to keep the screws monotonic: {', '.join(r['curvature_limited'])}",
                       highlight=False)

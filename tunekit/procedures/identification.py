@@ -582,6 +582,136 @@ def fit_twin(model, base_table: dict[str, Any], positions: np.ndarray, frequenci
     return result
 
 
+# -- several units -------------------------------------------------------------------------------
+
+#: the fewest identified units whose scatter a twin's spread is read from
+MIN_POPULATION = 2
+
+
+def _pooled_std(logs: list[np.ndarray]) -> tuple[float, int]:
+    """The pooled standard deviation of groups of values (each group's own mean taken out: one group
+    per screw, resonator or port), and the number of values it rests on; ``(0.0, 0)`` without two
+    values in any group."""
+    squares, dof, count = 0.0, 0, 0
+    for group in logs:
+        group = np.asarray(group, dtype=float)
+        group = group[np.isfinite(group)]
+        if group.size >= 2:
+            squares += float(((group - group.mean()) ** 2).sum())
+            dof += group.size - 1
+            count += group.size
+    return (math.sqrt(squares / dof) if dof else 0.0), count
+
+
+def population_twin(model, base_table: dict[str, Any], units: list[Identification],
+                    settings: IdentifySettings) -> tuple[dict[str, Any], dict[str, Any]]:
+    """One twin of a design from the identifications of several of its units.
+
+    The nominal screw law is the mean over the units of each screw's ``D_k`` and ``Q_k`` (each unit's
+    screw first brought to the common scale of its own-entry rate), Qu the geometric mean per
+    resonator, the fixture and the dispersion slope the mean. The spreads the twin draws units from
+    are the scatter over the identified units, in the twin's own terms (``tunekit.filters.identified``):
+    ``sensitivity_spread`` the std of log own-entry rate per screw, ``crosstalk_spread`` of log of the
+    off-target part's scale (screws with cross-talk), ``curvature_spread`` of log of the own-entry
+    curvature's scale, ``q_spread`` of log Qu per resonator, ``delay_spread_ns`` of the port delay. A
+    spread no unit measures (fewer than two values) keeps its declared value; where z* lies
+    (``offset_spread``) the pokes do not tell, so the recipe's stays.
+
+    Returns:
+        ``(filter table, report)``; the report names each spread, the values it rests on and the units.
+
+    Raises:
+        IdentificationError: fewer than two units, or a screw whose own-entry rate changes sign.
+    """
+    if len(units) < MIN_POPULATION:
+        raise IdentificationError(f"identify: a population twin needs at least {MIN_POPULATION} identified units, got "
+                                  f"{len(units)}; give --journal once per unit")
+    targets = [tuple(int(i) for i in t) for t in model.screw_model.targets]
+    m = len(targets)
+    rows, cols = np.array([t[0] for t in targets]), np.array([t[1] for t in targets])
+    d = np.stack([u.derivatives for u in units])  # (n, m, K, K)
+    q = np.stack([u.curvatures for u in units])
+    own = d[:, np.arange(m), rows, cols]  # (n, m)
+    flipped = [model.screw_names[k] for k in range(m) if not (np.all(own[:, k] > 0) or np.all(own[:, k] < 0))]
+    if flipped:
+        raise IdentificationError(f"identify: the rate of screw(s) {', '.join(flipped)} on their own entry changes sign "
+                                  "between the units; they cannot share one screw law")
+    log_own = np.log(np.abs(own))
+    scale = np.exp(log_own - log_own.mean(axis=0))  # (n, m): each unit's screw against the common scale
+    d_common, q_common = d / scale[:, :, None, None], q / scale[:, :, None, None]
+    d_mean, q_mean = d_common.mean(axis=0), q_common.mean(axis=0)
+
+    off = np.ones(d_mean.shape, dtype=bool)  # (m, K, K): every entry but the screw's own
+    off[np.arange(m), rows, cols] = False
+    off[np.arange(m), cols, rows] = False
+    crosstalk_logs, curvature_logs = [], []
+    for k in range(m):
+        nominal = d_mean[k][off[k]]
+        if np.linalg.norm(nominal) > 1e-3 * abs(d_mean[k, rows[k], cols[k]]):
+            ratios = np.array([float(u[k][off[k]] @ nominal) / float(nominal @ nominal) for u in d_common])
+            crosstalk_logs.append(np.log(ratios[ratios > 0]))
+        bend = q_mean[k, rows[k], cols[k]]
+        if abs(bend) > 1e-9:
+            ratios = q_common[:, k, rows[k], cols[k]] / bend
+            curvature_logs.append(np.log(ratios[ratios > 0]))
+    qu = np.array([[float(v) for v in u.twin["q_unloaded"]] for u in units])  # (n, N)
+    finite_q = np.isfinite(qu).all(axis=0)
+    q_logs = [np.log(qu[:, i]) for i in range(qu.shape[1]) if finite_q[i]]
+    qu_mean = [float(np.exp(np.log(qu[:, i]).mean())) if finite_q[i] else math.inf for i in range(qu.shape[1])]
+    benches = [u.twin.get("bench") or {} for u in units]
+    fixture = None
+    delay_logs: list[np.ndarray] = []
+    if all("cable_delay_ns" in b for b in benches):
+        phase = np.array([b["port_phase_deg"] for b in benches], dtype=float)
+        delay = np.array([b["cable_delay_ns"] for b in benches], dtype=float)
+        fixture = (phase.mean(axis=0).tolist(), delay.mean(axis=0).tolist())
+        delay_logs = [delay[:, 0], delay[:, 1]]  # plain values: their std is the spread, in ns
+    slopes = [u.twin["dispersion_slope"] for u in units if u.twin.get("dispersion_slope") is not None]
+    slope = float(np.mean(slopes)) if slopes else None
+
+    measured = {
+        "sensitivity_spread": _pooled_std([log_own[:, k] for k in range(m)]),
+        "crosstalk_spread": _pooled_std(crosstalk_logs),
+        "curvature_spread": _pooled_std(curvature_logs),
+        "q_spread": _pooled_std(q_logs),
+        "delay_spread_ns": _pooled_std(delay_logs),
+    }
+    declared = {"sensitivity_spread": base_table.get("sensitivity_spread"), **{
+        name: getattr(settings, name) for name in ("crosstalk_spread", "curvature_spread", "q_spread", "delay_spread_ns")}}
+    spreads, sources = {}, {}
+    for name, (value, count) in measured.items():
+        if count >= 2:
+            spreads[name], sources[name] = round(value, 6), f"measured over {count} values of {len(units)} units"
+        else:
+            spreads[name], sources[name] = declared[name], "declared (the units do not measure it)"
+    twin_settings = settings.model_copy(update={k: v for k, v in spreads.items() if k != "sensitivity_spread"
+                                                and v is not None})
+    table = twin_table(base_table, d_mean, q_mean, qu_mean, fixture, slope, twin_settings)
+    if spreads["sensitivity_spread"] is not None:
+        table["sensitivity_spread"] = spreads["sensitivity_spread"]
+    try:
+        _build_filter({"kind": "coupling-matrix", **table})
+    except TunekitError as exc:
+        raise IdentificationError(f"identify: the twin of the {len(units)} units is not a valid filter model: {exc}. "
+                                  "No twin written") from None
+    held = [u.report.get("held_out_s11_rms_error_db") for u in units]
+    report = {
+        "units": len(units), "spreads": spreads, "spread_sources": sources,
+        "per_unit": [{key: u.report.get(key) for key in ("journal", "measurements", "held_out_s11_rms_error_db",
+                                                           "q_unloaded", "cable_delay_ns")} for u in units],
+        "measurements": int(sum(u.report.get("measurements", 0) for u in units)),
+        "held_out_measurements": int(sum(u.report.get("held_out_measurements", 0) for u in units)),
+        "moves": int(sum(u.report.get("moves", 0) for u in units)),
+        "held_out_s11_rms_error_db": max(h for h in held if h is not None),
+        "held_out_s11_max_error_db": max(u.report.get("held_out_s11_max_error_db") or 0.0 for u in units),
+        "fit_s11_rms_error_db": max(u.report.get("fit_s11_rms_error_db") or 0.0 for u in units),
+        "q_unloaded": qu_mean,
+        "port_phase_deg": fixture[0] if fixture else [0.0, 0.0], "cable_delay_ns": fixture[1] if fixture else [0.0, 0.0],
+        "dispersion_slope": slope, "verdict": "explained (every unit)",
+    }
+    return table, report
+
+
 # -- the procedures -------------------------------------------------------------------------------
 
 
@@ -655,10 +785,14 @@ def identify_journal(journal: str | Path, model, base_table: dict[str, Any],
 
 
 def identify(recipe_path: str | Path, out: str | Path, *, bench_path: str | Path | None = None,
-             journal: str | Path | None = None, settings: IdentifySettings | None = None, overrides=(),
-             console=None) -> Identification:
+             journal: str | Path | list[str | Path] | None = None, settings: IdentifySettings | None = None,
+             overrides=(), console=None) -> Identification:
     """``tunekit identify``: identify on a bench (or from a journal) and write the twin recipe ``out`` and
-    ``<out>.json`` (the report). The journal of a bench run goes to ``<out stem>.journal/``."""
+    ``<out>.json`` (the report). The journal of a bench run goes to ``<out stem>.journal/``.
+
+    ``journal`` may name several journals, one per unit of the design: each unit is identified on its
+    own and the twin is their ``population_twin`` (the mean law, and spreads measured over the units).
+    """
     import tomli_w
 
     from tunekit.procedures.apply import load_bench
@@ -675,10 +809,23 @@ def identify(recipe_path: str | Path, out: str | Path, *, bench_path: str | Path
     base_table = dict(recipe.data.get("filter", {}))
     out = Path(out)
     report_path = out.with_suffix(".json")
-    if (bench_path is None) == (journal is None):
+    journals = [] if journal is None else [journal] if isinstance(journal, str | Path) else list(journal)
+    if (bench_path is None) == (not journals):
         raise IdentificationError("identify: give --bench BENCH.toml (poke the unit) or --journal DIR (earlier moves), one of them")
-    if journal is not None:
-        result = identify_journal(journal, model, base_table, settings)
+    if len(journals) > 1:
+        units = []
+        for folder in journals:
+            try:
+                units.append(identify_journal(folder, model, base_table, settings))
+            except IdentificationError as exc:
+                raise type(exc)(f"{exc} (unit of --journal {folder})") from None
+        table, report = population_twin(model, base_table, units, settings)
+        result = Identification(table, report, np.stack([u.rates for u in units]).mean(axis=0),
+                                np.stack([u.curvatures for u in units]).mean(axis=0),
+                                np.stack([u.derivatives for u in units]).mean(axis=0), units[0].centre, units[0].z0)
+        report["journals"] = [str(j) for j in journals]
+    elif journals:
+        result = identify_journal(journals[0], model, base_table, settings)
     else:
         bench = load_bench(bench_path)
         frequencies = model.frequencies_mhz.detach().cpu().double().numpy()
