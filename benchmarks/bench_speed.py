@@ -10,8 +10,9 @@ machine other jobs share (absolute times do not; the load average is printed). O
   reward, info; by this process's CPU time, the two gym variants timed in turns) against a plain numpy solve of the same 6 x 6 system over the sweep's 201 points,
   both ways: ``np.linalg.solve`` point by point (``bench_response.numpy_loop``, the issue's
   reference) and one batched ``np.linalg.solve`` over the 201 points; and the same gym step with the
-  small-batch response path switched off (``tunekit.filters.response.SMALL_BATCH_STATES = 0``,
-  every state on the torch blocks that serve large batches: the implementation before it).
+  small-batch paths switched off (``tunekit.filters.response.SMALL_BATCH_STATES = 0``: the physics
+  on the torch blocks that serve large batches, and the env's books, dB curve and reward terms in
+  torch, not their numpy twins). Then where a step's time goes (``gym_step_parts``).
 - ``cli``: ``tunekit list agent``, ``validate --no-build``, ``schema`` and ``plugins`` against
   ``tunekit --help`` (fresh interpreters, best of ``--repeats``; ``bench_cli._time``), and whether
   each imported torch.
@@ -138,7 +139,7 @@ def section_gym() -> None:
     print("| what | ms (wall) | ms (CPU) | gym step / this (CPU) |")
     print("|---|---:|---:|---:|")
     print(f"| gym step (small-batch path) | {1e3 * wall:.3f} | {1e3 * cpu:.3f} | 1.00 |")
-    print(f"| gym step, small-batch path off (torch blocks, the earlier implementation) | {1e3 * wall_off:.3f} | "
+    print(f"| gym step, small-batch paths off (SMALL_BATCH_STATES = 0: torch everywhere) | {1e3 * wall_off:.3f} | "
           f"{1e3 * cpu_off:.3f} | {cpu / cpu_off:.2f} |")
     print(f"| numpy solve point by point, 201 x np.linalg.solve(6 x 6) | {1e3 * wall_loop:.3f} | "
           f"{1e3 * cpu_loop:.3f} | {cpu / cpu_loop:.2f} |")
@@ -147,6 +148,67 @@ def section_gym() -> None:
     print(f"gym steps/s by CPU time: {1 / cpu:,.0f} (small-batch path), {1 / cpu_off:,.0f} (off); the two gym rows "
           "were timed in turns, best of 8 rounds of 150 steps")
     print()
+    gym_step_parts(env, cpu)
+
+
+def gym_step_parts(env, step_cpu: float) -> None:
+    """Where one small-batch gym step's CPU time goes: its parts timed alone on the env's state."""
+    from tunekit.env.tuning_env import _MeasuredSweep
+    from tunekit.filters.response import response, small_batches
+    from tunekit.rewards.base import Transition
+
+    core = env.unwrapped.core
+    model, units, screws = core.filter, core.units, core.screws.clone()
+    with small_batches():
+        matrix = model.matrix(screws, units)
+        raw = model.measure(screws, units)
+
+        def fresh():
+            return _MeasuredSweep(raw.frequencies_mhz, raw.s11, raw.s21, raw.s22)
+
+        sweep, worst, margin = core._measure(screws, units)
+        hits = torch.zeros_like(screws, dtype=torch.bool)
+
+        def transition(after):
+            return Transition(before=core._sweep, after=after, spec=core.spec, screws_before=screws, screws_after=screws,
+                              limit_hits=hits, success=margin >= 0, actions=screws, passband_index=core._passband_index,
+                              worst_return_loss_before_db=worst, worst_return_loss_after_db=worst)
+
+        terms = {name: term for name, (_, term) in core.rewards.items()}
+        parts = {
+            "filter.measure (coupling matrix, response, finiteness checks)": lambda: model.measure(screws, units),
+            "  of it: response(), the numpy twin of the fast path": lambda: response(matrix, model.lam, model.loss),
+            "dB curve of the new sweep (once, for the spec, rewards and info)": lambda: fresh().s11_db(),
+            **{f"reward term {name} (the new sweep's share)": (lambda term: lambda: term(transition(fresh())))(term)
+               for name, term in terms.items()},
+            "policy features (observation)": lambda: core.observation(sweep, screws),
+        }
+        rows = {label: _cpu_per_call(fn) for label, fn in parts.items()}
+    print("## where a gym step goes (small-batch path; each part timed alone, CPU time per call, best of 7 x 100 calls)")
+    print("| part | ms (CPU) | share of the step |")
+    print("|---|---:|---:|")
+    top_level = 0.0
+    for label, seconds in rows.items():
+        if not label.startswith("  "):
+            top_level += seconds
+        print(f"| {label} | {1e3 * seconds:.3f} | {seconds / step_cpu:.0%} |")
+    rest = step_cpu - top_level
+    print(f"| the rest (actions, screws, episode books, gymnasium wrappers, numpy conversion) | {1e3 * rest:.3f} | "
+          f"{rest / step_cpu:.0%} |")
+    print("(timed alone the parts run warmer than inside a step: the rest row also holds the difference)")
+    print()
+
+
+def _cpu_per_call(fn, calls: int = 100, rounds: int = 7) -> float:
+    """CPU seconds per ``fn()`` call, the best of ``rounds`` runs of ``calls`` calls."""
+    fn()
+    best = float("inf")
+    for _ in range(rounds):
+        start = time.process_time()
+        for _ in range(calls):
+            fn()
+        best = min(best, (time.process_time() - start) / calls)
+    return best
 
 
 def _cpu_best(fn, repeats: int = 20) -> float:

@@ -20,7 +20,9 @@ from tunekit.env.tuning_env import _MeasuredSweep
 from tunekit.filters.coupling_matrix import CouplingMatrixFilter
 from tunekit.filters.response import small_batches
 from tunekit.rewards import Direction
+from tunekit.rewards import Goal, Limit
 from tunekit.rewards import direction as direction_module
+from tunekit.rewards import terms as terms_module
 from tunekit.rewards.base import Transition
 
 PCA_SMALL = {"n_components": 8, "num_samples": 300}
@@ -34,6 +36,11 @@ CONFIGS = {
     "units": dict(preset="paper-4", randomize_units=True, max_steps=25, observation_params=PCA_SMALL,
                   rewards={"goal": {}, "direction": {"core": "window", "variant": "projection"}}),
     "float64": dict(preset="easy-2", filter_params={"dtype": "float64"}, max_steps=30, observation_params=PCA_SMALL),
+    "rejection": dict(preset="folded-4-2", max_steps=40, observation_params=PCA_SMALL),
+    "bench": dict(preset="easy-2", filter_params={"bench": {"noise_db": 0.3, "backlash": 0.02}}, max_steps=40,
+                  observation_params=PCA_SMALL),
+    "spreads": dict(preset="paper-4", filter_params={"q_spread": 0.1, "delay_spread_ns": 0.05}, randomize_units=True,
+                    max_steps=40, observation_params=PCA_SMALL),
 }
 
 
@@ -41,6 +48,7 @@ def _twins_off(monkeypatch):
     """Every numpy twin off except the physics': the torch bookkeeping and reward code on the same sweeps."""
     monkeypatch.setattr(env_module, "small_batch_numpy", lambda n, device: False)
     monkeypatch.setattr(direction_module, "small_batch_numpy", lambda n, device: False)
+    monkeypatch.setattr(terms_module, "small_batch_numpy", lambda n, device: False)
 
 
 def _copy(value):
@@ -192,6 +200,21 @@ def test_the_direction_twin_scores_bit_for_bit(preset, dtype):
                     assert a.dtype == b.dtype and torch.equal(a, b), (variant, core, clip)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_the_goal_and_limit_twins_are_bit_for_bit(dtype):
+    for m in (1, 2, 3, 5, 7, 12):
+        hits = torch.rand(6, m, generator=torch.Generator().manual_seed(m)) < 0.5
+        transition = Transition(before=None, after=None, spec=None, screws_before=None,
+                                screws_after=torch.zeros(6, m, dtype=dtype), limit_hits=hits,
+                                success=hits[:, 0], actions=None, passband_index=torch.zeros(1),
+                                worst_return_loss_before_db=torch.zeros(6), worst_return_loss_after_db=torch.zeros(6))
+        for term in (Goal(), Goal(target=0.7, penalty=-0.13), Limit(), Limit(penalty=-0.37)):
+            reference = term(transition)
+            with small_batches():
+                fast = term(transition)
+            assert fast.dtype == reference.dtype == dtype and torch.equal(fast, reference), (m, term)
+
+
 def test_the_db_curve_twin_is_bit_for_bit():
     model = CouplingMatrixFilter(preset="chebyshev-8")
     units = model.units(torch.arange(8))
@@ -246,3 +269,25 @@ def test_a_batched_env_keeps_its_torch_path_outside_small_batches():
     with small_batches():
         env.step(torch.zeros(2, 2))
     assert calls == [1]
+
+
+def test_a_tuning_env_subclass_with_its_own_step_is_stepped_through_it():
+    class Counting(TuningEnv):
+        calls = 0
+
+        def step(self, actions):
+            Counting.calls += 1
+            return super().step(actions)
+
+    kwargs = dict(preset="easy-2", observation_params=PCA_SMALL)
+    reference = TuningGymEnv(**kwargs)
+    core = reference.core
+    env = TuningGymEnv(env=Counting(core.filter, core.observation, core.rewards, core.settings, auto_reset=False))
+    for gym_env in (reference, env):
+        gym_env.reset(seed=4)
+    for action in np.random.default_rng(0).uniform(-1, 1, size=(30, 2)).astype(np.float32):
+        expected, got = reference.step(action), env.step(action)
+        _assert_same(list(got), list(expected), "subclass")
+        if expected[2] or expected[3]:
+            reference.reset(), env.reset()
+    assert Counting.calls == 30

@@ -24,7 +24,11 @@ time limit, which ``gym.make`` applies on top).
 With at most ``tunekit.filters.response.SMALL_BATCH_STATES`` (32) units on the CPU, both step their
 physics through the numpy twin of the fast response path (``small_batches``), which agrees with the
 batched torch path of ``TuningEnv`` to float tolerance; ``tunekit run`` keeps the torch path, so
-seeded runs keep their bits.
+seeded runs keep their bits. Inside the same block the env's books (``TuningEnv._advance_numpy``),
+the dB curve and the goal, limit and direction rewards run numpy twins that give the torch code's
+bits exactly, and ``TuningGymEnv.step`` skips what it does not return (the rsl-rl log, episode
+statistics, the other observation groups: ``TuningEnv._step_lean``): a single-env step is made of
+per-operation overheads (``benchmarks/bench_speed.py --only gym`` shows where its time goes).
 
 Observation: the ``policy`` features (``Box(-inf, inf, (dim,), float32)``); action:
 ``Box(-1, 1, (m,), float32)``. The measured curve and spec margin are in ``info``
@@ -130,6 +134,8 @@ class TuningGymEnv(gymnasium.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, (dim,), np.float32)
         self._started = False
         self._small = self.core.num_envs <= SMALL_BATCH_STATES  # the physics' numpy path (filters.response)
+        # the lean step is TuningEnv.step less its log and extras; a subclass with its own step keeps it
+        self._lean = type(self.core).step is TuningEnv.step
 
     def _info(self, obs) -> dict[str, Any]:
         return {"s11_db": _numpy(obs["s11_db"][0]), "margin_db": float(obs["margin_db"][0])}
@@ -144,20 +150,38 @@ class TuningGymEnv(gymnasium.Env):
         return _numpy(obs["policy"][0]), self._info(obs)
 
     def step(self, action):
-        a = torch.as_tensor(np.asarray(action, dtype=np.float32).reshape(1, -1))
+        a = torch.from_numpy(np.array(action, dtype=np.float32).reshape(1, -1))
+        core = self.core
+        if not self._lean:
+            return self._step_full(a)
+        # ``TuningEnv.step`` less what this env does not return (log, episode statistics, the other
+        # observation groups): the same state, features, reward and flags (tests/env/test_gym_speed_path.py)
+        with small_batches(self._small):
+            policy, moved = core._step_lean(a)
+        if policy.dtype != torch.float32 or moved.reward.dtype != torch.float32 or policy.device.type != "cpu":
+            policy, reward = _numpy(policy), float(moved.reward.to(torch.float32)[0])
+            s11_db, margin = _numpy(moved.sweep.s11_db()[0]).copy(), float(moved.margin.to(torch.float32)[0])
+        else:
+            reward, margin = float(moved.reward.numpy()[0]), float(moved.margin.to(torch.float32).numpy()[0])
+            s11_db = moved.sweep.s11_db()[0].to(torch.float32).numpy().copy()
+            policy = policy.numpy()
+        info = {
+            "s11_db": s11_db, "margin_db": margin, "limit_hits": int(moved.hit_count.cpu().numpy()[0]),
+            "episode_invalid_actions": int(core.episode_invalid_actions.cpu().numpy()[0]),
+            "episode_steps": int(core.episode_steps.cpu().numpy()[0]),
+        }
+        return policy[0], reward, bool(moved.success.cpu().numpy()[0]), bool(moved.time_out.cpu().numpy()[0]), info
+
+    def _step_full(self, a: torch.Tensor):
+        """``step`` through the wrapped env's own ``step`` (a ``TuningEnv`` subclass that overrides it)."""
         with small_batches(self._small):
             obs, reward, done, extras = self.core.step(a)
         info = self._info(obs)
         info["limit_hits"] = int(extras["limit_hits"][0].sum())
         info["episode_invalid_actions"] = int(self.core.episode_invalid_actions[0])
         info["episode_steps"] = int(self.core.episode_steps[0])
-        return (
-            _numpy(obs["policy"][0]),
-            float(reward[0]),
-            bool(extras["terminated"][0]),
-            bool(extras["time_outs"][0]),
-            info,
-        )
+        return (_numpy(obs["policy"][0]), float(reward[0]), bool(extras["terminated"][0]), bool(extras["time_outs"][0]),
+                info)
 
     def oracle_steps(self) -> int | None:
         """Moves a tuner that knows the tuned screws needs from this episode's start (None if unknown)."""

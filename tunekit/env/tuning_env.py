@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
+import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
@@ -19,6 +20,7 @@ from tunekit.filters import bench
 from tunekit.errors import TunekitError
 from tunekit.settings import EnvSettings
 from tunekit.filters.base import FilterModel, Sweep
+from tunekit.filters.response import small_batch_numpy
 from tunekit.observations.base import Observation
 from tunekit.rewards.base import RewardTerm, Transition, passband_index, worst_return_loss_db
 
@@ -32,8 +34,18 @@ class _MeasuredSweep(Sweep):
         cached = self.__dict__.get("_s11_db")
         if cached is None:
             # 10 log10 |s|^2 equals base.db's 20 log10 |s| (same -300 dB floor) without the square root.
-            power = self.s11.real.square() + self.s11.imag.square()
-            cached = self.__dict__["_s11_db"] = 10.0 * torch.log10(power.clamp_min(1e-30))
+            s11 = self.s11
+            if (small_batch_numpy(s11.shape[0], s11.device) and not s11.requires_grad and s11.is_contiguous()
+                    and not s11.is_conj()):
+                # the same bits: numpy squares, adds and clamps as torch does; the log10 stays torch's
+                s = s11.numpy()
+                power = s.real * s.real
+                power += s.imag * s.imag
+                cached = 10.0 * torch.log10(torch.from_numpy(np.maximum(power, 1e-30, out=power)))
+            else:
+                power = s11.real.square() + s11.imag.square()
+                cached = 10.0 * torch.log10(power.clamp_min(1e-30))
+            self.__dict__["_s11_db"] = cached
         return cached
 
     @classmethod
@@ -57,6 +69,22 @@ class _MeasuredSweep(Sweep):
             for key, (value, stale) in self.__dict__.get("_row_cache", {}).items()
         }
         return out
+
+
+class _Moved(NamedTuple):
+    """What ``TuningEnv._advance`` computed for one move of every env (``(n,)`` unless noted)."""
+
+    sweep: _MeasuredSweep
+    worst: torch.Tensor
+    margin: torch.Tensor
+    reward: torch.Tensor  # the env's dtype
+    terms: list[torch.Tensor]  # each reward term's weighted share, in ``rewards`` order
+    success: torch.Tensor
+    time_out: torch.Tensor
+    done: torch.Tensor
+    hits: torch.Tensor  # (n, m)
+    hit_count: torch.Tensor
+    invalid: torch.Tensor
 
 
 def _same_device(a: torch.device, b: torch.device) -> bool:
@@ -182,9 +210,12 @@ class TuningEnv(VecEnv):
         n, m, dev, dtype = self.num_envs, self.num_actions, self.device, self.dtype
         self.screw_low = filter_model.screw_low.to(dev, dtype)
         self.screw_high = filter_model.screw_high.to(dev, dtype)
+        if dev.type == "cpu":
+            self._screw_low_numpy, self._screw_high_numpy = self.screw_low.numpy(), self.screw_high.numpy()
         self.env_ids = self.first_env_id + torch.arange(n, device=dev, dtype=torch.int64)
         self.episode_count = torch.zeros(n, device=dev, dtype=torch.int64)
         self._passband_index = passband_index(self.spec, filter_model.frequencies_mhz.to(dev))
+        self._passband_numpy = self._passband_index.cpu().numpy()
         self._fast_margin = self.spec.insertion_loss_db is None and not self.spec.rejection
 
         if unit_seeds is not None:
@@ -262,7 +293,11 @@ class TuningEnv(VecEnv):
             raw = self.filter.measure(bench.electrical_positions(state, self.bench), units)
             raw = bench.measured_sweep(raw, state, self.bench, self._bench_keys(index, state["measurements"]))
         sweep = _MeasuredSweep.of(raw)
-        worst = worst_return_loss_db(sweep.s11_db(), self._passband_index)
+        s11_db = sweep.s11_db()
+        if self._fast_margin and small_batch_numpy(s11_db.shape[0], s11_db.device) and not s11_db.requires_grad:
+            worst_np = -s11_db.numpy()[:, self._passband_numpy].max(axis=1)  # worst_return_loss_db, in numpy
+            return sweep, torch.from_numpy(worst_np), torch.from_numpy(worst_np - self.spec.return_loss_db)
+        worst = worst_return_loss_db(s11_db, self._passband_index)
         margin = worst - self.spec.return_loss_db if self._fast_margin else self.spec.margin_db(sweep)
         return sweep, worst, margin
 
@@ -324,6 +359,8 @@ class TuningEnv(VecEnv):
         return TensorDict(groups, batch_size=[sweep.num_units], device=self.device)
 
     def get_observations(self) -> TensorDict:
+        if self._obs is None:  # after ``_step_lean``: built on demand
+            self._obs = self._observe(*self._obs_pending)
         return self._obs
 
     # -- VecEnv ---------------------------------------------------------------------------------
@@ -365,6 +402,43 @@ class TuningEnv(VecEnv):
         Returns:
             observations (TensorDict), rewards ``(n,)``, dones ``(n,)`` bool, extras (see the class).
         """
+        moved = self._advance(actions)
+        sweep, margin, success, hit_count, invalid = moved.sweep, moved.margin, moved.success, moved.hit_count, moved.invalid
+        obs = self._observe(sweep, margin, self.screws - self.start_screws)
+        log: dict[str, torch.Tensor] = {f"step/reward/{name}": r.mean() for name, r in zip(self.rewards, moved.terms)}
+        log["step/env/success"] = success.to(OBS_DTYPE).mean()
+        log["step/env/limit_hits"] = hit_count.to(OBS_DTYPE).mean()
+        log["step/env/invalid_actions"] = invalid.to(OBS_DTYPE).mean()
+        log["step/env/worst_return_loss_db"] = moved.worst.to(OBS_DTYPE).mean()
+        index = moved.done.nonzero().squeeze(1)  # the step's one host sync
+        episode: dict[str, torch.Tensor] = {}
+        if index.numel() > 0:
+            episode = {key: value.index_select(0, index) for key, value in self.episode_stats().items()}
+        extras = {
+            "time_outs": moved.time_out, "terminated": success, "limit_hits": moved.hits,
+            "final_observation": obs, "log": log, "episode": {**episode, **log}, "episode_env_ids": index,
+        }
+
+        if self.auto_reset:
+            if index.numel() > 0:
+                self._reset_rows(index)
+                obs = obs.clone()
+                obs[index] = self._observe(
+                    self._sweep[index], self._margin[index], torch.zeros_like(self.screws[index])
+                )
+        else:
+            self.finished = self.finished | moved.done
+        self._obs = obs
+        return obs, moved.reward.to(OBS_DTYPE), moved.done, extras
+
+    def _advance(self, actions: torch.Tensor) -> "_Moved":
+        """The move of ``step``: the screws, the sweep, the reward terms and the episode counters.
+
+        ``step`` builds its observation, log and extras (and the auto-resets) from what this returns;
+        ``tunekit.env.gym.TuningGymEnv`` reads only the few it returns itself (``_step_lean``).
+        """
+        if self.bench is None and small_batch_numpy(self.num_envs, self.device):
+            return self._advance_numpy(actions)
         a, invalid = self._valid_actions(actions)
         active = ~self.finished
         if not self.auto_reset:
@@ -388,7 +462,6 @@ class TuningEnv(VecEnv):
             worst_return_loss_before_db=self._worst, worst_return_loss_after_db=worst,
         )
         reward = torch.zeros(self.num_envs, device=self.device, dtype=self.dtype)
-        log: dict[str, torch.Tensor] = {}
         terms = []
         for name, (weight, term) in self.rewards.items():
             r = weight * term(transition)
@@ -396,7 +469,6 @@ class TuningEnv(VecEnv):
                 r = r * active
             terms.append(r)
             reward = reward + r
-            log[f"step/reward/{name}"] = r.mean()
         if not self.auto_reset:
             success = success & active
             hits = hits & active[:, None]
@@ -413,32 +485,90 @@ class TuningEnv(VecEnv):
         self.episode_invalid_actions = self.episode_invalid_actions + invalid
         self.succeeded = self.succeeded | success
         self.screws, self._sweep, self._worst, self._margin = z_new, sweep, worst, margin
+        return _Moved(sweep, worst, margin, reward, terms, success, time_out, done, hits, hit_count, invalid)
 
-        obs = self._observe(sweep, margin, z_new - self.start_screws)
-        log["step/env/success"] = success.to(OBS_DTYPE).mean()
-        log["step/env/limit_hits"] = hit_count.to(OBS_DTYPE).mean()
-        log["step/env/invalid_actions"] = invalid.to(OBS_DTYPE).mean()
-        log["step/env/worst_return_loss_db"] = worst.to(OBS_DTYPE).mean()
-        index = done.nonzero().squeeze(1)  # the step's one host sync
-        episode: dict[str, torch.Tensor] = {}
-        if index.numel() > 0:
-            episode = {key: value.index_select(0, index) for key, value in self.episode_stats().items()}
-        extras = {
-            "time_outs": time_out, "terminated": success, "limit_hits": hits,
-            "final_observation": obs, "log": log, "episode": {**episode, **log}, "episode_env_ids": index,
-        }
-
-        if self.auto_reset:
-            if index.numel() > 0:
-                self._reset_rows(index)
-                obs = obs.clone()
-                obs[index] = self._observe(
-                    self._sweep[index], self._margin[index], torch.zeros_like(z_new[index])
-                )
+    def _advance_numpy(self, actions: torch.Tensor) -> "_Moved":
+        """``_advance`` for a few CPU envs without a bench, its bookkeeping in numpy on the state
+        tensors' memory (``tunekit.filters.response.small_batch_numpy``: a single-env step is made of
+        per-operation overheads). The same operations in the same order and dtypes, so the same
+        bits: + - * and comparisons round alike in numpy and torch, a Python scalar meets the arrays
+        in their dtype in both, and the reward terms still see torch tensors (views of these arrays).
+        """
+        actions = torch.as_tensor(actions)
+        if tuple(actions.shape) != (self.num_envs, self.num_actions):
+            self._valid_actions(actions)  # raises, naming the shapes
+        a = actions.detach().to(self.device, self.dtype).numpy()
+        bad = ~((a >= -1.0) & (a <= 1.0))  # NaN compares false
+        if self.invalid_actions == "reject":
+            if bad.any():
+                self._valid_actions(actions)  # raises, naming the first bad entry
+            invalid = np.zeros(self.num_envs, dtype=np.int64)
         else:
-            self.finished = self.finished | done
-        self._obs = obs
-        return obs, reward.to(OBS_DTYPE), done, extras
+            if bad.any():  # else every entry is in [-1, 1] already, and nan_to_num and clamp keep it
+                a = np.nan_to_num(a, nan=0.0)
+                a = np.minimum(np.maximum(a, -1.0, out=a), 1.0, out=a)
+            invalid = bad.sum(axis=1)
+        active = ~self.finished.numpy()
+        if not self.auto_reset:
+            a = a * active[:, None]
+            invalid = invalid * active
+        z = self.screws.numpy()
+        proposed = z + a * self.step_size
+        hits = (proposed < self._screw_low_numpy) | (proposed > self._screw_high_numpy)
+        z_new = np.where(hits, z, proposed)
+        z_t, z_new_t = self.screws, torch.from_numpy(z_new)
+        sweep, worst, margin = self._measure(z_new_t, self.units)
+        success = margin.numpy() >= self.success_margin_db
+        transition = Transition(
+            before=self._sweep, after=sweep, spec=self.spec, screws_before=z_t, screws_after=z_new_t,
+            limit_hits=torch.from_numpy(hits), success=torch.from_numpy(success), actions=torch.from_numpy(a),
+            passband_index=self._passband_index, worst_return_loss_before_db=self._worst, worst_return_loss_after_db=worst,
+        )
+        reward = np.zeros(self.num_envs, dtype=z.dtype)
+        terms = []
+        for name, (weight, term) in self.rewards.items():
+            r = term(transition)
+            if r.dtype == z_t.dtype and r.device.type == "cpu" and not r.requires_grad:
+                r = weight * r.numpy()
+            else:  # an unusual term: its weighting as torch does it
+                r = (weight * r).detach().cpu().numpy()
+            if not self.auto_reset:
+                r = r * active
+            terms.append(r)
+            reward = reward + r
+        if not self.auto_reset:
+            success = success & active
+            hits = hits & active[:, None]
+            reward = reward * active
+        length = self.episode_length_buf.numpy() + active
+        self.episode_length_buf = torch.from_numpy(length)
+        self.episode_steps = torch.from_numpy(self.episode_steps.numpy() + active)
+        time_out = (length >= self.max_episode_length) & ~success & active
+        done = success | time_out
+        hit_count = hits.sum(axis=1)
+        self.episode_return = torch.from_numpy(self.episode_return.numpy() + reward)
+        if terms:
+            self.episode_terms = torch.from_numpy(self.episode_terms.numpy() + np.stack(terms, axis=1))
+        self.episode_limit_hits = torch.from_numpy(self.episode_limit_hits.numpy() + hit_count)
+        self.episode_invalid_actions = torch.from_numpy(self.episode_invalid_actions.numpy() + invalid)
+        self.succeeded = torch.from_numpy(self.succeeded.numpy() | success)
+        self.screws, self._sweep, self._worst, self._margin = z_new_t, sweep, worst, margin
+        as_torch = torch.from_numpy
+        return _Moved(sweep, worst, margin, as_torch(reward), [as_torch(r) for r in terms], as_torch(success),
+                      as_torch(time_out), as_torch(done), as_torch(hits), as_torch(hit_count), as_torch(invalid))
+
+    def _step_lean(self, actions: torch.Tensor) -> tuple[torch.Tensor, "_Moved"]:
+        """``step`` for a caller that needs only the policy features and ``_advance``'s results
+        (the gymnasium single env, ``auto_reset = False``): no log, no episode statistics, and the
+        observation groups (``get_observations``) built only when asked for."""
+        if self.auto_reset:
+            raise RuntimeError("_step_lean needs auto_reset = False (it resets nothing)")
+        moved = self._advance(actions)
+        self.finished = self.finished | moved.done
+        moves = self.screws - self.start_screws
+        self._obs = None
+        self._obs_pending = (moved.sweep, moved.margin, moves)
+        return self.observation(moved.sweep, moves).to(OBS_DTYPE), moved
 
     def episode_stats(self) -> dict[str, torch.Tensor]:
         """Per-env ``(n,)`` statistics of the current (or just finished) episode."""
@@ -533,7 +663,7 @@ class TuningEnv(VecEnv):
             **{name: getattr(self, name).detach().cpu().clone() for name in self._STATE_TENSORS},
             "sweep": {k: None if v is None else v.detach().cpu().clone()
                       for k, v in (("s11", sweep.s11), ("s21", sweep.s21), ("s22", sweep.s22), ("s11_db", sweep.s11_db()))},
-            "obs": self._obs.cpu().clone(),
+            "obs": self.get_observations().cpu().clone(),
             "seed": self.seed,
             "bench": None if self.bench_state is None else self.bench_state.cpu().clone().to_dict(),
         }

@@ -40,6 +40,7 @@ import contextvars
 import math
 from typing import Literal, NamedTuple
 
+import numpy as np
 import torch
 
 Method = Literal["auto", "fast", "direct"]
@@ -57,6 +58,14 @@ _FAST_BLOCK_ENTRIES = 1 << 17
 # sampled in chunks gets the same bits whatever the size of its last chunk, a seeded run its pinned ones.
 SMALL_BATCH_STATES = 32
 _small_batches: contextvars.ContextVar[bool] = contextvars.ContextVar("tunekit_small_batches", default=False)
+
+
+def small_batch_numpy(num_states: int, device: torch.device) -> bool:
+    """True where a computation over ``num_states`` states on ``device`` takes its numpy twin: inside
+    ``small_batches()``, on the CPU, at most ``SMALL_BATCH_STATES`` states (read at call time, so a
+    benchmark may set it to 0). The physics' twin agrees to float tolerance; the twins elsewhere
+    (``tunekit.rewards.direction``, ``tunekit.env.tuning_env``) are bit for bit."""
+    return _small_batches.get() and num_states <= SMALL_BATCH_STATES and device.type == "cpu"
 
 
 @contextlib.contextmanager
@@ -120,6 +129,14 @@ def response(
     Returns:
         ``SParameters`` of complex ``(..., P)`` tensors.
     """
+    if (
+        non_resonating is None and coupling_scale is None and method in ("auto", "fast") and matrix.ndim == 3
+        and _small_batches.get() and matrix.shape[0] <= SMALL_BATCH_STATES and matrix.device.type == "cpu"
+        and isinstance(loss, float) and isinstance(lam, torch.Tensor) and lam.dtype == matrix.dtype
+        and lam.ndim == 1 and lam.device.type == "cpu" and matrix.shape[-1] == matrix.shape[-2] >= 3
+        and matrix.dtype in (torch.float32, torch.float64) and not (matrix.requires_grad and torch.is_grad_enabled())
+    ):  # a few states of a plain model in a single-env step: straight to the numpy twin, as below would go
+        return SParameters(*_fast_block_numpy(matrix, lam, loss))
     if matrix.ndim < 2 or matrix.shape[-1] != matrix.shape[-2] or matrix.shape[-1] < 3:
         raise ValueError(f"coupling matrix must be (..., N+2, N+2) with N >= 1, got {tuple(matrix.shape)}")
     if matrix.is_complex():
@@ -275,32 +292,36 @@ def _fast_block(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
     return s11, s21, s22
 
 
-def _fast_block_numpy(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
+def _fast_block_numpy(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor | float):
     """``_fast_block`` in numpy, in the input's dtype, for a few CPU states without autograd.
 
     The same formulas step for step (see ``_fast_block``; ``tests/filters/test_response.py`` holds
     the two to float tolerance); the eigenvector signs numpy picks do not matter, every term is even
-    in each mode's ``s_k``, ``l_k``.
+    in each mode's ``s_k``, ``l_k``. ``loss`` may be a float (every state's, as ``response`` takes it).
     """
-    import numpy as np
-
     m = matrix.detach().numpy()
     lam_np = lam.detach().numpy()
-    g_np = loss.detach().numpy()
     dtype = m.dtype
-    eps = float(np.finfo(dtype).eps)
+    n, size = m.shape[0], m.shape[1]
+    order = size - 2
+    eps, threshold, tiny, off = _numpy_constants(dtype, order)
+    if isinstance(loss, float):
+        g_np = np.full(n, loss, dtype=dtype)  # torch.as_tensor(loss, dtype) rounds alike
+        lossless = not loss > 0
+    else:
+        g_np = loss.detach().numpy()
+        lossless = not bool((g_np > 0).all())
     mu, vectors = np.linalg.eigh(m[:, 1:-1, 1:-1])  # (n, N), (n, N, N)
     u = m[:, [0, -1], 1:-1] @ vectors  # (n, 2, N)
     s, l = u[:, 0], u[:, 1]
     a, b, c = m[:, 0, 0, None], m[:, -1, -1, None], m[:, 0, -1, None]
-    n, order = mu.shape
     num_points = lam_np.shape[0]
     gap = mu[:, None, :] - mu[:, :, None]
     scale = np.maximum(np.abs(mu).max(axis=1, keepdims=True), 1.0)
-    off = ~np.eye(order, dtype=bool)
-    repeated = ((np.abs(gap) < dtype.type(eps ** (1 / 3)) * scale[:, :, None]) & off).any(axis=(1, 2))
+    repeated = ((np.abs(gap) < threshold * scale[:, :, None]) & off).any(axis=(1, 2))
     safe_gap = np.where(off, gap, dtype.type(1.0))
-    if order > 1:
+    any_repeated = order > 1 and bool(repeated.any())
+    if any_repeated:
         safe_gap = np.where(repeated[:, None, None], dtype.type(1.0), safe_gap)
     cross = (s[:, :, None] * l[:, None, :] - l[:, :, None] * s[:, None, :]) ** 2
     rho = (cross / safe_gap).sum(axis=2)
@@ -312,8 +333,8 @@ def _fast_block_numpy(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tenso
     rows[:, 3, order] = (a * b - 1.0 - c * c)[:, 0]
     rows[:, 4, :order], rows[:, 4, order] = s * s + l * l, -(a + b)[:, 0]
     x = mu[:, :, None] + lam_np[None, None, :]
-    if not bool((g_np > 0).all()):
-        x = np.where(x == 0, dtype.type(eps * eps), x)
+    if lossless:
+        x = np.where(x == 0, tiny, x)
     g = g_np[:, None, None]
     inv = 1.0 / (g * g + x * x)
     terms = np.zeros((n, order + 2, 2 * num_points), dtype=dtype)
@@ -327,17 +348,36 @@ def _fast_block_numpy(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tenso
     di = re[:, 4] + im[:, 3]
     k = 2.0 / (dr * dr + di * di)
     kr, ki = dr * k, di * k
-    out = np.empty((3, n, num_points), dtype=np.complex128 if dtype == np.float64 else np.complex64)
-    for target, row, plus_one in zip(out, (2, 1, 0), (1.0, 0.0, 1.0)):
-        zr, zi = re[:, row], im[:, row]
-        target.real = zr * ki - zi * kr + plus_one
-        target.imag = zr * kr + zi * ki
-    s11, s21, s22 = (torch.from_numpy(t) for t in out)
-    if order > 1 and bool(repeated.any()):
+    # S11, S21, S22 from Z_LL, Z_SL, Z_SS (rows 2, 1, 0) at once, written as (re, im) pairs of one
+    # (3, n, P) complex array: real = zr ki - zi kr (+ 1 for the reflections), imag = zr kr + zi ki
+    zr, zi = re[:, 2::-1].swapaxes(0, 1), im[:, 2::-1].swapaxes(0, 1)  # (3, n, P)
+    pairs = np.empty((3, n, num_points, 2), dtype=dtype)
+    real = np.subtract(zr * ki, zi * kr, out=pairs[..., 0])
+    real += _PLUS_ONE[dtype]
+    np.add(zr * kr, zi * ki, out=pairs[..., 1])
+    s11, s21, s22 = torch.from_numpy(pairs.view(np.complex128 if dtype == np.float64 else np.complex64)[..., 0]).unbind(0)
+    if any_repeated:
         idx = torch.from_numpy(np.flatnonzero(repeated))
-        d11, d21, d22 = _direct(matrix[idx], lam, loss[idx])
+        loss_t = torch.full((n,), loss, dtype=matrix.dtype) if isinstance(loss, float) else loss
+        d11, d21, d22 = _direct(matrix[idx], lam, loss_t[idx])
         s11, s21, s22 = (t.index_put((idx,), d) for t, d in ((s11, d11), (s21, d21), (s22, d22)))
     return s11, s21, s22
+
+
+_PLUS_ONE = {np.dtype(t): np.array([1.0, 0.0, 1.0], dtype=t)[:, None, None] for t in (np.float32, np.float64)}
+_NUMPY_CONSTANTS: dict = {}
+
+
+def _numpy_constants(dtype: np.dtype, order: int):
+    """``eps``, the repeated-eigenvalue threshold ``eps^(1/3)``, ``eps^2`` and the ``(N, N)`` off-diagonal mask."""
+    key = (dtype, order)
+    entry = _NUMPY_CONSTANTS.get(key)
+    if entry is None:
+        eps = float(np.finfo(dtype).eps)
+        off = ~np.eye(order, dtype=bool)
+        off.flags.writeable = False
+        entry = _NUMPY_CONSTANTS[key] = (eps, dtype.type(eps ** (1 / 3)), dtype.type(eps * eps), off)
+    return entry
 
 
 def _eig(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):

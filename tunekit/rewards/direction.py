@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import FilterModel
+from tunekit.filters.response import small_batch_numpy
 from tunekit.observations.window import Window, resolve_window
 from tunekit.registry import validate_params
 from tunekit.rewards.base import RewardTerm, Transition, cached_rows
@@ -100,6 +102,7 @@ class Direction(RewardTerm):
             u = torch.linspace(0.0, 1.0, self.num_points, device=frequencies_mhz.device, dtype=frequencies_mhz.dtype)
             self._u = u
             self._grid = torch.arange(self._window.num_points, device=frequencies_mhz.device)
+            self._numpy_cache = {}
         return self._window
 
     def points(self, s11_db: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -124,9 +127,19 @@ class Direction(RewardTerm):
         q = c1 + (c2 - c1) * u
         return q, _interp(fw, y, q, self._uniform)
 
+    def _stacked_points(self, s11_db: torch.Tensor) -> torch.Tensor:
+        """``(n, N, 2)`` the resampled core's frequencies and dB (``points``), what the row cache holds."""
+        if small_batch_numpy(s11_db.shape[0], s11_db.device) and not s11_db.requires_grad:
+            return torch.from_numpy(np.stack(self._points_numpy(s11_db.numpy()), axis=-1))
+        return torch.stack(self.points(s11_db), dim=-1)
+
     def _cached_points(self, sweep) -> tuple[torch.Tensor, torch.Tensor]:
-        key = f"direction/{self.core}/{self.core_depth}/{self.num_points}/{self._window.start_mhz}/{self._window.stop_mhz}"
-        stacked = cached_rows(sweep, key, lambda s11_db: torch.stack(self.points(s11_db), dim=-1))
+        key = self.__dict__.get("_cache_key")
+        if key is None or key[0] is not self._window:
+            key = self._cache_key = (self._window, f"direction/{self.core}/{self.core_depth}/{self.num_points}/"
+                                                   f"{self._window.start_mhz}/{self._window.stop_mhz}")
+        key = key[1]
+        stacked = cached_rows(sweep, key, self._stacked_points)
         return stacked[..., 0], stacked[..., 1]
 
     def __call__(self, transition: Transition) -> torch.Tensor:
@@ -134,6 +147,8 @@ class Direction(RewardTerm):
         self._resolve(transition.frequencies_mhz, spec)
         f_a, y_a = self._cached_points(transition.before)
         f_b, y_b = self._cached_points(transition.after)
+        if small_batch_numpy(y_b.shape[0], y_b.device) and not (y_a.requires_grad or y_b.requires_grad):
+            return self._score_numpy(spec, f_a.numpy(), y_a.numpy(), f_b.numpy(), y_b.numpy())
         f1, f2 = spec.passband_mhz
         line = -spec.return_loss_db
         k = self.db_per_mhz if self.db_per_mhz is not None else spec.return_loss_db / (f2 - f1)
@@ -169,6 +184,78 @@ class Direction(RewardTerm):
         score = torch.where(done, torch.where(stays, zero, leave), score)
         return score.mean(dim=1)
 
+    # -- the numpy twins (a few CPU rows inside ``tunekit.filters.response.small_batches``) ----------
+    # The same operations in the same order and dtype as ``points`` and ``__call__``, so the same bits:
+    # numpy and torch round + - * / alike (and float32 meets a Python float as float32 in both); the
+    # square roots and the closing mean stay torch's (its vectorised float sqrt is not numpy's, its
+    # sums add in another order), called on arrays of the shapes the torch path has.
+
+    def _points_numpy(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``points`` on ``(n, P)`` float numpy curves."""
+        if self._window.num_points != y.shape[1]:
+            y = y[:, self._window.index.numpy()]
+        fw, u, grid, _ = self._numpy_grid(y.dtype)
+        W = fw.shape[0]
+        if self.core == "window":
+            q = np.broadcast_to(fw[0] + (fw[-1] - fw[0]) * u, (y.shape[0], u.shape[0]))
+            return q, _interp_numpy(fw, y, q, self._uniform)
+        y_max, y_min = y.max(axis=1, keepdims=True), y.min(axis=1, keepdims=True)
+        level = y_max - self.core_depth * (y_max - y_min)
+        below = (y <= level).astype(y.dtype)
+        last = (below * grid).max(axis=1, keepdims=True).astype(np.int64)
+        first = (W - 1) - (below * grid[::-1]).max(axis=1, keepdims=True).astype(np.int64)
+        # both crossings in one go: every operation of ``_crossing`` is exact, elementwise
+        outside, inside = np.concatenate((first - 1, last + 1), axis=1), np.concatenate((first, last), axis=1)
+        c = _crossing_numpy(fw, y, level, outside, inside)
+        c1, c2 = c[:, :1], c[:, 1:]
+        q = c1 + (c2 - c1) * u
+        return q, _interp_numpy(fw, y, q, self._uniform)
+
+    def _numpy_grid(self, dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
+        """The window's frequencies, the resampling fractions and the point indices, numpy in
+        ``dtype``, and the dtype's ``tiny``."""
+        cache = self.__dict__.setdefault("_numpy_cache", {})  # emptied by ``_resolve`` with a new window
+        entry = cache.get(dtype)
+        if entry is None:
+            target = torch.from_numpy(np.empty(0, dtype)).dtype
+            arrays = tuple(t.detach().cpu().to(target).numpy() for t in (self._fw, self._u, self._grid))
+            entry = cache[dtype] = (*arrays, dtype.type(torch.finfo(target).tiny))
+        return entry
+
+    def _score_numpy(self, spec, f_a: np.ndarray, y_a: np.ndarray, f_b: np.ndarray, y_b: np.ndarray) -> torch.Tensor:
+        """``__call__``'s score from numpy points (``(n, N)`` each)."""
+        f1, f2 = spec.passband_mhz
+        line = -spec.return_loss_db
+        k = self.db_per_mhz if self.db_per_mhz is not None else spec.return_loss_db / (f2 - f1)
+        _, u, _, tiny = self._numpy_grid(y_a.dtype)
+        target_f = f1 + (f2 - f1) * u if self.core == "dip" else f_a
+        vx, vy = (f_b - f_a) * k, y_b - y_a
+        tx, ty = (target_f - f_a) * k, line - y_a
+        done = (y_a <= line) & (f_a >= f1) & (f_a <= f2)
+        stays = (y_b <= line) & (f_b >= f1) & (f_b <= f2)
+        v_len = _sqrt(vx * vx + vy * vy)
+        t_len = _sqrt(tx * tx + ty * ty)
+        if self.variant == "share":
+            dx, dy = (target_f - f_b) * k, line - y_b
+            t_next = np.where(stays, 0.0, _sqrt(dx * dx + dy * dy))
+            score = _clamp((t_len - t_next) / np.maximum(t_len, tiny), -1.0, 1.0)
+        else:
+            dot = vx * tx + vy * ty
+            if self.variant == "weighted":
+                score = dot / np.maximum(t_len * t_len, tiny)
+                if self.clip:
+                    score = _clamp(score, -1.0, 1.0)
+            elif self.variant == "cosine":
+                score = dot / np.maximum(v_len * t_len, tiny)
+            else:  # projection
+                score = dot / np.maximum(t_len, tiny)
+        # where(v_len > 0, score, 0), then where(done, where(stays, 0, leave), score), on this fresh array
+        score = np.ascontiguousarray(score, dtype=y_a.dtype)
+        np.copyto(score, 0.0, where=~(v_len > 0))
+        np.copyto(score, -v_len if self.variant == "projection" else -1.0, where=done & ~stays)
+        np.copyto(score, 0.0, where=done & stays)
+        return torch.from_numpy(score).mean(dim=1)
+
 
 def _crossing(fw: torch.Tensor, y: torch.Tensor, level: torch.Tensor, outside: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
     """``(n, 1)`` frequency where the curve crosses ``level`` between grid points ``outside`` (above the
@@ -197,4 +284,63 @@ def _interp(fw: torch.Tensor, y: torch.Tensor, q: torch.Tensor, uniform: bool = 
     f_lo, f_hi = fw[lo], fw[hi]
     w = ((q - f_lo) / (f_hi - f_lo)).clamp(0.0, 1.0)
     y_lo, y_hi = y.gather(1, lo), y.gather(1, hi)
+    return y_lo + w * (y_hi - y_lo)
+
+
+def _sqrt(x: np.ndarray) -> np.ndarray:
+    """torch's square root of a contiguous numpy array (its vectorised float sqrt rounds unlike numpy's)."""
+    return torch.sqrt(torch.from_numpy(x)).numpy()
+
+
+def _clamp(x: np.ndarray, low, high) -> np.ndarray:
+    """``torch.clamp``: ``min(max(x, low), high)``, NaN kept (``np.clip`` less its Python overhead)."""
+    out = np.maximum(x, low)
+    return np.minimum(out, high, out=out)
+
+
+def _rows(n: int) -> np.ndarray:
+    """``(n, 1)`` row numbers, to gather one index array per row (``torch.gather`` along dim 1)."""
+    rows = _ROWS.get(n)
+    if rows is None:
+        rows = _ROWS[n] = np.arange(n)[:, None]
+    return rows
+
+
+_ROWS: dict[int, np.ndarray] = {}
+
+
+def _crossing_numpy(fw: np.ndarray, y: np.ndarray, level: np.ndarray, outside: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """``_crossing`` in numpy."""
+    W = fw.shape[0]
+    off = (outside < 0) | (outside >= W)
+    o = _clamp(outside, 0, W - 1)
+    rows = _rows(y.shape[0])
+    y_o, y_i = y[rows, o], y[rows, inside]
+    f_o, f_i = fw[o], fw[inside]
+    drop = y_o - y_i
+    not_positive = ~(drop > 0)
+    np.copyto(drop, 1.0, where=not_positive)  # where(drop > 0, drop, 1), in place: drop is fresh
+    frac = (y_o - level) / drop
+    np.copyto(frac, 1.0, where=not_positive)
+    out = f_o + _clamp(frac, 0.0, 1.0) * (f_i - f_o)
+    np.copyto(out, f_i, where=off)
+    return out
+
+
+def _interp_numpy(fw: np.ndarray, y: np.ndarray, q: np.ndarray, uniform: bool = False) -> np.ndarray:
+    """``_interp`` in numpy."""
+    W = fw.shape[0]
+    rows = _rows(y.shape[0])
+    if uniform:
+        # torch's ``int / tensor`` is ``reciprocal(tensor) * int``: two roundings, kept here
+        x = (q - fw[0]) * ((fw.dtype.type(1.0) / (fw[-1] - fw[0])) * (W - 1))
+        lo = _clamp(np.floor(x), 0, W - 2).astype(np.int64)
+        w = _clamp(x - lo.astype(x.dtype), 0.0, 1.0)  # torch computes float - long in the float
+        y_lo, y_hi = y[rows, lo], y[rows, lo + 1]
+        return y_lo + w * (y_hi - y_lo)
+    hi = _clamp(np.searchsorted(fw, q.ravel()).reshape(q.shape), 1, W - 1)
+    lo = hi - 1
+    f_lo, f_hi = fw[lo], fw[hi]
+    w = _clamp((q - f_lo) / (f_hi - f_lo), 0.0, 1.0)
+    y_lo, y_hi = y[rows, lo], y[rows, hi]
     return y_lo + w * (y_hi - y_lo)

@@ -4,12 +4,17 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
 from tunekit.errors import TunekitError
+from tunekit.filters.response import small_batch_numpy
 from tunekit.registry import validate_params
 from tunekit.rewards.base import RewardTerm, Transition
 from tunekit.rewards.params import DistanceParams, GoalParams, LimitParams, ReturnLossShapingParams
+
+
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 
 
 class Goal(RewardTerm):
@@ -24,7 +29,19 @@ class Goal(RewardTerm):
 
     def __call__(self, transition: Transition) -> torch.Tensor:
         s = transition.success
-        return torch.where(s, self.target, self.penalty).to(transition.screws_after.dtype)
+        dtype = transition.screws_after.dtype
+        if small_batch_numpy(s.shape[0], s.device):  # the same values: where picks one of two constants
+            target, penalty = self._constants(dtype)
+            return torch.from_numpy(np.where(s.numpy(), target, penalty))
+        return torch.where(s, self.target, self.penalty).to(dtype)
+
+    def _constants(self, dtype: torch.dtype) -> np.ndarray:
+        """``target`` and ``penalty`` as ``torch.where`` gives them (the default dtype), then in ``dtype``."""
+        cache = self.__dict__.setdefault("_constants_cache", {})
+        key = (dtype, torch.get_default_dtype(), self.target, self.penalty)
+        if key not in cache:
+            cache[key] = torch.tensor([self.target, self.penalty], dtype=key[1]).to(dtype).numpy()
+        return cache[key]
 
 
 class Limit(RewardTerm):
@@ -41,7 +58,12 @@ class Limit(RewardTerm):
 
     def __call__(self, transition: Transition) -> torch.Tensor:
         hits = transition.limit_hits
-        return hits.to(transition.screws_after.dtype).mean(dim=1) * self.penalty
+        dtype = transition.screws_after.dtype
+        if small_batch_numpy(hits.shape[0], hits.device) and dtype in (torch.float32, torch.float64):
+            # torch's CPU mean is the sum over the count: here an exact count of hits, divided alike
+            counts = hits.numpy().sum(axis=1).astype(_NUMPY_DTYPES[dtype])
+            return torch.from_numpy(counts / counts.dtype.type(hits.shape[1]) * self.penalty)
+        return hits.to(dtype).mean(dim=1) * self.penalty
 
 
 class Distance(RewardTerm):
