@@ -201,3 +201,23 @@ def test_the_small_batch_path_hands_repeated_eigenvalues_to_the_direct_solve():
     direct = response(m, LAM, 0.01, method="direct")
     for a, b in zip(fast, direct):
         assert (a - b).abs().max() < 1e-12
+
+
+def test_float32_states_with_nearly_repeated_resonances_agree_with_the_float64_direct_solve(monkeypatch):
+    # two resonators 1e-3 apart: below float32's safe gap (eps^(1/3) = 5e-3) the fast path hands the
+    # state on, to the float64 fast path (its safe gap is 6e-6), not to the per-point direct solve
+    import tunekit.filters.response as physics
+
+    m = torch.zeros(1, 6, 6, dtype=torch.float64)
+    m[0, 0, 1] = m[0, 1, 0] = m[0, 4, 5] = m[0, 5, 4] = 1.0
+    m[0, 1, 2] = m[0, 2, 1] = m[0, 3, 4] = m[0, 4, 3] = 0.9
+    m[0, 2, 3] = m[0, 3, 2] = 0.7
+    near = m.clone()
+    near[0, 2, 3] = near[0, 3, 2] = 5e-4  # nearly decoupled middle: two modes ~1e-3 apart
+    assert float(torch.diff(torch.linalg.eigvalsh(near[0, 1:-1, 1:-1])).abs().min()) < 5e-3
+    monkeypatch.setattr(physics, "_direct", lambda *a: pytest.fail("the per-point direct solve ran"))
+    fast = response(near.float(), LAM.float(), 0.01, method="fast")
+    monkeypatch.undo()
+    direct = response(near, LAM, 0.01, method="direct")
+    for a, b in zip(fast, direct):
+        assert a.dtype == torch.complex64 and (a.to(torch.complex128) - b).abs().max() < 1e-5

@@ -287,7 +287,13 @@ def _fast_block(matrix: torch.Tensor, lam: torch.Tensor, loss: torch.Tensor):
     s11, s21, s22 = two_j_over_det(2, True), two_j_over_det(1, False), two_j_over_det(0, True)
     if order > 1 and bool(repeated.any()):
         idx = repeated.nonzero().flatten()
-        d11, d21, d22 = _direct(matrix[idx], lam, loss[idx])
+        if dtype == torch.float32:
+            # eps^(1/3) is 5e-3 in float32 but 6e-6 in float64: nearly every such state takes the fast
+            # path there (the few left the direct solve), far cheaper than a direct solve per point
+            # (cavity-12 at random screws: 11 of 256 states, which cost more than the other 245)
+            d11, d21, d22 = (d.to(s11.dtype) for d in _fast_block(matrix[idx].double(), lam.double(), loss[idx].double()))
+        else:
+            d11, d21, d22 = _direct(matrix[idx], lam, loss[idx])
         s11, s21, s22 = (t.index_put((idx,), d) for t, d in ((s11, d11), (s21, d21), (s22, d22)))
     return s11, s21, s22
 
