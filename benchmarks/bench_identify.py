@@ -275,15 +275,19 @@ def run_population(args) -> list[dict]:
     print("| preset | units | spread | served units' draws | twin | from | seconds |")
     print("|---|---|---|---|---|---|---|")
     for preset in args.presets:
-        options, fixture = MISMATCHES[preset]["screw law"][0], (10.0, 0.05)
-        served = CouplingMatrixFilter(**RECIPES[preset], dtype="float64", q_spread=0.1, **options)
+        if args.served_set:  # the served physics as given (no fixture): e.g. delay_spread_ns=0.1
+            options, fixture = dict(args.served_set), None
+        else:
+            options, fixture = {**MISMATCHES[preset]["screw law"][0], "q_spread": 0.1}, (10.0, 0.05)
+        served = CouplingMatrixFilter(**RECIPES[preset], dtype="float64", **options)
         recipe = CouplingMatrixFilter(**RECIPES[preset], dtype="float64")
         seeds = [900100 + i for i in range(args.units)]
         started, results = time.perf_counter(), []
         for unit in list(seeds):
             with tempfile.TemporaryDirectory() as tmp, LoopbackBench(filter_model=served, unit_seed=unit,
                                                                     start=near_tune(served, unit, 1), lifetime_s=900) as loop:
-                loop.unit.fixture = fixture
+                if fixture:
+                    loop.unit.fixture = fixture
                 bench = loop.bench(fsync=False, touchstone=False, journal=str(Path(tmp) / "journal"))
                 bench.resolve_spec()
                 bench.connect()
@@ -303,8 +307,19 @@ def run_population(args) -> list[dict]:
         def pooled(logs: np.ndarray) -> float:  # (units, groups): the statistic population_twin computes
             return float(np.sqrt(((logs - logs.mean(axis=0)) ** 2).sum() / (logs.size - logs.shape[1])))
 
-        truths = {"sensitivity_spread": pooled(np.log(units["sensitivity"].numpy())),
-                  "q_spread": pooled(np.log(units["q_scale"].numpy()))}
+        truths = {"sensitivity_spread": pooled(np.log(units["sensitivity"].numpy()))}
+        if "q_scale" in units.keys():
+            truths["q_spread"] = pooled(np.log(units["q_scale"].numpy()))
+        if "delay_ns" in units.keys():
+            truths["delay_spread_ns"] = pooled(units["delay_ns"].numpy())
+        if args.twin_out:  # the population twin as a recipe's [filter] table, to train on
+            import tomli_w
+
+            out = Path(args.twin_out.replace("{preset}", preset))
+            out.write_text(f"# python benchmarks/bench_identify.py population --presets {preset} --units {args.units}"
+                           + "".join(f" --served-set {k}={v}" for k, v in options.items()) + "\n"
+                           + tomli_w.dumps({"filter": table}))
+            print(f"twin of {len(results)} units written to {out}", flush=True)
         for name, value in report["spreads"].items():
             truth = truths.get(name)
             row = {"preset": preset, "units": len(results), "spread": name, "truth": truth, "twin": value,
@@ -329,8 +344,15 @@ def main() -> None:
     parser.add_argument("--physics", default="coupling-matrix", choices=["coupling-matrix", "combline"],
                         help="identify: the served physics (combline: the second physics, no Jacobian truth)")
     add_identification_options(parser)
+    parser.add_argument("--served-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="population: the served units' coupling-matrix options instead of the default mismatch "
+                             "(TOML values, e.g. delay_spread_ns=0.1); repeatable")
+    parser.add_argument("--twin-out", help="population: write the twin's [filter] table here ({preset} is replaced)")
     parser.add_argument("--json")
     args = parser.parse_args()
+    import tomllib
+
+    args.served_set = [(k.strip(), tomllib.loads(f"v = {v}")["v"]) for k, _, v in (o.partition("=") for o in args.served_set)]
     import torch
 
     torch.set_num_threads(args.threads)
@@ -341,7 +363,12 @@ def main() -> None:
     args.seeds = [int(s) for s in args.seeds.split(",") if s]
     rows = {"identify": run_identify, "tune": run_tune, "population": run_population}[args.part](args)
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1, default=str))
+        import sys
+
+        data = rows if args.part != "population" else {  # population: the form benchmarks/doc_tables.py renders
+            "command": "python benchmarks/bench_identify.py " + " ".join(a for a in sys.argv[1:] if a != args.json
+                                                                      and a != "--json"), "rows": rows}
+        Path(args.json).write_text(json.dumps(data, indent=1, default=str) + "\n")
 
 
 if __name__ == "__main__":

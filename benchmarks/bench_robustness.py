@@ -4,6 +4,7 @@
     python benchmarks/bench_robustness.py --run /tmp/qs-seed1               # + a trained quick-start TD3 run
     python benchmarks/bench_robustness.py --quick                           # levels 0 and the largest only
     python benchmarks/bench_robustness.py --mismatches leakage noise --units 20
+    python benchmarks/bench_robustness.py --mismatches delay --agents --run A --run B --json out.json
 
 What every agent assumed is the coupling-matrix preset ``paper-4`` as it ships: the model tuner's model
 is that preset unmodified, the quick-start TD3 was trained on it, coordinate search assumes nothing. The
@@ -71,6 +72,7 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--quick", action="store_true", help="only level 0 (once) and each mismatch's largest level")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--json", help="also write the table's rows here (benchmarks/doc_tables.py renders them)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     started = time.time()
@@ -83,6 +85,7 @@ def main() -> None:
     print(header)
     print("|" + "---|" * (4 + len(columns)), flush=True)
     baseline_done = False
+    rows = []
     for name in args.mismatches:
         levels, options_of = MISMATCHES[name]
         for i, level in enumerate(levels):
@@ -94,7 +97,16 @@ def main() -> None:
             label = ("none (preset)", "0") if i == 0 else (name, f"{OPTION_NAME[name]}={level:g}")
             baseline_done = baseline_done or i == 0
             print(f"| {label[0]} | {label[1]} | {extra} | " + " | ".join(cells) + " |", flush=True)
+            passing, oracle = extra.split(" | ")
+            rows.append({"mismatch": label[0], "level": label[1], "pass_at_zstar": passing, "oracle_moves": oracle,
+                         "cells": dict(zip(columns, cells))})
     print(f"\n{time.time() - started:.0f} s wall")
+    if args.json:
+        import json
+
+        Path(args.json).write_text(json.dumps({
+            "command": "python benchmarks/bench_robustness.py " + " ".join(sys.argv[1:]),
+            "units": args.units, "columns": columns, "rows": rows}, indent=1) + "\n")
 
 
 def load_run(path: str):
