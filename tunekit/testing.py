@@ -320,13 +320,8 @@ def check_reward_term(term, params: dict[str, Any] | None = None, *, filter_mode
     from tunekit.rewards.base import RewardTerm, Transition
 
     what = f"reward term {_describe(term)}"
-    cls = term if inspect.isclass(term) else type(term)
-    problems = [] if issubclass(cls, RewardTerm) else ["it must subclass tunekit.rewards.RewardTerm"]
-    problems += _params_problems(cls)
-    if problems:
-        raise ContractError(what, problems)
-    if inspect.isclass(term):
-        term = _build(cls, params, "cpu")
+    term, _, _ = _instance(term, params, RewardTerm, "tunekit.rewards.RewardTerm", what)
+    problems: list[str] = []
     if filter_model is None:
         from tunekit.plugins import registry
 
@@ -351,6 +346,19 @@ def check_reward_term(term, params: dict[str, Any] | None = None, *, filter_mode
     if problems:
         raise ContractError(what, problems)
     return term
+
+
+def _instance(component, params: dict[str, Any] | None, base: type, public: str, what: str):
+    """``(instance, class, given as a class)`` of a component under check: it must subclass ``base``
+    (``public``: the name a plugin imports it by) and its constructor must be a recipe table; a class is
+    built from ``params``."""
+    given_class = inspect.isclass(component)
+    cls = component if given_class else type(component)
+    problems = [] if issubclass(cls, base) else [f"it must subclass {public}"]
+    problems += _params_problems(cls)
+    if problems:
+        raise ContractError(what, problems)
+    return (_build(cls, params, "cpu") if given_class else component), cls, given_class
 
 
 def _raise(what: str, problems: list[str]):
@@ -379,14 +387,8 @@ def check_observation(observation, params: dict[str, Any] | None = None, *, filt
     from tunekit.observations.base import Observation
 
     what = f"observation {_describe(observation)}"
-    given_class = inspect.isclass(observation)
-    cls = observation if given_class else type(observation)
-    problems = [] if issubclass(cls, Observation) else ["it must subclass tunekit.observations.Observation"]
-    problems += _params_problems(cls)
-    if problems:
-        raise ContractError(what, problems)
-    if inspect.isclass(observation):
-        observation = _build(cls, params, "cpu")
+    observation, cls, given_class = _instance(observation, params, Observation, "tunekit.observations.Observation", what)
+    problems: list[str] = []
     filter_model = filter_model if filter_model is not None else _paper_4()
     generator = torch.Generator(device=filter_model.device).manual_seed(seed)
     units = filter_model.units(torch.arange(max(num_units, 2), dtype=torch.int64))
@@ -456,14 +458,8 @@ def check_agent(agent, params: dict[str, Any] | None = None, *, filter_model=Non
     from tunekit.plugins import registry
 
     what = f"agent {_describe(agent)}"
-    given_class = inspect.isclass(agent)
-    cls = agent if given_class else type(agent)
-    problems = [] if issubclass(cls, Agent) else ["it must subclass tunekit.agents.Agent"]
-    problems += _params_problems(cls)
-    if problems:
-        raise ContractError(what, problems)
-    if inspect.isclass(agent):
-        agent = _build(cls, params, "cpu")
+    agent, cls, given_class = _instance(agent, params, Agent, "tunekit.agents.Agent", what)
+    problems: list[str] = []
     filter_model = filter_model if filter_model is not None else _paper_4()
     observation = registry("observation").get("s11-db").build({})
     goal = registry("reward").get("goal").build({})
