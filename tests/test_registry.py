@@ -183,3 +183,31 @@ def test_a_bad_path_is_named(target, message):
     with pytest.raises(TunekitError, match=message):
         component = registry.add(target, "thing", "me")
         component.cls
+
+
+def test_a_params_model_given_by_path_is_imported_when_the_parameters_are_first_read():
+    component = Registry("filter").add(f"{__name__}:LazyCavity", "lazy", "me", params=f"{__name__}:LazyParams")
+    assert isinstance(component._declared, str)  # registering imported nothing
+    assert component.params is LazyParams and not component.loaded
+    assert component.build({"gap_mm": 2.0}).params.gap_mm == 2.0 and component.loaded
+
+
+@pytest.mark.parametrize("params, message", [
+    ("not a path", "is not a parameter model or a 'module:Model' path"),
+    (f"{__name__}:LazyCavity", "must be a tunekit.registry.ComponentParams subclass"),
+])
+def test_a_bad_params_path_is_named(params, message):
+    with pytest.raises(TunekitError, match=message):
+        Registry("filter").add(f"{__name__}:LazyCavity", "lazy", "me", params=params).params
+
+
+def test_listing_one_kind_reads_only_that_kinds_parameter_models():
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom tunekit.cli import cli\ncli.main(['list', 'agent', '--json'], standalone_mode=False)\n"
+            "print('LOADED', sorted(m for m in sys.modules if m.startswith('tunekit.') and m.endswith('.params')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**__import__("os").environ, "TUNEKIT_DISABLE_PLUGIN_AUTOLOAD": "1"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "LOADED ['tunekit.agents.params']", out.stdout[-300:]

@@ -7,7 +7,8 @@ arguments than its spec, so specs can grow without breaking plugins.
 ``register("module:Class", name, params=Model)`` registers a class without importing it: its module
 is imported when the component is built, so a plugin whose classes need torch keeps ``tunekit list``
 and ``tunekit validate --no-build`` fast by declaring ``Model`` (the class's ``Params``) in a module
-that does not import torch.
+that does not import torch; ``params="module:Model"`` imports the model too only when its parameters
+are first read.
 
 Example plugin module::
 

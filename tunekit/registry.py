@@ -59,14 +59,28 @@ class Component:
     """
 
     def __init__(self, kind: str, name: str, owner: str, *, cls: type | None = None, target: str | None = None,
-                 params: type[BaseModel] | None = None):
+                 params: type[BaseModel] | str | None = None):
         if (cls is None) == (target is None):
             raise ValueError("give a component's class or its 'module:Class' target, not both or neither")
         self.kind, self.name, self.owner = kind, name, owner
         self.target = target or f"{cls.__module__}:{cls.__qualname__}"
         self._cls = cls
-        self._declared = params  # the model given at lazy registration (None: the class's own)
-        self._params = params if params is not None else (params_model(cls) if cls is not None else None)
+        # the model given at lazy registration, or its "module:Model" path until first asked for (None: the class's own)
+        self._declared = params
+        self._params = (params if not isinstance(params, str) else None) if params is not None else (
+            params_model(cls) if cls is not None else None)
+
+    @property
+    def declared(self) -> type[BaseModel] | None:
+        """The parameter model given at registration (its module imported on first use), else None."""
+        if isinstance(self._declared, str):
+            model = _import_target(self._declared, f"{self.owner!r}'s {KINDS.get(self.kind, self.kind)} {self.name!r} "
+                                                   "parameter model")
+            if not (inspect.isclass(model) and issubclass(model, BaseModel)) or model.model_config.get("extra") != "forbid":
+                raise TunekitError(f"plugin {self.owner!r}: {self.kind} {self.name!r}: params {self._declared!r} must be "
+                                   f"a tunekit.registry.ComponentParams subclass, got {model!r}")
+            self._declared = model
+        return self._declared
 
     def __repr__(self) -> str:
         return f"Component({self.kind!r}, {self.name!r}, {self.target!r}, owner={self.owner!r})"
@@ -81,19 +95,20 @@ class Component:
         """The class, its module imported on first use."""
         if self._cls is None:
             cls = _import_target(self.target, f"{self.owner!r}'s {KINDS.get(self.kind, self.kind)} {self.name!r}")
-            if self._declared is not None:
+            declared = self.declared
+            if declared is not None:
                 own = params_model(cls)
-                if own is not self._declared:
+                if own is not declared:
                     raise TunekitError(
                         f"plugin {self.owner!r}: {self.kind} {self.name!r} was registered with params="
-                        f"{self._declared.__qualname__}, but {self.target} takes {own.__qualname__}; set "
-                        f"{cls.__qualname__}.Params = {self._declared.__qualname__} so the recipe is validated by the "
+                        f"{declared.__qualname__}, but {self.target} takes {own.__qualname__}; set "
+                        f"{cls.__qualname__}.Params = {declared.__qualname__} so the recipe is validated by the "
                         "model the class is built with")
                 check = getattr(cls, "check_params", None)
-                if check is not None and check != getattr(self._declared, "check_params", None):
+                if check is not None and check != getattr(declared, "check_params", None):
                     raise TunekitError(
                         f"plugin {self.owner!r}: {self.target} has check_params, which a lazily registered component "
-                        f"keeps on its params model ({self._declared.__qualname__}.check_params) so that validation "
+                        f"keeps on its params model ({declared.__qualname__}.check_params) so that validation "
                         "runs it without importing the class")
             self._cls = cls
         return self._cls
@@ -102,7 +117,7 @@ class Component:
     def params(self) -> type[BaseModel]:
         """The pydantic model of its recipe parameters (a lazy one without a declared model imports the class)."""
         if self._params is None:
-            self._params = params_model(self.cls)
+            self._params = self.declared or params_model(self.cls)
         return self._params
 
     def check_params(self, params: BaseModel) -> list[str]:
@@ -277,11 +292,12 @@ class Registry:
         self._components: dict[str, Component] = {}
         self.notes: list[str] = []  # e.g. plugins that failed to load, shown with unknown names
 
-    def add(self, cls: type | str, name: str, owner: str, params: type[BaseModel] | None = None) -> Component:
+    def add(self, cls: type | str, name: str, owner: str, params: type[BaseModel] | str | None = None) -> Component:
         """Register ``cls`` as ``name``; a name already taken is an error naming both owners.
 
         ``cls`` is the class, or ``"module:Class"`` to import it only when it is built; ``params`` is
-        then its declared parameter model (without it, asking for the parameters imports the class).
+        then its declared parameter model, or that model's ``"module:Model"`` path, imported when the
+        parameters are first read (without it, asking for the parameters imports the class).
         """
         if not isinstance(name, str) or not re.fullmatch(r"[a-z0-9][a-z0-9._-]*", name):
             raise TunekitError(
@@ -294,7 +310,11 @@ class Registry:
         elif not inspect.isclass(cls):
             raise TunekitError(f"plugin {owner!r}: {self.label} {name!r} must be registered as a class, got {cls!r}")
         if params is not None:
-            if isinstance(cls, str):
+            if isinstance(cls, str) and isinstance(params, str):
+                if not _TARGET.fullmatch(params):
+                    raise TunekitError(f"plugin {owner!r}: {self.label} {name!r}: params {params!r} is not a parameter "
+                                       "model or a 'module:Model' path (e.g. 'my_plugin.params:CavityParams')")
+            elif isinstance(cls, str):
                 if not (inspect.isclass(params) and issubclass(params, BaseModel)) or params.model_config.get("extra") != "forbid":
                     raise TunekitError(f"plugin {owner!r}: {self.label} {name!r}: params must be a "
                                        f"tunekit.registry.ComponentParams subclass, got {params!r}")

@@ -51,7 +51,8 @@ def test_a_killed_workers_trial_is_taken_over(fresh_plugins, tmp_path):
             trials = optuna.load_study(study_name=study_name, storage=storage).trials
         except KeyError:
             trials = []
-        if any(t.state == optuna.trial.TrialState.RUNNING for t in trials):
+        # running, with its parameters drawn: killed before the draw, a trial has none to retry with
+        if any(t.state == optuna.trial.TrialState.RUNNING and t.params for t in trials):
             break
         assert first.poll() is None, first.stdout.read()
         time.sleep(0.5)

@@ -7,7 +7,6 @@ the package (the plugin manager does) and reading the registry import no torch.
 
 import importlib
 
-from tunekit.agents import params as _params
 from tunekit.hookspecs import hookimpl
 
 _EXPORTS = {
@@ -28,11 +27,11 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_agents(register):
-    register("tunekit.agents.ddpg:DDPG", "ddpg", params=_params.DDPGParams)
-    register("tunekit.agents.td3:TD3", "td3", params=_params.TD3Params)
-    register("tunekit.agents.dqn:DQN", "dqn", params=_params.DQNParams)
-    register("tunekit.agents.ppo:PPO", "ppo", params=_params.PPOParams)
-    register("tunekit.agents.classical:CoordinateSearch", "coordinate-search", params=_params.CoordinateSearchParams)
-    register("tunekit.agents.classical:RandomSearch", "random-search", params=_params.RandomSearchParams)
-    register("tunekit.agents.model_tuner:ModelTuner", "model-tuner", params=_params.ModelTunerParams)
-    register("tunekit.agents.dagger:DAgger", "dagger", params=_params.DAggerParams)
+    register("tunekit.agents.ddpg:DDPG", "ddpg", params="tunekit.agents.params:DDPGParams")
+    register("tunekit.agents.td3:TD3", "td3", params="tunekit.agents.params:TD3Params")
+    register("tunekit.agents.dqn:DQN", "dqn", params="tunekit.agents.params:DQNParams")
+    register("tunekit.agents.ppo:PPO", "ppo", params="tunekit.agents.params:PPOParams")
+    register("tunekit.agents.classical:CoordinateSearch", "coordinate-search", params="tunekit.agents.params:CoordinateSearchParams")
+    register("tunekit.agents.classical:RandomSearch", "random-search", params="tunekit.agents.params:RandomSearchParams")
+    register("tunekit.agents.model_tuner:ModelTuner", "model-tuner", params="tunekit.agents.params:ModelTunerParams")
+    register("tunekit.agents.dagger:DAgger", "dagger", params="tunekit.agents.params:DAggerParams")

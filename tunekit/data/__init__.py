@@ -16,7 +16,6 @@ Commands: ``tunekit dataset sample|import|info`` and ``tunekit surrogate fit|inf
 
 import importlib
 
-from tunekit.data import params as _params
 from tunekit.hookspecs import hookimpl
 
 __all__ = ["Dataset", "DatasetError", "DatasetWriter", "read_dataset", "write_dataset"]
@@ -30,5 +29,5 @@ def __getattr__(name: str):  # imported on first use: the plugin manager imports
 
 @hookimpl
 def register_filter_models(register):
-    register("tunekit.data.surrogate:SurrogateFilter", "surrogate", params=_params.SurrogateParams)
-    register("tunekit.data.measured:MeasuredFilter", "measured", params=_params.MeasuredParams)
+    register("tunekit.data.surrogate:SurrogateFilter", "surrogate", params="tunekit.data.params:SurrogateParams")
+    register("tunekit.data.measured:MeasuredFilter", "measured", params="tunekit.data.params:MeasuredParams")

@@ -9,7 +9,6 @@ schema``, ``tunekit validate --no-build``) import no torch.
 
 import importlib
 
-from tunekit.filters import params as _params
 from tunekit.hookspecs import hookimpl
 
 _EXPORTS = {"FilterModel": "tunekit.filters.base", "RejectionMask": "tunekit.filters.base", "Spec": "tunekit.filters.base",
@@ -26,5 +25,5 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_filter_models(register):
-    register("tunekit.filters.coupling_matrix:CouplingMatrixFilter", "coupling-matrix", params=_params.CouplingMatrixParams)
-    register("tunekit.filters.combline:ComblineFilter", "combline", params=_params.ComblineParams)
+    register("tunekit.filters.coupling_matrix:CouplingMatrixFilter", "coupling-matrix", params="tunekit.filters.params:CouplingMatrixParams")
+    register("tunekit.filters.combline:ComblineFilter", "combline", params="tunekit.filters.params:ComblineParams")

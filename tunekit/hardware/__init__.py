@@ -18,14 +18,13 @@ The components are registered by ``"module:Class"`` path with their parameter mo
 reading the registry import neither torch nor the instrument code.
 """
 
-from tunekit.hardware import params as _params
 from tunekit.hookspecs import hookimpl
 
 
 @hookimpl
 def register_hardware_backends(register):
-    register("tunekit.hardware.bench:Bench", "bench", params=_params.BenchParams)
-    register("tunekit.hardware.scpi_vna:ScpiVna", "scpi-vna", params=_params.ScpiVnaParams)
-    register("tunekit.hardware.serial_robot:SerialRobot", "serial-robot", params=_params.SerialRobotParams)
-    register("tunekit.hardware.multi_robot:MultiRobot", "robots", params=_params.MultiRobotParams)
-    register("tunekit.hardware.gantry_robot:GantryRobot", "gantry-robot", params=_params.GantryRobotParams)
+    register("tunekit.hardware.bench:Bench", "bench", params="tunekit.hardware.params:BenchParams")
+    register("tunekit.hardware.scpi_vna:ScpiVna", "scpi-vna", params="tunekit.hardware.params:ScpiVnaParams")
+    register("tunekit.hardware.serial_robot:SerialRobot", "serial-robot", params="tunekit.hardware.params:SerialRobotParams")
+    register("tunekit.hardware.multi_robot:MultiRobot", "robots", params="tunekit.hardware.params:MultiRobotParams")
+    register("tunekit.hardware.gantry_robot:GantryRobot", "gantry-robot", params="tunekit.hardware.params:GantryRobotParams")

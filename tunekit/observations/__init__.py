@@ -8,7 +8,6 @@ importing the package (the plugin manager does) and reading the registry import 
 import importlib
 
 from tunekit.hookspecs import hookimpl
-from tunekit.observations import params as _params
 
 _EXPORTS = {"Observation": "tunekit.observations.base", "CouplingDeviation": "tunekit.observations.coupling",
             "PCA": "tunekit.observations.pca", "S11Db": "tunekit.observations.s11",
@@ -25,8 +24,8 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_observations(register):
-    register("tunekit.observations.s11:S11Db", "s11-db", params=_params.S11DbParams)
-    register("tunekit.observations.pca:PCA", "pca", params=_params.PCAParams)
+    register("tunekit.observations.s11:S11Db", "s11-db", params="tunekit.observations.params:S11DbParams")
+    register("tunekit.observations.pca:PCA", "pca", params="tunekit.observations.params:PCAParams")
     register("tunekit.observations.coupling:CouplingDeviation", "coupling-deviation",
-             params=_params.CouplingDeviationParams)
-    register("tunekit.observations.time_domain:S11TimeDomain", "s11-time", params=_params.S11TimeDomainParams)
+             params="tunekit.observations.params:CouplingDeviationParams")
+    register("tunekit.observations.time_domain:S11TimeDomain", "s11-time", params="tunekit.observations.params:S11TimeDomainParams")

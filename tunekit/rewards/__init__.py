@@ -8,7 +8,6 @@ the package (the plugin manager does) and reading the registry import no torch.
 import importlib
 
 from tunekit.hookspecs import hookimpl
-from tunekit.rewards import params as _params
 
 _EXPORTS = {"RewardTerm": "tunekit.rewards.base", "Transition": "tunekit.rewards.base",
             "passband_index": "tunekit.rewards.base", "worst_return_loss_db": "tunekit.rewards.base",
@@ -35,8 +34,8 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_reward_terms(register):
-    register("tunekit.rewards.terms:Goal", "goal", params=_params.GoalParams)
-    register("tunekit.rewards.terms:Limit", "limit", params=_params.LimitParams)
-    register("tunekit.rewards.direction:Direction", "direction", params=_params.DirectionParams)
-    register("tunekit.rewards.terms:Distance", "distance", params=_params.DistanceParams)
-    register("tunekit.rewards.terms:ReturnLossShaping", "return-loss-shaping", params=_params.ReturnLossShapingParams)
+    register("tunekit.rewards.terms:Goal", "goal", params="tunekit.rewards.params:GoalParams")
+    register("tunekit.rewards.terms:Limit", "limit", params="tunekit.rewards.params:LimitParams")
+    register("tunekit.rewards.direction:Direction", "direction", params="tunekit.rewards.params:DirectionParams")
+    register("tunekit.rewards.terms:Distance", "distance", params="tunekit.rewards.params:DistanceParams")
+    register("tunekit.rewards.terms:ReturnLossShaping", "return-loss-shaping", params="tunekit.rewards.params:ReturnLossShapingParams")

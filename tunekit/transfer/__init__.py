@@ -16,7 +16,6 @@ the package (the plugin manager does) and reading the registry import no torch.
 import importlib
 
 from tunekit.hookspecs import hookimpl
-from tunekit.transfer import params as _params
 
 __all__ = ["LinearMapping", "MLPMapping", "MappingError", "NoTransfer", "TransferStrategy"]
 
@@ -29,6 +28,6 @@ def __getattr__(name: str):
 
 @hookimpl
 def register_transfer_strategies(register):
-    register("tunekit.transfer.strategies:NoTransfer", "none", params=_params.NoTransferParams)
-    register("tunekit.transfer.strategies:LinearMapping", "linear", params=_params.LinearMappingParams)
-    register("tunekit.transfer.strategies:MLPMapping", "mlp", params=_params.MLPMappingParams)
+    register("tunekit.transfer.strategies:NoTransfer", "none", params="tunekit.transfer.params:NoTransferParams")
+    register("tunekit.transfer.strategies:LinearMapping", "linear", params="tunekit.transfer.params:LinearMappingParams")
+    register("tunekit.transfer.strategies:MLPMapping", "mlp", params="tunekit.transfer.params:MLPMappingParams")
