@@ -114,14 +114,9 @@ class ComponentTable:
             source, locate = self.located
             problems = []
             for message in exc.problems:
-                head, sep, rest = str(message).partition(": ")
-                if sep and " " not in head and head.split(".")[0] == self.path.split(".")[0]:
-                    dotted = self.path + head[len(head.split(".")[0]):]
-                    where = locate(dotted)
-                    problems.append(f"{dotted}{f' ({where})' if where else ''}: {rest}")
-                else:
-                    where = locate(self.path)
-                    problems.append(f"{self.path}{f' ({where})' if where else ''}: {message}")
+                key, text = component_problem(message, self.path.split(".")[0], self.path)
+                where = locate(key)
+                problems.append(f"{key}{f' ({where})' if where else ''}: {text}")
             raise RecipeError(problems, source) from None
 
     def resolved(self) -> dict[str, Any]:
@@ -624,14 +619,19 @@ def validate_component(kind: str, dotted: str, table: dict[str, Any], plugins, p
         found = component.check_params(params)
     except TunekitError as exc:
         found = [str(exc)]
-    if found:
-        for message in found:
-            head, sep, rest = str(message).partition(": ")
-            if sep and head.startswith(f"{kind}.") and " " not in head:
-                problem(dotted + head[len(kind):], rest)
-            else:
-                problem(dotted, str(message))
+    for message in found:
+        problem(*component_problem(message, kind, dotted))
     return ComponentTable(dotted, component, params)
+
+
+def component_problem(message: str, kind: str, dotted: str) -> tuple[str, str]:
+    """``(recipe key, text)`` of a problem a component states as ``"<kind>.<key>: text"``, its key put
+    under the table ``dotted`` (``reward.scale: ...`` of the term ``[reward.shaping]`` is
+    ``reward.shaping.scale``), or ``(dotted, message)`` for one about the whole table."""
+    head, sep, rest = str(message).partition(": ")
+    if sep and head.startswith(f"{kind}.") and " " not in head:
+        return dotted + head[len(kind):], rest
+    return dotted, str(message)
 
 
 def _validate_model(model: type[BaseModel], table: dict[str, Any], dotted: str, problem,
