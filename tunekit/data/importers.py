@@ -261,44 +261,8 @@ def _without_partner(grid: np.ndarray, other: np.ndarray) -> np.ndarray:
 
 def _csv_layout(header: list[str], screws: Sequence[str] | None, where: str) -> dict[str, Any]:
     """Which columns are screws, and which hold each part of S11/S21 at which frequency."""
-    grids: dict[str, list[tuple[float, int]]] = {}
-    leading: list[int] = []
-    seen_s = False
-    for c, name in enumerate(header):
-        match = S_COLUMN.match(name)
-        if match:
-            seen_s = True
-            param, part, value, unit = match.groups()
-            part = "dB" if part.lower() == "db" else part
-            grids.setdefault(f"{param}_{part}", []).append((float(value) * _TO_MHZ[unit], c))
-        elif name.strip().startswith(("S11", "S21", "S12", "S22")) and "@" in name:
-            raise DatasetError(f"{where}: column {c + 1} {name!r} looks like an S-parameter column but does not follow "
-                               "<S11|S21>_<re|im|dB|deg>@<frequency>[Hz|kHz|MHz|GHz], e.g. S11_re@731.5")
-        elif seen_s:
-            raise DatasetError(f"{where}: column {c + 1} {name!r} comes after the S-parameter columns; screw columns come "
-                               "first, then the S-parameter columns")
-        else:
-            if not name.strip():
-                raise DatasetError(f"{where}: column {c + 1} has an empty header; every screw column needs its screw's name")
-            leading.append(c)
-    if "S11_re" not in grids and "S11_im" not in grids and "S11_dB" not in grids:
-        raise DatasetError(f"{where}: no S11 columns found; name them S11_re@<MHz> and S11_im@<MHz>, or S11_dB@<MHz>")
-    for key, cols in grids.items():
-        if len(cols) > MAX_SWEEP_POINTS:
-            raise DatasetError(f"{where}: {len(cols):,} {key} columns, more than the {MAX_SWEEP_POINTS:,} frequency points "
-                               "a sweep may have (tunekit.limits.MAX_SWEEP_POINTS)")
-    names_all = [header[c].strip() for c in leading]
-    if len(set(names_all)) != len(names_all):
-        raise DatasetError(f"{where}: screw column names repeat: {names_all}")
-    if screws is None:
-        screw_columns = leading
-    else:
-        missing = [s for s in screws if s not in names_all]
-        if missing:
-            raise DatasetError(f"{where}: screw column(s) {missing} are missing; the leading columns are {names_all}")
-        screw_columns = [leading[names_all.index(s)] for s in screws]
-    if not screw_columns:
-        raise DatasetError(f"{where}: no screw columns; the first columns must name the screws, before the S-parameter columns")
+    grids, leading = _header_columns(header, where)
+    screw_columns = _screw_columns(header, leading, screws, where)
     columns: dict[str, list[int]] = {}
     reference: np.ndarray | None = None
     phase_known = True
@@ -306,24 +270,16 @@ def _csv_layout(header: list[str], screws: Sequence[str] | None, where: str) -> 
         parts = {p: grids.pop(f"{param}_{p}") for p in ("re", "im", "dB", "deg") if f"{param}_{p}" in grids}
         if not parts:
             continue
-        if ("re" in parts or "im" in parts) and ("dB" in parts or "deg" in parts):
-            raise DatasetError(f"{where}: {param} is given both as re/im and as dB/deg columns; use one representation")
-        pairs = [("re", "im")] if ("re" in parts or "im" in parts) else ([("dB", "deg")] if "deg" in parts else [])
-        for a, b in pairs:
-            for have, lack in ((a, b), (b, a)):
-                if have in parts and lack not in parts:
-                    raise DatasetError(f"{where}: {param}_{have} columns have no {param}_{lack} partners; "
-                                       f"missing column {param}_{lack}@{parts[have][0][0]:g}")
-        if "dB" in parts and "deg" not in parts:
-            phase_known = False
+        _check_representation(param, parts, where)
+        phase_known = phase_known and not ("dB" in parts and "deg" not in parts)
         first_part = next(iter(parts))
+        own = np.array([f for f, _ in parts[first_part]])
         for p, cols in parts.items():
             freqs = np.array([f for f, _ in cols])
             if reference is None:
                 check_frequencies(freqs, where, lambda k, cols=cols: f"column {header[cols[k][1]]!r}")
                 reference = freqs
             if p != first_part:
-                own = np.array([f for f, _ in parts[first_part]])
                 for have, lack, grid, other in ((first_part, p, own, freqs), (p, first_part, freqs, own)):
                     lacking = _without_partner(grid, other)
                     if len(lacking):
@@ -338,6 +294,65 @@ def _csv_layout(header: list[str], screws: Sequence[str] | None, where: str) -> 
             columns[f"{param}_{p}"] = [c for _, c in cols]
     return {"screw_columns": screw_columns, "screw_names": [header[c].strip() for c in screw_columns],
             "columns": columns, "frequencies_mhz": reference, "phase_known": phase_known}
+
+
+def _header_columns(header: list[str], where: str) -> tuple[dict[str, list[tuple[float, int]]], list[int]]:
+    """``({"S11_re": [(MHz, column), ...], ...}, leading columns)``: the S-parameter columns by part, and the
+    columns before them (the screws)."""
+    grids: dict[str, list[tuple[float, int]]] = {}
+    leading: list[int] = []
+    for c, name in enumerate(header):
+        match = S_COLUMN.match(name)
+        if match:
+            param, part, value, unit = match.groups()
+            part = "dB" if part.lower() == "db" else part
+            grids.setdefault(f"{param}_{part}", []).append((float(value) * _TO_MHZ[unit], c))
+        elif name.strip().startswith(("S11", "S21", "S12", "S22")) and "@" in name:
+            raise DatasetError(f"{where}: column {c + 1} {name!r} looks like an S-parameter column but does not follow "
+                               "<S11|S21>_<re|im|dB|deg>@<frequency>[Hz|kHz|MHz|GHz], e.g. S11_re@731.5")
+        elif grids:
+            raise DatasetError(f"{where}: column {c + 1} {name!r} comes after the S-parameter columns; screw columns come "
+                               "first, then the S-parameter columns")
+        elif not name.strip():
+            raise DatasetError(f"{where}: column {c + 1} has an empty header; every screw column needs its screw's name")
+        else:
+            leading.append(c)
+    if "S11_re" not in grids and "S11_im" not in grids and "S11_dB" not in grids:
+        raise DatasetError(f"{where}: no S11 columns found; name them S11_re@<MHz> and S11_im@<MHz>, or S11_dB@<MHz>")
+    for key, cols in grids.items():
+        if len(cols) > MAX_SWEEP_POINTS:
+            raise DatasetError(f"{where}: {len(cols):,} {key} columns, more than the {MAX_SWEEP_POINTS:,} frequency points "
+                               "a sweep may have (tunekit.limits.MAX_SWEEP_POINTS)")
+    return grids, leading
+
+
+def _screw_columns(header: list[str], leading: list[int], screws: Sequence[str] | None, where: str) -> list[int]:
+    """The columns of ``screws`` (default every leading column), in that order."""
+    names_all = [header[c].strip() for c in leading]
+    if len(set(names_all)) != len(names_all):
+        raise DatasetError(f"{where}: screw column names repeat: {names_all}")
+    if screws is None:
+        screw_columns = leading
+    else:
+        missing = [s for s in screws if s not in names_all]
+        if missing:
+            raise DatasetError(f"{where}: screw column(s) {missing} are missing; the leading columns are {names_all}")
+        screw_columns = [leading[names_all.index(s)] for s in screws]
+    if not screw_columns:
+        raise DatasetError(f"{where}: no screw columns; the first columns must name the screws, before the S-parameter columns")
+    return screw_columns
+
+
+def _check_representation(param: str, parts: dict[str, list[tuple[float, int]]], where: str) -> None:
+    """One representation per parameter (re/im or dB[/deg]), each part with its partner."""
+    if ("re" in parts or "im" in parts) and ("dB" in parts or "deg" in parts):
+        raise DatasetError(f"{where}: {param} is given both as re/im and as dB/deg columns; use one representation")
+    pairs = [("re", "im")] if ("re" in parts or "im" in parts) else ([("dB", "deg")] if "deg" in parts else [])
+    for a, b in pairs:
+        for have, lack in ((a, b), (b, a)):
+            if have in parts and lack not in parts:
+                raise DatasetError(f"{where}: {param}_{have} columns have no {param}_{lack} partners; "
+                                   f"missing column {param}_{lack}@{parts[have][0][0]:g}")
 
 
 # ---------------------------------------------------------------------------------------------

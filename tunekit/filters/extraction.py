@@ -570,13 +570,8 @@ def extract(
     f0, bw = math.sqrt(f1 * f2), f2 - f1
     if s21 is None and s22 is not None:
         raise ExtractionError("S22 without S21: give S21 too, or fit S11 alone")
-    keep = None
-    if fit_window_mhz is not None:
-        low, high = float(fit_window_mhz[0]), float(fit_window_mhz[1])
-        keep = (f >= low) & (f <= high)
-        if int(keep.sum()) < 8:
-            raise ExtractionError(f"fit window {low:g}-{high:g} MHz holds {int(keep.sum())} of the sweep's points "
-                                  f"({float(f[0]):g}-{float(f[-1]):g} MHz); it needs at least 8")
+    keep = _window(f, fit_window_mhz)
+    if keep is not None:
         f = f[keep]
     lam, x = frequency_mapping(f, (f1, f2), cutoff_mhz)
     lam, x = lam.to(device), x.to(device)
@@ -592,39 +587,32 @@ def extract(
     model = _Model(topology, lam, x, per_resonator_q, data.shape[1], dispersion=dispersion)
     # a fit that wanders off to couplings many times the design's has lost the filter
     model.bound = 4.0 * float(design_t.abs().max()) + 1.0
-
-    # starting point: design (or the given start), loss from q_unloaded, phase from the far skirts
-    base = design_t.expand(n, -1, -1) if start is None else torch.as_tensor(start, dtype=dtype, device=device)
     fbw = bw / f0
-    g0 = 0.0 if math.isinf(q_unloaded) else 1.0 / (fbw * q_unloaded)
-    e0 = len(topology.entries)
-    p0 = torch.cat(
-        (topology.values(base), torch.full((n, model.num_loss), g0, dtype=dtype, device=device),
-         torch.zeros(n, model.num_dispersion + 4, dtype=dtype, device=device)), dim=1)
-    if start_dispersion is not None and dispersion:
-        p0[:, e0 + model.num_loss : e0 + model.num_loss + 2] = torch.as_tensor(start_dispersion, dtype=dtype, device=device)
-    if start_phase is not None:
-        p0[:, -4:] = torch.as_tensor(start_phase, dtype=dtype, device=device)
-    if start_loss is not None:
-        loss0 = torch.as_tensor(start_loss, dtype=dtype, device=device)
-        p0[:, e0 : e0 + model.num_loss] = loss0 if model.num_loss > 1 else loss0.mean(dim=1, keepdim=True)
-    # the skirts' phase estimate is poor on a narrow sweep of a detuned unit, so the first fit starts at
-    # zero phase loading and the estimate seeds the restarts
+    base = design_t.expand(n, -1, -1) if start is None else torch.as_tensor(start, dtype=dtype, device=device)
+    p0 = _start_parameters(model, base, 0.0 if math.isinf(q_unloaded) else 1.0 / (fbw * q_unloaded),
+                           start_phase, start_loss, start_dispersion if dispersion else None)
     mask = torch.ones(model.num_params, dtype=dtype, device=device)
     if not fit_phase:
         mask[-4:] = 0.0
     if data.shape[1] == 1:  # S11 alone does not see port 2
         mask[-2:] = 0.0
     masked = _Masked(model, mask)
-    # stage one holds the phase loading and the dispersion at their starts
+    # stage one holds the phase loading and the dispersion at their starts: the skirts' phase estimate is
+    # poor on a narrow sweep of a detuned unit, so the first fit starts at zero phase loading and the
+    # estimate seeds the restarts
+    e0 = len(topology.entries)
     held = mask.clone()
     held[-4:] = 0.0
     held[e0 + model.num_loss : e0 + model.num_loss + model.num_dispersion] = 0.0
     frozen = _Masked(model, held)
+
+    def summary(p: torch.Tensor, used: int) -> Extraction:
+        matrix, loss, phase = model.split(p)
+        fitted, _ = model(p, False)
+        return _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used, fbw)
+
     p, cost, used = _fit(frozen, masked, p0, data, noise, iterations)
-    matrix, loss, phase = model.split(p)
-    fitted, _ = model(p, False)
-    result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used, fbw)
+    result = summary(p, used)
     shared = None
     if shared_phase and fit_phase and n > 1 and int(result.reliable.sum()) >= 2:
         # the fixture's loading from the sweeps that fitted, then every sweep again with it held; the
@@ -632,30 +620,20 @@ def extract(
         p, shared = _share_phase(frozen, p, p0, data, noise, iterations, result.reliable, reliable_residual)
         p0 = p0.clone()
         p0[:, -4:] = shared
-        matrix, loss, phase = model.split(p)
-        fitted, _ = model(p, False)
-        result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used, fbw)
+        result = summary(p, used)
         cost = 2.0 * result.residual**2 * data[0].numel()
     retry = (~result.reliable).nonzero().flatten()
     if restarts > 0 and retry.numel() > 0:
         generator = torch.Generator(device="cpu").manual_seed(int(seed))
-        k = retry.numel()
-        kick = start_spread * torch.randn(k, restarts, topology.order, generator=generator, dtype=dtype).to(device)
-        kick[:, 0] = 0.0
         rep = p0[retry, None].repeat(1, restarts, 1)
-        rep[:, :, : topology.order] += kick
+        kick = start_spread * torch.randn(retry.numel(), restarts, topology.order, generator=generator, dtype=dtype)
+        kick[:, 0] = 0.0
+        rep[:, :, : topology.order] += kick.to(device)
         if fit_phase and shared is None:
             rep[:, ::2, -4:] = _initial_phase(model, p0[retry], data[retry], x)[:, None]
-        p_rep, cost_rep, used_rep = _fit(frozen, masked, rep.reshape(k * restarts, -1), data[retry].repeat_interleave(restarts, dim=0),
-                                         noise, iterations)
-        best = cost_rep.reshape(k, restarts).argmin(dim=1)
-        p_best = p_rep.reshape(k, restarts, -1)[torch.arange(k, device=device), best]
-        improved = cost_rep.reshape(k, restarts).min(dim=1).values < cost[retry]
-        p = p.index_copy(0, retry, torch.where(improved[:, None], p_best, p[retry]))
-        matrix, loss, phase = model.split(p)
-        fitted, _ = model(p, False)
-        result = _summary(matrix, loss.clamp_min(0.0), phase, fitted, data, noise, reliable_residual, used + used_rep, fbw)
-        result.extra["restarted"] = int(k)
+        p, used_again = _best_restart(frozen, masked, p, cost, retry, rep, data, noise, iterations)
+        result = summary(p, used + used_again)
+        result.extra["restarted"] = int(retry.numel())
     if shared is not None:
         result.extra["shared_phase"] = shared
     result.dispersion = model.dispersion(p)
@@ -663,6 +641,51 @@ def extract(
     if fit_window_mhz is not None:
         result.extra["fit_window_mhz"] = (float(fit_window_mhz[0]), float(fit_window_mhz[1]))
     return result
+
+
+def _window(f: torch.Tensor, fit_window_mhz: tuple[float, float] | None) -> torch.Tensor | None:
+    """``(P,)`` bool of the points inside the fit window (None: every point)."""
+    if fit_window_mhz is None:
+        return None
+    low, high = float(fit_window_mhz[0]), float(fit_window_mhz[1])
+    keep = (f >= low) & (f <= high)
+    if int(keep.sum()) < 8:
+        raise ExtractionError(f"fit window {low:g}-{high:g} MHz holds {int(keep.sum())} of the sweep's points "
+                              f"({float(f[0]):g}-{float(f[-1]):g} MHz); it needs at least 8")
+    return keep
+
+
+def _start_parameters(model: "_Model", base: torch.Tensor, g0: float, start_phase, start_loss,
+                      start_dispersion) -> torch.Tensor:
+    """``(n, num_params)`` starts: ``base``'s entries, loss ``g0`` (or ``start_loss``), zero dispersion and phase
+    loading (or the given starts)."""
+    n, dtype, device = base.shape[0], base.dtype, base.device
+    e0 = len(model.topology.entries)
+    p0 = torch.cat(
+        (model.topology.values(base), torch.full((n, model.num_loss), g0, dtype=dtype, device=device),
+         torch.zeros(n, model.num_dispersion + 4, dtype=dtype, device=device)), dim=1)
+    if start_dispersion is not None:
+        p0[:, e0 + model.num_loss : e0 + model.num_loss + 2] = torch.as_tensor(start_dispersion, dtype=dtype, device=device)
+    if start_phase is not None:
+        p0[:, -4:] = torch.as_tensor(start_phase, dtype=dtype, device=device)
+    if start_loss is not None:
+        loss0 = torch.as_tensor(start_loss, dtype=dtype, device=device)
+        p0[:, e0 : e0 + model.num_loss] = loss0 if model.num_loss > 1 else loss0.mean(dim=1, keepdim=True)
+    return p0
+
+
+def _best_restart(frozen: "_Masked", masked: "_Masked", p: torch.Tensor, cost: torch.Tensor, retry: torch.Tensor,
+                  rep: torch.Tensor, data: torch.Tensor, noise: NoiseModel, iterations: int) -> tuple[torch.Tensor, int]:
+    """The ``retry`` rows of ``p`` fitted again from each of their ``rep`` ``(k, restarts, params)`` starts; a row
+    takes its best restart where that beats its ``cost``. Returns the parameters and the iterations used."""
+    k, restarts = rep.shape[:2]
+    p_rep, cost_rep, used = _fit(frozen, masked, rep.reshape(k * restarts, -1),
+                                 data[retry].repeat_interleave(restarts, dim=0), noise, iterations)
+    cost_rep = cost_rep.reshape(k, restarts)
+    best = cost_rep.argmin(dim=1)
+    p_best = p_rep.reshape(k, restarts, -1)[torch.arange(k, device=p.device), best]
+    improved = cost_rep.min(dim=1).values < cost[retry]
+    return p.index_copy(0, retry, torch.where(improved[:, None], p_best, p[retry])), used
 
 
 def _share_phase(frozen: "_Masked", p: torch.Tensor, p0: torch.Tensor, data: torch.Tensor, noise: NoiseModel,

@@ -173,11 +173,83 @@ def load_transfer(transfer_dir: str | Path, run_dir: str | Path, mapping: str | 
     return FittedTransfer(folder.path, label, strategy, inverse, settings)
 
 
+@dataclass
+class _Session:
+    """What one ``apply`` session works with, from the output folder to the bench."""
+
+    run_dir: str | Path
+    bench_path: str | Path
+    out: Path
+    policy: TrainedRun
+    transfer: FittedTransfer | None
+    previous: ApplyReport | None
+    bench: Any
+    spec: Any
+    display: _Display
+    console: Any
+    margin_db: float
+    budget: int
+    report: dict[str, Any]
+    started: float = field(default_factory=time.perf_counter)
+
+    @property
+    def steps_done(self) -> int:
+        return self.previous.steps if self.previous else 0
+
+    @property
+    def resume_command(self) -> str:
+        return f"tunekit apply {self.run_dir} --bench {self.bench_path} --out {self.out} --resume"
+
+    def seconds(self) -> float:
+        return (self.previous.seconds if self.previous else 0.0) + time.perf_counter() - self.started
+
+    def write_progress(self) -> None:
+        """``report.json`` as it stands, with the command that resumes it: written before the first move and
+        after each step, so an apply killed outright (-9, power) leaves a report that ``--resume`` continues from."""
+        _write_report(self.out, {**self.report, "seconds": self.seconds(), "resume": self.resume_command})
+
+
 def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Path | None = None, mapping: str | None = None,
           out: str | Path | None = None, max_steps: int | None = None, dry_run: bool = False, resume: bool = False,
           overrides=(), console=None, live: bool | None = None, margin_db: float = DEFAULT_MARGIN_DB,
           accept_fixture: bool = False) -> ApplyResult:
     """Tune one unit (module docstring). Raises the bench's ``HardwareError`` after writing the report."""
+    session = _open_session(run_dir, bench_path, transfer_dir=transfer_dir, mapping=mapping, out=out,
+                            max_steps=max_steps, dry_run=dry_run, resume=resume, overrides=overrides,
+                            console=console, live=live, margin_db=margin_db)
+    session.write_progress()
+    bench, model = session.bench, None
+    status, error = "running", None
+    positions_trusted = session.previous is None  # a resumed session trusts the robot once it agrees with the journal
+    try:
+        bench.connect(journal=session.out / "journal")
+        _check_resumed_positions(session)
+        positions_trusted = True
+        model = bench.filter_model(spec=session.spec, dtype=session.policy.built.filter_model.dtype, reset_to="current")
+        env, agent = _build_tuner(session, model, accept_fixture)
+        _tune(session, env, agent, model)
+        status = _verify_and_judge(session, model)
+    except HardwareError as exc:
+        status, error = "fault", exc
+    except BenchConfigError as exc:  # refused before the first move (wide steps, the fixture)
+        status, error = "refused", exc
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    finally:
+        _close(session, status, error, model, positions_trusted)
+    if error is not None:
+        if "resume" in session.report:
+            session.console.print(f"[yellow]resume with:[/] {session.report['resume']}", highlight=False)
+        raise error
+    session.display.finish(session.report)
+    report = session.report
+    return ApplyResult(session.out, status, int(report["steps"]), float(report.get("margin_db", math.nan)), report)
+
+
+def _open_session(run_dir, bench_path, *, transfer_dir, mapping, out, max_steps, dry_run, resume, overrides, console,
+                  live, margin_db) -> _Session:
+    """Read the run, the transfer and the bench, check the budget and open the output folder (nothing moves yet)."""
     from rich.console import Console
 
     if not (math.isfinite(margin_db) and 0 <= margin_db <= 20):
@@ -185,20 +257,16 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
     console = console or Console(stderr=True)
     policy = load_trained(run_dir)
     transfer = load_transfer(transfer_dir, run_dir, mapping) if transfer_dir is not None else None
-    recipe = policy.recipe
-    sim, agent, observation = policy.built.filter_model, policy.built.agent, policy.built.observation
+    recipe, sim = policy.recipe, policy.built.filter_model
     if out is None:  # inside the run folder: refused where apply/ is a link (the run's own parts: RunFolder.open)
         out = no_links(run_dir, f"apply/{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}", "apply output folder")
     out = Path(out)
     previous = _previous_report(out, resume)
     budget = max_steps or (recipe.eval.max_steps or recipe.env.max_steps)
     steps_done = previous.steps if previous else 0
-    seconds_before = previous.seconds if previous else 0.0
-    remaining = budget - steps_done
-    if remaining <= 0:
+    if budget - steps_done <= 0:
         raise TunekitError(f"{out}: the step budget ({budget}) is already used up ({steps_done} steps); "
                            "give a larger --steps to go on")
-
     bench = load_bench(bench_path, overrides, **({"dry_run": True} if dry_run else {}))
     f = sim.frequencies_mhz.detach().cpu().double().numpy()
     if hasattr(bench.vna, "use_grid"):
@@ -218,149 +286,154 @@ def apply(run_dir: str | Path, bench_path: str | Path, *, transfer_dir: str | Pa
         "sessions": (previous.sessions if previous else 0) + 1,
         "history": list(previous.history) if previous else [], "status": "running", "steps": steps_done,
     }
-    started = time.perf_counter()
-    status, error = "running", None
-    # Written before the first move and after each step, so an apply killed outright (-9, power)
-    # leaves a report that --resume continues from.
-    _write_report(out, {**report, "seconds": seconds_before,
-                        "resume": f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"})
-    positions_trusted = previous is None  # a resumed session trusts the robot once it agrees with the journal
-    try:
-        bench.connect(journal=out / "journal")
-        if previous is not None and not previous.dry_run and not bench.dry_run:
-            records = read_journal(out / "journal", missing_ok=True)
-            sessions = [i for i, r in enumerate(records) if r.get("type") == "session"]
-            earlier = records[: sessions[-1]] if sessions else records  # before the session this connect began
-            if getattr(bench.robot, "dead_reckoned", False):  # a gantry counts its screws: it takes the journal's
-                bench.restore_positions(journal_positions(earlier), f"--resume {out}")
-            else:
-                bench.check_positions(journal_positions(earlier), f"--resume {out}")
-        positions_trusted = True
-        model = bench.filter_model(spec=spec, dtype=sim.dtype, reset_to="current")
-        env_settings = {**recipe.env.model_dump(), "num_envs": 1, "max_steps": remaining, "randomize_units": False}
-        if transfer is not None:
-            observation = TransferObservation(observation, transfer.inverse)
-            move_scale = transfer.settings.max_move or float(np.max(bench.max_move))
-            env_settings["step_size"] = move_scale
-            report["transfer"] = {"folder": str(transfer.folder), "mapping": transfer.label, "move_scale": move_scale}
-        notes = report.setdefault("notes", [])
-        fixture = fixture_check(observation, sim, bench, spec, accept=accept_fixture)
-        report["fixture"] = fixture
-        if fixture.get("note"):
-            console.print(f"[yellow]note:[/] {fixture['note']}", highlight=False)
-            notes.append(fixture["note"])
-        split = wide_step_check(bench, float(env_settings["step_size"]))
-        if split:
-            console.print(f"[yellow]note:[/] {split}", highlight=False)
-            notes.append(split)
-        env = bench_env(TuningEnv)(model, observation, {}, EnvSettings(**env_settings), seed=recipe.seed, auto_reset=False,
-                                   success_margin_db=margin_db)
-        spec_for_agent = dataclasses.replace(env_info_of(env), filter_model=sim)  # the design, not the bench
-        if transfer is not None:  # the old agent sees the old observation and moves at the old step
-            spec_for_agent = dataclasses.replace(spec_for_agent, observation_dim=int(observation.source_dim),
-                                                 step_size=float(recipe.env.step_size))
-        agent.setup(spec_for_agent, recipe.seed)
-        if policy.agent_state is not None:
-            _check_fingerprint(policy, spec_for_agent)
-            agent.load_state_dict(policy.agent_state)
-        if transfer is not None:
-            agent = TransferredPolicy(agent, transfer.strategy, observation, step_size=float(recipe.env.step_size),
-                                      old_low=sim.screw_low.float(), old_high=sim.screw_high.float(),
-                                      move_scale=env_settings["step_size"])
-        agent.reset(torch.zeros(1, dtype=torch.int64))
-        obs = env.get_observations()
-        margin = float(spec.margin_db(bench.as_sweep(model.last_sweep))[0])  # float64, commanded grid
-        report["start_positions"] = bench.last_positions().tolist()
-        display.start(bench, model, margin, steps_done, budget)
-        if watched():
-            publish("apply.start", plain_json({
-                "run": str(run_dir), "bench": str(bench_path), "out": str(out), "agent": report["agent"],
-                "spec": report["spec"], "budget": budget, "guard_band_db": margin_db, "steps": steps_done,
-                "screw_names": list(bench.screw_names), "screw_low": bench.screw_low, "screw_high": bench.screw_high,
-                "history": report["history"], "dry_run": bench.dry_run}))
-            _publish_sweep(model, spec, step=steps_done, margin_db=margin,
-                           worst_return_loss_db=float(spec.worst_return_loss_db(bench.as_sweep(model.last_sweep))[0]),
-                           positions=bench.last_positions())
-        reached = margin >= margin_db
-        with display:
-            for step in range(steps_done + 1, budget + 1):
-                if reached:
-                    break
-                actions = agent.act(obs, explore=False)
-                before, env_before = bench.last_positions(), env.screws[0].detach().cpu().double().numpy()
-                obs, _, _, extras = env.step(actions)
-                requested = env.screws[0].detach().cpu().double().numpy() - env_before  # after the env's limit rule
-                judged = bench.as_sweep(model.last_sweep)  # float64, commanded grid
-                margin, worst = float(spec.margin_db(judged)[0]), float(spec.worst_return_loss_db(judged)[0])
-                moves = model.last_moves
-                made = bench.last_positions() - before
-                limited = np.any([m["limited"] for m in moves], axis=0) if moves else np.zeros(bench.num_screws, bool)
-                row = {"step": step, "margin_db": margin, "worst_return_loss_db": worst,
-                       "action": actions[0].tolist(), "requested": requested.tolist(),
-                       "applied": made.tolist(), "moves": len(moves), "limited": limited.tolist(),
-                       "positions": bench.last_positions().tolist(), "limit_hits": extras["limit_hits"][0].tolist()}
-                report["history"].append(row)
-                report["steps"] = step
-                if bench.journal is not None:
-                    bench.journal.record("note", text="apply step", **row)
-                _write_report(out, {**report, "seconds": seconds_before + time.perf_counter() - started,
-                                    "resume": f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"})
-                display.step(model, row)
-                if watched():
-                    _publish_sweep(model, spec, **row)
-                reached = margin >= margin_db
-        verification = verify(bench, model, spec, margin_db)
-        report["verification"] = verification
-        if watched():
-            _publish_sweep(model, spec, step=report["steps"], verification=True, margin_db=verification["margin_db"],
-                           worst_return_loss_db=verification["worst_return_loss_db"], positions=bench.last_positions())
-        margin = verification["margin_db"]
-        if bench.dry_run:
-            status = "dry-run"
-        else:
-            status = "tuned" if margin >= margin_db else "marginal" if margin >= 0 else "budget"
-    except HardwareError as exc:
-        status, error = "fault", exc
-    except BenchConfigError as exc:  # refused before the first move (wide steps, the fixture)
-        status, error = "refused", exc
-    except KeyboardInterrupt:
-        status = "interrupted"
-        raise
-    finally:
-        # a full disk here is a WriteError (exit 1); the report of the last step stays whole, so
-        # --resume goes on from it; the bench is closed whatever happens
-        try:
-            report["status"] = status
-            report["seconds"] = seconds_before + time.perf_counter() - started
-            report["final_positions"] = bench.last_positions().tolist() if bench.connected and positions_trusted else None
-            if error is not None:
-                report["error"] = {"type": type(error).__name__, "message": str(error)}
-            if status in ("fault", "interrupted", "running"):
-                report["resume"] = f"tunekit apply {run_dir} --bench {bench_path} --out {out} --resume"
-            last = getattr(locals().get("model"), "last_sweep", None)
-            if last is not None:
-                with writing(out / "final", "free some space, then continue with --resume"):
-                    torch_sweep = bench.as_sweep(last)
-                    written = write_touchstone(torch_sweep, out / "final", positions=bench.last_positions(),
-                                               screw_names=bench.screw_names,
-                                               comment=f"tunekit apply: {status} after {report['steps']} steps")
-                report["final_touchstone"] = written.name
-                report["margin_db"] = float(spec.margin_db(torch_sweep)[0])
-                report["worst_return_loss_db"] = float(spec.worst_return_loss_db(torch_sweep)[0])
-                report["passed"] = bool(report["margin_db"] >= 0) and status in ("tuned", "marginal")
-            _write_report(out, report)
-        finally:
-            bench.close()
+    return _Session(run_dir, bench_path, out, policy, transfer, previous, bench, spec, display, console, margin_db,
+                    budget, report)
+
+
+def _check_resumed_positions(session: _Session) -> None:
+    """On ``--resume``, the robot must stand where the journal left it (a gantry that counts its screws takes the
+    journal's positions)."""
+    previous, bench = session.previous, session.bench
+    if previous is None or previous.dry_run or bench.dry_run:
+        return
+    records = read_journal(session.out / "journal", missing_ok=True)
+    sessions = [i for i, r in enumerate(records) if r.get("type") == "session"]
+    earlier = records[: sessions[-1]] if sessions else records  # before the session this connect began
+    if getattr(bench.robot, "dead_reckoned", False):
+        bench.restore_positions(journal_positions(earlier), f"--resume {session.out}")
+    else:
+        bench.check_positions(journal_positions(earlier), f"--resume {session.out}")
+
+
+def _build_tuner(session: _Session, model, accept_fixture: bool):
+    """The one-unit env on the bench and the run's agent set up on it (the fixture and wide steps checked first)."""
+    recipe, built, transfer, bench, report = (session.policy.recipe, session.policy.built, session.transfer,
+                                              session.bench, session.report)
+    sim, agent, observation = built.filter_model, built.agent, built.observation
+    env_settings = {**recipe.env.model_dump(), "num_envs": 1, "max_steps": session.budget - session.steps_done,
+                    "randomize_units": False}
+    if transfer is not None:
+        observation = TransferObservation(observation, transfer.inverse)
+        move_scale = transfer.settings.max_move or float(np.max(bench.max_move))
+        env_settings["step_size"] = move_scale
+        report["transfer"] = {"folder": str(transfer.folder), "mapping": transfer.label, "move_scale": move_scale}
+    notes = report.setdefault("notes", [])
+    fixture = fixture_check(observation, sim, bench, session.spec, accept=accept_fixture)
+    report["fixture"] = fixture
+    split = wide_step_check(bench, float(env_settings["step_size"]))
+    for note in (fixture.get("note"), split):
+        if note:
+            session.console.print(f"[yellow]note:[/] {note}", highlight=False)
+            notes.append(note)
+    env = bench_env(TuningEnv)(model, observation, {}, EnvSettings(**env_settings), seed=recipe.seed, auto_reset=False,
+                               success_margin_db=session.margin_db)
+    spec_for_agent = dataclasses.replace(env_info_of(env), filter_model=sim)  # the design, not the bench
+    if transfer is not None:  # the old agent sees the old observation and moves at the old step
+        spec_for_agent = dataclasses.replace(spec_for_agent, observation_dim=int(observation.source_dim),
+                                             step_size=float(recipe.env.step_size))
+    agent.setup(spec_for_agent, recipe.seed)
+    if session.policy.agent_state is not None:
+        _check_fingerprint(session.policy, spec_for_agent)
+        agent.load_state_dict(session.policy.agent_state)
+    if transfer is not None:
+        agent = TransferredPolicy(agent, transfer.strategy, observation, step_size=float(recipe.env.step_size),
+                                  old_low=sim.screw_low.float(), old_high=sim.screw_high.float(),
+                                  move_scale=env_settings["step_size"])
+    agent.reset(torch.zeros(1, dtype=torch.int64))
+    return env, agent
+
+
+def _tune(session: _Session, env, agent, model) -> None:
+    """Greedy policy steps until the guard band is reached or the budget ends, each journaled, reported and shown."""
+    bench, spec, report, display = session.bench, session.spec, session.report, session.display
+    obs = env.get_observations()
+    margin = float(spec.margin_db(bench.as_sweep(model.last_sweep))[0])  # float64, commanded grid
+    report["start_positions"] = bench.last_positions().tolist()
+    display.start(bench, model, margin, session.steps_done, session.budget)
+    if watched():
+        publish("apply.start", plain_json({
+            "run": str(session.run_dir), "bench": str(session.bench_path), "out": str(session.out),
+            "agent": report["agent"], "spec": report["spec"], "budget": session.budget,
+            "guard_band_db": session.margin_db, "steps": session.steps_done,
+            "screw_names": list(bench.screw_names), "screw_low": bench.screw_low, "screw_high": bench.screw_high,
+            "history": report["history"], "dry_run": bench.dry_run}))
+        _publish_sweep(model, spec, step=session.steps_done, margin_db=margin,
+                       worst_return_loss_db=float(spec.worst_return_loss_db(bench.as_sweep(model.last_sweep))[0]),
+                       positions=bench.last_positions())
+    with display:
+        for step in range(session.steps_done + 1, session.budget + 1):
+            if margin >= session.margin_db:
+                break
+            actions = agent.act(obs, explore=False)
+            before, env_before = bench.last_positions(), env.screws[0].detach().cpu().double().numpy()
+            obs, _, _, extras = env.step(actions)
+            requested = env.screws[0].detach().cpu().double().numpy() - env_before  # after the env's limit rule
+            judged = bench.as_sweep(model.last_sweep)  # float64, commanded grid
+            margin, worst = float(spec.margin_db(judged)[0]), float(spec.worst_return_loss_db(judged)[0])
+            moves = model.last_moves
+            made = bench.last_positions() - before
+            limited = np.any([m["limited"] for m in moves], axis=0) if moves else np.zeros(bench.num_screws, bool)
+            row = {"step": step, "margin_db": margin, "worst_return_loss_db": worst,
+                   "action": actions[0].tolist(), "requested": requested.tolist(),
+                   "applied": made.tolist(), "moves": len(moves), "limited": limited.tolist(),
+                   "positions": bench.last_positions().tolist(), "limit_hits": extras["limit_hits"][0].tolist()}
+            report["history"].append(row)
+            report["steps"] = step
+            if bench.journal is not None:
+                bench.journal.record("note", text="apply step", **row)
+            session.write_progress()
+            display.step(model, row)
             if watched():
-                publish("apply.end", plain_json({key: report.get(key) for key in (
-                    "status", "steps", "seconds", "margin_db", "worst_return_loss_db", "passed", "error", "resume")}
-                    | {"out": str(out)}))
-    if error is not None:
-        if "resume" in report:
-            console.print(f"[yellow]resume with:[/] {report['resume']}", highlight=False)
-        raise error
-    display.finish(report)
-    return ApplyResult(out, status, int(report["steps"]), float(report.get("margin_db", math.nan)), report)
+                _publish_sweep(model, spec, **row)
+
+
+def _verify_and_judge(session: _Session, model) -> str:
+    """The verification sweep after the last move, and the status it gives."""
+    bench, spec = session.bench, session.spec
+    verification = verify(bench, model, spec, session.margin_db)
+    session.report["verification"] = verification
+    if watched():
+        _publish_sweep(model, spec, step=session.report["steps"], verification=True,
+                       margin_db=verification["margin_db"], worst_return_loss_db=verification["worst_return_loss_db"],
+                       positions=bench.last_positions())
+    margin = verification["margin_db"]
+    if bench.dry_run:
+        return "dry-run"
+    return "tuned" if margin >= session.margin_db else "marginal" if margin >= 0 else "budget"
+
+
+def _close(session: _Session, status: str, error: BaseException | None, model, positions_trusted: bool) -> None:
+    """The final report and ``final.s2p``, whatever happened; the bench is closed even when writing fails.
+
+    A full disk here is a ``WriteError`` (exit 1); the report of the last step stays whole, so ``--resume``
+    goes on from it."""
+    bench, spec, report, out = session.bench, session.spec, session.report, session.out
+    try:
+        report["status"] = status
+        report["seconds"] = session.seconds()
+        report["final_positions"] = bench.last_positions().tolist() if bench.connected and positions_trusted else None
+        if error is not None:
+            report["error"] = {"type": type(error).__name__, "message": str(error)}
+        if status in ("fault", "interrupted", "running"):
+            report["resume"] = session.resume_command
+        last = getattr(model, "last_sweep", None)
+        if last is not None:
+            with writing(out / "final", "free some space, then continue with --resume"):
+                sweep = bench.as_sweep(last)
+                written = write_touchstone(sweep, out / "final", positions=bench.last_positions(),
+                                           screw_names=bench.screw_names,
+                                           comment=f"tunekit apply: {status} after {report['steps']} steps")
+            report["final_touchstone"] = written.name
+            report["margin_db"] = float(spec.margin_db(sweep)[0])
+            report["worst_return_loss_db"] = float(spec.worst_return_loss_db(sweep)[0])
+            report["passed"] = bool(report["margin_db"] >= 0) and status in ("tuned", "marginal")
+        _write_report(out, report)
+    finally:
+        bench.close()
+        if watched():
+            publish("apply.end", plain_json({key: report.get(key) for key in (
+                "status", "steps", "seconds", "margin_db", "worst_return_loss_db", "passed", "error", "resume")}
+                | {"out": str(out)}))
 
 
 def _publish_sweep(model, spec, **fields) -> None:

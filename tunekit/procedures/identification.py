@@ -418,94 +418,29 @@ def fit_twin(model, base_table: dict[str, Any], positions: np.ndarray, frequenci
 
     positions = np.asarray(positions, dtype=np.float64)
     z0 = positions[0].copy() if z0 is None else np.asarray(z0, dtype=np.float64)
-    size = model.design.shape[0]
-    topology = Topology.of_design(model.design, coupling_pairs(settings.couplings, size) if settings.couplings else None)
-    entry_names = topology.names()
-    started = time.perf_counter()
-    frequencies = torch.as_tensor(frequencies, dtype=torch.float64)
-    common = _extraction_settings(model, topology, settings)
-    dz = torch.as_tensor(positions - z0[None])
-    # pass 1: each pose from the centre moved by the recipe model's rates; pass 2: from the screw law pass 1
-    # gave, which brings a pose that converged to a nearby minimum back (a coupling screw's pokes move the
-    # sweep little, so a small extraction error is a large error of its rate)
-    centre_fit = extract_centre(frequencies, s11, s21, common)
-    expected = screw_jacobian(model).to(torch.float64)
-    starts = centre_fit.matrix + torch.einsum("nm,mij->nij", dz, expected)
-    fit = extract_poses(frequencies, s11, s21, starts, centre_fit, common)
+    topology = Topology.of_design(model.design, coupling_pairs(settings.couplings, model.design.shape[0])
+                                  if settings.couplings else None)
     train = ~np.asarray(held_out, dtype=bool)
-    law = fit_screw_law(positions[train], topology.values(fit.matrix).cpu().numpy()[train], z0, names)
-    predicted = _law_matrices(law, positions - z0[None], topology)
-    again = extract_poses(frequencies, s11, s21, predicted, _first_reliable(fit), common)
-    better = again.residual < fit.residual
-    if bool(better.any()):
-        fit = _rows_from(fit, again, better)
-    extraction_s = time.perf_counter() - started
     labels = labels or [f"pose {i}" for i in range(len(positions))]
+    expected = screw_jacobian(model).to(torch.float64)
+    started = time.perf_counter()
+    fit = _extract_poses_twice(model, topology, settings, positions, z0, train, names, frequencies, s11, s21, expected)
+    extraction_s = time.perf_counter() - started
     unreliable = (~fit.reliable).nonzero().flatten().tolist()
-    values = topology.values(fit.matrix).cpu().numpy()  # (n, E)
-    law = fit_screw_law(positions[train], values[train], z0, names)
-    m, e = law.rates.shape
-    rows, cols = (t.numpy() for t in topology.index())
-
-    def full(entries: np.ndarray) -> np.ndarray:
-        out = np.zeros((entries.shape[0], size, size))
-        out[:, rows, cols] = entries
-        out[:, cols, rows] = entries
-        return out
-
-    # an off-target effect within 3 standard errors of zero is the extraction's scatter, not cross-talk
-    targets = {topology.entries.index((min(i, j), max(i, j))) for i, j in model.screw_model.targets
-               if (min(i, j), max(i, j)) in topology.entries}
-    noise_only = (np.abs(law.rates) < 3.0 * law.rate_error)
-    noise_only[:, sorted(targets)] = False
-    law.rates[noise_only] = 0.0
-    law.curvatures[noise_only] = 0.0
-    rates, curvatures = full(law.rates), full(law.curvatures)
-    low, high = model.screw_model.low, model.screw_model.high
-    limited = []
-    for k, (i, j) in enumerate(model.screw_model.targets):
-        # the curvature is measured over +-2 steps and extrapolated over the travel: where it would turn the
-        # screw back (a poorly seen curvature of a weak screw), it is cut so the rate keeps a fifth of its value
-        rate, bend = rates[k, i, j], curvatures[k, i, j]
-        worst = min(bend * (low[k] - z0[k]), bend * (high[k] - z0[k])) * math.copysign(1.0, rate)
-        if rate != 0.0 and worst < -0.8 * abs(rate):
-            factor = 0.8 * abs(rate) / -worst
-            curvatures[k] *= factor
-            limited.append(f"{names[k]} (x{factor:.2f})")
+    law = fit_screw_law(positions[train], topology.values(fit.matrix).cpu().numpy()[train], z0, names)
+    rates, curvatures, limited = _twin_screw_law(model, topology, law, z0, names)
     derivatives = rates - curvatures * z0[:, None, None]
-    centre = full(law.centre[None])[0]
-
+    centre = _symmetric(topology, model.design.shape[0], law.centre[None])[0]
     if len(unreliable) > len(positions) // 2:
-        worst = max(unreliable, key=lambda i: float(fit.residual[i]))
-        error = UnexplainedPokesError(
-            f"identify: {len(unreliable)} of {len(positions)} sweeps are not explained by a coupling matrix of the design's "
-            f"topology (worst: {labels[worst]} at {', '.join(f'{n}={v:+.3f}' for n, v in zip(names, positions[worst]))}, "
-            f"residual {float(fit.residual[worst]):.1f} noise units against {settings.reliable_residual:g}), so no screw "
-            "law can be read off them; fit dispersion (--dispersion), parasitic couplings (--coupling i-j) or raise "
-            "--model-tolerance. No twin written")
-        raise error
-    # dead screws: their own entry against the recipe model's rate and against the fit's own error
-    expected = expected.cpu().numpy()
-    dead = []
-    for k, (i, j) in enumerate(model.screw_model.targets):
-        if (min(i, j), max(i, j)) not in topology.entries:
-            continue
-        index = topology.entries.index((min(i, j), max(i, j)))
-        own, want, error = abs(law.rates[k, index]), abs(expected[k, i, j]), law.rate_error[k, index]
-        if own < settings.dead_ratio * want or own < 4.0 * error:
-            dead.append(f"{names[k]} (moved {entry_names[index]} by {law.rates[k, index]:+.4g} per unit, the recipe's model "
-                        f"{expected[k, i, j]:+.4g}, standard error {error:.2g})")
-
-    q_values = fit.q_unloaded[torch.as_tensor(train)].cpu().numpy()
-    q_unloaded = [float(np.median(q_values[:, r])) for r in range(q_values.shape[1])]
-    shared = fit.extra.get("shared_phase")
-    phase = (shared if shared is not None else fit.phase[torch.as_tensor(train)].mean(dim=0)).cpu().numpy()
-    fixture = _fixture(phase, model.plan)
-    slope = None
-    if settings.dispersion and fit.dispersion is not None:
-        slope = float(fit.dispersion[torch.as_tensor(train)].mean())
-
+        raise UnexplainedPokesError(
+            f"identify: {_unexplained(fit, unreliable, positions, labels, names, settings)}, so no screw law can be read "
+            "off them; fit dispersion (--dispersion), parasitic couplings (--coupling i-j) or raise --model-tolerance. "
+            "No twin written")
+    dead = _dead_screws(model, topology, law, expected.cpu().numpy(), names, settings)
+    q_unloaded, fixture, slope = _losses_and_fixture(model, fit, train, settings)
     table = twin_table(base_table, derivatives, curvatures, q_unloaded, fixture, slope, settings)
+    entry_names = topology.names()
+    m, e = law.rates.shape
     report: dict[str, Any] = {
         "screws": names, "z0": z0.tolist(), "measurements": int(len(positions)), "fit_measurements": int(train.sum()),
         "held_out_measurements": int((~train).sum()), "entries": entry_names,
@@ -521,33 +456,13 @@ def fit_twin(model, base_table: dict[str, Any], positions: np.ndarray, frequenci
         # a screw that does nothing leaves sweeps a coupling matrix explains; with sweeps unexplained its small
         # fitted effect may be the fit's error, so it is named as a suspicion beside the unexplained sweeps
         report["suspected_dead_screws"] = dead
-        dead = []
-    if dead:
-        whole = len(dead) == m
+    elif dead:
+        report["dead_screws"] = dead
         head = ("identify: no screw changed the sweep measurably, though the robot reported every move: the bench does not "
                 "move the unit (a screwdriver not engaged, a slipping coupling, or the wrong unit on the VNA): "
-                if whole else "identify: screw(s) with no measurable effect: ")
-        report["dead_screws"] = dead
+                if len(dead) == m else "identify: screw(s) with no measurable effect: ")
         raise DeadScrewError(head + "; ".join(dead) + ". Check the screw(s) and their coupling to the robot; no twin written")
-
-    # the twin's own prediction of every sweep: the identified unit in the twin's unit form (z* = z0, s = 1,
-    # coupling error M0 - design), so the file written is what is judged
-    judged = {k: v for k, v in table.items() if k not in ("crosstalk_spread", "curvature_spread", "q_spread",
-                                                          "delay_spread_ns", "bench")}
-    judged["dtype"] = "float64"
-    try:
-        twin = _build_filter(judged)
-    except TunekitError as exc:
-        raise UnexplainedPokesError(f"identify: the identified model is not a valid filter model: {exc}. No twin "
-                                    "written") from None
-    unit = TensorDict({"seed": torch.zeros(1, dtype=torch.int64), "tuned_screws": torch.as_tensor(z0)[None],
-                       "sensitivity": torch.ones(1, m, dtype=torch.float64),
-                       "coupling_error": torch.as_tensor(centre - model.design)[None]}, batch_size=[1])
-    predicted = twin.measure(torch.as_tensor(positions), unit)
-    measured_db, predicted_db = _db(torch.as_tensor(s11)), _db(predicted.s11.to(torch.complex128))
-    error_db = (predicted_db - measured_db).abs()
-    rms_db = torch.sqrt((error_db**2).mean(dim=1)).cpu().numpy()
-    worst_db = error_db.amax(dim=1).cpu().numpy()
+    rms_db, worst_db = _twin_s11_errors(model, table, positions, s11, z0, centre)
     held = ~train
     report.update({
         "s11_rms_error_db": rms_db.tolist(), "s11_max_error_db": worst_db.tolist(),
@@ -555,20 +470,15 @@ def fit_twin(model, base_table: dict[str, Any], positions: np.ndarray, frequenci
         "held_out_s11_max_error_db": float(worst_db[held].max()) if held.any() else None,
         "fit_s11_rms_error_db": float(rms_db[train].max()),
     })
-    worst_entry = int(np.argmax(law.residual))
     problems = []
     if report.get("suspected_dead_screws"):
         problems.append("screw(s) with no clear effect, not certain while sweeps are unexplained: "
                         + "; ".join(report["suspected_dead_screws"]))
     if unreliable:
-        worst = max(unreliable, key=lambda i: float(fit.residual[i]))
-        problems.append(f"{len(unreliable)} of {len(positions)} sweeps are not explained by a coupling matrix of the "
-                        f"design's topology (worst: {labels[worst]} at "
-                        f"{', '.join(f'{n}={v:+.3f}' for n, v in zip(names, positions[worst]))}, residual "
-                        f"{float(fit.residual[worst]):.1f} noise units against {settings.reliable_residual:g}); fit "
-                        "dispersion (--dispersion), parasitic couplings (--coupling i-j) or raise --model-tolerance")
+        problems.append(_unexplained(fit, unreliable, positions, labels, names, settings)
+                        + "; fit dispersion (--dispersion), parasitic couplings (--coupling i-j) or raise --model-tolerance")
     if float(rms_db.max()) > settings.max_s11_error_db:
-        worst = int(np.argmax(rms_db))
+        worst, worst_entry = int(np.argmax(rms_db)), int(np.argmax(law.residual))
         problems.append(f"the twin's S11 misses {'held-out ' if held[worst] else ''}{labels[worst]} by {rms_db[worst]:.2f} dB "
                         f"rms ({worst_db[worst]:.2f} dB at worst) against {settings.max_s11_error_db:g} dB; the screw law "
                         f"fits worst on {entry_names[worst_entry]} (residual {law.residual[worst_entry]:.3g} over the pokes)")
@@ -580,6 +490,118 @@ def fit_twin(model, base_table: dict[str, Any], positions: np.ndarray, frequenci
         error.identification = result
         raise error
     return result
+
+
+def _extract_poses_twice(model, topology, settings, positions, z0, train, names, frequencies, s11, s21, expected):
+    """The coupling matrix of every pose, extracted twice.
+
+    Pass 1 starts each pose from the centre moved by the recipe model's rates; pass 2 from the screw law
+    pass 1 gave, which brings a pose that converged to a nearby minimum back (a coupling screw's pokes
+    move the sweep little, so a small extraction error is a large error of its rate). Each pose keeps
+    the pass with the smaller residual."""
+    frequencies = torch.as_tensor(frequencies, dtype=torch.float64)
+    common = _extraction_settings(model, topology, settings)
+    dz = torch.as_tensor(positions - z0[None])
+    centre_fit = extract_centre(frequencies, s11, s21, common)
+    starts = centre_fit.matrix + torch.einsum("nm,mij->nij", dz, expected)
+    fit = extract_poses(frequencies, s11, s21, starts, centre_fit, common)
+    law = fit_screw_law(positions[train], topology.values(fit.matrix).cpu().numpy()[train], z0, names)
+    predicted = _law_matrices(law, positions - z0[None], topology)
+    again = extract_poses(frequencies, s11, s21, predicted, _first_reliable(fit), common)
+    better = again.residual < fit.residual
+    return _rows_from(fit, again, better) if bool(better.any()) else fit
+
+
+def _symmetric(topology, size: int, entries: np.ndarray) -> np.ndarray:
+    """``(n, E)`` topology entries as ``(n, size, size)`` symmetric matrices."""
+    rows, cols = (t.numpy() for t in topology.index())
+    out = np.zeros((entries.shape[0], size, size))
+    out[:, rows, cols] = entries
+    out[:, cols, rows] = entries
+    return out
+
+
+def _twin_screw_law(model, topology, law, z0: np.ndarray, names: list[str]):
+    """The fitted law as the twin's ``(m, K, K)`` rates and curvatures, and the screws whose curvature was cut.
+
+    An off-target effect within 3 standard errors of zero is the extraction's scatter, not cross-talk,
+    and is set to zero. The curvature is measured over +-2 steps and extrapolated over the travel:
+    where it would turn the screw back (a poorly seen curvature of a weak screw), it is cut so the rate
+    keeps a fifth of its value."""
+    size = model.design.shape[0]
+    targets = {topology.entries.index((min(i, j), max(i, j))) for i, j in model.screw_model.targets
+               if (min(i, j), max(i, j)) in topology.entries}
+    noise_only = (np.abs(law.rates) < 3.0 * law.rate_error)
+    noise_only[:, sorted(targets)] = False
+    law.rates[noise_only] = 0.0
+    law.curvatures[noise_only] = 0.0
+    rates, curvatures = _symmetric(topology, size, law.rates), _symmetric(topology, size, law.curvatures)
+    low, high = model.screw_model.low, model.screw_model.high
+    limited = []
+    for k, (i, j) in enumerate(model.screw_model.targets):
+        rate, bend = rates[k, i, j], curvatures[k, i, j]
+        worst = min(bend * (low[k] - z0[k]), bend * (high[k] - z0[k])) * math.copysign(1.0, rate)
+        if rate != 0.0 and worst < -0.8 * abs(rate):
+            factor = 0.8 * abs(rate) / -worst
+            curvatures[k] *= factor
+            limited.append(f"{names[k]} (x{factor:.2f})")
+    return rates, curvatures, limited
+
+
+def _unexplained(fit, unreliable: list[int], positions, labels: list[str], names: list[str], settings) -> str:
+    """'k of n sweeps are not explained ... (worst: ...)', naming the worst sweep and where it was measured."""
+    worst = max(unreliable, key=lambda i: float(fit.residual[i]))
+    return (f"{len(unreliable)} of {len(positions)} sweeps are not explained by a coupling matrix of the design's "
+            f"topology (worst: {labels[worst]} at {', '.join(f'{n}={v:+.3f}' for n, v in zip(names, positions[worst]))}, "
+            f"residual {float(fit.residual[worst]):.1f} noise units against {settings.reliable_residual:g})")
+
+
+def _dead_screws(model, topology, law, expected: np.ndarray, names: list[str], settings) -> list[str]:
+    """Screws whose own entry moved less than ``dead_ratio`` of the recipe model's rate or than 4 standard errors."""
+    entry_names = topology.names()
+    dead = []
+    for k, (i, j) in enumerate(model.screw_model.targets):
+        if (min(i, j), max(i, j)) not in topology.entries:
+            continue
+        index = topology.entries.index((min(i, j), max(i, j)))
+        own, want, error = abs(law.rates[k, index]), abs(expected[k, i, j]), law.rate_error[k, index]
+        if own < settings.dead_ratio * want or own < 4.0 * error:
+            dead.append(f"{names[k]} (moved {entry_names[index]} by {law.rates[k, index]:+.4g} per unit, the recipe's model "
+                        f"{expected[k, i, j]:+.4g}, standard error {error:.2g})")
+    return dead
+
+
+def _losses_and_fixture(model, fit, train: np.ndarray, settings):
+    """Per-resonator Qu (median over the fitted poses), the fixture (port phase, delay) and the dispersion slope."""
+    keep = torch.as_tensor(train)
+    q_values = fit.q_unloaded[keep].cpu().numpy()
+    q_unloaded = [float(np.median(q_values[:, r])) for r in range(q_values.shape[1])]
+    shared = fit.extra.get("shared_phase")
+    phase = (shared if shared is not None else fit.phase[keep].mean(dim=0)).cpu().numpy()
+    slope = float(fit.dispersion[keep].mean()) if settings.dispersion and fit.dispersion is not None else None
+    return q_unloaded, _fixture(phase, model.plan), slope
+
+
+def _twin_s11_errors(model, table: dict[str, Any], positions: np.ndarray, s11, z0: np.ndarray, centre: np.ndarray):
+    """The twin's S11 error on every sweep, dB: ``(n,)`` rms and worst point.
+
+    The identified unit in the twin's unit form (z* = z0, s = 1, coupling error M0 - design), so the
+    file written is what is judged."""
+    judged = {k: v for k, v in table.items() if k not in ("crosstalk_spread", "curvature_spread", "q_spread",
+                                                          "delay_spread_ns", "bench")}
+    judged["dtype"] = "float64"
+    try:
+        twin = _build_filter(judged)
+    except TunekitError as exc:
+        raise UnexplainedPokesError(f"identify: the identified model is not a valid filter model: {exc}. No twin "
+                                    "written") from None
+    m = positions.shape[1]
+    unit = TensorDict({"seed": torch.zeros(1, dtype=torch.int64), "tuned_screws": torch.as_tensor(z0)[None],
+                       "sensitivity": torch.ones(1, m, dtype=torch.float64),
+                       "coupling_error": torch.as_tensor(centre - model.design)[None]}, batch_size=[1])
+    predicted = twin.measure(torch.as_tensor(positions), unit)
+    error_db = (_db(predicted.s11.to(torch.complex128)) - _db(torch.as_tensor(s11))).abs()
+    return torch.sqrt((error_db**2).mean(dim=1)).cpu().numpy(), error_db.amax(dim=1).cpu().numpy()
 
 
 # -- several units -------------------------------------------------------------------------------
@@ -626,6 +648,65 @@ def population_twin(model, base_table: dict[str, Any], units: list[Identificatio
     if len(units) < MIN_POPULATION:
         raise IdentificationError(f"identify: a population twin needs at least {MIN_POPULATION} identified units, got "
                                   f"{len(units)}; give --journal once per unit")
+    law = _common_screw_law(model, units)
+    losses = _common_losses_and_fixture(units)
+    measured = {"sensitivity_spread": _pooled_std(list(law.log_own.T)), **law.shape_spreads(), **losses.spreads}
+    declared = {"sensitivity_spread": base_table.get("sensitivity_spread"), **{
+        name: getattr(settings, name) for name in ("crosstalk_spread", "curvature_spread", "q_spread", "delay_spread_ns")}}
+    spreads, sources = {}, {}
+    for name, (value, count) in measured.items():
+        if count >= 2:
+            spreads[name], sources[name] = round(value, 6), f"measured over {count} values of {len(units)} units"
+        else:
+            spreads[name], sources[name] = declared[name], "declared (the units do not measure it)"
+    twin_settings = settings.model_copy(update={k: v for k, v in spreads.items() if k != "sensitivity_spread"
+                                                and v is not None})
+    table = twin_table(base_table, law.d_mean, law.q_mean, losses.qu_mean, losses.fixture, losses.slope, twin_settings)
+    if spreads["sensitivity_spread"] is not None:
+        table["sensitivity_spread"] = spreads["sensitivity_spread"]
+    try:
+        _build_filter({"kind": "coupling-matrix", **table})
+    except TunekitError as exc:
+        raise IdentificationError(f"identify: the twin of the {len(units)} units is not a valid filter model: {exc}. "
+                                  "No twin written") from None
+    return table, _population_report(units, spreads, sources, losses)
+
+
+@dataclass
+class _CommonLaw:
+    """The units' screw laws on a common scale: ``d_common``/``q_common`` ``(n, m, K, K)``, their means, and
+    ``log_own`` ``(n, m)`` the log own-entry rate of each unit's screw."""
+
+    targets: list[tuple[int, int]]
+    log_own: np.ndarray
+    d_common: np.ndarray
+    q_common: np.ndarray
+    d_mean: np.ndarray
+    q_mean: np.ndarray
+
+    def shape_spreads(self) -> dict[str, tuple[float, int]]:
+        """``crosstalk_spread`` (log scale of each screw's off-target part, where it has one) and
+        ``curvature_spread`` (log scale of its own-entry curvature), pooled over the screws."""
+        m = len(self.targets)
+        rows, cols = np.array([t[0] for t in self.targets]), np.array([t[1] for t in self.targets])
+        off = np.ones(self.d_mean.shape, dtype=bool)  # (m, K, K): every entry but the screw's own
+        off[np.arange(m), rows, cols] = False
+        off[np.arange(m), cols, rows] = False
+        crosstalk_logs, curvature_logs = [], []
+        for k in range(m):
+            nominal = self.d_mean[k][off[k]]
+            if np.linalg.norm(nominal) > 1e-3 * abs(self.d_mean[k, rows[k], cols[k]]):
+                ratios = np.array([float(u[k][off[k]] @ nominal) / float(nominal @ nominal) for u in self.d_common])
+                crosstalk_logs.append(np.log(ratios[ratios > 0]))
+            bend = self.q_mean[k, rows[k], cols[k]]
+            if abs(bend) > 1e-9:
+                ratios = self.q_common[:, k, rows[k], cols[k]] / bend
+                curvature_logs.append(np.log(ratios[ratios > 0]))
+        return {"crosstalk_spread": _pooled_std(crosstalk_logs), "curvature_spread": _pooled_std(curvature_logs)}
+
+
+def _common_screw_law(model, units: list[Identification]) -> _CommonLaw:
+    """Each unit's ``D_k``, ``Q_k`` divided by its screw's own-entry rate against the units' geometric mean."""
     targets = [tuple(int(i) for i in t) for t in model.screw_model.targets]
     m = len(targets)
     rows, cols = np.array([t[0] for t in targets]), np.array([t[1] for t in targets])
@@ -637,79 +718,60 @@ def population_twin(model, base_table: dict[str, Any], units: list[Identificatio
         raise IdentificationError(f"identify: the rate of screw(s) {', '.join(flipped)} on their own entry changes sign "
                                   "between the units; they cannot share one screw law")
     log_own = np.log(np.abs(own))
-    scale = np.exp(log_own - log_own.mean(axis=0))  # (n, m): each unit's screw against the common scale
-    d_common, q_common = d / scale[:, :, None, None], q / scale[:, :, None, None]
-    d_mean, q_mean = d_common.mean(axis=0), q_common.mean(axis=0)
+    scale = np.exp(log_own - log_own.mean(axis=0))[:, :, None, None]  # each unit's screw against the common scale
+    d_common, q_common = d / scale, q / scale
+    return _CommonLaw(targets, log_own, d_common, q_common, d_common.mean(axis=0), q_common.mean(axis=0))
 
-    off = np.ones(d_mean.shape, dtype=bool)  # (m, K, K): every entry but the screw's own
-    off[np.arange(m), rows, cols] = False
-    off[np.arange(m), cols, rows] = False
-    crosstalk_logs, curvature_logs = [], []
-    for k in range(m):
-        nominal = d_mean[k][off[k]]
-        if np.linalg.norm(nominal) > 1e-3 * abs(d_mean[k, rows[k], cols[k]]):
-            ratios = np.array([float(u[k][off[k]] @ nominal) / float(nominal @ nominal) for u in d_common])
-            crosstalk_logs.append(np.log(ratios[ratios > 0]))
-        bend = q_mean[k, rows[k], cols[k]]
-        if abs(bend) > 1e-9:
-            ratios = q_common[:, k, rows[k], cols[k]] / bend
-            curvature_logs.append(np.log(ratios[ratios > 0]))
+
+@dataclass
+class _CommonLosses:
+    """Qu per resonator (geometric mean, ``inf`` where a unit has none), the mean fixture and dispersion slope,
+    and the ``q_spread`` / ``delay_spread_ns`` the units measure."""
+
+    qu_mean: list[float]
+    fixture: tuple[list[float], list[float]] | None
+    slope: float | None
+    spreads: dict[str, tuple[float, int]]
+
+
+def _common_losses_and_fixture(units: list[Identification]) -> _CommonLosses:
     qu = np.array([[float(v) for v in u.twin["q_unloaded"]] for u in units])  # (n, N)
-    finite_q = np.isfinite(qu).all(axis=0)
-    q_logs = [np.log(qu[:, i]) for i in range(qu.shape[1]) if finite_q[i]]
-    qu_mean = [float(np.exp(np.log(qu[:, i]).mean())) if finite_q[i] else math.inf for i in range(qu.shape[1])]
+    finite = np.isfinite(qu).all(axis=0)
+    log_qu = np.log(qu)
+    qu_mean = [float(np.exp(log_qu[:, i].mean())) if finite[i] else math.inf for i in range(qu.shape[1])]
     benches = [u.twin.get("bench") or {} for u in units]
-    fixture = None
-    delay_logs: list[np.ndarray] = []
+    fixture, delay_values = None, []
     if all("cable_delay_ns" in b for b in benches):
         phase = np.array([b["port_phase_deg"] for b in benches], dtype=float)
         delay = np.array([b["cable_delay_ns"] for b in benches], dtype=float)
         fixture = (phase.mean(axis=0).tolist(), delay.mean(axis=0).tolist())
-        delay_logs = [delay[:, 0], delay[:, 1]]  # plain values: their std is the spread, in ns
+        delay_values = [delay[:, 0], delay[:, 1]]  # plain values: their std is the spread, in ns
     slopes = [u.twin["dispersion_slope"] for u in units if u.twin.get("dispersion_slope") is not None]
-    slope = float(np.mean(slopes)) if slopes else None
+    spreads = {"q_spread": _pooled_std([log_qu[:, i] for i in range(qu.shape[1]) if finite[i]]),
+               "delay_spread_ns": _pooled_std(delay_values)}
+    return _CommonLosses(qu_mean, fixture, float(np.mean(slopes)) if slopes else None, spreads)
 
-    measured = {
-        "sensitivity_spread": _pooled_std([log_own[:, k] for k in range(m)]),
-        "crosstalk_spread": _pooled_std(crosstalk_logs),
-        "curvature_spread": _pooled_std(curvature_logs),
-        "q_spread": _pooled_std(q_logs),
-        "delay_spread_ns": _pooled_std(delay_logs),
-    }
-    declared = {"sensitivity_spread": base_table.get("sensitivity_spread"), **{
-        name: getattr(settings, name) for name in ("crosstalk_spread", "curvature_spread", "q_spread", "delay_spread_ns")}}
-    spreads, sources = {}, {}
-    for name, (value, count) in measured.items():
-        if count >= 2:
-            spreads[name], sources[name] = round(value, 6), f"measured over {count} values of {len(units)} units"
-        else:
-            spreads[name], sources[name] = declared[name], "declared (the units do not measure it)"
-    twin_settings = settings.model_copy(update={k: v for k, v in spreads.items() if k != "sensitivity_spread"
-                                                and v is not None})
-    table = twin_table(base_table, d_mean, q_mean, qu_mean, fixture, slope, twin_settings)
-    if spreads["sensitivity_spread"] is not None:
-        table["sensitivity_spread"] = spreads["sensitivity_spread"]
-    try:
-        _build_filter({"kind": "coupling-matrix", **table})
-    except TunekitError as exc:
-        raise IdentificationError(f"identify: the twin of the {len(units)} units is not a valid filter model: {exc}. "
-                                  "No twin written") from None
-    held = [u.report.get("held_out_s11_rms_error_db") for u in units]
-    report = {
+
+def _population_report(units: list[Identification], spreads, sources, losses: _CommonLosses) -> dict[str, Any]:
+    """What ``identify --journal ... --journal ...`` reports: the spreads and their sources, and the units' fidelity."""
+    def worst(key: str) -> float:
+        return max(u.report.get(key) or 0.0 for u in units)
+
+    fixture = losses.fixture
+    return {
         "units": len(units), "spreads": spreads, "spread_sources": sources,
         "per_unit": [{key: u.report.get(key) for key in ("journal", "measurements", "held_out_s11_rms_error_db",
                                                            "q_unloaded", "cable_delay_ns")} for u in units],
         "measurements": int(sum(u.report.get("measurements", 0) for u in units)),
         "held_out_measurements": int(sum(u.report.get("held_out_measurements", 0) for u in units)),
         "moves": int(sum(u.report.get("moves", 0) for u in units)),
-        "held_out_s11_rms_error_db": max(h for h in held if h is not None),
-        "held_out_s11_max_error_db": max(u.report.get("held_out_s11_max_error_db") or 0.0 for u in units),
-        "fit_s11_rms_error_db": max(u.report.get("fit_s11_rms_error_db") or 0.0 for u in units),
-        "q_unloaded": qu_mean,
+        "held_out_s11_rms_error_db": max(h for u in units if (h := u.report.get("held_out_s11_rms_error_db")) is not None),
+        "held_out_s11_max_error_db": worst("held_out_s11_max_error_db"),
+        "fit_s11_rms_error_db": worst("fit_s11_rms_error_db"),
+        "q_unloaded": losses.qu_mean,
         "port_phase_deg": fixture[0] if fixture else [0.0, 0.0], "cable_delay_ns": fixture[1] if fixture else [0.0, 0.0],
-        "dispersion_slope": slope, "verdict": "explained (every unit)",
+        "dispersion_slope": losses.slope, "verdict": "explained (every unit)",
     }
-    return table, report
 
 
 # -- the procedures -------------------------------------------------------------------------------
