@@ -1,7 +1,7 @@
 """The figures of issue 24 ("fast where users feel it"), each as a ratio against its reference, all in one run.
 
-    python benchmarks/bench_speed.py                  # every section (about 3 minutes on a shared 2-core machine)
-    python benchmarks/bench_speed.py --only gym cli   # some of them: gym, cli, physics, sb3
+    python benchmarks/bench_speed.py                  # every section (about 3.5 minutes on a shared 2-core machine)
+    python benchmarks/bench_speed.py --only gym cli   # some of them: gym, cli, physics, sb3, loops
 
 Every ratio's two sides are measured in this process, one after the other, so they hold on a
 machine other jobs share (absolute times do not; the load average is printed). One torch thread.
@@ -22,6 +22,13 @@ machine other jobs share (absolute times do not; the load average is printed). O
   peak), plus the FLOPs a direct complex LU solve per point would need (what the fast path avoids).
 - ``sb3``: stable-baselines3 PPO env steps/s on the gymnasium env (``model.learn``), against the
   bare gym step rate; skipped where stable-baselines3 is not installed.
+- ``loops``: the TD3 and PPO training loops of ``tunekit run`` at 256 envs on paper-4
+  (``bench_loops``: TD3 on the quick start's recipe, PPO on ``recipes/agents/ppo.toml`` with the same
+  complex-S11 observation, no periodic tests), env steps/s (wall and CPU time) and the share of the
+  loop's CPU time in the network (forward, backward, optimiser), the physics (``TuningEnv.step``:
+  ``filter.measure``, the env's books, observation and reward terms) and the rest (replay buffer or
+  rollout storage, the loop's records and logs, Python between them); ``--loops-presets`` adds
+  presets (e.g. chebyshev-6), ``--loops-device cuda`` runs them on a GPU.
 """
 
 from __future__ import annotations
@@ -47,7 +54,8 @@ from bench_env import _rate  # noqa: E402
 from bench_response import numpy_loop  # noqa: E402
 
 ROOT = HERE.parent
-SECTIONS = ("gym", "cli", "physics", "sb3")
+SECTIONS = ("gym", "cli", "physics", "sb3", "loops")
+LOOP_STEPS = {"td3": 5_120, "ppo": 20_480}  # TD3: 16 of its 20 vector steps pay 64 updates each; PPO: 5 iterations
 PHYSICS_PRESETS = {4: "paper-4", 8: "chebyshev-8", 12: "cavity-12"}
 
 
@@ -312,12 +320,38 @@ def section_sb3(steps: int) -> None:
     print()
 
 
+def section_loops(presets: list[str], device: str) -> None:
+    import bench_loops
+
+    print("## training loops at 256 envs (TD3: quick start recipe; PPO: recipes/agents/ppo.toml, complex S11; "
+          "no periodic tests)")
+    print("| agent | preset | env steps | env steps/s (wall) | env steps/s (CPU) | network | physics | other |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    results = []
+    for preset in presets:
+        for agent, steps in LOOP_STEPS.items():
+            r = bench_loops.measure(agent, preset, steps, device)
+            results.append(r)
+            split, cpu = r["split"], r["cpu_s"]
+            physics = split["physics"] + split["env"] + split["obs/reward"]
+            other = split["storage"] + split["other"]
+            print(f"| {agent} | {preset} | {r['env_steps']:,} | {r['steps_per_s']:,.0f} | {r['steps_per_cpu_s']:,.0f} | "
+                  f"{split['network'] / cpu:.0%} | {physics / cpu:.0%} | {other / cpu:.0%} |", flush=True)
+    print()
+    print("in detail (CPU seconds; physics = filter.measure, env = the rest of TuningEnv.step, storage = replay "
+          "buffer or rollout storage):")
+    print(bench_loops.table(results))
+    print()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--repeats", type=int, default=5, help="fresh interpreters per command line (cli)")
     parser.add_argument("--num-envs", type=int, default=1024, help="batch of the physics section")
     parser.add_argument("--sb3-steps", type=int, default=4096, help="env steps SB3 PPO is timed over")
+    parser.add_argument("--loops-presets", nargs="+", default=["paper-4"], help="presets of the loops section")
+    parser.add_argument("--loops-device", default="cpu", help="torch device of the loops section (cpu, cuda)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"tunekit speed figures: torch {torch.__version__}, numpy {np.__version__}, {os.cpu_count()} CPUs "
@@ -332,6 +366,8 @@ def main() -> None:
             section_physics(args.num_envs)
         if "sb3" in args.only:
             section_sb3(args.sb3_steps)
+        if "loops" in args.only:
+            section_loops(args.loops_presets, args.loops_device)
 
 
 if __name__ == "__main__":

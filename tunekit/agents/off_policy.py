@@ -81,6 +81,10 @@ class OffPolicyAgent(Agent):
         for name in self.CRITICS:
             setattr(self, f"{name}_target", copy.deepcopy(getattr(self, name)).requires_grad_(False))
         self.critic_parameters = [p for name in self.CRITICS for p in getattr(self, name).parameters()]
+        self.actor_parameters = list(self.actor.parameters())
+        # every target parameter and its source, for one Polyak step over all networks (soft_update_all)
+        self._targets = [p for name in ("actor", *self.CRITICS) for p in getattr(self, f"{name}_target").parameters()]
+        self._sources = [p for name in ("actor", *self.CRITICS) for p in getattr(self, name).parameters()]
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.actor_learning_rate, **adam_options(self.device))
         self.critic_optimizer = torch.optim.Adam(self.critic_parameters, lr=self.critic_learning_rate, **adam_options(self.device))
         self.normalizer = RunningNormalizer(obs_dim).to(self.device) if self.normalize_observations else None
@@ -160,6 +164,29 @@ class OffPolicyAgent(Agent):
         if self.normalizer is not None:
             obs, next_obs = self.normalizer(obs), self.normalizer(next_obs)
         return obs, next_obs, batch
+
+    def _actor_step(self, critic: torch.nn.Module, actor_loss) -> torch.Tensor:
+        """One actor step on ``actor_loss(obs) = -critic(obs, actor(obs))``-style losses; the loss, detached.
+
+        The critic's own weights take no gradient here: what the actor loss would add to them is never
+        used (the next critic step starts with ``zero_grad``), so their weight gradients are not computed.
+        The actor's gradient, through the critic's input, is the same computation either way.
+        """
+        frozen = [p for p in critic.parameters() if p.requires_grad]
+        for p in frozen:
+            p.requires_grad_(False)
+        try:
+            loss = actor_loss()
+            self._step(self.actor_optimizer, loss, self.actor_parameters)
+        finally:
+            for p in frozen:
+                p.requires_grad_(True)
+        return loss.detach()
+
+    def soft_update_all(self) -> None:
+        """Polyak averaging of every target network toward its source (one fused op over all of them)."""
+        with torch.no_grad():
+            torch._foreach_lerp_(self._targets, self._sources, self.tau)
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, parameters) -> None:
         optimizer.zero_grad(set_to_none=True)

@@ -31,16 +31,25 @@ LOG_FOLDER = "rsl_rl"
 
 
 class RslRlEnv(VecEnv):
-    """The training env as rsl-rl sees it: actions clipped to the screw bounds, plain step logs.
+    """The training env as rsl-rl sees it: actions clipped to the screw bounds, plain step logs,
+    and only the observation groups rsl-rl reads.
+
+    rsl-rl copies every group of the observations it is given into its rollout storage, gathers
+    every group for each mini-batch and checks every group for NaN, while its networks read only
+    the groups of ``obs_groups`` (``policy``). The measured groups (``s11_db``, ``s11``, ``s21``,
+    ...) are for classical tuners; handing them on tripled the storage traffic of a rollout.
 
     Args:
         env: a ``TuningEnv`` (or the training loop's counting wrapper around one).
         action_low: ``(m,)`` lower action bounds.
         action_high: ``(m,)`` upper action bounds.
+        groups: the observation groups handed to rsl-rl (None: all of them).
     """
 
-    def __init__(self, env, action_low: torch.Tensor, action_high: torch.Tensor):
+    def __init__(self, env, action_low: torch.Tensor, action_high: torch.Tensor,
+                 groups: tuple[str, ...] | None = ("policy",)):
         self.env = env
+        self._groups = None if groups is None else tuple(dict.fromkeys(groups))
         self.num_envs = env.num_envs
         self.num_actions = env.num_actions
         self.max_episode_length = env.max_episode_length
@@ -57,15 +66,20 @@ class RslRlEnv(VecEnv):
     def episode_length_buf(self, value: torch.Tensor) -> None:
         self.env.episode_length_buf = value
 
+    def _rsl_rl_groups(self, obs: TensorDict) -> TensorDict:
+        if self._groups is None:
+            return obs
+        return TensorDict({name: obs[name] for name in self._groups}, batch_size=obs.batch_size, device=obs.device)
+
     def get_observations(self) -> TensorDict:
-        return self.env.get_observations()
+        return self._rsl_rl_groups(self.env.get_observations())
 
     def step(self, actions: torch.Tensor):
         actions = torch.maximum(torch.minimum(actions, self._high), self._low)
         obs, rewards, dones, extras = self.env.step(actions)
         # rsl-rl averages extras["episode"] over all envs, finished or not; the step means are honest.
         plain = {"time_outs": extras["time_outs"], "log": extras.get("log", {})}
-        return obs, rewards, dones, plain
+        return self._rsl_rl_groups(obs), rewards, dones, plain
 
 
 class PPO(Agent):
@@ -161,8 +175,9 @@ class PPO(Agent):
             with contextlib.redirect_stdout(console):
                 if self._pending_state is None:  # a resumed run keeps the RNG state its checkpoint restored
                     torch.manual_seed(self.seed)  # rsl-rl samples actions from the global generator
-                vec_env = RslRlEnv(env, self._low, self._high)
                 config = copy.deepcopy(self.rsl_rl_config())
+                groups = tuple(g for names in config["obs_groups"].values() for g in names)
+                vec_env = RslRlEnv(env, self._low, self._high, groups)
                 self.runner = OnPolicyRunner(vec_env, config, log_dir=log_dir, device=str(self.device))
                 if self._pending_state is not None:
                     self._load_into_runner(self._pending_state)

@@ -23,7 +23,6 @@ import torch.nn.functional as F
 from tunekit.agents.off_policy import OffPolicyAgent
 from tunekit.agents.params import TD3Params
 from tunekit.agents.base import EnvInfo
-from tunekit.agents.networks import soft_update
 
 
 class TD3(OffPolicyAgent):
@@ -63,12 +62,9 @@ class TD3(OffPolicyAgent):
         self.updates += 1
 
         if self.updates % self.policy_delay == 0:
-            actor_loss = -self.critic1(torch.cat([obs, self.actor(obs)], dim=1)).mean()
-            self._step(self.actor_optimizer, actor_loss, self.actor.parameters())
-            soft_update(self.critic1_target, self.critic1, self.tau)
-            soft_update(self.critic2_target, self.critic2, self.tau)
-            soft_update(self.actor_target, self.actor, self.tau)
-            self._last_actor_loss = actor_loss.detach()
+            self._last_actor_loss = self._actor_step(
+                self.critic1, lambda: -self.critic1(torch.cat([obs, self.actor(obs)], dim=1)).mean())
+            self.soft_update_all()  # actor and both critics' targets
         return {"loss/critic": critic_loss.detach(), "loss/actor": self._last_actor_loss, "q/batch": q1.detach().mean()}
 
     # -- checkpoints ----------------------------------------------------------------------------
