@@ -41,8 +41,10 @@ def _cpu_s() -> float:
 
 
 def _time(argv: list[str], env: dict[str, str], root: Path, repeats: int) -> tuple[float, float, float, bool]:
-    """(median wall s, best wall s, median CPU s, torch imported) of ``python -m tunekit ARGV``."""
+    """(median wall s, best wall s, median CPU s, torch imported) of ``python -m tunekit ARGV``, after one untimed
+    run (which writes the bytecode cache where the environment allows it)."""
     times, cpu = [], []
+    subprocess.run([sys.executable, "-m", "tunekit", *argv], env=env, cwd=root, capture_output=True)  # untimed warm-up
     for _ in range(repeats):
         start, start_cpu = time.perf_counter(), _cpu_s()
         subprocess.run([sys.executable, "-m", "tunekit", *argv], env=env, cwd=root, capture_output=True)

@@ -231,7 +231,11 @@ def _cpu_best(fn, repeats: int = 20) -> float:
 
 
 def section_cli(repeats: int) -> None:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    # as on a user's machine: bytecode cached after the first run (pip compiles an installed wheel; an
+    # editable install writes __pycache__ on first import), not compiled afresh on every command because
+    # this environment sets PYTHONDONTWRITEBYTECODE; time_command's untimed first run writes it
+    env = {key: value for key, value in os.environ.items() if key != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
     rows = [["--help"], ["list", "agent"], ["validate", "recipes/quickstart.toml", "--no-build"], ["schema"], ["plugins"],
             ["validate", "recipes/quickstart.toml"]]
     results = {}
@@ -293,9 +297,45 @@ def section_physics(num_envs: int) -> None:
     print()
 
 
+class _StillEnv:
+    """A gymnasium env with the tunekit env's spaces whose step costs nothing: SB3's own ceiling."""
+
+    def __new__(cls, like, episode_steps: int):
+        import gymnasium
+
+        class Still(gymnasium.Env):
+            observation_space, action_space = like.observation_space, like.action_space
+
+            def __init__(self):
+                self.t, self.obs = 0, np.zeros(like.observation_space.shape, dtype=like.observation_space.dtype)
+
+            def reset(self, *, seed=None, options=None):
+                self.t = 0
+                return self.obs, {}
+
+            def step(self, action):
+                self.t += 1
+                return self.obs, 0.0, False, self.t >= episode_steps, {}
+
+        return Still()
+
+
+def _sb3_rate(env, steps: int) -> float:
+    """SB3 PPO env steps/s over ``steps`` (after a warm-up rollout), its logger writing nowhere."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
+
+    model = PPO("MlpPolicy", env, n_steps=512, batch_size=64, n_epochs=4, seed=0, device="cpu", verbose=0)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-<date> folder in /tmp per run
+    model.learn(512)  # warm-up: first rollout and update
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return steps / (time.perf_counter() - start)
+
+
 def section_sb3(steps: int) -> None:
     try:
-        from stable_baselines3 import PPO
+        import stable_baselines3  # noqa: F401
     except ImportError:
         print("## stable-baselines3 PPO: skipped (stable-baselines3 is not installed: pip install stable-baselines3)")
         print()
@@ -306,17 +346,16 @@ def section_sb3(steps: int) -> None:
 
     step_s = interleaved({"gym": lambda: gym_env()[1]}, rounds=3)["gym"][0]
     env = gymnasium.make("tunekit/CouplingMatrix-paper-4-v0")
-    model = PPO("MlpPolicy", env, n_steps=512, batch_size=64, n_epochs=4, seed=0, device="cpu", verbose=0)
-    model.learn(512)  # warm-up: first rollout and update
-    start = time.perf_counter()
-    model.learn(steps, reset_num_timesteps=False)
-    rate = steps / (time.perf_counter() - start)
+    still = _StillEnv(env, episode_steps=env.spec.max_episode_steps or 100)
+    rates = {"tunekit": _sb3_rate(env, steps), "still": _sb3_rate(still, steps)}
     print("## stable-baselines3 PPO on the gymnasium env (target: >= 1,000 env steps/s)")
-    print("| what | env steps/s | / bare gym step rate |")
+    print("| what | env steps/s | / SB3's ceiling (the same PPO on an env whose step costs nothing) |")
     print("|---|---:|---:|")
-    print(f"| PPO('MlpPolicy', n_steps=512, batch_size=64, n_epochs=4).learn({steps}) | {rate:,.0f} | "
-          f"{rate * step_s:.2f} |")
-    print(f"| bare gym step loop | {1 / step_s:,.0f} | 1.00 |")
+    print(f"| PPO('MlpPolicy', n_steps=512, batch_size=64, n_epochs=4).learn({steps}) on paper-4 | "
+          f"{rates['tunekit']:,.0f} | {rates['tunekit'] / rates['still']:.2f} |")
+    print(f"| the same PPO on an env with paper-4's spaces and a free step (SB3's own ceiling here) | "
+          f"{rates['still']:,.0f} | 1.00 |")
+    print(f"| bare gym step loop, no learner | {1 / step_s:,.0f} | |")
     print()
 
 

@@ -211,3 +211,53 @@ def test_listing_one_kind_reads_only_that_kinds_parameter_models():
                          env={**__import__("os").environ, "TUNEKIT_DISABLE_PLUGIN_AUTOLOAD": "1"})
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "LOADED ['tunekit.agents.params']", out.stdout[-300:]
+
+
+def _full_parse_docstring(source: str, name: str):
+    import ast
+
+    node = next((n for n in ast.parse(source).body if isinstance(n, ast.ClassDef) and n.name == name), None)
+    return None if node is None else ast.get_docstring(node)
+
+
+@pytest.mark.parametrize("source", [
+    '"""Module.\n\nclass A:\n    """\n\nclass A:\n    """real"""\n',
+    "x = '''\nclass A:\n    \"\"\"fake\"\"\"\n'''\nclass A:\n    'real'\n",
+    '# class A:\nclass A(\n    object,\n):\n    """multi\n\nclass A: no\n    """\n    x = 1\n',
+    'class A: "one line"\n',
+    'class A:\n    "a" "b"\n',
+    'class A:\n    ("a"\n     "b")\n',
+    'class A:\n    "a" \\\n    "b"\n',
+    'class A:\n    """doc""" + x\n',
+    'class A:\n    x = 1\n    """not the docstring"""\n',
+    'class A:\n    def f(self):\n        """f\'s"""\n',
+    'class AB:\n    "ab"\nclass A:\n    "a"\n',
+    'class A:\n    "first"\nclass A:\n    "second"\n',
+    's = "class A:"\nclass A:\n    r"""raw \\ doc"""\n',
+    'class A:\n    """it\'s "quoted" \\""" still"""\n',
+])
+def test_a_class_docstring_read_from_its_opening_lines_is_the_full_parses(source):
+    import ast
+
+    from tunekit.registry import _class_block
+
+    node = _class_block(source, "A")
+    assert node is not None
+    assert ast.get_docstring(node) == _full_parse_docstring(source, "A")
+
+
+def test_every_installed_components_description_is_read_without_a_full_parse():
+    import ast
+    import importlib.util
+
+    from tunekit.plugins import get_plugins
+    from tunekit.registry import _class_block
+
+    plugins = get_plugins()
+    for kind in plugins.registries:
+        for component in plugins.registry(kind):
+            module, _, qualname = component.target.partition(":")
+            source = importlib.util.find_spec(module).loader.get_source(module)
+            node = _class_block(source, qualname)
+            assert node is not None, component.target
+            assert ast.get_docstring(node) == _full_parse_docstring(source, qualname), component.target

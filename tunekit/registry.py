@@ -167,6 +167,12 @@ def _import_target(target: str, what: str) -> type:
 
 _DOCSTRINGS: dict[str, str | None] = {}
 
+# a comment or a string literal, skipped whole by the scans of ``_class_block`` (a ``class`` line or a
+# newline inside a string is not one of the module's)
+_STRING = "|".join((r'"""[^"\\]*(?:(?:\\[\s\S]|"(?!""))[^"\\]*)*"""', r"'''[^'\\]*(?:(?:\\[\s\S]|'(?!''))[^'\\]*)*'''",
+                     r'"[^"\\\n]*(?:\\[\s\S][^"\\\n]*)*"', r"'[^'\\\n]*(?:\\[\s\S][^'\\\n]*)*'"))
+_NEWLINE = re.compile(rf"#[^\n]*|{_STRING}|(?P<newline>\n)")
+
 
 def _source_docstring(target: str) -> str | None:
     """The docstring of the class ``target`` from its module's source, not importing the module (None if not found)."""
@@ -181,9 +187,12 @@ def _source_docstring(target: str) -> str | None:
             origin = spec.origin if spec is not None else None
             if origin and origin.endswith(".py"):
                 with open(origin, encoding="utf-8") as handle:
-                    node: Any = ast.parse(handle.read())
-                for part in qualname.split("."):
-                    node = next(n for n in node.body if isinstance(n, ast.ClassDef) and n.name == part)
+                    source = handle.read()
+                node: Any = _class_block(source, qualname)
+                if node is None:  # not found by the scan (a nested class, an unusual layout): parse it all
+                    node = ast.parse(source)
+                    for part in qualname.split("."):
+                        node = next(n for n in node.body if isinstance(n, ast.ClassDef) and n.name == part)
                 doc = ast.get_docstring(node)
         except (ImportError, OSError, SyntaxError, StopIteration, ValueError):
             doc = None
@@ -191,9 +200,37 @@ def _source_docstring(target: str) -> str | None:
     return _DOCSTRINGS[target]
 
 
+def _class_block(source: str, name: str, max_lines: int = 200):
+    """The first top-level ``class name`` statement parsed from its opening lines alone, else None.
+
+    Parsing a whole module costs milliseconds (``tunekit schema`` reads the docstring of every
+    component). The class is the first line ``class name`` outside comments and strings; the lines
+    from it are parsed up to each next newline outside strings until they parse: the class then
+    holds its first statement whole (a cut within a statement does not parse), so its docstring is
+    the full parse's. None when there is no such line or nothing parses within ``max_lines``.
+    """
+    import ast
+
+    heading = re.compile(rf"#[^\n]*|{_STRING}|^(?P<heading>class[ \t]+{re.escape(name)}\b)", re.M)
+    start = next((m.start() for m in heading.finditer(source) if m.group("heading")), None)
+    if start is None:
+        return None
+    newlines = (m.end() for m in _NEWLINE.finditer(source, start) if m.group("newline"))
+    for cut, _ in zip(newlines, range(max_lines)):
+        try:
+            node = ast.parse(source[start:cut]).body[0]
+        except SyntaxError:
+            continue
+        return node if isinstance(node, ast.ClassDef) and node.name == name else None
+    return None
+
+
 # inf and NaN are refused (a learning rate, a weight, a limit at inf switches a check off); a
 # parameter where inf means something (q_unloaded: lossless) says Field(allow_inf_nan=True).
-PARAMS_CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=True, protected_namespaces=(), allow_inf_nan=False)
+# defer_build: a model builds its validator when it first validates, not when its module is imported
+# (`tunekit list` and `tunekit schema` read model_fields only; validate builds the models a recipe uses).
+PARAMS_CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=True, protected_namespaces=(), allow_inf_nan=False,
+                           defer_build=True)
 
 
 class ComponentParams(BaseModel):

@@ -33,8 +33,9 @@ LayerWidths = Annotated[
 
 
 class Settings(BaseModel):
-    # allow_inf_nan=False: no setting is meaningful at inf or NaN, and either would pass ge/gt checks silently
-    model_config = ConfigDict(extra="forbid", protected_namespaces=(), allow_inf_nan=False)
+    # allow_inf_nan=False: no setting is meaningful at inf or NaN, and either would pass ge/gt checks silently;
+    # defer_build: validators are built on first use (tunekit.registry.PARAMS_CONFIG)
+    model_config = ConfigDict(extra="forbid", protected_namespaces=(), allow_inf_nan=False, defer_build=True)
 
 
 class EnvSettings(Settings):
