@@ -197,7 +197,10 @@ def main(argv: list[str] | None = None) -> int:
     for note in dict.fromkeys(notes):
         print(f"note: {note}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "notes": notes, "quick": args.quick}, indent=1))
+        command = "python benchmarks/bench_scale.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        Path(args.json).write_text(json.dumps({"command": command.strip(), "rows": rows, "notes": notes,
+                                               "quick": args.quick, "load_average": round(os.getloadavg()[0], 1)},
+                                              indent=1) + "\n")
     return 0
 
 

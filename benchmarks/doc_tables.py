@@ -51,7 +51,54 @@ def identify_population(data: dict[str, Any]) -> list[str]:
     return lines
 
 
-RENDERERS: dict[str, Callable[[Any], list[str]]] = {"robustness": robustness, "identify-population": identify_population}
+def _span(values: list[float], fmt: str) -> str:
+    """``a-b`` over the seeds (one value when they agree at this precision)."""
+    low, high = fmt.format(min(values)), fmt.format(max(values))
+    return low if low == high else f"{low}-{high}"
+
+
+def quickstart(data: dict[str, Any]) -> list[str]:
+    """``bench_quickstart.py --json``: the README's summary over the seeds, each row with the command behind it."""
+    rows, seeds = data["rows"], ", ".join(str(r["seed"]) for r in data["rows"])
+    run = "tunekit run recipes/quickstart.toml seed=N" + "".join(f" {s}" for s in data.get("sets", []))
+    first = [r["env_steps_to_95"] for r in rows]
+    first_95 = (f"at {_span([f for f in first if f is not None], '{:,.0f}')} env steps" if all(f is not None for f in first)
+                else f"{sum(f is not None for f in first)} of {len(first)} seeds reached 95 %")
+    return [
+        f"| metric | seeds {seeds} | command |", "|---|---|---|",
+        f"| held-out test units tuned | {_span([100 * r['success_rate'] for r in rows], '{:.0f}')} % of "
+        f"{rows[0]['episodes']} | `{run}` |",
+        f"| mean steps to tune (tuned units) | {_span([r['mean_steps'] for r in rows], '{:.2f}')} | `{run}` |",
+        f"| steps / the oracle's, same starts, every episode | {_span([r['oracle_ratio_all'] for r in rows], '{:.2f}')} "
+        f"(the oracle: {_span([r['oracle_steps'] for r in rows], '{:.2f}')} moves) | `{run}` |",
+        f"| first periodic test >= 95 % | {first_95} | `{run}` |",
+        f"| CPU time of the whole command, one core | {_span([r['cpu_s'] for r in rows], '{:.0f}')} s | "
+        f"`python benchmarks/bench_quickstart.py` (user + system time of `{run}`) |",
+    ]
+
+
+def quickstart_seeds(data: dict[str, Any]) -> list[str]:
+    """``bench_quickstart.py --json``: one row per seed."""
+    lines = ["| seed | held-out success | mean steps (tuned) | mean steps, all (failures at the limit) | oracle moves | "
+             "steps / oracle, all episodes | first test >= 95 % | CPU s, whole command |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        first = "-" if r["env_steps_to_95"] is None else f"{r['env_steps_to_95']:,} env steps"
+        lines.append(f"| {r['seed']} | {100 * r['success_rate']:.0f} % | {r['mean_steps']:.2f} | {r['mean_steps_all']:.2f} | "
+                     f"{r['oracle_steps']:.2f} | {r['oracle_ratio_all']:.2f} | {first} | {r['cpu_s']:.0f} |")
+    return lines
+
+
+def scale(data: dict[str, Any]) -> list[str]:
+    """``bench_scale.py --json``: per preset and agent, the mean (min-max) over the seeds (``bench_scale.table``)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_scale import table
+
+    return table(data["rows"]).split("\n") + [f"note: {note}" for note in dict.fromkeys(data.get("notes", []))]
+
+
+RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "robustness": robustness, "identify-population": identify_population,
+                                                     "quickstart": quickstart, "quickstart-seeds": quickstart_seeds}
 
 
 def render(kind: str, path: str, where: str) -> str:
