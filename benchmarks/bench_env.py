@@ -25,26 +25,32 @@ from tunekit.env import build_env
 from tunekit.env.gym import TuningGymEnv
 
 
-def _rate(fn, steps_per_call: int, seconds: float, warmup: int = 3) -> tuple[float, float]:
-    """Steps per second by the wall clock and by this process's CPU time.
+def _rate(fn, steps_per_call: int, seconds: float, warmup: int = 3, device: str = "cpu") -> tuple[float, float]:
+    """Steps per second by the wall clock and by this process's CPU time (a CUDA device synchronised
+    before the clock starts and before it is read, so queued kernels count).
 
     On a machine other jobs share, the wall clock counts the time the scheduler gave to them; with
     one torch thread the CPU-time rate is what an idle core would do.
     """
+    sync = torch.cuda.synchronize if str(device).startswith("cuda") else (lambda: None)
     for _ in range(warmup):
         fn()
+    sync()
     calls, start, cpu_start = 0, time.perf_counter(), time.process_time()
     while True:
         fn()
         calls += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= seconds and calls >= 3:
+        if calls >= 3 and time.perf_counter() - start >= seconds:
+            sync()
+            elapsed = time.perf_counter() - start
             cpu = max(time.process_time() - cpu_start, 1e-9)
             return calls * steps_per_call / elapsed, calls * steps_per_call / cpu
 
 
-def bench_batched(preset: str, num_envs: int, seconds: float, device: str) -> tuple[tuple[float, float], tuple[float, float]]:
-    env = build_env(preset=preset, num_envs=num_envs, device=device, seed=0)
+def bench_batched(preset: str, num_envs: int, seconds: float, device: str,
+                  filter_params: dict | None = None) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``((wall, CPU) evals/s of filter.measure, (wall, CPU) env steps/s of TuningEnv.step)`` at ``num_envs``."""
+    env = build_env(preset=preset, filter_params=filter_params, num_envs=num_envs, device=device, seed=0)
     gen = torch.Generator().manual_seed(0)
     actions = [(torch.rand(num_envs, env.num_actions, generator=gen) * 2 - 1).to(device) for _ in range(16)]
     k = [0]
@@ -59,8 +65,8 @@ def bench_batched(preset: str, num_envs: int, seconds: float, device: str) -> tu
         env.filter.measure(screws, units)
 
     with torch.inference_mode():
-        physics_rate = _rate(physics, num_envs, seconds)
-        env_rate = _rate(env_step, num_envs, seconds)
+        physics_rate = _rate(physics, num_envs, seconds, device=device)
+        env_rate = _rate(env_step, num_envs, seconds, device=device)
     return physics_rate, env_rate
 
 

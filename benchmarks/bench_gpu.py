@@ -35,6 +35,9 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bench_env import bench_batched  # noqa: E402
 DESIGNS = {
     "paper-4": {"preset": "paper-4"},
     "chebyshev-8 + coupling screws": {"preset": "chebyshev-8", "coupling_screws": True},
@@ -42,43 +45,11 @@ DESIGNS = {
 }
 
 
-def _sync(device: str) -> None:
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-
-
-def rate(fn, per_call: int, device: str, seconds: float, warmup: int = 3) -> float:
-    """Items per second of ``fn`` (each call ``per_call`` items), the device synchronised around the timing."""
-    for _ in range(warmup):
-        fn()
-    _sync(device)
-    calls, start = 0, time.perf_counter()
-    while True:
-        fn()
-        calls += 1
-        if calls >= 3 and time.perf_counter() - start >= seconds:
-            _sync(device)
-            return calls * per_call / (time.perf_counter() - start)
-
-
 def env_rates(design: dict, num_envs: int, device: str, seconds: float) -> dict:
-    """``{"physics": evals/s, "env": env steps/s}`` of one design at ``num_envs`` on ``device``."""
-    from tunekit.env import build_env
-
+    """``{"physics": evals/s, "env": env steps/s}`` of one design at ``num_envs`` on ``device`` (wall clock,
+    the device synchronised: ``bench_env.bench_batched``)."""
     params = {k: v for k, v in design.items() if k != "preset"}
-    env = build_env(preset=design["preset"], filter_params=params or None, num_envs=num_envs, device=device, seed=0)
-    generator = torch.Generator().manual_seed(0)
-    actions = [(torch.rand(num_envs, env.num_actions, generator=generator) * 2 - 1).to(device) for _ in range(8)]
-    step = [0]
-
-    def env_step():
-        env.step(actions[step[0] % 8])
-        step[0] += 1
-
-    screws, units = env.screws.clone(), env.units
-    with torch.inference_mode():
-        physics = rate(lambda: env.filter.measure(screws, units), num_envs, device, seconds)
-        stepped = rate(env_step, num_envs, device, seconds)
+    (physics, _), (stepped, _) = bench_batched(design["preset"], num_envs, seconds, device, params or None)
     return {"physics": physics, "env": stepped}
 
 
