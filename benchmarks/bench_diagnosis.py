@@ -3,6 +3,11 @@
     python benchmarks/bench_diagnosis.py --quick            # minutes: small batches, 10 EM files
     python benchmarks/bench_diagnosis.py                    # the reported figures
     python benchmarks/bench_diagnosis.py --sections tuner   # one section
+    python benchmarks/bench_diagnosis.py --sections extraction --json benchmarks/results/diagnosis-extraction.json
+    python benchmarks/bench_diagnosis.py --sections tuner --json benchmarks/results/diagnosis-tuner.json
+
+``--json PATH`` also writes the rows of the extraction and tuner tables, the command and the load
+average over the run (benchmarks/doc_tables.py renders docs/diagnosis.md's tables from them).
 
 1. **extraction**: every preset (and an order-12 design), with and without coupling screws, at random
    screw positions (uniform over the range) on random units, with 0.05 dB / 0.5 deg trace noise on
@@ -25,7 +30,10 @@ Everything is seeded; torch runs on one thread.
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
+import sys
 import time
 from pathlib import Path
 
@@ -75,9 +83,21 @@ def fixture_loading(model: CouplingMatrixFilter, phase: tuple[float, float, floa
     return torch.exp(-1j * (a1 + b1 * x)), torch.exp(-0.5j * ((a1 + a2) + (b1 + b2) * x)), torch.exp(-1j * (a2 + b2 * x))
 
 
+LOADS: list[float] = []
+
+
+def load_average() -> float:
+    """The 1-minute load average now (recorded for the results file)."""
+    load = os.getloadavg()[0]
+    LOADS.append(load)
+    return load
+
+
 def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, float, float, float],
-                       designs: set[str] | None = None) -> None:
+                       designs: set[str] | None = None) -> dict:
+    """Prints the table; returns ``{"sweeps", "noise", "fixture_phase", "rows"}`` for ``--json``."""
     n = 16 if quick else 64
+    rows: list[dict] = []
     noise = NoiseModel(0.05, 0.5)
     print(f"\n## 1. extraction: {n} sweeps per design, random screws and units, 0.05 dB / 0.5 deg noise, "
           f"fixture phase loading a1, b1, a2, b2 = {fixture}")
@@ -114,6 +134,15 @@ def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, 
                 rms = error.pow(2).mean(dim=1).sqrt()
                 bound = cramer_rao_bound(model.frequencies_mhz, truth, passband_mhz=passband, loss=model.loss, phase=phase,
                                          topology=topology, noise=noise, held_phase=shared).pow(2).mean(dim=1).sqrt()
+                row = {"design": name, "coupling_screws": coupling, "screws": model.num_screws, "order": model.order,
+                       "points": model.frequencies_mhz.numel(), "fit": "shared" if shared else "alone",
+                       "batch_rms": float(error.pow(2).mean().sqrt()), "median": float(rms.median()),
+                       "p95": float(torch.quantile(rms, 0.95)), "under_1e3": float((rms <= 1e-3).double().mean()),
+                       "bound_rms": float(bound.pow(2).mean().sqrt()), "bound_under_1e3": float((bound <= 1e-3).double().mean()),
+                       "reliable": float(fit.reliable.double().mean()), "residual": float(fit.residual.median()),
+                       "ms_per_sweep_batched": 1e3 * batched, "sweeps_per_s": 1.0 / batched,
+                       "alone_s": None if shared else alone, "load_average": load_average()}
+                rows.append(row)
                 print(f"{name:12s} {model.num_screws:6d} {model.order:3d} {model.frequencies_mhz.numel():4d} "
                       f"{'shared' if shared else 'alone':>6s} {float(error.pow(2).mean().sqrt()):9.2e} "
                       f"{float(rms.median()):9.2e} {float(torch.quantile(rms, 0.95)):9.2e} {float((rms <= 1e-3).double().mean()):7.0%} "
@@ -129,8 +158,12 @@ def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, 
                         parts.append(f"{label} known {float(b.pow(2).mean().sqrt()):.2e} ({float((b <= 1e-3).double().mean()):.0%})")
                     per_entry = cramer_rao_bound(model.frequencies_mhz, truth, passband_mhz=passband, loss=model.loss, phase=phase,
                                                  topology=topology, noise=noise).pow(2).mean(dim=0).sqrt()
+                    row["bound_with_known"] = parts
+                    row["bound_per_entry"] = {k: float(v) for k, v in zip(topology.names(), per_entry)}
                     print(f"{'':12s} bound with {', '.join(parts)}; per entry "
                           + ", ".join(f"{k} {float(v):.1e}" for k, v in zip(topology.names(), per_entry)), flush=True)
+    return {"sweeps": n, "noise": {"magnitude_db": noise.magnitude_db, "phase_deg": noise.phase_deg},
+            "fixture_phase": list(fixture), "rows": rows}
 
 
 def section_em(quick: bool, out: Path, num_files: int = 0, recipe: str = "recipes/diagnosis/filter12-cst.toml") -> None:
@@ -180,7 +213,8 @@ def section_em(quick: bool, out: Path, num_files: int = 0, recipe: str = "recipe
               f"({'the same as in the batch' if same else 'DIFFERENT from the batch'})")
 
 
-def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -> None:
+def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -> dict:
+    """Prints the table; returns ``{"episodes", "eval_seed", "unit_seeds", "step", "max_steps", "rows"}`` for ``--json``."""
     from tunekit.agents.model_tuner import ModelTuner
     from tunekit.env.tuning_env import TuningEnv
     from tunekit.env.build import env_info_of
@@ -191,6 +225,7 @@ def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -
     print(f"\n## 3. model tuner: {episodes} episodes per design (eval seed 12345, {len(HELD_OUT_UNITS)} held-out units "
           f"{HELD_OUT_UNITS[0]}..{HELD_OUT_UNITS[-1]}), step 0.25, max 60 steps")
     print(f"{'design':22s} {'screws':>6s} {'success':>8s} {'steps':>6s} {'oracle':>7s} {'ratio':>6s} {'per-ep':>7s} {'s':>6s}")
+    rows: list[dict] = []
     for coupling in {"both": (False, True), "off": (False,), "on": (True,)}[coupling_screws]:
         for name, model in models(coupling).items():
             if designs and name not in designs:
@@ -204,6 +239,13 @@ def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -
             ratio = result.steps_all_mean / result.oracle_steps_mean
             print(f"{name:22s} {model.num_screws:6d} {result.success_rate:8.1%} {result.steps_all_mean:6.2f} "
                   f"{result.oracle_steps_mean:7.2f} {ratio:6.2f} {result.steps_over_oracle_mean:7.2f} {seconds:6.0f}")
+            rows.append({"design": name, "coupling_screws": coupling, "screws": model.num_screws,
+                         "sensitivity": float(model.values["sensitivity"]), "success_rate": float(result.success_rate),
+                         "mean_steps": float(result.steps_all_mean), "mean_oracle_steps": float(result.oracle_steps_mean),
+                         "ratio": float(ratio), "per_episode": float(result.steps_over_oracle_mean), "seconds": seconds,
+                         "load_average": load_average()})
+    return {"episodes": episodes, "eval_seed": 12345, "unit_seeds": [HELD_OUT_UNITS[0], HELD_OUT_UNITS[-1]],
+            "step": 0.25, "max_steps": 60, "rows": rows}
 
 
 def main() -> None:
@@ -217,19 +259,37 @@ def main() -> None:
     parser.add_argument("--em-files", type=int, default=0, help="em: the first this many files (0: all)")
     parser.add_argument("--fixture-phase", default="0,0,0,0",
                         help="extraction: the fixture's port phase loading a1,b1,a2,b2 (rad) on every simulated sweep")
+    parser.add_argument("--json", default=None,
+                        help="also write the extraction and tuner tables' rows here (benchmarks/doc_tables.py renders them)")
     args = parser.parse_args()
+    started = time.perf_counter()
+    load_average()
     torch.set_num_threads(1)
     torch.manual_seed(0)
     np.random.seed(0)
     sections = {s.strip() for s in args.sections.split(",")}
     print(f"bench_diagnosis ({'quick' if args.quick else 'full'}), torch {torch.__version__}, 1 thread")
+    results: dict = {}
     if "extraction" in sections:
-        section_extraction(args.quick, args.coupling_screws, tuple(float(v) for v in args.fixture_phase.split(",")),
-                           {d.strip() for d in args.designs.split(",") if d.strip()} or None)
+        results["extraction"] = section_extraction(args.quick, args.coupling_screws,
+                                                   tuple(float(v) for v in args.fixture_phase.split(",")),
+                                                   {d.strip() for d in args.designs.split(",") if d.strip()} or None)
     if "em" in sections:
         section_em(args.quick, Path(args.out), args.em_files)
     if "tuner" in sections:
-        section_tuner(args.quick, {d.strip() for d in args.designs.split(",") if d.strip()} or None, args.coupling_screws)
+        results["tuner"] = section_tuner(args.quick, {d.strip() for d in args.designs.split(",") if d.strip()} or None,
+                                         args.coupling_screws)
+    wall = time.perf_counter() - started
+    load_average()
+    print(f"\n{wall:.0f} s wall, load average (1 minute) {min(LOADS):.1f}-{max(LOADS):.1f}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({
+            "command": "python benchmarks/bench_diagnosis.py " + " ".join(sys.argv[1:]),
+            "quick": args.quick, "torch": torch.__version__, "threads": torch.get_num_threads(), "cpus": os.cpu_count(),
+            "wall_s": wall, "load_average": {"min": min(LOADS), "max": max(LOADS), "mean": sum(LOADS) / len(LOADS)},
+            **results}, indent=1) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
 
 
 if __name__ == "__main__":

@@ -164,12 +164,18 @@ def run_identify(args) -> list[dict]:
                 rows.append(row)
                 print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
     for preset in args.presets if args.physics != "combline" else []:
+        from tunekit.filters.coupling_matrix import CouplingMatrixFilter
+
+        recipe = CouplingMatrixFilter(**RECIPES[preset], dtype="float64")
         for name, (options, fixture, settings) in MISMATCHES[preset].items():
             if args.mismatches and name not in args.mismatches:
                 continue
             for seed in args.seeds:
                 row = identify_once(preset, options, fixture, settings, 1000 + seed, seed)
-                row["mismatch"] = name
+                # what the served physics differs in, for the docs' table (benchmarks/doc_tables.py)
+                row.update(mismatch=name, seed=seed, recipe=RECIPES[preset], screws=recipe.num_screws, served_options=options,
+                           recipe_values={k: recipe.values.get(k) for k in options}, fixture=fixture, settings=settings,
+                           load_average=os.getloadavg()[0])
                 row.pop("twin", None)
                 rows.append(row)
                 print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
@@ -250,7 +256,10 @@ def run_tune(args) -> list[dict]:
                    "oracle_mean": float(oracle.mean()),
                    "over_oracle_median": float(statistics.median((steps[ok] / np.maximum(oracle[ok], 1)).tolist())) if ok.any() else None,
                    "identification_moves": ident.get("moves") if label == "twin" else 0,
-                   "seconds": round(time.perf_counter() - started, 1)}
+                   "recipe": RECIPES[preset], "identification": {k: ident.get(k) for k in (
+                       "verdict", "measurements", "moves", "jacobian_error_max", "jacobian_error_median",
+                       "held_out_s11_rms_db", "fit_s11_rms_db", "seconds")},
+                   "seconds": round(time.perf_counter() - started, 1), "load_average": os.getloadavg()[0]}
             rows.append(row)
             print(json.dumps(row), flush=True)
     print("\n| preset | model tuner's model | tuned | moves (mean, tuned units) | + identification moves of one unit | oracle moves | median / oracle |")
@@ -361,13 +370,18 @@ def main() -> None:
     args.presets = [p for p in args.presets.split(",") if p]
     args.mismatches = [m for m in args.mismatches.split(",") if m]
     args.seeds = [int(s) for s in args.seeds.split(",") if s]
+    started, load_start = time.perf_counter(), os.getloadavg()[0]
     rows = {"identify": run_identify, "tune": run_tune, "population": run_population}[args.part](args)
     if args.json:
         import sys
 
-        data = rows if args.part != "population" else {  # population: the form benchmarks/doc_tables.py renders
-            "command": "python benchmarks/bench_identify.py " + " ".join(a for a in sys.argv[1:] if a != args.json
-                                                                      and a != "--json"), "rows": rows}
+        # the form benchmarks/doc_tables.py renders: the command (without --json PATH), the rows
+        data = {"command": "python benchmarks/bench_identify.py " + " ".join(a for a in sys.argv[1:] if a != args.json
+                                                                         and a != "--json"), "rows": rows}
+        if args.part != "population":
+            loads = [load_start, *(r["load_average"] for r in rows if "load_average" in r), os.getloadavg()[0]]
+            data.update(sigma=args.sigma, threads=args.threads, cpus=os.cpu_count(), wall_s=time.perf_counter() - started,
+                        load_average={"min": min(loads), "max": max(loads), "mean": sum(loads) / len(loads)})
         Path(args.json).write_text(json.dumps(data, indent=1, default=str) + "\n")
 
 

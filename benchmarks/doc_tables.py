@@ -97,8 +97,195 @@ def scale(data: dict[str, Any]) -> list[str]:
     return table(data["rows"]).split("\n") + [f"note: {note}" for note in dict.fromkeys(data.get("notes", []))]
 
 
-RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "robustness": robustness, "identify-population": identify_population,
-                                                     "quickstart": quickstart, "quickstart-seeds": quickstart_seeds}
+def _sci(value: float) -> str:
+    """``8.6e-4`` (one decimal, the exponent without padding)."""
+    mantissa, exponent = f"{value:.1e}".split("e")
+    return f"{mantissa}e{int(exponent)}"
+
+
+def _percent(share: float) -> str:
+    return f"{100 * share:.0f} %"
+
+
+def _conditions(data: dict[str, Any]) -> str:
+    load = data["load_average"]
+    return (f"one torch thread on a {data['cpus']}-core CPU at a 1-minute load average of {load['min']:.1f}-{load['max']:.1f}, "
+            + (f"{data['wall_s']:.0f} s" if data["wall_s"] < 120 else f"{data['wall_s'] / 60:.0f} minutes")
+            + " wall for the whole command")
+
+
+def _design(row: dict[str, Any]) -> str:
+    return row["design"] + (" + coupling screws" if row["coupling_screws"] else "")
+
+
+def diagnosis_extraction(data: dict[str, Any]) -> list[str]:
+    """``bench_diagnosis.py --sections extraction --json``: per design, the fit alone and shared (two rows)."""
+    section = data["extraction"]
+    lines = ["| design | screws | N | fit | batch rms | median | p95 | sweeps <= 1e-3 | bound rms | bound <= 1e-3 | reliable | "
+             "residual | ms per sweep, batched |", "|" + "---|" * 13]
+    previous = None
+    for r in section["rows"]:
+        key = (r["design"], r["coupling_screws"])
+        head = "| | | |" if key == previous else f"| {_design(r)} | {r['screws']} | {r['order']} |"
+        previous = key
+        lines.append(f"{head} {r['fit']} | {_sci(r['batch_rms'])} | {_sci(r['median'])} | {_sci(r['p95'])} | "
+                     f"{_percent(r['under_1e3'])} | {_sci(r['bound_rms'])} | {_percent(r['bound_under_1e3'])} | "
+                     f"{_percent(r['reliable'])} | {r['residual']:.2f} | {r['ms_per_sweep_batched']:.0f} |")
+    noise = section["noise"]
+    return lines + ["", f"{section['sweeps']} sweeps per design, {noise['magnitude_db']:g} dB / {noise['phase_deg']:g} deg "
+                        f"trace noise, fixture phase loading a1, b1, a2, b2 = {', '.join(f'{v:g}' for v in section['fixture_phase'])} "
+                        f"rad; {_conditions(data)}."]
+
+
+def diagnosis_tuner(data: dict[str, Any]) -> list[str]:
+    """``bench_diagnosis.py --sections tuner --json``: the model tuner per design against the oracle."""
+    section = data["tuner"]
+    plain = {r["design"]: r["sensitivity"] for r in section["rows"] if not r["coupling_screws"]}
+    lines = ["| design | screws | success | mean steps | mean oracle steps | ratio | per episode |", "|---|---|---|---|---|---|---|"]
+    for r in section["rows"]:
+        label = _design(r)
+        if r["design"] in plain and r["sensitivity"] != plain[r["design"]]:
+            label += f" (sensitivity {r['sensitivity']:g})"
+        lines.append(f"| {label} | {r['screws']} | {_percent(r['success_rate'])} | {r['mean_steps']:.2f} | "
+                     f"{r['mean_oracle_steps']:.2f} | {r['ratio']:.2f} | {r['per_episode']:.2f} |")
+    seeds = section["unit_seeds"]
+    return lines + ["", f"{section['episodes']} episodes per design (eval seed {section['eval_seed']}), held-out units "
+                        f"{seeds[0]}-{seeds[1]}, step {section['step']:g}, at most {section['max_steps']} steps; "
+                        f"{_conditions(data)}."]
+
+
+def speed(data: dict[str, Any]) -> list[str]:
+    """``bench_speed.py --json``: every section as the benchmark printed it, a section's title as a heading."""
+    lines = [data["header"], ""]
+    for section in data["sections"]:
+        title, _, body = section.partition("\n")
+        lines += ["#" + title, "", body.strip(), ""]
+    return lines[:-1]
+
+
+def _recipe_label(row: dict[str, Any]) -> str:
+    return row["preset"] + (" + coupling screws" if row.get("recipe", {}).get("coupling_screws") else "")
+
+
+def _jacobian_percent(value: float | None) -> str:
+    if value is None:
+        return "-"
+    percent = 100 * value
+    return "< 0.01" if percent < 0.005 else f"{percent:.2f}" if percent < 10 else f"{percent:.1f}"
+
+
+def _per_seed(values: list[str], unit: str = "") -> str:
+    """``a / b / c`` over the seeds, one value when they agree."""
+    return (values[0] if len(set(values)) == 1 else " / ".join(values)) + unit
+
+
+def _mismatch(row: dict[str, Any]) -> str:
+    """What the served physics differs in from the recipe's, from the options the benchmark stored."""
+    parts = [(f"{key[:-4].replace('_', ' ')} {value:g} MHz" if key.endswith("_mhz") else f"{key.replace('_', ' ')} {value:g}")
+             + ("" if row["recipe_values"].get(key) is None else f" (recipe {row['recipe_values'][key]:g})")
+             for key, value in row["served_options"].items()]
+    if row.get("fixture"):
+        parts.append(f"fixture {row['fixture'][0]:g} degrees, {1000 * row['fixture'][1]:g} ps per port")
+    settings = row.get("settings") or {}
+    fitted = ([f"`--coupling {' '.join(settings['couplings'])}` fitted"] if settings.get("couplings") else []) + (
+        ["`--dispersion` fitted"] if settings.get("dispersion") else [])
+    return f"{row['mismatch']}: " + ", ".join(parts) + (f"; {', '.join(fitted)}" if fitted else "")
+
+
+def _refusal(row: dict[str, Any]) -> str:
+    """A refusal's reason, short, read off the error text the command gave."""
+    text = row.get("error_text") or row["verdict"]
+    if m := re.search(r"near-tuned at the (\w+) .*?return loss ([\d.]+) dB for a unit 2 standard deviations out", text):
+        return f"the twin fails the corner check ({m[1]} corner {m[2]} dB at 2 sigma)"
+    if m := re.search(r"(\d+ of \d+) sweeps are not explained.*?residual ([\d.]+) noise units", text):
+        return f"{m[1]} sweeps unexplained (worst {m[2]} noise units)"
+    if m := re.search(r"misses (\S+ [+-][\d.]+) by ([\d.]+) dB rms", text):
+        return f"the twin misses the held-out pose {m[1]} by {m[2]} dB rms"
+    if m := re.search(r"no measurable effect: (\S+)", text):
+        return f"{m[1]} named a dead screw"
+    return text.removeprefix("identify: ")[:120]
+
+
+def identify(data: dict[str, Any]) -> list[str]:
+    """``bench_identify.py identify --json``: one row per preset and mismatch, the seeds side by side."""
+    lines = ["| preset (screws: sweeps, moves) | served physics vs the recipe's | Jacobian error, max over screws "
+             "(seed by seed) | median over screws | held-out S11 rms dB (worst of 3 pokes) | verdict |",
+             "|---|---|---|---|---|---|"]
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for row in data["rows"]:
+        groups.setdefault((row["preset"], row["mismatch"]), []).append(row)
+    shown: set[str] = set()
+    for (preset, _), rows in groups.items():
+        label = _recipe_label(rows[0])
+        if preset not in shown:
+            sized = next((r for r in rows if r.get("measurements") is not None), None)
+            label += f" ({rows[0]['screws']}: {sized['measurements']}, {sized['moves']})" if sized else f" ({rows[0]['screws']})"
+            shown.add(preset)
+        maxima = [_jacobian_percent(r.get("jacobian_error_max")) for r in rows]
+        medians = [r["jacobian_error_median"] for r in rows if r.get("jacobian_error_median") is not None]
+        low, high = (_jacobian_percent(min(medians)), _jacobian_percent(max(medians))) if medians else ("-", "-")
+        median = ("-" if not medians else f"{low} %" if low == high else "<= 0.01 %" if max(medians) < 0.00015
+                  else f"{low}-{high} %")
+        held = ["-" if r.get("held_out_s11_rms_db") is None else f"{r['held_out_s11_rms_db']:.4f}"
+                if r["held_out_s11_rms_db"] < 0.1 else f"{r['held_out_s11_rms_db']:.3f}" for r in rows]
+        explained = sum(r["verdict"] == "explained" for r in rows)
+        reasons = [f"seed {r['seed']}: {_refusal(r)}" for r in rows if r["verdict"] != "explained"]
+        verdict = " ; ".join(([f"explained {explained}/{len(rows)}"] if explained else [])
+                             + ([f"refused {len(rows) - explained}/{len(rows)}: " + "; ".join(reasons)] if reasons else []))
+        lines.append(f"| {label} | {_mismatch(rows[0])} | {'-' if set(maxima) == {'-'} else _per_seed(maxima, ' %')} | {median} | {_per_seed(held)} | "
+                     f"{verdict.replace('|', '/')} |")
+    seeds = sorted({r["seed"] for r in data["rows"]})
+    return lines + ["", f"Seeds {', '.join(map(str, seeds))} (units {', '.join(str(1000 + s) for s in seeds)}), starts at "
+                        f"z* + N(0, {data['sigma']:g}); {_conditions(data)}."]
+
+
+def identify_tune(data: dict[str, Any]) -> list[str]:
+    """``bench_identify.py tune --json``: the model tuner with the preset's model vs the identified twin."""
+    lines = ["| preset | model tuner's model | tuned | moves, mean | + the identification's moves (one unit) | oracle moves | "
+             "median moves / oracle |", "|---|---|---|---|---|---|---|"]
+    twins = []
+    for r in data["rows"]:
+        moves = "-" if r["moves_mean"] is None else f"{r['moves_mean']:.1f}"
+        plus = (f"{r['moves_mean'] + r['identification_moves']:.1f} ({r['identification_moves']} + {r['moves_mean']:.1f})"
+                if r["moves_mean"] is not None and r["identification_moves"] else "-")
+        ratio = "-" if r["over_oracle_median"] is None else f"{r['over_oracle_median']:.2f}"
+        lines.append(f"| {_recipe_label(r)} | {r['model']} | {r['tuned']}/{r['units']} | {moves} | {plus} | "
+                     f"{r['oracle_mean']:.1f} | {ratio} |")
+        ident = r.get("identification") or {}
+        if r["model"] == "twin" and ident:
+            held = ident.get("held_out_s11_rms_db")
+            twins.append(f"{_recipe_label(r)}: {ident.get('measurements')} sweeps, {ident.get('moves')} moves, Jacobian error "
+                         f"max {_jacobian_percent(ident.get('jacobian_error_max'))} % over screws, held-out S11 "
+                         + ("-" if held is None else f"{held:.4f}") + " dB rms")
+    notes = [f"Starts at z* + N(0, {data['sigma']:g}); the twins (identified once, on unit 1001): " + "; ".join(twins) + "."] if twins else []
+    return lines + ["", *notes, "", f"{_conditions(data)[0].upper()}{_conditions(data)[1:]}."]
+
+
+def dagger_speed(data: dict[str, Any]) -> list[str]:
+    """``bench_dagger_speed.py --json``: each run of both checkouts, then the mean ratio baseline / this."""
+    commits = data["commits"]
+    lines = ["| checkout | seed | s to 95 % (training) | env steps to 95 % | wall s, whole command | CPU s | "
+             "held-out success |", "|---|---|---:|---:|---:|---:|---:|"]
+    for r in data["rows"]:
+        to_95 = "-" if r["seconds_to_95"] is None else f"{r['seconds_to_95']:.1f}"
+        steps = "-" if r["env_steps_to_95"] is None else f"{r['env_steps_to_95']:,}"
+        lines.append(f"| {r['tree']} ({commits[r['tree']]}) | {r['seed']} | {to_95} | {steps} | {r['wall_s']:.0f} | "
+                     f"{r['cpu_s']:.0f} | {100 * r['success']:.0f} % |")
+    mine = [r for r in data["rows"] if r["tree"] == "this checkout"]
+    base = [r for r in data["rows"] if r["tree"] == "baseline"]
+    ratios = []
+    for key, label in (("seconds_to_95", "training to 95 %"), ("wall_s", "the whole command"), ("cpu_s", "CPU")):
+        pairs = [b[key] / m[key] for m, b in zip(mine, base) if m[key] and b[key]]
+        if pairs:
+            ratios.append(f"{label} {sum(pairs) / len(pairs):.2f}x ({', '.join(f'{p:.2f}' for p in pairs)})")
+    return lines + ["", "baseline / this checkout, mean over the seeds (per seed): " + "; ".join(ratios)]
+
+
+RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "speed": speed, "dagger-speed": dagger_speed, "robustness": robustness, "identify-population": identify_population,
+                                                     "quickstart": quickstart, "quickstart-seeds": quickstart_seeds,
+                                                     "diagnosis-extraction": diagnosis_extraction,
+                                                     "diagnosis-tuner": diagnosis_tuner, "identify": identify,
+                                                     "identify-tune": identify_tune}
 
 
 def render(kind: str, path: str, where: str) -> str:
