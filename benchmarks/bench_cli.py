@@ -50,10 +50,14 @@ def _time(argv: list[str], env: dict[str, str], root: Path, repeats: int) -> tup
         subprocess.run([sys.executable, "-m", "tunekit", *argv], env=env, cwd=root, capture_output=True)
         times.append(time.perf_counter() - start)
         cpu.append(_cpu_s() - start_cpu)
+    return statistics.median(times), min(times), statistics.median(cpu), imports_torch(argv, env, root)
+
+
+def imports_torch(argv: list[str], env: dict[str, str], root: Path) -> bool:
+    """Whether ``python -m tunekit ARGV`` imports torch (``-X importtime``)."""
     out = subprocess.run([sys.executable, "-X", "importtime", "-m", "tunekit", *argv], env=env, cwd=root,
                          capture_output=True, text=True)
-    imported_torch = any(line.split("|")[-1].strip() == "torch" for line in out.stderr.splitlines())
-    return statistics.median(times), min(times), statistics.median(cpu), imported_torch
+    return any(line.split("|")[-1].strip() == "torch" for line in out.stderr.splitlines())
 
 
 def main() -> None:

@@ -49,7 +49,7 @@ import torch  # noqa: E402
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from bench_cli import _time as time_command  # noqa: E402
+from bench_cli import imports_torch  # noqa: E402
 from bench_env import _rate  # noqa: E402
 from bench_response import numpy_loop  # noqa: E402
 
@@ -231,23 +231,36 @@ def _cpu_best(fn, repeats: int = 20) -> float:
 
 
 def section_cli(repeats: int) -> None:
+    import subprocess
+
     # as on a user's machine: bytecode cached after the first run (pip compiles an installed wheel; an
     # editable install writes __pycache__ on first import), not compiled afresh on every command because
-    # this environment sets PYTHONDONTWRITEBYTECODE; time_command's untimed first run writes it
+    # this environment sets PYTHONDONTWRITEBYTECODE; the untimed first round writes it
     env = {key: value for key, value in os.environ.items() if key != "PYTHONDONTWRITEBYTECODE"}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
     rows = [["--help"], ["list", "agent"], ["validate", "recipes/quickstart.toml", "--no-build"], ["schema"], ["plugins"],
             ["validate", "recipes/quickstart.toml"]]
-    results = {}
+
+    def once(argv: list[str]) -> float:
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "tunekit", *argv], env=env, cwd=ROOT, capture_output=True)
+        return time.perf_counter() - start
+
     for argv in rows:
-        median, best, cpu, imported_torch = time_command(argv, env, ROOT, repeats)
-        results[" ".join(argv)] = (median, best, imported_torch)
-    help_best = results["--help"][1]
-    print(f"## command line (target: <= 2x `tunekit --help`; best of {repeats} fresh interpreters)")
+        once(argv)
+    times: dict[str, list[float]] = {" ".join(argv): [] for argv in rows}
+    for _ in range(repeats):  # in turns, round after round, so a burst of load hits every command alike
+        for argv in rows:
+            times[" ".join(argv)].append(once(argv))
+    torch_imported = {" ".join(argv): imports_torch(argv, env, ROOT) for argv in rows}
+    help_best = min(times["--help"])
+    print(f"## command line (target: <= 2x `tunekit --help`; best of {repeats} fresh interpreters per command, "
+          "the commands timed in turns)")
     print("| command | best s | median s | / --help (best) | torch imported |")
     print("|---|---:|---:|---:|---|")
-    for label, (median, best, imported_torch) in results.items():
-        print(f"| tunekit {label} | {best:.3f} | {median:.3f} | {best / help_best:.2f} | {'yes' if imported_torch else 'no'} |")
+    for label, seconds in times.items():
+        print(f"| tunekit {label} | {min(seconds):.3f} | {float(np.median(seconds)):.3f} | {min(seconds) / help_best:.2f} | "
+              f"{'yes' if torch_imported[label] else 'no'} |")
     print()
 
 
@@ -383,6 +396,20 @@ def section_loops(presets: list[str], device: str) -> None:
     print()
 
 
+class _Tee:
+    """stdout that also keeps what was written (the ``--json`` record of the printed tables)."""
+
+    def __init__(self, out):
+        self.out, self.parts = out, []
+
+    def write(self, text: str) -> int:
+        self.parts.append(text)
+        return self.out.write(text)
+
+    def flush(self) -> None:
+        self.out.flush()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
@@ -391,23 +418,40 @@ def main() -> None:
     parser.add_argument("--sb3-steps", type=int, default=4096, help="env steps SB3 PPO is timed over")
     parser.add_argument("--loops-presets", nargs="+", default=["paper-4"], help="presets of the loops section")
     parser.add_argument("--loops-device", default="cpu", help="torch device of the loops section (cpu, cuda)")
+    parser.add_argument("--json", type=Path, help="also write the printed sections here (docs/speed.md renders them)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    print(f"tunekit speed figures: torch {torch.__version__}, numpy {np.__version__}, {os.cpu_count()} CPUs "
-          f"({platform.processor() or platform.machine()}), one torch thread, load average {os.getloadavg()[0]:.1f}")
-    print()
-    with torch.inference_mode(False):
-        if "gym" in args.only:
-            section_gym()
-        if "cli" in args.only:
-            section_cli(args.repeats)
-        if "physics" in args.only:
-            section_physics(args.num_envs)
-        if "sb3" in args.only:
-            section_sb3(args.sb3_steps)
-        if "loops" in args.only:
-            section_loops(args.loops_presets, args.loops_device)
+    tee = _Tee(sys.stdout)
+    sys.stdout = tee
+    try:
+        print(f"tunekit speed figures: torch {torch.__version__}, numpy {np.__version__}, {os.cpu_count()} CPUs "
+              f"({platform.processor() or platform.machine()}), one torch thread, load average "
+              f"{os.getloadavg()[0]:.1f}")
+        print()
+        with torch.inference_mode(False):
+            if "gym" in args.only:
+                section_gym()
+            if "cli" in args.only:
+                section_cli(args.repeats)
+            if "physics" in args.only:
+                section_physics(args.num_envs)
+            if "sb3" in args.only:
+                section_sb3(args.sb3_steps)
+            if "loops" in args.only:
+                section_loops(args.loops_presets, args.loops_device)
+    finally:
+        sys.stdout = tee.out
+    if args.json:
+        import json
+        import shlex
 
+        text = "".join(tee.parts)
+        head, *sections = text.split("\n## ")
+        record = {"command": "python benchmarks/bench_speed.py " + shlex.join(sys.argv[1:]), "header": head.strip(),
+                  "sections": ["## " + section.strip() for section in sections]}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
 
 if __name__ == "__main__":
     main()
