@@ -2,6 +2,7 @@
 
     python benchmarks/bench_view.py [--part latency,load,production] [--units 20] [--load-steps 20000]
                                     [--preset paper-4] [--json out.json]
+    python benchmarks/bench_view.py --json benchmarks/results/view.json   # docs/view.md's table (doc_tables.py)
 
 Needs Debian's chromium and chromium-driver (/usr/bin/chromium, /usr/bin/chromedriver) and selenium.
 Everything runs on 127.0.0.1: the loopback bench in this process, the page in headless Chromium.
@@ -9,7 +10,8 @@ Everything runs on 127.0.0.1: the loopback bench in this process, the page in he
 - ``latency``: a loopback ``tunekit apply`` (coordinate search on ``--preset``) with the live view;
   the page (an EventSource beside its own, and a hook on ``Plotly.react``) records when each sweep
   arrives and when the S11 plot is redrawn after it. Latency = page time minus the moment ``apply``
-  published the sweep (right after the VNA measurement), same machine clock, ms.
+  published the sweep (right after the VNA measurement), same machine clock, ms. Then the first of
+  those apply folders in ``tunekit view``: a cold load (fresh browser profile) and a reload.
 - ``load``: a bench journal of ``--load-steps`` steps (written with the ``Journal`` class from the
   coupling-matrix filter along a random walk of its screws: the real format, a sweep and a
   Touchstone file per step) and a training run folder of ``--load-steps`` env steps (``tunekit
@@ -18,6 +20,9 @@ Everything runs on 127.0.0.1: the loopback bench in this process, the page in he
   state's size.
 - ``production``: ``tunekit apply --units N`` through the loopback's handler (a different unit
   per serial): yield, time per unit, report.html size.
+
+``--json PATH`` also writes the figures with the command, the Chromium version and the load average
+over the run (benchmarks/doc_tables.py renders docs/view.md's table from them).
 """
 
 from __future__ import annotations
@@ -93,6 +98,15 @@ def bench_file(loop, tmp: Path) -> Path:
     return path
 
 
+LOADS: list[float] = []
+
+
+def load_average() -> float:
+    """The 1-minute load average now (recorded for the results file)."""
+    LOADS.append(os.getloadavg()[0])
+    return LOADS[-1]
+
+
 def pct(values, q):
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -104,7 +118,7 @@ def latency(tmp: Path, preset: str, repeats: int) -> dict:
     from tunekit.view.live import live_view
 
     run = coordinate_run(tmp, preset)
-    arrive, draw = [], []
+    arrive, draw, steps = [], [], []
     driver = browser()
     try:
         with LoopbackBench(preset=preset, unit_seed=100_001, lifetime_s=900) as loop, live_view(port=0) as server:
@@ -118,6 +132,7 @@ def latency(tmp: Path, preset: str, repeats: int) -> dict:
                     loop.mount(f"LAT-{k}")
                     result = apply(run, bench, out=tmp / f"latency-{k}", live=False, console=_quiet())
                     print(f"latency run {k}: {result.status} in {result.steps} steps", file=sys.stderr)
+                    steps.append(result.steps)
             n = len(published)
             wait(driver, lambda d: d.execute_script("return window.benchSweeps.length") >= n)
             time.sleep(1.0)
@@ -130,8 +145,12 @@ def latency(tmp: Path, preset: str, repeats: int) -> dict:
                     draw.append(later[0] - t_pub)
     finally:
         driver.quit()
+    load_average()
+    small = page_load(tmp / "latency-0", None, reload=True)
+    small["steps"] = steps[0]
     return {"sweeps": len(arrive), "arrive_ms_median": pct(arrive, 50), "arrive_ms_p95": pct(arrive, 95),
-            "drawn_ms_median": pct(draw, 50), "drawn_ms_p95": pct(draw, 95), "drawn_ms_max": max(draw) if draw else None}
+            "drawn_ms_median": pct(draw, 50), "drawn_ms_p95": pct(draw, 95), "drawn_ms_max": max(draw) if draw else None,
+            "runs": repeats, "steps": steps, "small_folder": small}
 
 
 def long_journal(path: Path, steps: int, preset: str) -> None:
@@ -168,7 +187,9 @@ def long_journal(path: Path, steps: int, preset: str) -> None:
     journal.close()
 
 
-def page_load(path: Path, expect: str) -> dict:
+def page_load(path: Path, expect: str | None, reload: bool = False) -> dict:
+    """``tunekit view PATH`` in a fresh browser profile: until the page's step counter shows ``expect``
+    (``None``: any step after 0); ``reload``: then the same page reloaded (the browser's cache warm)."""
     import urllib.request
 
     from tunekit.view.live import FolderView
@@ -180,24 +201,37 @@ def page_load(path: Path, expect: str) -> dict:
     try:
         with view:
             state_bytes = len(urllib.request.urlopen(view.server.url + "api/state").read())
+            shows = ((lambda text: expect in text) if expect is not None
+                     else (lambda text: text.startswith("step ") and not text.startswith("step 0")))
+            navigate = "const n = performance.getEntriesByType('navigation')[0]; return [n.domContentLoadedEventEnd, n.loadEventEnd];"
             begin = time.perf_counter()
             driver.get(view.server.url)
-            wait(driver, lambda d: expect in d.find_element("id", "step-count").text)
+            wait(driver, lambda d: shows(d.find_element("id", "step-count").text))
             load_s = time.perf_counter() - begin
-            navigation = driver.execute_script("const n = performance.getEntriesByType('navigation')[0]; "
-                                               "return [n.domContentLoadedEventEnd, n.loadEventEnd];")
+            navigation = driver.execute_script(navigate)
+            out = {"view_start_s": opened_s, "state_bytes": state_bytes, "page_shows_last_step_s": load_s,
+                   "dom_content_loaded_ms": navigation[0], "load_event_ms": navigation[1]}
+            if reload:
+                begin = time.perf_counter()
+                driver.refresh()
+                wait(driver, lambda d: shows(d.find_element("id", "step-count").text))
+                out["reload_s"] = time.perf_counter() - begin
+                out["reload_dom_content_loaded_ms"] = driver.execute_script(navigate)[0]
     finally:
         driver.quit()
-    return {"view_start_s": opened_s, "state_bytes": state_bytes, "page_shows_last_step_s": load_s,
-            "dom_content_loaded_ms": navigation[0], "load_event_ms": navigation[1]}
+    return out
 
 
 def load(tmp: Path, steps: int, preset: str) -> dict:
     journal = tmp / "long-journal"
     t = time.perf_counter()
     long_journal(journal, steps, preset)
-    out = {"journal_steps": steps, "journal_write_s": time.perf_counter() - t,
+    with open(journal / "journal.jsonl", encoding="utf-8") as handle:
+        records = sum(1 for _ in handle)
+    out = {"journal_steps": steps, "journal_write_s": time.perf_counter() - t, "journal_records": records,
+           "journal_touchstone_files": sum(1 for p in (journal / "touchstone").rglob("*") if p.is_file()),
            "journal": page_load(journal, f"step {steps}")}
+    load_average()
     from tunekit.experiment.runner import run
     from tunekit.recipe import load_recipe
 
@@ -227,7 +261,8 @@ def production_part(tmp: Path, units: int, preset: str) -> dict:
     report = tmp / "batch" / "report.html"
     return {"units": len(result.units), "passed": result.passed, "yield": result.passed / len(result.units),
             "unit_s_mean": statistics.fmean(seconds), "unit_s_median": statistics.median(seconds), "unit_s_max": max(seconds),
-            "steps_mean": statistics.fmean(u.steps for u in result.units), "batch_wall_s": wall,
+            "steps_mean": statistics.fmean(u.steps for u in result.units), "batch_wall_s": wall, "max_steps": 200,
+            "failures": [{"serial": u.serial, "status": u.status, "steps": u.steps} for u in result.units if not u.passed],
             "report_html_bytes": report.stat().st_size, "folder_bytes": sum(p.stat().st_size for p in (tmp / "batch").rglob("*") if p.is_file())}
 
 
@@ -249,9 +284,13 @@ def main() -> None:
     for binary in ("/usr/bin/chromium", "/usr/bin/chromedriver"):
         if not Path(binary).exists() and args.part != "production":
             sys.exit(f"{binary} is missing: apt-get install -y --no-install-recommends chromium chromium-driver")
+    import subprocess
+
     import torch
 
     torch.set_num_threads(1)
+    started = time.perf_counter()
+    load_average()
     tmp = Path(tempfile.mkdtemp(prefix="tunekit-bench-view-"))
     out: dict = {"preset": args.preset}
     try:
@@ -261,11 +300,17 @@ def main() -> None:
             print(json.dumps({"latency": out["latency"]}, indent=1), file=sys.stderr)
         if "production" in parts:
             out["production"] = production_part(tmp, args.units, args.preset)
+            load_average()
             print(json.dumps({"production": out["production"]}, indent=1), file=sys.stderr)
         if "load" in parts:
             out["load"] = load(tmp, args.load_steps, args.preset)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    load_average()
+    version = subprocess.run(["/usr/bin/chromium", "--version"], capture_output=True, text=True).stdout.strip()
+    out = {"command": "python benchmarks/bench_view.py " + " ".join(sys.argv[1:]), "chromium": version,
+           "threads": torch.get_num_threads(), "cpus": os.cpu_count(), "wall_s": time.perf_counter() - started,
+           "load_average": {"min": min(LOADS), "max": max(LOADS), "mean": sum(LOADS) / len(LOADS)}, **out}
     text = json.dumps(out, indent=2)
     print(text)
     if args.json:

@@ -107,9 +107,11 @@ def _percent(share: float) -> str:
     return f"{100 * share:.0f} %"
 
 
-def _conditions(data: dict[str, Any]) -> str:
+def _conditions(data: dict[str, Any], threads: int | None = None) -> str:
     load = data["load_average"]
-    return (f"one torch thread on a {data['cpus']}-core CPU at a 1-minute load average of {load['min']:.1f}-{load['max']:.1f}, "
+    threads = data.get("threads", 1) if threads is None else threads
+    return (("one torch thread" if threads == 1 else f"{threads} torch threads (torch's default)")
+            + f" on a {data['cpus']}-core CPU at a 1-minute load average of {load['min']:.1f}-{load['max']:.1f}, "
             + (f"{data['wall_s']:.0f} s" if data["wall_s"] < 120 else f"{data['wall_s'] / 60:.0f} minutes")
             + " wall for the whole command")
 
@@ -152,6 +154,132 @@ def diagnosis_tuner(data: dict[str, Any]) -> list[str]:
     return lines + ["", f"{section['episodes']} episodes per design (eval seed {section['eval_seed']}), held-out units "
                         f"{seeds[0]}-{seeds[1]}, step {section['step']:g}, at most {section['max_steps']} steps; "
                         f"{_conditions(data)}."]
+
+
+def _rms_db(values: dict[str, float], digits: int) -> str:
+    return " / ".join(f"{values[k]:.{digits}f}" for k in ("median", "p90", "max"))
+
+
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    middle = len(ordered) // 2
+    return ordered[middle] if len(ordered) % 2 else (ordered[middle - 1] + ordered[middle]) / 2
+
+
+def diagnosis_em(data: dict[str, Any]) -> list[str]:
+    """``bench_diagnosis.py --sections em --json``: the documented command on the CST files, its verdicts and errors."""
+    em = data["em"]
+    files = f"all {em['files']}" if em["files"] == em["folder_files"] else f"the first {em['files']} of {em['folder_files']}"
+    lines = ["| files | reliable | residual (median) | S11 rms dB (median / p90 / max) | S21 rms dB (median / p90 / max) | "
+             "Qu, mean over cavities (median) |", "|---|---|---|---|---|---|",
+             f"| {files} | {em['reliable']} ({_percent(em['reliable'] / em['files'])}) | {em['residual_median']:.2f} | "
+             f"{_rms_db(em['s11_rms_db'], 3)} | {_rms_db(em['s21_rms_db'], 2)} | {em['q_unloaded_mean_median']:.0f} |"]
+    high = em["files_s21_over_3db"]
+    notes = [f"Fits kept from the rational start: {em['starts']['rational']}, from the design start: {em['starts']['design']}."]
+    if high:
+        notes.append(f"S21 rms above 3 dB: {len(high)} file{'s' if len(high) > 1 else ''} (" + ", ".join(
+            f"{r['file'].split('_')[0]}: S11 {r['s11_rms_db']:.3f}, S21 {r['s21_rms_db']:.2f} dB" for r in high) + ").")
+    notes.append("Alone (`tunekit diagnose FILE RECIPE --json`): " + "; ".join(
+        f"{r['file'].split('_')[0]} {'reliable' if r['reliable'] else 'not reliable'}, S11 {r['s11_rms_db']:.3f} dB, "
+        f"S21 {r['s21_rms_db']:.2f} dB, " + ("the same as in the batch" if r["same_as_batch"] else "DIFFERENT from the batch")
+        for r in em["alone"]) + ".")
+    return lines + ["", " ".join(notes), "", f"`{em['diagnose']}` ({em['files']} files in one command; DIR: the "
+                    f"benchmark's `--out` folder), every command as a user runs it: {_conditions(data, em.get('threads'))}."]
+
+
+def diagnosis_em_time(data: dict[str, Any]) -> list[str]:
+    """``bench_diagnosis.py --sections em --json``: what a file costs from the command line, alone and in the batch."""
+    em = data["em"]
+    timed = max(em["alone"], key=lambda r: r["runs"])
+    seconds, imports = timed["wall_s"], em["import_torch_s"]
+    batch = em["batch"]
+    return ["| what | wall time |", "|---|---|",
+            f"| one file from the command line (`tunekit diagnose FILE RECIPE --json`, file {timed['file'].split('_')[0]}, "
+            f"median of {len(seconds)}) | {_median(seconds):.1f} s ({min(seconds):.1f}-{max(seconds):.1f}), "
+            f"of which the fit {timed['fit_s']:.1f} s |",
+            f"| `python -c \"import torch\"` on the same machine, for reference (median of {len(imports)}) | "
+            f"{_median(imports):.1f} s ({min(imports):.1f}-{max(imports):.1f}) |",
+            f"| {em['files']} files in one command (the table above) | {batch['wall_s']:.0f} s: {batch['wall_s'] / em['files']:.2f} s "
+            f"per file, of which the fit {batch['fit_s_mean']:.2f} s |",
+            "", f"Every command as a user runs it: {_conditions(data, em.get('threads'))}."]
+
+
+def _sig(value: float) -> str:
+    return f"{value:#.2g}".rstrip(".")
+
+
+def _range(values: list[float], fmt: Callable[[float], str]) -> str:
+    low, high = fmt(min(values)), fmt(max(values))
+    return low if low == high else f"{low}-{high}"
+
+
+def em_population(data: dict[str, Any]) -> list[str]:
+    """``em_population.py --json``: geometry -> couplings, per group of entries (self, ports, mainline, cross)."""
+    size = data["size"]
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in data["rows"]:
+        i, j = r["i"], r["j"]
+        group = ("self couplings" if i == j else "source-load leakage" if (i, j) == (0, size - 1)
+                 else "input / output" if i == 0 or j == size - 1 else "mainline couplings" if j == i + 1 else "cross couplings")
+        groups.setdefault(group, []).append(r)
+    lines = ["| entries | R^2 on held-out files | moved most by | spread over the units |", "|---|---|---|---|"]
+    for group in ("self couplings", "input / output", "mainline couplings", "cross couplings", "source-load leakage"):
+        rows = groups.get(group)
+        if not rows:
+            continue
+        names = [r["entry"] for r in rows]
+        r2 = [r["r2"] for r in rows]
+        r2_text = (", ".join(f"{v:.3f}" for v in r2) if len(rows) <= 4
+                   else f"{_range(r2, lambda v: f'{v:.3f}')} (median {_median(r2):.3f})")
+        by: dict[str, list[str]] = {}
+        for r in rows:
+            by.setdefault(r["top"][0][0], []).append(r["entry"])
+        moved = "; ".join(f"`{p}`: {', '.join(e)}" for p, e in by.items())
+        label = f"{group} ({', '.join(names)})" if len(rows) <= 4 else f"{group} {names[0]} .. {names[-1]} ({len(rows)})"
+        lines.append(f"| {label} | {r2_text} | {moved} | {_range([r['spread'] for r in rows], _sig)} |")
+    q = data["q_unloaded"]
+    return lines + ["", f"{data['reliable']} reliable fits of {data['fits']}; {len(data['parameters'])} geometry parameters "
+                        f"vary; ridge penalty {data['alpha']:g} on the standardised parameters, {data['folds']} folds; "
+                        f"'moved most by': the parameter with the largest weight in a least-squares fit of the entry on "
+                        f"all of them; Qu per cavity (median over the units) {', '.join(f'{v:.0f}' for v in q)}."]
+
+
+def view(data: dict[str, Any]) -> list[str]:
+    """``bench_view.py --json``: latency to the page, a production batch, the page load of long folders."""
+    lat, prod, load = data["latency"], data["production"], data["load"]
+    small, journal, run = lat["small_folder"], load["journal"], load["run"]
+    failures = "; ".join(f"{f['serial']}: status {f['status']} after {f['steps']} steps (budget {prod['max_steps']})"
+                         for f in prod["failures"])
+    units = prod["units"]
+    return [
+        "| figure | value |", "|---|---|",
+        f"| a measurement to the page (the EventSource message), median / p95 of {lat['sweeps']} sweeps "
+        f"({lat['runs']} applies) | {lat['arrive_ms_median']:.0f} / {lat['arrive_ms_p95']:.0f} ms |",
+        f"| a measurement to the S11 plot redrawn, median / p95 / max | {lat['drawn_ms_median']:.0f} / "
+        f"{lat['drawn_ms_p95']:.0f} / {lat['drawn_ms_max']:.0f} ms |",
+        f"| {units} loopback units ({units} serials, {units} unit seeds): yield | {prod['passed']} / {units} "
+        f"({_percent(prod['yield'])})" + (f"; {failures}" if failures else "") + " |",
+        f"| time per unit, mean / median / max (the apply, set-up to verdict) | {prod['unit_s_mean']:.1f} / "
+        f"{prod['unit_s_median']:.1f} / {prod['unit_s_max']:.1f} s ({prod['steps_mean']:.1f} steps mean); "
+        f"the batch {prod['batch_wall_s']:.0f} s |",
+        f"| `report.html` of the {units} units | {prod['report_html_bytes']:,} bytes (one file, inline SVG); the whole "
+        f"folder with journals {prod['folder_bytes'] / 1e6:.0f} MB |",
+        f"| a bench journal of {load['journal_steps']:,} steps written through the `Journal` class (a Touchstone file "
+        f"per sweep) | {load['journal_write_s']:.0f} s: {load['journal_records']:,} records, "
+        f"{load['journal_touchstone_files']:,} Touchstone files |",
+        f"| page load of that journal: `tunekit view` reads it | {journal['view_start_s']:.1f} s; state sent to the page "
+        f"{journal['state_bytes'] / 1000:.0f} KB |",
+        f"| the same, from `driver.get` until the page shows `step {load['journal_steps']}`, fresh browser profile | "
+        f"{journal['page_shows_last_step_s']:.1f} s (DOMContentLoaded at {journal['dom_content_loaded_ms'] / 1000:.1f} s) |",
+        f"| page load, a training run of {load['journal_steps']:,} env steps (quick start, {load['run_episodes']:,} "
+        f"episodes): view start / page shows the last env step | {run['view_start_s']:.2f} s / "
+        f"{run['page_shows_last_step_s']:.1f} s (DOMContentLoaded at {run['dom_content_loaded_ms'] / 1000:.1f} s; "
+        f"state {run['state_bytes'] / 1000:.0f} KB) |",
+        f"| for scale, a {small['steps']}-step apply folder (the first latency apply): cold / warm (cached) load | "
+        f"{small['page_shows_last_step_s']:.1f} s / {small['reload_s']:.1f} s (DOMContentLoaded "
+        f"{small['dom_content_loaded_ms'] / 1000:.1f} / {small['reload_dom_content_loaded_ms'] / 1000:.1f} s) |",
+        "", f"Loopback `{data['preset']}`, coordinate search, {data.get('chromium') or 'Chromium'} headless; "
+            f"{_conditions(data)}."]
 
 
 def speed(data: dict[str, Any]) -> list[str]:
@@ -281,11 +409,47 @@ def dagger_speed(data: dict[str, Any]) -> list[str]:
     return lines + ["", "baseline / this checkout, mean over the seeds (per seed): " + "; ".join(ratios)]
 
 
+def recipes_seeds(data: dict[str, Any]) -> list[str]:
+    """``bench_quickstart.py --recipe A --recipe B ... --json``: one row per recipe, its seeds' figures joined."""
+    lines = ["| recipe | seed | success | mean steps, tuned (all, failures at the limit) | steps / oracle, all episodes "
+             "(oracle) | env steps to 95 % test success | train s |", "|---|---|---|---|---|---|---|"]
+    for recipe in data["recipes"]:
+        runs = [r for r in data["rows"] if r["recipe"] == recipe]
+
+        def joined(fmt, key, runs=runs):
+            return " / ".join("-" if r[key] is None else fmt.format(r[key]) for r in runs)
+
+        steps = " / ".join(f"{r['mean_steps']:.2f}" + ("" if r["mean_steps_all"] == r["mean_steps"] else
+                                                       f" ({r['mean_steps_all']:.2f})") for r in runs)
+        oracle = " / ".join(dict.fromkeys(f"{r['oracle_steps']:.2f}" for r in runs))
+        learns = runs[0]["learns"]
+        lines.append(f"| `{recipe}` | {' / '.join(str(r['seed']) for r in runs) if learns else '-'} | "
+                     f"{joined('{:.0%}', 'success_rate').replace('%', ' %')} | {steps} | "
+                     f"{joined('{:.2f}', 'oracle_ratio_all')} ({oracle}) | "
+                     f"{joined('{:,}', 'env_steps_to_95') if learns else '(no training)'} | "
+                     f"{joined('{:.0f}', 'train_s') if learns else ''} |")
+    return lines
+
+
+def bench_effects(data: dict[str, Any]) -> list[str]:
+    """``bench_effects.py --json``: per run, success and mean steps (failures at the limit) with each bench effect."""
+    label = {"all (bench-like)": "all", "positioning_error": "positioning error", "drift_mhz": "drift",
+             "noise_db": "noise (dB)", "noise_deg": "noise (deg)", "port phase + delay": "port phase + cable delay"}
+    names = [label.get(row["bench"], row["bench"]) for row in data["runs"][0]["rows"]]
+    lines = ["| quick-start policy | " + " | ".join(names) + " |", "|" + "---|" * (len(names) + 1)]
+    for run in data["runs"]:
+        lines.append(f"| {run['label']} | " + " | ".join(f"{100 * r['success']:.0f} %, {r['steps_all']:.1f}"
+                                                         for r in run["rows"]) + " |")
+    return lines
+
+
 RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "speed": speed, "dagger-speed": dagger_speed, "robustness": robustness, "identify-population": identify_population,
                                                      "quickstart": quickstart, "quickstart-seeds": quickstart_seeds,
                                                      "diagnosis-extraction": diagnosis_extraction,
-                                                     "diagnosis-tuner": diagnosis_tuner, "identify": identify,
-                                                     "identify-tune": identify_tune}
+                                                     "diagnosis-tuner": diagnosis_tuner, "diagnosis-em": diagnosis_em, "diagnosis-em-time": diagnosis_em_time,
+                                                     "em-population": em_population, "view": view, "identify": identify,
+                                                     "identify-tune": identify_tune,
+                                                     "recipes-seeds": recipes_seeds, "bench-effects": bench_effects}
 
 
 def render(kind: str, path: str, where: str) -> str:
