@@ -5,8 +5,10 @@
     python benchmarks/bench_diagnosis.py --sections tuner   # one section
     python benchmarks/bench_diagnosis.py --sections extraction --json benchmarks/results/diagnosis-extraction.json
     python benchmarks/bench_diagnosis.py --sections tuner --json benchmarks/results/diagnosis-tuner.json
+    python benchmarks/bench_diagnosis.py --sections em --json benchmarks/results/diagnosis-em.json
 
-``--json PATH`` also writes the rows of the extraction and tuner tables, the command and the load
+``--json PATH`` also writes the figures of the sections run (the rows of the extraction and tuner
+tables, the em section's summary and timings), the command and the load
 average over the run (benchmarks/doc_tables.py renders docs/diagnosis.md's tables from them).
 
 1. **extraction**: every preset (and an order-12 design), with and without coupling screws, at random
@@ -18,8 +20,9 @@ average over the run (benchmarks/doc_tables.py renders docs/diagnosis.md's table
    time per sweep batched and alone.
 2. **em**: the 200 CST sweeps of ``../shared/data/filter12-cst/`` (12 waveguide cavities) through the
    documented command, ``tunekit diagnose FILES recipes/diagnosis/filter12-cst.toml --json``: the share
-   judged reliable, S11 and S21 rms dB over the recipe's fit window, Qu, seconds per file; then a
-   file alone (the same verdict, and what one file costs from the command line).
+   judged reliable, S11 and S21 rms dB over the recipe's fit window, Qu, seconds per file; then two
+   files alone (the same verdict), the second five times (what one file costs from the command line),
+   and ``python -c "import torch"`` five times for reference; every command on one torch thread.
 3. **tuner**: the model tuner on every preset with and without coupling screws, through
    ``tunekit.env.evaluation.evaluate`` (the protocol's seeded starts, held-out units):
    success rate and mean steps against the oracle's.
@@ -33,6 +36,7 @@ import argparse
 import json
 import math
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -166,23 +170,39 @@ def section_extraction(quick: bool, coupling_screws: str, fixture: tuple[float, 
             "fixture_phase": list(fixture), "rows": rows}
 
 
-def section_em(quick: bool, out: Path, num_files: int = 0, recipe: str = "recipes/diagnosis/filter12-cst.toml") -> None:
-    """The documented command on the CST files, as a user runs it: one batched call on the folder (or
-    the first ``num_files``), its JSON read back; then a few files alone, to show a file's verdict
-    does not depend on the others and what one file costs from the command line."""
-    import json
-    import statistics
-    import subprocess
-    import sys
+def _median_run(command: list[str], repeats: int, env: dict[str, str]) -> tuple[list[float], subprocess.CompletedProcess]:
+    """The wall seconds of ``repeats`` runs of ``command`` (and the last run's result)."""
+    seconds = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        done = subprocess.run(command, capture_output=True, text=True, env=env)
+        seconds.append(time.perf_counter() - started)
+    return seconds, done
 
-    files = sorted(EM_FOLDER.glob("*.s2p"))
+
+def section_em(quick: bool, out: Path, num_files: int = 0, recipe: str = "recipes/diagnosis/filter12-cst.toml",
+               repeats: int = 5) -> dict:
+    """The documented command on the CST files, as a user runs it: one batched call on the folder (or
+    the first ``num_files``), its JSON read back; then two files alone, to show a file's verdict
+    does not depend on the others, the middle one ``repeats`` times for what one file costs from the
+    command line, and ``python -c "import torch"`` as often for reference. Every command runs as a user
+    runs it, with torch's own thread count (``threads`` in the result). Prints the figures; returns them
+    for ``--json``."""
+    import statistics
+
+    env = {key: value for key, value in os.environ.items() if key not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    threads = int(subprocess.run([sys.executable, "-c", "import torch; print(torch.get_num_threads())"], env=env,
+                                 capture_output=True, text=True).stdout.strip() or 0)
+    files = folder = sorted(EM_FOLDER.glob("*.s2p"))
     if num_files or quick:
         files = files[: num_files or 10]
     out.mkdir(parents=True, exist_ok=True)
     command = [sys.executable, "-m", "tunekit.cli", "diagnose", *map(str, files), recipe, "--json", "--out", str(out / "em")]
+    load_average()
     started = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True)
+    done = subprocess.run(command, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - started
+    load_average()
     if done.returncode not in (0, 1):
         raise SystemExit(f"tunekit diagnose failed ({done.returncode}): {done.stderr[-2000:]}")
     rows = json.loads(done.stdout[: done.stdout.rindex("]") + 1])
@@ -192,8 +212,9 @@ def section_em(quick: bool, out: Path, num_files: int = 0, recipe: str = "recipe
     s21 = sorted(r["s21_rms_db"] for r in rows)
     q = sorted(statistics.fmean(r["q_unloaded"]) for r in rows)
     p90 = lambda v: v[int(0.9 * (len(v) - 1))]  # noqa: E731
+    fit_seconds = statistics.fmean(r["seconds"] for r in rows)
     print(f"\n## 2. em: `tunekit diagnose <{len(files)} files> {recipe} --json`, {wall:.0f} s wall "
-          f"({wall / len(files):.2f} s per file with start-up; fits {statistics.fmean(r['seconds'] for r in rows):.2f} s per file)")
+          f"({wall / len(files):.2f} s per file with start-up; fits {fit_seconds:.2f} s per file)")
     print(f"reliable {len(reliable)} of {len(rows)} ({100 * len(reliable) / len(rows):.0f} %); residual median "
           f"{statistics.median(r['residual_noise_units'] for r in rows):.2f}")
     print(f"S11 rms dB over the window: median {statistics.median(s11):.3f}, p90 {p90(s11):.3f}, max {s11[-1]:.3f}")
@@ -201,16 +222,32 @@ def section_em(quick: bool, out: Path, num_files: int = 0, recipe: str = "recipe
     print(f"Qu (mean over cavities) median {statistics.median(q):.0f}, p10 {q[len(q) // 10]:.0f}, p90 {p90(q):.0f}; "
           f"starts kept: {sum(r['start'] == 'rational' for r in rows)} rational, {sum(r['start'] == 'design' for r in rows)} design")
     (out / "em.json").write_text(json.dumps(rows))
+    alone_rows = []
     for k in (0, len(rows) // 2):
-        alone_start = time.perf_counter()
-        alone = subprocess.run([sys.executable, "-m", "tunekit.cli", "diagnose", str(files[k]), recipe, "--json"],
-                               capture_output=True, text=True)
-        seconds = time.perf_counter() - alone_start
+        seconds, alone = _median_run([sys.executable, "-m", "tunekit.cli", "diagnose", str(files[k]), recipe, "--json"],
+                                     repeats if k else 1, env)
+        load_average()
         single = json.loads(alone.stdout[: alone.stdout.rindex("}") + 1])
         same = single["reliable"] == rows[k]["reliable"] and abs(single["s11_rms_db"] - rows[k]["s11_rms_db"]) < 1e-6
-        print(f"{files[k].name} alone: {seconds:.1f} s from the command line, verdict "
-              f"{'reliable' if single['reliable'] else 'not reliable'}, S11 rms {single['s11_rms_db']:.3f} dB "
-              f"({'the same as in the batch' if same else 'DIFFERENT from the batch'})")
+        alone_rows.append({"file": files[k].name, "runs": len(seconds), "wall_s": seconds, "fit_s": single["seconds"],
+                           "reliable": single["reliable"], "s11_rms_db": single["s11_rms_db"],
+                           "s21_rms_db": single["s21_rms_db"], "same_as_batch": same})
+        print(f"{files[k].name} alone: {statistics.median(seconds):.1f} s from the command line (median of {len(seconds)}; "
+              f"the fit {single['seconds']:.1f} s), verdict {'reliable' if single['reliable'] else 'not reliable'}, "
+              f"S11 rms {single['s11_rms_db']:.3f} dB ({'the same as in the batch' if same else 'DIFFERENT from the batch'})")
+    import_s, _ = _median_run([sys.executable, "-c", "import torch"], repeats, env)
+    load_average()
+    print(f'python -c "import torch": {statistics.median(import_s):.1f} s (median of {repeats})')
+    return {"diagnose": f"tunekit diagnose FILES {recipe} --json --out DIR/em", "files": len(files), "folder_files": len(folder),
+            "threads": threads, "batch": {"wall_s": wall, "fit_s_mean": fit_seconds},
+            "reliable": len(reliable), "residual_median": statistics.median(r["residual_noise_units"] for r in rows),
+            "s11_rms_db": {"median": statistics.median(s11), "p90": p90(s11), "max": s11[-1]},
+            "s21_rms_db": {"median": statistics.median(s21), "p90": p90(s21), "max": s21[-1]},
+            "q_unloaded_mean_median": statistics.median(q),
+            "starts": {"rational": sum(r["start"] == "rational" for r in rows), "design": sum(r["start"] == "design" for r in rows)},
+            "files_s21_over_3db": [{"file": Path(r["sweep"]).name, "s11_rms_db": r["s11_rms_db"], "s21_rms_db": r["s21_rms_db"]}
+                                   for r in rows if r["s21_rms_db"] > 3.0],
+            "alone": alone_rows, "import_torch_s": import_s}
 
 
 def section_tuner(quick: bool, designs: set[str] | None, coupling_screws: str) -> dict:
@@ -260,7 +297,7 @@ def main() -> None:
     parser.add_argument("--fixture-phase", default="0,0,0,0",
                         help="extraction: the fixture's port phase loading a1,b1,a2,b2 (rad) on every simulated sweep")
     parser.add_argument("--json", default=None,
-                        help="also write the extraction and tuner tables' rows here (benchmarks/doc_tables.py renders them)")
+                        help="also write the sections' figures here (benchmarks/doc_tables.py renders the tables from them)")
     args = parser.parse_args()
     started = time.perf_counter()
     load_average()
@@ -275,7 +312,7 @@ def main() -> None:
                                                    tuple(float(v) for v in args.fixture_phase.split(",")),
                                                    {d.strip() for d in args.designs.split(",") if d.strip()} or None)
     if "em" in sections:
-        section_em(args.quick, Path(args.out), args.em_files)
+        results["em"] = section_em(args.quick, Path(args.out), args.em_files)
     if "tuner" in sections:
         results["tuner"] = section_tuner(args.quick, {d.strip() for d in args.designs.split(",") if d.strip()} or None,
                                          args.coupling_screws)

@@ -1,7 +1,14 @@
 """Calibration numbers of the coupling-matrix presets (quoted in ``tunekit/filters/presets.py``).
 
     python benchmarks/calibrate_presets.py [--presets paper-4 easy-2] [--starts 1000] [--units 200]
-        [--coupling-screws] [--set sensitivity=0.3 offset_spread=0.6]
+        [--coupling-screws] [--set sensitivity=0.3 offset_spread=0.6] [--json FILE.json]
+
+``--presets`` may be given more than once: ``--set`` and ``--coupling-screws`` after a ``--presets``
+apply to that group only (given before the first one, to every group), and each group starts from
+the same random state, so one command with two groups measures what two commands would, e.g.
+
+    python benchmarks/calibrate_presets.py --threads 1 --presets paper-4 folded-4-2 --set port_coupling_screws=True \
+        --presets chebyshev-8 folded-6-2 --coupling-screws --json benchmarks/results/calibration.json
 
 For each preset, in float64:
   units pass at z*   share of seeded units whose tuned positions meet the spec, and the worst margin
@@ -22,8 +29,13 @@ from __future__ import annotations
 
 import argparse
 import ast
+import json
 import math
+import os
+import shlex
+import sys
 import time
+from pathlib import Path
 
 import torch
 
@@ -96,23 +108,64 @@ def greedy(model, start, units, max_moves=200):
     return done, moves
 
 
+class _Group(argparse.Action):
+    """``--presets``: start a new group of presets; the options that follow it are its own."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        groups = getattr(namespace, "groups", None) or []
+        groups.append({"presets": list(values), "set": [], "coupling_screws": False})
+        namespace.groups = groups
+
+
+class _GroupOption(argparse.Action):
+    """``--set`` / ``--coupling-screws``: to the latest ``--presets`` group, or to every group before the first."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        groups = getattr(namespace, "groups", None)
+        target = groups[-1] if groups else namespace.common
+        if option_string == "--coupling-screws":
+            target["coupling_screws"] = True
+        else:
+            target["set"].extend(values)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--presets", nargs="*", default=list(PRESETS))
+    parser.add_argument("--presets", nargs="*", action=_Group, metavar="PRESET",
+                        help="a group of presets (default: all); repeatable, each with its own --set / --coupling-screws")
     parser.add_argument("--starts", type=int, default=1000)
     parser.add_argument("--units", type=int, default=200)
     parser.add_argument("--greedy-starts", type=int, default=100)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--coupling-screws", action="store_true", help="put a screw on every inner coupling too")
-    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+    parser.add_argument("--coupling-screws", nargs=0, action=_GroupOption, help="put a screw on every inner coupling too")
+    parser.add_argument("--set", nargs="*", action=_GroupOption, metavar="KEY=VALUE",
                         help="override filter parameters (a Python literal each), e.g. sensitivity=0.3")
+    parser.add_argument("--json", type=Path, help="also write every preset's figures and this command to this file")
+    parser.set_defaults(groups=None, common={"set": [], "coupling_screws": False})
     args = parser.parse_args()
-    overrides = {key: ast.literal_eval(value) for key, value in (item.split("=", 1) for item in args.set)}
-    if args.coupling_screws:
-        overrides["coupling_screws"] = True
+    groups = args.groups or [{"presets": list(PRESETS), "set": [], "coupling_screws": False}]
     torch.set_num_threads(args.threads)
+    rows, loads, t_start = [], [os.getloadavg()[0]], time.perf_counter()
+    for group in groups:
+        items = args.common["set"] + group["set"]
+        overrides = {key: ast.literal_eval(value) for key, value in (item.split("=", 1) for item in items)}
+        if args.common["coupling_screws"] or group["coupling_screws"]:
+            overrides["coupling_screws"] = True
+        rows += calibrate(group["presets"] or list(PRESETS), overrides, args, loads)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        data = {"command": shlex.join(["python", "benchmarks/calibrate_presets.py", *sys.argv[1:]]),
+                "threads": args.threads, "cpus": os.cpu_count(),
+                "load_average": {"min": min(loads), "max": max(loads)}, "wall_s": time.perf_counter() - t_start,
+                "units": args.units, "starts": args.starts, "greedy_starts": args.greedy_starts, "rows": rows}
+        args.json.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+
+
+def calibrate(presets, overrides, args, loads):
+    """Print every preset's figures with ``overrides``; return them, one dict per preset."""
+    rows = []
     g = torch.Generator().manual_seed(0)
-    for name in args.presets:
+    for name in presets:
         t0 = time.perf_counter()
         model = CouplingMatrixFilter(preset=name, dtype="float64", **overrides)
         units = model.units(torch.arange(args.units))
@@ -132,11 +185,13 @@ def main():
         start_sweep = model.measure(start, start_units)
         start_pass = model.spec.passes(start_sweep).double().mean().item()
         start_rl = model.spec.worst_return_loss_db(start_sweep).median().item()
-        corner_text = []
+        corner_text, corner_rl, corner_values = [], [], []
         corners = zip(("low", "high"), (model.screw_low, model.screw_high), model.corner_return_loss_db(),
                       model.corner_spread_return_loss_db())
         for label, corner, nominal_rl, spread_rl in corners:
             rl = model.spec.worst_return_loss_db(model.measure(corner.expand(args.units, -1), units))
+            corner_rl.append(rl)
+            corner_values.append((label, nominal_rl, spread_rl))
             corner_text.append(f"{label} {nominal_rl:.2f} / {rl.median().item():.2f} / {rl.max().item():.2f} "
                                f"(2-sigma unit {spread_rl:.2f})")
         oracle = torch.ceil((start - target).abs().max(dim=1).values / STEP)
@@ -160,7 +215,23 @@ def main():
         print(f"  oracle steps       p10/median/p90/max {q(to_spec)}  never {int((~done).sum())}")
         print(f"  greedy (S11 only)  success {success.double().mean().item():.3f} within 200 moves, "
               f"median moves {int(moves[success].median().item()) if success.any() else -1}")
-        print(f"  ({time.perf_counter() - t0:.1f} s)")
+        seconds = time.perf_counter() - t0
+        print(f"  ({seconds:.1f} s)", flush=True)
+        loads.append(os.getloadavg()[0])
+        corners = [(c.median().item(), c.max().item()) for c in corner_rl]
+        rows.append({
+            "preset": name, "options": overrides, "screws": model.num_screws, "screw_names": list(model.screw_names),
+            "sensitivity": float(model.values["sensitivity"]),
+            "pass_at_zstar": ok.ge(0).double().mean().item(), "worst_margin_db": ok.min().item(),
+            "basin": basin, "axis_basin": axis,
+            "corners_db": {label: {"nominal": float(nominal_rl), "median": median, "max": worst, "two_sigma": float(spread_rl)}
+                           for (label, nominal_rl, spread_rl), (median, worst) in zip(corner_values, corners)},
+            "random_start_rl_median_db": start_rl, "random_start_pass": start_pass,
+            "steps_to_zstar": q(oracle), "oracle_steps": q(to_spec), "oracle_never": int((~done).sum()),
+            "greedy_success": success.double().mean().item(),
+            "greedy_median_moves": int(moves[success].median().item()) if success.any() else None,
+            "seconds": seconds})
+    return rows
 
 
 if __name__ == "__main__":

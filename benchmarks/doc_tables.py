@@ -443,13 +443,30 @@ def bench_effects(data: dict[str, Any]) -> list[str]:
     return lines
 
 
+
+def calibration(data: dict[str, Any]) -> list[str]:
+    """``calibrate_presets.py --json``: per preset and option, the screw model's calibration figures."""
+    options = {"port_coupling_screws": "port screws", "coupling_screws": "coupling screws"}
+    lines = ["| preset + option (screws) | resonator sensitivity | worst margin at z* | basin | corners low / high, worst of "
+             f"{data['units']} (dB) | random starts, median RL | oracle steps p10 / median / p90 |", "|---|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        named = [options.get(key, f"{key} = {value}") for key, value in r["options"].items() if value is not False]
+        corners = r["corners_db"]
+        lines.append(f"| {' + '.join([r['preset'], *named])} ({r['screws']}) | {r['sensitivity']:g} | "
+                     f"{r['worst_margin_db']:+.1f} dB | {r['basin']:.2f} | {corners['low']['max']:.2f} / "
+                     f"{corners['high']['max']:.2f} | {r['random_start_rl_median_db']:.1f} dB | "
+                     f"{' / '.join(str(v) for v in r['oracle_steps'][:3])} |")
+    return lines + ["", f"{data['units']} seeded units, {data['starts']} random starts uniform over each screw's travel; "
+                        f"{_conditions(data)}."]
+
 RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "speed": speed, "dagger-speed": dagger_speed, "robustness": robustness, "identify-population": identify_population,
                                                      "quickstart": quickstart, "quickstart-seeds": quickstart_seeds,
                                                      "diagnosis-extraction": diagnosis_extraction,
                                                      "diagnosis-tuner": diagnosis_tuner, "diagnosis-em": diagnosis_em, "diagnosis-em-time": diagnosis_em_time,
                                                      "em-population": em_population, "view": view, "identify": identify,
                                                      "identify-tune": identify_tune,
-                                                     "recipes-seeds": recipes_seeds, "bench-effects": bench_effects}
+                                                     "recipes-seeds": recipes_seeds, "bench-effects": bench_effects,
+                                                     "calibration": calibration}
 
 
 def render(kind: str, path: str, where: str) -> str:

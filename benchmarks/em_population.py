@@ -2,6 +2,10 @@
 
     python benchmarks/bench_diagnosis.py --sections em --out benchmarks/out/diagnosis   # writes em.json
     python benchmarks/em_population.py benchmarks/out/diagnosis/em.json [--folds 5] [--twin twin.toml]
+    python benchmarks/em_population.py benchmarks/out/diagnosis/em.json --json benchmarks/results/em-population.json
+
+``--json PATH`` also writes the figures (per entry: median, spread, R^2, the parameters that move it
+most; Qu per cavity) and the command (benchmarks/doc_tables.py renders docs/diagnosis.md's table from them).
 
 Reads the ``tunekit diagnose --json`` rows of the CST files (only the reliable ones count) and the
 geometry of each file (its ``! Parameters = {...}`` comment, 19 parameters that vary):
@@ -21,7 +25,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -66,9 +73,12 @@ def main(argv=None) -> int:
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--alpha", type=float, default=1.0, help="ridge penalty on the standardised parameters")
     parser.add_argument("--twin", help="write the twin as a coupling-matrix filter recipe (TOML)")
+    parser.add_argument("--json", default=None, help="also write the figures here (benchmarks/doc_tables.py renders them)")
     args = parser.parse_args(argv)
+    started, load = time.perf_counter(), os.getloadavg()[0]
+    fits = json.loads(Path(args.fits).read_text())
 
-    rows = [r for r in json.loads(Path(args.fits).read_text()) if r["reliable"]]
+    rows = [r for r in fits if r["reliable"]]
     if len(rows) < 2 * args.folds:
         raise SystemExit(f"{args.fits}: {len(rows)} reliable fits; the population needs at least {2 * args.folds}")
     matrices = np.array([r["matrix"] for r in rows])  # (n, K, K)
@@ -94,13 +104,24 @@ def main(argv=None) -> int:
     print(f"{len(rows)} reliable fits; {len(varying)} geometry parameters vary: {', '.join(varying)}")
     print(f"Qu median per cavity: {', '.join(f'{v:.0f}' for v in q)}")
     print(f"\n{'entry':>8s} {'median':>9s} {'spread':>8s} {'R^2 (held out)':>15s}  most weight on")
+    table = []
     for k, (name, (i, j)) in enumerate(zip(names, entries)):
         xs = (x - x.mean(0)) / (x.std(0) + 1e-12)
         coef = np.linalg.lstsq(np.c_[xs, np.ones(len(xs))], values[:, k], rcond=None)[0][:-1]
         top = np.argsort(-np.abs(coef))[:2]
         print(f"{name:>8s} {design[i, j]:+9.4f} {spread[i, j]:8.4f} {r2[k]:15.3f}  "
               + ", ".join(f"{varying[t]} ({coef[t]:+.4f})" for t in top))
+        table.append({"entry": name, "i": i, "j": j, "median": float(design[i, j]), "spread": float(spread[i, j]),
+                      "r2": float(r2[k]), "top": [[varying[t], float(coef[t])] for t in top]})
     print(f"\nR^2 over the entries: median {np.median(r2):.3f}, min {r2.min():.3f}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({
+            "command": "python benchmarks/em_population.py " + " ".join(sys.argv[1:] if argv is None else argv),
+            "fits": len(fits), "reliable": len(rows), "size": size, "folds": args.folds, "alpha": args.alpha,
+            "parameters": varying, "q_unloaded": [float(v) for v in q], "wall_s": time.perf_counter() - started,
+            "load_average": load, "rows": table}, indent=1) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
     if args.twin:
         import tomli_w
 
