@@ -17,16 +17,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import shlex
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bench_quickstart import timed_run  # noqa: E402
+
 RECIPE = "recipes/scale/cavity-12.toml"
 
 
@@ -36,16 +38,8 @@ def run_once(tree: Path, seed: int, out: Path) -> dict:
            "TUNEKIT_DISABLE_PLUGIN_AUTOLOAD": "1"}
     command = [sys.executable, "-m", "tunekit", "run", RECIPE, f"seed={seed}", "train.stop_at_success_rate=0.95",
                "--out", str(out)]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    started = time.perf_counter()
-    done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - started
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if done.returncode != 0:
-        raise SystemExit(f"{tree}: {shlex.join(command)} failed (exit {done.returncode}):\n{done.stderr[-2000:]}")
-    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    return {"seed": seed, "wall_s": round(wall, 1),
-            "cpu_s": round(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime, 1),
+    summary, wall, cpu = timed_run(command, tree, env, out, str(tree))
+    return {"seed": seed, "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
             "seconds_to_95": summary["train"].get("seconds_to_95"), "env_steps_to_95": summary["train"].get("env_steps_to_95"),
             "env_steps": summary["train"]["env_steps"], "success": summary["eval"]["success_rate"],
             "oracle_ratio": summary["eval"].get("oracle_ratio")}

@@ -33,19 +33,25 @@ ROOT = Path(__file__).resolve().parents[1]
 RECIPE = "recipes/quickstart.toml"
 
 
-def run_seed(seed: int, sets: list[str], out: Path, recipe: str = RECIPE) -> dict:
-    """One ``tunekit run RECIPE seed=N``: its summary's figures and its CPU seconds."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+def timed_run(command: list[str], cwd: Path, env: dict[str, str], out: Path, what: str) -> tuple[dict, float, float]:
+    """Run a ``tunekit run ... --out OUT`` command: its ``summary.json``, wall seconds and CPU seconds (user +
+    system of the child); a failure stops the benchmark with the command and the end of its stderr."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
-    command = [sys.executable, "-m", "tunekit", "run", recipe, f"seed={seed}", *sets,
-               "--out", str(out)]
-    done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True)
+    done = subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - started
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
-        raise SystemExit(f"seed {seed}: {shlex.join(command)} failed (exit {done.returncode}):\n{done.stderr[-2000:]}")
-    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+        raise SystemExit(f"{what}: {shlex.join(command)} failed (exit {done.returncode}):\n{done.stderr[-2000:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return json.loads((out / "summary.json").read_text(encoding="utf-8")), wall, cpu
+
+
+def run_seed(seed: int, sets: list[str], out: Path, recipe: str = RECIPE) -> dict:
+    """One ``tunekit run RECIPE seed=N``: its summary's figures and its CPU seconds."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "tunekit", "run", recipe, f"seed={seed}", *sets, "--out", str(out)]
+    summary, wall, cpu = timed_run(command, ROOT, env, out, f"seed {seed}")
     evaluation, train = summary["eval"], summary["train"]
     return {
         "recipe": recipe,
@@ -63,7 +69,7 @@ def run_seed(seed: int, sets: list[str], out: Path, recipe: str = RECIPE) -> dic
         "env_steps_to_95": train.get("env_steps_to_95"),
         "tests": train.get("tests"),
         "train_s": train.get("seconds"),
-        "cpu_s": round((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), 1),
+        "cpu_s": round(cpu, 1),
         "wall_s": round(wall, 1),
     }
 
