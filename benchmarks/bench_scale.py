@@ -197,7 +197,10 @@ def main(argv: list[str] | None = None) -> int:
     for note in dict.fromkeys(notes):
         print(f"note: {note}")
     if args.json:
-        command = "python benchmarks/bench_scale.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        given = list(argv if argv is not None else sys.argv[1:])
+        if "--out" in given:  # where the run folders were kept: not part of what reproduces the figures
+            del given[given.index("--out"):given.index("--out") + 2]
+        command = "python benchmarks/bench_scale.py " + " ".join(given)
         Path(args.json).write_text(json.dumps({"command": command.strip(), "rows": rows, "notes": notes,
                                                "quick": args.quick, "load_average": round(os.getloadavg()[0], 1)},
                                               indent=1) + "\n")
