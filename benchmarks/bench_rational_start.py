@@ -2,6 +2,7 @@
 
     python benchmarks/bench_rational_start.py              # the first 20 files
     python benchmarks/bench_rational_start.py --files 0    # all 200
+    python benchmarks/bench_rational_start.py --files 0 --json benchmarks/results/rational-start.json   # docs/diagnosis.md
 
 Each file is fitted by ``extract`` twice, on the same points (every fifth of the 1001: 201), with the
 recipe's topology (``recipes/diagnosis/filter12-cst.toml``: the order-12 chain plus the folded cross
@@ -60,7 +61,14 @@ def figures(fit, f, s11, s21, design, passband, bandwidth, fbw):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", type=int, default=20, help="the first this many files (0: all)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the table's rows here (benchmarks/doc_tables.py)")
     args = parser.parse_args()
+    import json
+    import os
+    import shlex
+
+    loads = [os.getloadavg()[0]]
+    started_all = time.perf_counter()
     torch.set_num_threads(1)
     files = sorted(EM_FOLDER.glob("*_Sprms.s2p"))[: args.files or None]
     model = load_recipe(str(RECIPE)).component("filter").build()
@@ -103,6 +111,7 @@ def main() -> None:
         parts["rational"].append(fit)
         residual["rational"].append(fit.residual)
         print(f"  files {i}-{min(i + BATCH, len(files)) - 1} done", flush=True)
+        loads.append(os.getloadavg()[0])
     seconds["rational"] += seconds["rational start"]
     for name, fits in parts.items():
         # what measured_response reads (no dispersion, the lumped frequency mapping)
@@ -118,18 +127,29 @@ def main() -> None:
     print(f"\n| start | S11 rms dB (median / p90) | S21 rms dB (median / p90) | Qu (median) | offset MHz (median) "
           f"| within 3 x noise | residual (median) | s per file |")
     print("|---|---|---|---|---|---|---|---|")
+    table = []
     for name in ("design", "rational start", "rational fit", "rational"):
         a, b, q, off = rows[name]
         label = {"design": "design -> extract", "rational": "rational -> extract"}.get(name, name)
         within = f"{int((residual[name] <= 3.0).sum())} of {n}" if name in residual else "-"
         res = f"{med(residual[name]):.1f}" if name in residual else "-"
         sec = f"{seconds[name] / n:.1f}" if name in seconds else "-"
-        print(f"| {label} | {med(a):.2f} / {p90(a):.2f} | {med(b):.2f} / {p90(b):.2f} | {med(q):.0f} | {med(off):+.3f} "
-              f"| {within} | {res} | {sec} |")
-    print(f"\nrational start: dropped folded entries rms median {med(dropped):.3f} (p90 {p90(dropped):.3f}); "
-          f"rational -> extract better than design -> extract in S11 rms on "
-          f"{int((rows['rational'][0] < rows['design'][0]).sum())} and in S21 rms on "
-          f"{int((rows['rational'][1] < rows['design'][1]).sum())} of {n} files")
+        line = (f"| {label} | {med(a):.2f} / {p90(a):.2f} | {med(b):.2f} / {p90(b):.2f} | {med(q):.0f} | {med(off):+.3f} "
+                f"| {within} | {res} | {sec} |")
+        table.append(line)
+        print(line)
+    note = (f"rational start: dropped folded entries rms median {med(dropped):.3f} (p90 {p90(dropped):.3f}); "
+            f"rational -> extract better than design -> extract in S11 rms on "
+            f"{int((rows['rational'][0] < rows['design'][0]).sum())} and in S21 rms on "
+            f"{int((rows['rational'][1] < rows['design'][1]).sum())} of {n} files")
+    print("\n" + note)
+    if args.json:
+        command = ["python", "benchmarks/bench_rational_start.py", "--files", str(args.files), "--json", str(args.json)]
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            "command": shlex.join(command), "files": n, "lines": table, "note": note,
+            "load_average": {"min": min(loads), "max": max(loads)}, "wall_s": round(time.perf_counter() - started_all, 1),
+        }, indent=1) + "\n", encoding="utf-8")
     print("\nper file: S11 / S21 rms dB, Qu, offset MHz (design -> extract | rational -> extract)")
     for k, path in enumerate(files):
         d, r = (tuple(float(t[k]) for t in rows[name]) for name in ("design", "rational"))

@@ -459,6 +459,16 @@ def calibration(data: dict[str, Any]) -> list[str]:
     return lines + ["", f"{data['units']} seeded units, {data['starts']} random starts uniform over each screw's travel; "
                         f"{_conditions(data)}."]
 
+def rational_start(data: dict[str, Any]) -> list[str]:
+    """``bench_rational_start.py --json``: the design start against the rational start, as the benchmark printed it."""
+    load = data["load_average"]
+    return ["| start | S11 rms dB (median / p90) | S21 rms dB (median / p90) | Qu (median) | offset MHz (median) "
+            "| within 3 x noise | residual (median) | s per file |", "|---|---|---|---|---|---|---|---|",
+            *data["lines"], "", data["note"][:1].upper() + data["note"][1:] + ".", "",
+            f"{data['files']} files, one torch thread, a 1-minute load average of {load['min']:.1f}-{load['max']:.1f}, "
+            + (f"{data['wall_s']:.0f} s" if data["wall_s"] < 120 else f"{data['wall_s'] / 60:.0f} minutes") + " wall."]
+
+
 RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "speed": speed, "dagger-speed": dagger_speed, "robustness": robustness, "identify-population": identify_population,
                                                      "quickstart": quickstart, "quickstart-seeds": quickstart_seeds,
                                                      "diagnosis-extraction": diagnosis_extraction,
@@ -466,6 +476,7 @@ RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "speed": spe
                                                      "em-population": em_population, "view": view, "identify": identify,
                                                      "identify-tune": identify_tune,
                                                      "recipes-seeds": recipes_seeds, "bench-effects": bench_effects,
+                                                     "rational-start": rational_start,
                                                      "calibration": calibration}
 
 
