@@ -1,6 +1,7 @@
 """CouplingMatrixFilter: presets, the FilterModel contract, and bad input named by parameter."""
 
 import math
+import re
 
 import pytest
 import torch
@@ -279,3 +280,17 @@ def test_the_model_runs_on_cuda_and_agrees_with_cpu():
     b = gpu.measure(z.cuda(), gpu.units(torch.arange(64)))
     assert b.s11.device.type == "cuda"
     assert (a.s11 - b.s11.cpu()).abs().max() < 1e-9
+
+
+@pytest.mark.parametrize("given, message", [
+    ({"num_screws": 5}, "filter.num_screws: 5 does not match the design: order 4 gives 4 resonator screws; valid: 4"),
+    ({"coupling_screws": True, "screw_limits": [[-3, 3]] * 4},
+     "filter.screw_limits: 4 [low, high] pairs, but order 4 gives 4 resonator screws plus 3 coupling screws "
+     "(coupling_screws = true); give 7"),
+])
+def test_a_screw_count_that_does_not_fit_the_design_is_named_alike_without_and_with_torch(given, message):
+    from tunekit.filters.params import coupling_matrix_table_problems
+
+    assert message in coupling_matrix_table_problems({"preset": "paper-4", **given})
+    with pytest.raises(FilterParameterError, match=re.escape(message)):
+        CouplingMatrixFilter(preset="paper-4", **given)

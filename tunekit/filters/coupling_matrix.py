@@ -30,7 +30,7 @@ from tunekit.filters.identified import (
     spread_change,
 )
 from tunekit.filters.params import (CouplingMatrixParams, design_order, designer_option_problems, keyword_values,
-                                    plan_sweep)
+                                    plan_sweep, screw_count_problems)
 from tunekit.filters.presets import preset_values
 from tunekit.filters.response import resonator_loss, response
 from tunekit.filters.screws import (
@@ -440,24 +440,15 @@ def _design(values, given, plan: FrequencyPlan, problems) -> np.ndarray | None:
 
 
 def _screws(values, given, design: np.ndarray, problems):
-    order = design.shape[0] - 2
     coupling = bool(values["coupling_screws"])
-    couplings = len(inner_couplings(design)) if coupling else 0
     ports = 2 if given.get("port_coupling_screws") else 0
-    count = order + couplings + ports
-    what = f"order {order} gives {order} resonator screws" + (
-        f" plus {couplings} coupling screws (coupling_screws = true)" if coupling else ""
-    ) + (" plus 2 input/output coupling screws (port_coupling_screws = true)" if ports else "")
-    if values["num_screws"] is not None and int(values["num_screws"]) != count:
-        problems.append(f"filter.num_screws: {values['num_screws']} does not match the design: {what}; valid: {count}")
+    count, wrong = screw_count_problems(values, given, design.shape[0] - 2, len(inner_couplings(design)))
+    problems.extend(wrong)
+    if problems:
+        return None
     limits = values["screw_limits"]
     if limits is None:
         limits = [(-float(values["screw_limit"]), float(values["screw_limit"]))] * count
-    elif len(limits) != count:
-        problems.append(f"filter.screw_limits: {len(limits)} [low, high] pairs, but {what}; give {count}")
-        return None
-    if problems:
-        return None
     low = np.array([float(lo) for lo, _ in limits])
     high = np.array([float(hi) for _, hi in limits])
     identified = values.get("screw_derivatives") is not None

@@ -505,6 +505,27 @@ def designer_option_problems(values, given, sweep_start_mhz: float, order: int, 
         )
 
 
+def screw_count_problems(values: dict[str, Any], given: dict[str, Any], order: int,
+                         couplings: int) -> tuple[int, list[str]]:
+    """The screws a design of ``order`` resonators and ``couplings`` inner couplings has (resonator, coupling
+    screws when ``coupling_screws``, the two port screws when ``port_coupling_screws``), and what is wrong
+    with ``num_screws`` and ``screw_limits`` against that count."""
+    coupling = bool(values["coupling_screws"])
+    couplings = couplings if coupling else 0
+    ports = 2 if given.get("port_coupling_screws") else 0
+    count = order + couplings + ports
+    what = f"order {order} gives {order} resonator screws" + (
+        f" plus {couplings} coupling screws (coupling_screws = true)" if coupling else ""
+    ) + (" plus 2 input/output coupling screws (port_coupling_screws = true)" if ports else "")
+    problems = []
+    if values["num_screws"] is not None and int(values["num_screws"]) != count:
+        problems.append(f"filter.num_screws: {values['num_screws']} does not match the design: {what}; valid: {count}")
+    limits = values["screw_limits"]
+    if limits is not None and len(limits) != count:
+        problems.append(f"filter.screw_limits: {len(limits)} [low, high] pairs, but {what}; give {count}")
+    return count, problems
+
+
 def coupling_matrix_table_problems(params: dict[str, Any]) -> list[str]:
     """The problems of a ``coupling-matrix`` table that need no physics, worded as its constructor words them
     (every one of them the constructor finds too): the frequency plan, the design's order and zeros, the
@@ -531,15 +552,7 @@ def coupling_matrix_table_problems(params: dict[str, Any]) -> list[str]:
     if coupling and (values["num_screws"] is not None or limits is not None):
         couplings = _inner_coupling_count(values, sweep, order)
     if couplings is not None:
-        ports = 2 if given.get("port_coupling_screws") else 0
-        count = order + couplings + ports
-        what = f"order {order} gives {order} resonator screws" + (
-            f" plus {couplings} coupling screws (coupling_screws = true)" if coupling else ""
-        ) + (" plus 2 input/output coupling screws (port_coupling_screws = true)" if ports else "")
-        if values["num_screws"] is not None and int(values["num_screws"]) != count:
-            problems.append(f"filter.num_screws: {values['num_screws']} does not match the design: {what}; valid: {count}")
-        if limits is not None and len(limits) != count:
-            problems.append(f"filter.screw_limits: {len(limits)} [low, high] pairs, but {what}; give {count}")
+        problems.extend(screw_count_problems(values, given, order, couplings)[1])
         if not problems and values.get("screw_derivatives") is None:  # screws.monotonic_problems
             low = min(float(lo) for lo, _ in limits) if limits is not None else -float(values["screw_limit"])
             high = max(float(hi) for _, hi in limits) if limits is not None else float(values["screw_limit"])
