@@ -35,6 +35,7 @@ import os
 import statistics
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +68,26 @@ ALL_AT_ONCE = {
 SIGMA = 0.6  # starts at z* + N(0, SIGMA) (--sigma)
 
 
+@contextmanager
+def loopback_bench(served, unit: int, start: np.ndarray, fixture):
+    """``(bench, loop)``: a connected bench on a loopback serving unit ``unit`` of ``served`` from ``start``
+    (behind ``fixture``, a ``(port phase deg, delay ns)`` or None), its journal in a temporary folder; the
+    bench is closed on the way out."""
+    from tunekit.hardware.loopback import LoopbackBench
+
+    with tempfile.TemporaryDirectory() as tmp, LoopbackBench(filter_model=served, unit_seed=unit, start=start,
+                                                            lifetime_s=900) as loop:
+        if fixture:
+            loop.unit.fixture = fixture
+        bench = loop.bench(fsync=False, touchstone=False, journal=str(Path(tmp) / "journal"))
+        bench.resolve_spec()
+        bench.connect()
+        try:
+            yield bench, loop
+        finally:
+            bench.close()
+
+
 def near_tune(model, unit: int, seed: int) -> np.ndarray:
     import torch
 
@@ -81,7 +102,6 @@ def identify_once(preset: str, options: dict, fixture, settings: dict, unit: int
     second physics of that design, ``options`` its parameters) against the recipe's coupling-matrix preset."""
     from tunekit.filters.combline import ComblineFilter
     from tunekit.filters.coupling_matrix import CouplingMatrixFilter
-    from tunekit.hardware.loopback import LoopbackBench
     from tunekit.procedures.identification import IdentificationError, IdentifySettings, identify_bench, screw_rates
 
     from tunekit.filters.coupling_matrix import FilterParameterError
@@ -96,21 +116,13 @@ def identify_once(preset: str, options: dict, fixture, settings: dict, unit: int
         return {**row, "verdict": f"served physics refused: {str(exc)[:120]}"}
     start = near_tune(served, unit, seed)
     started = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp, LoopbackBench(filter_model=served, unit_seed=unit, start=start,
-                                                            lifetime_s=900) as loop:
-        if fixture:
-            loop.unit.fixture = fixture
-        bench = loop.bench(fsync=False, touchstone=False, journal=str(Path(tmp) / "journal"))
-        bench.resolve_spec()
-        bench.connect()
+    with loopback_bench(served, unit, start, fixture) as (bench, loop):
         try:
             result = identify_bench(bench, recipe, {"kind": "coupling-matrix", **recipe_table},
                                     IdentifySettings(**settings))
             error = None
         except IdentificationError as exc:
             result, error = getattr(exc, "identification", None), exc
-        finally:
-            bench.close()
         # the combline circuit has no coupling matrix: no per-screw Jacobian truth to compare with
         truth = screw_rates(served, loop.unit.units, start) if physics != "combline" else None
     row["seconds"] = round(time.perf_counter() - started, 1)
@@ -277,7 +289,6 @@ def run_population(args) -> list[dict]:
     import torch
 
     from tunekit.filters.coupling_matrix import CouplingMatrixFilter
-    from tunekit.hardware.loopback import LoopbackBench
     from tunekit.procedures.identification import IdentificationError, IdentifySettings, identify_bench, population_twin
 
     rows = []
@@ -293,21 +304,13 @@ def run_population(args) -> list[dict]:
         seeds = [900100 + i for i in range(args.units)]
         started, results = time.perf_counter(), []
         for unit in list(seeds):
-            with tempfile.TemporaryDirectory() as tmp, LoopbackBench(filter_model=served, unit_seed=unit,
-                                                                    start=near_tune(served, unit, 1), lifetime_s=900) as loop:
-                if fixture:
-                    loop.unit.fixture = fixture
-                bench = loop.bench(fsync=False, touchstone=False, journal=str(Path(tmp) / "journal"))
-                bench.resolve_spec()
-                bench.connect()
+            with loopback_bench(served, unit, near_tune(served, unit, 1), fixture) as (bench, _):
                 try:
                     results.append(identify_bench(bench, recipe, {"kind": "coupling-matrix", **RECIPES[preset]},
                                                   IdentifySettings(**identification_settings(args))))
                 except IdentificationError as exc:  # a unit the coupling-matrix law does not explain: said, left out
                     print(f"unit {unit}: refused ({type(exc).__name__}): {str(exc)[:200]}", flush=True)
                     seeds = [s for s in seeds if s != unit]
-                finally:
-                    bench.close()
         table, report = population_twin(recipe, {"kind": "coupling-matrix", **RECIPES[preset]}, results,
                                         IdentifySettings(**identification_settings(args)))
         seconds = time.perf_counter() - started
