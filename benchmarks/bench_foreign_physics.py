@@ -4,6 +4,8 @@
     python benchmarks/bench_foreign_physics.py --designs paper-4 --units 20 --agents coordinate-search
     python benchmarks/bench_foreign_physics.py --designs paper-4 --run runs/quickstart-...   # a trained policy too
     python benchmarks/bench_foreign_physics.py --designs paper-4 --agents --run RUN --set port_delay_ps=30
+    python benchmarks/bench_foreign_physics.py --designs paper-4 chebyshev-6 cavity-12 --run RUN \
+        --json benchmarks/results/foreign-physics.json          # the results file docs/physics.md renders
 
 Every design is a ``combline`` filter (``tunekit/filters/combline.py``, ``docs/physics.md``): the
 passband, spec and screws of the coupling-matrix preset of that name, a different physics. Held-out
@@ -19,13 +21,17 @@ units (seeds ``UNIT_SEED0`` + k, which training never draws), each started at it
 
 Prints, per design and agent: units tuned, mean moves over the tuned ones, mean moves with failures
 counted at ``--max-steps``, mean moves / oracle over the tuned ones, median final worst in-band return
-loss, seconds.
+loss, CPU seconds. A ``--run`` is evaluated on the designs with its number of screws. ``--json PATH``
+writes every printed row, the command (run folders as ``RUN_1``, ...), the load average and the wall
+time.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -109,7 +115,9 @@ def main() -> None:
     add_identification_options(parser)
     parser.add_argument("--set", dest="options", action="append", default=[], metavar="KEY=VALUE",
                         help="a combline parameter, TOML value (port_delay_ps=30); repeatable")
+    parser.add_argument("--json", metavar="PATH", help="also write the rows to this results file")
     args = parser.parse_args()
+    started = time.perf_counter()
     import tomllib
 
     options = {key.strip(): tomllib.loads(f"v = {value}")["v"] for key, _, value in (o.partition("=") for o in args.options)}
@@ -134,6 +142,24 @@ def main() -> None:
                 starts = (low + (high - low) * torch.as_tensor(rng.random(tuple(tuned.shape)))).to(model.dtype)
                 where = f"{design} uniform"
             evaluate_starts(args, model, design, where, units, seeds, found, starts, twin)
+    if args.json:
+        write_results(args, started)
+
+
+ROWS: list[dict] = []  # what --json writes: every printed row
+LOADS: list[float] = []
+
+
+def write_results(args, started: float) -> None:
+    runs = {path: f"RUN_{k + 1}" for k, path in enumerate(args.run)}
+    words = [runs.get(word, word) for word in sys.argv[1:]]
+    data = {"command": " ".join(["python benchmarks/bench_foreign_physics.py", *words]),
+            "units": args.units, "unit_seed0": UNIT_SEED0, "start_sigma": args.start_sigma,
+            "max_steps": args.max_steps, "options": args.options, "threads": args.threads, "cpus": os.cpu_count(),
+            "load_average": {"min": min(LOADS), "max": max(LOADS)}, "wall_s": round(time.perf_counter() - started, 1),
+            "rows": ROWS}
+    Path(args.json).write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    print(f"wrote {args.json}")
 
 
 IDENTIFY_UNIT = 1001  # not one of the held-out units UNIT_SEED0 + k
@@ -173,7 +199,12 @@ def evaluate_starts(args, model, design, where, units, seeds, found, starts, twi
     _, _, _, oracle = run_episodes(model, observation, None, starts, seeds, args.max_steps)
     oracle = oracle.double()
     print(f"{where:<24} {'oracle (combline z*)':<40} {'':>7} {float(oracle.mean()):>6.1f}")
-    rows = [(name, None) for name in args.agents] + [(path, "run") for path in args.run]
+    LOADS.append(os.getloadavg()[0])
+    ROWS.append({"design": design, "starts": where.removeprefix(design + " "), "agent": "oracle (combline z*)",
+                 "units": args.units, "found": int(found.sum()), "start_rl_median_db": float(start_rl.median()),
+                 "moves": float(oracle.mean())})
+    rows = [(name, None) for name in args.agents] + [(path, "run") for path in args.run
+                                                     if _screws_of_run(path) == model.num_screws]
     if twin is not None and twin[0] is not None:
         rows.append(("model-tuner", "twin"))
     for name, kind in rows:
@@ -186,10 +217,11 @@ def evaluate_starts(args, model, design, where, units, seeds, found, starts, twi
             setup_model = twin[0]
             label = f"model-tuner (twin, +{twin[1].get('moves')} ident. moves)"
         elif kind == "run":
-            built = load_trained(name).built
+            trained = load_trained(name)
+            built = trained.built
             agent, observation = built.agent, built.env.observation
             state = observation.state_dict() if hasattr(observation, "state_dict") else None
-            label = f"run {name.rstrip('/').split('/')[-1]}"
+            label = f"{trained.recipe.name} seed {trained.recipe.seed} (trained on the coupling-matrix preset)"
         else:
             agent = registry("agent").get(name).build(AGENTS[name])
             observation = registry("observation").get("s11-db").build({})
@@ -205,6 +237,8 @@ def evaluate_starts(args, model, design, where, units, seeds, found, starts, twi
                                                     setup_model, trained=kind == "run")
         except Exception as exc:  # a tuner that cannot run on this physics is a row, not a crash
             print(f"{where:<24} {label:<40} failed: {type(exc).__name__}: {exc}")
+            ROWS.append({"design": design, "starts": where.removeprefix(design + " "), "agent": label,
+                         "failed": f"{type(exc).__name__}: {exc}"})
             continue
         finally:
             if state is not None:
@@ -216,6 +250,18 @@ def evaluate_starts(args, model, design, where, units, seeds, found, starts, twi
         ratio = float((steps[ok].double() / oracle[ok].clamp_min(1)).mean()) if ok.any() else math.nan
         print(f"{where:<24} {label:<40} {int(ok.sum()):>4}/{args.units:<2} {moves:>6.1f} {moves_all:>9.1f} "
               f"{ratio:>7.2f} {float(final.median()):>8.1f} {seconds:>6.0f}")
+        LOADS.append(os.getloadavg()[0])
+        ROWS.append({"design": design, "starts": where.removeprefix(design + " "), "agent": label,
+                     "tuned": int(ok.sum()), "units": args.units, "moves": None if math.isnan(moves) else moves,
+                     "moves_all": moves_all, "per_oracle": None if math.isnan(ratio) else ratio,
+                     "final_rl_median_db": float(final.median()), "cpu_s": round(seconds, 1),
+                     "identification_moves": twin[1].get("moves") if kind == "twin" else None})
+
+
+def _screws_of_run(path: str) -> int:
+    from tunekit.runs import load_trained
+
+    return int(load_trained(path).built.env.num_screws)
 
 
 if __name__ == "__main__":

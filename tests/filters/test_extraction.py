@@ -221,3 +221,40 @@ def test_the_bound_says_what_trades_off_with_the_couplings():
     assert float(delays.pow(2).mean()) < float(alone.pow(2).mean())
     with pytest.raises(ExtractionError, match="known = \\('cables',\\)"):
         cramer_rao_bound(sweep.frequencies_mhz, truth, known=("cables",), **kw)
+
+
+def test_a_fit_comes_back_with_the_designs_signs_and_the_same_response():
+    """A sweep does not fix a row's sign: D M D fits it as well; the extraction hands back the design's."""
+    from tunekit.filters.extraction import design_gauge
+
+    model = CouplingMatrixFilter(preset="folded-6-2", dtype="float64")
+    truth, sweep = _random_units(model, 3)
+    fit = _fit(model, sweep)
+    flip = torch.tensor([1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 1.0, -1.0], dtype=torch.float64)  # the load flipped too
+    flipped = flip[:, None] * fit.matrix * flip[None, :]
+    phase = fit.phase.clone()
+    phase[:, 2] -= 2.0 * math.pi  # the same S21: a2 carries the load's sign
+    assert not torch.equal(torch.sign(flipped), torch.sign(fit.matrix))
+    matrix, gauged_phase = design_gauge(flipped, phase, torch.as_tensor(model.design))
+    assert torch.allclose(matrix, fit.matrix)  # cross couplings included: their sign is physical
+    plane = (model.plan.f1_mhz, model.plan.f2_mhz)
+    again = type(fit)(**{**fit.__dict__, "matrix": matrix, "phase": gauged_phase})
+    for before, after in zip(measured_response(fit, sweep.frequencies_mhz, plane), measured_response(again, sweep.frequencies_mhz, plane)):
+        assert torch.allclose(before, after, atol=1e-10)
+    assert torch.allclose(fit.matrix, truth, atol=1e-4)
+
+
+def test_a_combline_sweep_at_its_tuned_screws_extracts_near_the_design_with_its_signs():
+    """The second physics' couplings disperse; its extraction still lands on the design's signs and basin."""
+    from tunekit.filters.combline import ComblineFilter
+
+    combline = ComblineFilter(preset="chebyshev-6")
+    matrix_model = CouplingMatrixFilter(preset="chebyshev-6", dtype="float64")
+    units = combline.units(torch.arange(900_000, 900_002))
+    sweep = combline.measure(units["tuned_screws"], units)
+    fit = _fit(matrix_model, sweep, dispersion=True)
+    design = torch.as_tensor(matrix_model.design)
+    main_line = [(k, k + 1) for k in range(matrix_model.order + 1)]
+    for i, j in main_line:
+        assert torch.all(torch.sign(fit.matrix[:, i, j]) == torch.sign(design[i, j]))
+    assert float((fit.matrix - design).abs().amax()) < 0.1

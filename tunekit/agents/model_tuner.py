@@ -9,7 +9,9 @@ the screws target (each resonator's self coupling; each coupled iris's coupling)
 the screw model's mean Jacobian (autograd through the simulator's ``matrix(screws, units)`` at the
 tuned positions of seeded units, ``tunekit.filters.diagnose.screw_jacobian``) and, with ``broyden``,
 is corrected after each move by Broyden's rank-one rule from the move made and the change
-extracted (aggressive space mapping). Each screw moves at most one action per step, so a move
+extracted (aggressive space mapping). A sweep the warm-started fit does not explain is fitted
+again from a rational fit of the sweep (``rational_start``, ``tunekit.filters.rational``): a tuner
+whose last move left the extraction's basin finds it again. Each screw moves at most one action per step, so a move
 larger than ``step_size`` is travelled over several steps, re-aimed at every measurement.
 Every measurement is one env step: its step counts compare one to one with any other agent's.
 
@@ -44,6 +46,7 @@ class ModelTuner(Agent):
         self.noise_db, self.noise_deg = p.noise_db, p.noise_deg
         self.fit_phase = p.fit_phase
         self.iterations = p.iterations
+        self.dispersion, self.rational_start = p.dispersion, p.rational_start
         self.jacobian_units = p.jacobian_units
         self.device = torch.device(device)
 
@@ -107,10 +110,22 @@ class ModelTuner(Agent):
         start = torch.where(self._fresh[:, None, None], self._design.expand_as(predicted), predicted)
         curve = lambda name: torch.view_as_complex(observations[name].to(self.device, torch.float64).contiguous())  # noqa: E731
         s22 = curve("s22") if "s22" in observations.keys() else None
-        fit = extract(self._frequencies, curve("s11"), curve("s21"), s22,
-                      passband_mhz=self._passband, design=self.model.design, q_unloaded=self._q,
-                      topology=self._topology, start=start, fit_phase=self.fit_phase, noise=self._noise,
-                      iterations=self.iterations, seed=int(self.seed))
+        s11, s21 = curve("s11"), curve("s21")
+        common = dict(passband_mhz=self._passband, design=self.model.design, q_unloaded=self._q,
+                      topology=self._topology, fit_phase=self.fit_phase, noise=self._noise,
+                      iterations=self.iterations, seed=int(self.seed), dispersion=self.dispersion)
+        fit = extract(self._frequencies, s11, s21, s22, start=start, **common)
+        lost = (~fit.reliable).nonzero().flatten()
+        if self.rational_start and lost.numel() > 0:
+            from tunekit.filters.extraction import keep_better
+            from tunekit.filters.rational import rational_start
+
+            pick = lambda z: None if z is None else z[lost]  # noqa: E731
+            rs = rational_start(self._frequencies, s11[lost], s21[lost], pick(s22), passband_mhz=self._passband,
+                                topology=self._topology)
+            again = extract(self._frequencies, s11[lost], s21[lost], pick(s22), start=rs.matrix,
+                            start_phase=rs.phase, start_loss=rs.loss, **{**common, "restarts": 0})
+            fit, _ = keep_better(fit, lost, again)
         extracted = fit.matrix  # (n, K, K)
         rows, cols = self._rows, self._cols
         if self.broyden:

@@ -246,5 +246,10 @@ class ModelTunerParams(ComponentParams):
     fit_phase: Annotated[bool, Field(description=(
         "fit port phase loading (off when the sweep is known to be de-embedded)"))] = True
     iterations: Annotated[int, Field(ge=1, le=1000, description="LM iterations per stage of each extraction")] = 40
+    dispersion: Annotated[bool, Field(description=(
+        "extract with the couplings' slopes across the band (filters whose couplings disperse: combline, waveguide)"))] = False
+    rational_start: Annotated[bool, Field(description=(
+        "fit a sweep the warm-started extraction does not explain again from a rational fit of the sweep, "
+        "keeping the smaller residual (a tuner that lost the basin finds it again)"))] = True
     jacobian_units: Annotated[int, Field(ge=1, le=4096, description=(
         "seeded units the starting Jacobian is averaged over"))] = 32

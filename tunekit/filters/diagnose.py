@@ -19,7 +19,7 @@ import torch
 
 from tunekit.errors import TunekitError
 from tunekit.filters.base import Sweep
-from tunekit.filters.extraction import Extraction, NoiseModel, Topology, extract
+from tunekit.filters.extraction import Extraction, NoiseModel, Topology, extract, keep_better
 
 # A sweep must cover at least this share of the passband: less leaves the in-band couplings unseen.
 MIN_PASSBAND_COVERAGE = 0.5
@@ -258,7 +258,7 @@ def diagnose(model, sweep: Sweep, *, noise: NoiseModel | None = None, per_resona
             if not rational:
                 result, chosen = design_fit, torch.zeros(n, dtype=torch.long)
             else:
-                result, took = _merge(result, rows, design_fit)
+                result, took = keep_better(result, rows, design_fit)
                 chosen[rows[took]] = 0
     labels = ["design", "rational"]
     moves = suggested_moves(screw_jacobian(model), target_rows(model), result.matrix, design)
@@ -292,23 +292,6 @@ def diagnose(model, sweep: Sweep, *, noise: NoiseModel | None = None, per_resona
             start=labels[int(chosen[row])], fit_window_mhz=settings.fit_window_mhz,
         ))
     return out, result
-
-
-def _merge(result: Extraction, rows: torch.Tensor, other: Extraction) -> tuple[Extraction, torch.Tensor]:
-    """``result`` with its ``rows`` replaced by ``other``'s fits where those have the smaller residual;
-    and ``(k,)`` bool, which of ``rows`` took ``other``'s."""
-    took = torch.nan_to_num(other.residual, nan=math.inf) < torch.nan_to_num(result.residual[rows], nan=math.inf)
-    names = ["matrix", "loss", "phase", "residual", "residual_abs", "fit_error_db", "worst_error_db", "reliable"]
-    if result.dispersion is not None:
-        names.append("dispersion")
-    merged = {}
-    for name in names:
-        mine, theirs = getattr(result, name).clone(), getattr(other, name)
-        mine[rows[took]] = theirs[took]
-        merged[name] = mine
-    return Extraction(**merged, iterations=max(result.iterations, other.iterations),
-                      fractional_bandwidth=result.fractional_bandwidth, extra=dict(result.extra),
-                      cutoff_mhz=result.cutoff_mhz), took
 
 
 def _window_rms_db(result: Extraction, sweep: Sweep, passband, window, with_s21: bool):

@@ -636,11 +636,65 @@ def extract(
         result.extra["restarted"] = int(retry.numel())
     if shared is not None:
         result.extra["shared_phase"] = shared
+    result.matrix, result.phase = design_gauge(result.matrix, result.phase, design_t)
     result.dispersion = model.dispersion(p)
     result.cutoff_mhz = cutoff_mhz
     if fit_window_mhz is not None:
         result.extra["fit_window_mhz"] = (float(fit_window_mhz[0]), float(fit_window_mhz[1]))
     return result
+
+
+def keep_better(result: Extraction, rows: torch.Tensor, other: Extraction) -> tuple[Extraction, torch.Tensor]:
+    """``result`` with its ``rows`` replaced by ``other``'s fits (of those rows' sweeps, from another start)
+    where those have the smaller residual; and ``(k,)`` bool, which of ``rows`` took ``other``'s."""
+    took = torch.nan_to_num(other.residual, nan=math.inf) < torch.nan_to_num(result.residual[rows], nan=math.inf)
+    names = ["matrix", "loss", "phase", "residual", "residual_abs", "fit_error_db", "worst_error_db", "reliable"]
+    if result.dispersion is not None:
+        names.append("dispersion")
+    merged = {}
+    for name in names:
+        mine, theirs = getattr(result, name).clone(), getattr(other, name)
+        mine[rows[took]] = theirs[took]
+        merged[name] = mine
+    return Extraction(**merged, iterations=max(result.iterations, other.iterations),
+                      fractional_bandwidth=result.fractional_bandwidth, extra=dict(result.extra),
+                      cutoff_mhz=result.cutoff_mhz), took
+
+
+def design_gauge(matrix: torch.Tensor, phase: torch.Tensor, design: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(matrix, phase)`` with the signs of the design: the same S-parameters, comparable entry by entry.
+
+    A sweep does not fix the sign of a resonator's row: ``D M D`` with ``D = diag(1, +-1, ..., +-1)`` has
+    the same S11 and S22, and the same S21 up to the load's sign, which ``a2 += 2 pi`` undoes (``a1 + a2``
+    modulo 4 pi carries the sign of S21). A fit can land on any of them (on a combline chebyshev-6 at its
+    z* one in two fits came back with ``M_34`` negative), and a tuner that compares it with the design
+    would then drive that coupling through zero. Walking the design's couplings breadth-first from the
+    source, each node takes the sign that gives its tree coupling the design's sign; couplings off the
+    tree (cross couplings) keep the sign the sweep gives them relative to it, which is physical.
+
+    Args:
+        matrix: ``(n, K, K)`` extracted matrices.
+        phase: ``(n, 4)`` their phase loading ``a1, b1, a2, b2``, rad.
+        design: ``(K, K)`` the design.
+    """
+    size = design.shape[-1]
+    linked = (design != 0) & ~torch.eye(size, dtype=torch.bool, device=design.device)
+    tree, seen, queue = [], {0}, [0]
+    while queue:
+        i = queue.pop(0)
+        for j in linked[i].nonzero().flatten().tolist():
+            if j not in seen:
+                seen.add(j)
+                queue.append(j)
+                tree.append((i, j))
+    signs = torch.ones(matrix.shape[0], size, dtype=matrix.dtype, device=matrix.device)
+    for i, j in tree:
+        agrees = torch.sign(matrix[:, i, j]) * torch.sign(design[i, j]) >= 0
+        signs[:, j] = torch.where(agrees, signs[:, i], -signs[:, i])
+    matrix = signs[:, :, None] * matrix * signs[:, None, :]
+    phase = phase.clone()
+    phase[:, 2] = torch.where(signs[:, -1] < 0, phase[:, 2] + 2.0 * math.pi, phase[:, 2])
+    return matrix, phase
 
 
 def _window(f: torch.Tensor, fit_window_mhz: tuple[float, float] | None) -> torch.Tensor | None:
