@@ -469,6 +469,132 @@ def rational_start(data: dict[str, Any]) -> list[str]:
             + (f"{data['wall_s']:.0f} s" if data["wall_s"] < 120 else f"{data['wall_s'] / 60:.0f} minutes") + " wall."]
 
 
+_TRANSFER_MAPPINGS = ("linear", "mlp", "fine-tune", "none", "randomized")
+
+
+def _transfer_cell(values: list[float], digits: int) -> str:
+    """The mean over the seeds, with ``(min-max)`` when they differ at this precision (``digits`` 1: ``.0`` dropped)."""
+    def fmt(v: float) -> str:
+        text = f"{v:.{digits}f}"
+        return text[:-2] if digits == 1 and text.endswith(".0") else text
+
+    mean, low, high = fmt(sum(values) / len(values)), fmt(min(values)), fmt(max(values))
+    return mean if low == high else f"{mean} ({low}-{high})"
+
+
+def _transfer_groups(rows: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
+    """Rows by (source, target, mapping): sources, and each source's targets, in the order run; ``randomized`` last."""
+    sources = list(dict.fromkeys(r["source"] for r in rows))
+    pairs = list(dict.fromkeys((r["source"], r["target"]) for r in rows))
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in sorted(rows, key=lambda r: (sources.index(r["source"]), r["mapping"] == "randomized",
+                                         pairs.index((r["source"], r["target"])), _TRANSFER_MAPPINGS.index(r["mapping"]))):
+        groups.setdefault((r["source"], r["target"], r["mapping"]), []).append(r)
+    return groups
+
+
+def _transfer_ks(rows: list[dict[str, Any]]) -> list[int]:
+    return sorted({r["k"] for r in rows if r["k"] is not None})
+
+
+def _transfer_cells(runs: list[dict[str, Any]], ks: list[int], key: str, digits: int) -> list[str]:
+    """One cell per k: the rows of that k, or the k-free rows (``none``, ``randomized``) in every column."""
+    cells = []
+    for k in ks:
+        at = [r[key] for r in runs if r["k"] == k] or [r[key] for r in runs if r["k"] is None]
+        cells.append(_transfer_cell(at, digits) if at else "-")
+    return cells
+
+
+def _transfer_seeds(data: dict[str, Any]) -> str:
+    seeds = [str(s) for s in data["seeds"]]
+    return seeds[0] if len(seeds) == 1 else ", ".join(seeds[:-1]) + " and " + seeds[-1]
+
+
+def transfer(data: dict[str, Any]) -> list[str]:
+    """``bench_transfer.py --json``: success % per source, target and mapping, mean (min-max) over the placement seeds."""
+    rows, ks = data["rows"], _transfer_ks(data["rows"])
+    lines = ["| source | target | mapping | " + " | ".join(f"k = {k}" for k in ks) + " |", "|" + "---|" * (3 + len(ks))]
+    for (source, target, mapping), runs in _transfer_groups(rows).items():
+        label = "as is (`randomized`)" if mapping == "randomized" else mapping
+        lines.append(f"| {source} | {target} | {label} | " + " | ".join(_transfer_cells(runs, ks, "success", 1)) + " |")
+    where = {"held-out": "held-out units", "training": "its training unit"}
+    own = "; ".join(f"{s['source']} {100 * s['success_rate']:.0f} % ({where.get(s['units'], s['units'])}, mean steps "
+                    f"{s['mean_steps_all']:.2f}, after {s['env_steps']:,} training env steps, {s['train_seconds']:.0f} s)"
+                    for s in data["sources"])
+    label = {s["folder"].replace("DIR/", "R/"): s["source"] for s in data["sources"]}
+    rmse: dict[str, list[float]] = {}
+    for c in data["commands"]:
+        source = re.search(r"transfer\.source=(\S+)", c["command"])
+        if source and c["inverse_validation_rmse"] is not None:
+            rmse.setdefault(label.get(source[1], source[1]), []).append(c["inverse_validation_rmse"])
+    inverse = ", ".join(f"{name} {_span(values, '{:.3f}')}" for name, values in rmse.items())
+    load, wall = data["load_average"], data["wall_s"]
+    return lines + ["", f"Per cell the % of the {rows[0]['episodes']} test episodes tuned, mean (min-max) over placement "
+                        f"seeds {_transfer_seeds(data)}. The sources' own final test ({data['sources'][0]['episodes']} "
+                        f"episodes, failures at the limit in the mean steps): {own}. The inverse model's validation "
+                        f"RMSE on each source's pairs (screw units): {inverse}.", "",
+                    f"{len(data['commands'])} transfer commands, one torch thread, a 1-minute load average of "
+                    f"{load['min']:.1f}-{load['max']:.1f}, {wall / 60:.0f} minutes wall " + (
+                        "with the sources' training." if all(s["state"] != "reused" for s in data["sources"]) else
+                        "with the training of " + (", ".join(s["source"] for s in data["sources"] if s["state"] != "reused")
+                                                   or "no source (all reused)") + ".")]
+
+
+def transfer_steps(data: dict[str, Any]) -> list[str]:
+    """``bench_transfer.py --json``: mean steps of the fine-tuned source's mappings, against the oracle's."""
+    tuned = [r for r in data["rows"] if r["mapping"] == "fine-tune"]
+    source, target = tuned[0]["source"], tuned[0]["target"]
+    rows = [r for r in data["rows"] if r["source"] == source and r["target"] == target]
+    ks = _transfer_ks(rows)
+    label = {"none": "none (the old policy as is)", "fine-tune": "fine-tune (k new-unit steps)"}
+    lines = [f"| {source} on {target} | " + " | ".join(f"k = {k}" for k in ks) + " |", "|" + "---|" * (1 + len(ks))]
+    groups = _transfer_groups(rows)
+    for mapping in ("none", "fine-tune", "linear", "mlp"):
+        runs = groups.get((source, target, mapping))
+        if runs:
+            lines.append(f"| {label.get(mapping, mapping)} | " + " | ".join(_transfer_cells(runs, ks, "mean_steps_all", 2)) + " |")
+    oracle = sorted({f"{r['oracle_steps_mean']:.2f}" for r in rows})
+    ratios = []
+    for mapping in ("none", "fine-tune", "linear", "mlp"):
+        runs = groups.get((source, target, mapping))
+        if runs:
+            per_k = [sum(r["mean_steps_all"] / r["oracle_steps_mean"] for r in at) / len(at)
+                     for k in ks for at in [[r for r in runs if r["k"] == k] or [r for r in runs if r["k"] is None]]]
+            text = [f"{v:.2f}" for v in per_k]
+            ratios.append(f"{mapping} {text[0] if len(set(text)) == 1 else ' / '.join(text)}")
+    own = next(s for s in data["sources"] if s["source"] == source)
+    return lines + ["", f"Mean steps over the {rows[0]['episodes']} starts (failures at the limit), mean (min-max) over "
+                        f"placement seeds {_transfer_seeds(data)}. The oracle from the same starts: {' / '.join(oracle)} "
+                        f"moves. Steps / the oracle's, mean over the seeds (k = {' / '.join(map(str, ks))} where they "
+                        f"differ): {'; '.join(ratios)}. {source} on its own unit (its final test): "
+                        f"{own['mean_steps_all']:.2f} steps."]
+
+
+def foreign_physics(data: dict[str, Any]) -> list[str]:
+    """``bench_foreign_physics.py --json``: each agent on the combline physics, the oracle's row first per start."""
+    lines = ["| design, starts | agent | tuned | moves | moves, failures at the budget | / oracle | final RL, median | CPU s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for row in data["rows"]:
+        where = f"{row['design']}, {row['starts'].replace('z*+N', 'z* + N').replace(',', ', ')}"
+        if row["agent"].startswith("oracle"):
+            lines.append(f"| {where} | {row['agent']} | | {row['moves']:.1f} | | 1 | start {row['start_rl_median_db']:.1f} dB | |")
+        elif "failed" in row:
+            lines.append(f"| | {row['agent']} | failed: {row['failed']} | | | | | |")
+        else:
+            moves = "-" if row["moves"] is None else f"{row['moves']:.1f}"
+            if row.get("identification_moves"):
+                moves += f" + {row['identification_moves']} identification"
+            ratio = "-" if row["per_oracle"] is None else f"{row['per_oracle']:.2f}"
+            lines.append(f"| | {row['agent']} | {row['tuned']} of {row['units']} | {moves} | {row['moves_all']:.1f} | "
+                         f"{ratio} | {row['final_rl_median_db']:.1f} dB | {row['cpu_s']:.0f} |")
+    seeds = f"{data['unit_seed0']}-{data['unit_seed0'] + data['units'] - 1}"
+    return lines + ["", f"{data['units']} held-out units per design (seeds {seeds}), every agent from the same starts "
+                    f"(z* + {data['start_sigma']:g} x N(0, 1) screw units, or uniform over the travel), a budget of "
+                    f"{data['max_steps']} steps; \"/ oracle\": the mean over tuned units of moves / the oracle's; "
+                    + _conditions(data) + "."]
+
+
 RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "speed": speed, "dagger-speed": dagger_speed, "robustness": robustness, "identify-population": identify_population,
                                                      "quickstart": quickstart, "quickstart-seeds": quickstart_seeds,
                                                      "diagnosis-extraction": diagnosis_extraction,
@@ -477,7 +603,8 @@ RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "speed": spe
                                                      "identify-tune": identify_tune,
                                                      "recipes-seeds": recipes_seeds, "bench-effects": bench_effects,
                                                      "rational-start": rational_start,
-                                                     "calibration": calibration}
+                                                     "calibration": calibration, "foreign-physics": foreign_physics,
+                                                     "transfer": transfer, "transfer-steps": transfer_steps}
 
 
 def render(kind: str, path: str, where: str) -> str:
