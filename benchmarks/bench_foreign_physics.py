@@ -261,7 +261,7 @@ def evaluate_starts(args, model, design, where, units, seeds, found, starts, twi
 def _screws_of_run(path: str) -> int:
     from tunekit.runs import load_trained
 
-    return int(load_trained(path).built.env.num_screws)
+    return int(load_trained(path).built.env.num_actions)
 
 
 if __name__ == "__main__":

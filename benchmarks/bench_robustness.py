@@ -105,7 +105,9 @@ def main() -> None:
         import json
 
         Path(args.json).write_text(json.dumps({
-            "command": "python benchmarks/bench_robustness.py " + " ".join(sys.argv[1:]),
+            # run folders as RUN_1, RUN_2, ...: a path of this machine says nothing to a reader
+            "command": "python benchmarks/bench_robustness.py " + " ".join(
+                {path: f"RUN_{k + 1}" for k, path in enumerate(args.run)}.get(word, word) for word in sys.argv[1:]),
             "units": args.units, "columns": columns, "rows": rows}, indent=1) + "\n")
 
 

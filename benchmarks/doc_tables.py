@@ -595,6 +595,83 @@ def foreign_physics(data: dict[str, Any]) -> list[str]:
                     + _conditions(data) + "."]
 
 
+def combline(data: dict[str, Any]) -> list[str]:
+    """``bench_combline.py --json``: per combline design its margins, z* spread, corners, random starts and cost."""
+    rows = data["rows"]
+    first = rows[0]
+    lines = [f"| design | screws | margin at mid travel, nominal | margin at z*, {first['units']} units | z* std / max | "
+             f"corners low / high, worst RL of {first['corner_units']} units | random starts, median RL | units(8) s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['design']} | {r['screws']} | {r['nominal_margin_db']:+.1f} dB | {r['margin_min_db']:+.1f} to "
+                     f"{r['margin_max_db']:+.1f} dB | {r['zstar_std']:.2f} / {r['zstar_max']:.1f} | "
+                     f"{r['corners']['low']['max']:.1f} / {r['corners']['high']['max']:.1f} dB | "
+                     f"{r['random_start_rl_median_db']:.1f} dB | {r['units8_s']:.1f} |")
+    found = "; ".join(f"{r['design']} {r['tuned_found']} of {r['units']}" for r in rows)
+    widths = list(first["basin"])
+    def shares(basin: dict[str, float]) -> str:
+        return " / ".join(f"{basin[h]:.2f}" for h in widths)
+
+    basins = "; ".join(f"{r['design']} {shares(r['basin'])} against {shares(r['coupling_matrix']['basin'])}" for r in rows)
+    matrix = "; ".join(f"{r['design']} {r['coupling_matrix']['margin_min_db']:+.1f} to "
+                       f"{r['coupling_matrix']['margin_max_db']:+.1f} dB" for r in rows)
+    synthesised = ", ".join(f"{r['design']} {r['design_margin_db']:+.1f} dB" for r in rows)
+    return lines + ["", f"Units with seeds 0-{first['units'] - 1} (corners and starts: 0-{first['corner_units'] - 1}), "
+                        f"float64. Units whose solved z* meets the spec: {found}. {first['starts']} random starts "
+                        "uniform over each screw's travel. Passing basin around z* (share of the "
+                        f"{first['units']} units x {data['draws']} draws passing at z* + h x uniform(-1, 1) per "
+                        f"screw, h = {' / '.join(widths)}), combline against the coupling-matrix preset of the same "
+                        f"name and screws: {basins}. The coupling-matrix presets' margin at z*, same seeds: {matrix}. "
+                        f"The nominal unit at mid travel as synthesised, before its tuned state is built in: "
+                        f"{synthesised}. " + _conditions(data)[:1].upper() + _conditions(data)[1:] + "."]
+
+
+def _mean_span(values: list[float], fmt: str) -> str:
+    """``mean (min-max)`` over the seeds, the mean alone when every seed gives the same at this precision."""
+    low, high = fmt.format(min(values)), fmt.format(max(values))
+    mean = fmt.format(sum(values) / len(values))
+    return mean if low == high else f"{mean} ({low}-{high})"
+
+
+def _percent_span(shares: list[float]) -> str:
+    """``99.7 % (99-100)``: the mean % over the seeds (``.0`` dropped), the seeds' range when they differ."""
+    cell = _transfer_cell([100 * v for v in shares], 1)
+    mean, _, span = cell.partition(" ")
+    return f"{mean} %" + (f" {span}" if span else "")
+
+
+def surrogate_fidelity(data: dict[str, Any]) -> list[str]:
+    """``surrogate_fidelity.py --json``: per N the fit's errors, then training on it, mean (min-max) over the seeds."""
+    lines = ["| pairs N | S11 error dB, mean / p95 / worst | worst-RL error dB, p95 | fit s | env steps trained | "
+             f"success on surrogate | success on true filter | mean steps on the true filter (failures at "
+             f"{data['max_steps']}) |", "|---|---|---|---|---|---|---|---|"]
+    for row in data["rows"]:
+        fit, runs = row["fit"], row["runs"]
+        steps = [r["train"]["env_steps"] for r in runs]
+        trained = (f"{data['env_steps']:,} (the budget)" if all(s >= data["env_steps"] for s in steps)
+                   else _mean_span(steps, "{:,.0f}"))
+        on_truth = _percent_span([r["true"]["success_rate"] for r in runs])
+        mean_steps = _mean_span([r["true"]["mean_steps_all"] for r in runs], "{:.1f}")
+        if fit is None:
+            lines.append(f"| trained on the true filter | - | - | - | {trained} | - | {on_truth} | {mean_steps} |")
+            continue
+        seconds = f"{fit['seconds']:.0f}" + (" (limit)" if fit["stopped"] == "time_limit" else "")
+        on_surrogate = _percent_span([r["trained_on"]["success_rate"] for r in runs])
+        lines.append(f"| {row['pairs']} | {fit['s11_db_error_mean']:.3f} / {fit['s11_db_error_p95']:.3f} / "
+                     f"{fit['s11_db_error_worst']:.2f} | {fit['worst_return_loss_error_db_p95']:.3f} | {seconds} | "
+                     f"{trained} | {on_surrogate} | {on_truth} | {mean_steps} |")
+    fitted = [r for r in data["rows"] if r["fit"] is not None]
+    margins = "; ".join(f"{r['pairs']} pairs {r['surrogate']['margin_at_tuned_db']:+.1f} / "
+                        f"{r['surrogate']['best_margin_near_tuned_db']:+.1f} dB" for r in fitted)
+    probe = fitted[0]["surrogate"]
+    return lines + ["", f"Mean (min-max) over training seeds {_transfer_seeds(data)}; one fit per N, on the first N of "
+                        f"{data['max_pairs']:,} pairs (at most {data['fit_time_limit_s']:g} s). Success: % of the "
+                        f"{data['eval_episodes']} seeded test episodes on unit 0 tuned within {data['max_steps']} steps. "
+                        f"The margin each surrogate predicts at the unit's tuned screws, and the best over "
+                        f"{probe['states']:,} states uniform within +-{probe['reach']:g} screw units of them: {margins}. "
+                        + _conditions(data)[:1].upper() + _conditions(data)[1:] + "."]
+
+
 RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "speed": speed, "dagger-speed": dagger_speed, "robustness": robustness, "identify-population": identify_population,
                                                      "quickstart": quickstart, "quickstart-seeds": quickstart_seeds,
                                                      "diagnosis-extraction": diagnosis_extraction,
@@ -604,7 +681,8 @@ RENDERERS: dict[str, Callable[[Any], list[str]]] = {"scale": scale, "speed": spe
                                                      "recipes-seeds": recipes_seeds, "bench-effects": bench_effects,
                                                      "rational-start": rational_start,
                                                      "calibration": calibration, "foreign-physics": foreign_physics,
-                                                     "transfer": transfer, "transfer-steps": transfer_steps}
+                                                     "transfer": transfer, "transfer-steps": transfer_steps,
+                                                     "combline": combline, "surrogate-fidelity": surrogate_fidelity}
 
 
 def render(kind: str, path: str, where: str) -> str:

@@ -14,13 +14,20 @@ ask about that unit. ``--seeds`` repeats every training (not the fit) once per s
 
 Writes ``pairs.h5``, ``surrogate-N.pt`` (+ ``.png``), ``train-N/`` run folders, ``results.json``
 and ``table.md`` under ``--out``; rerunning reuses what is there (sampling resumes, finished
-fits and runs are kept).
+fits and runs are kept). ``--json PATH`` also writes every row, each seed's run and, per surrogate,
+the margin it predicts at the unit's tuned screws and the best of 20,000 states within +-0.5 screw
+units of them, with the command (``--out`` as ``DIR``), the load average and the wall time, for
+``benchmarks/doc_tables.py`` (renderer ``surrogate-fidelity``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shlex
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -38,8 +45,19 @@ def main() -> None:
     parser.add_argument("--fit-time-limit", type=float, default=300.0, help="seconds per surrogate fit")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--baseline", action="store_true", help="also train on the true filter")
+    parser.add_argument("--json", type=Path, help="also write the rows, every seed's run, the command and the "
+                        "conditions here (benchmarks/doc_tables.py renders them)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    started = time.perf_counter()
+    loads = [os.getloadavg()[0]]
+    done = threading.Event()
+
+    def sample_load() -> None:
+        while not done.wait(15.0):
+            loads.append(os.getloadavg()[0])
+
+    threading.Thread(target=sample_load, daemon=True).start()
 
     from tunekit.data.dataset import read_dataset
     from tunekit.data.fitting import FitSettings, fit_surrogate
@@ -85,6 +103,67 @@ def main() -> None:
         train_seeds(results.setdefault("true-filter", {"pairs": None}), truth, "train-true")
     (out / "table.md").write_text(table(results, args, seeds))
     print(table(results, args, seeds))
+    if args.json:
+        done.set()
+        loads.append(os.getloadavg()[0])
+        write_json(args, results, sizes, seeds, out, truth, {"min": min(loads), "max": max(loads)},
+                   time.perf_counter() - started)
+
+
+def surrogate_margins(model_path: Path, truth: dict, states: int = 20_000, reach: float = 0.5) -> dict:
+    """The spec margin the surrogate predicts at the true unit 0's tuned screws, and the best of ``states``
+    seeded states uniform within +-``reach`` screw units of them."""
+    from tunekit.data.surrogate import SurrogateFilter
+    from tunekit.filters.coupling_matrix import CouplingMatrixFilter
+
+    true_filter = CouplingMatrixFilter(preset=truth["preset"], dtype="float64")
+    tuned = true_filter.tuned_screws(true_filter.units(torch.tensor([0])))
+    model = SurrogateFilter(str(model_path), dtype="float64")
+    units = model.units(torch.tensor([0]))
+    at_tuned = float(model.spec.margin_db(model.measure(tuned.to(torch.float64), units))[0])
+    g = torch.Generator().manual_seed(0)
+    near = tuned.to(torch.float64) + reach * (2 * torch.rand(states, tuned.shape[-1], generator=g, dtype=torch.float64) - 1)
+    near = torch.minimum(torch.maximum(near, model.screw_low.to(torch.float64)), model.screw_high.to(torch.float64))
+    best = float(model.spec.margin_db(model.measure(near, units)).max())
+    return {"margin_at_tuned_db": at_tuned, "best_margin_near_tuned_db": best, "states": states, "reach": reach}
+
+
+def write_json(args, results: dict, sizes: list[int], seeds: list[int], out: Path, truth: dict, load: dict,
+               wall_s: float) -> None:
+    """``--json``: the rows in the order run (surrogates by N, then the true filter), each seed's run."""
+    from tunekit.recipe import load_recipe
+
+    words = []
+    argv = sys.argv[1:]
+    skip = False
+    for word in argv:
+        if skip:
+            skip = False
+            continue
+        if word == "--out":
+            words += ["--out", "DIR"]
+            skip = True
+        elif word.startswith("--out="):
+            words.append("--out=DIR")
+        else:
+            words.append(word)
+    recipe = load_recipe(args.agent_recipe)
+    rows = []
+    for key in [str(n) for n in sizes] + (["true-filter"] if args.baseline else []):
+        row = results[key]
+        fit = row.get("fit")
+        entry = {"pairs": row["pairs"], "fit": fit, "runs": [{"seed": s, **row["runs"][str(s)]} for s in seeds]}
+        if fit is not None:
+            entry["surrogate"] = surrogate_margins(out / f"surrogate-{row['pairs']}.pt", truth)
+        rows.append(entry)
+    data = {"command": shlex.join(["python", "benchmarks/surrogate_fidelity.py", *words]),
+            "truth": truth, "agent_recipe": args.agent_recipe, "env_steps": args.env_steps, "seeds": seeds,
+            "fit_time_limit_s": args.fit_time_limit, "max_pairs": max(sizes),
+            "eval_episodes": recipe.eval.episodes, "max_steps": recipe.eval.max_steps,
+            "threads": args.threads, "cpus": os.cpu_count(), "load_average": load, "wall_s": round(wall_s, 1),
+            "rows": rows}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(data, indent=2) + "\n")
 
 
 def train_and_evaluate(args, filter_table: dict, truth: dict, folder: Path, seed: int) -> dict:

@@ -114,7 +114,9 @@ class ModelTuner(Agent):
         common = dict(passband_mhz=self._passband, design=self.model.design, q_unloaded=self._q,
                       topology=self._topology, fit_phase=self.fit_phase, noise=self._noise,
                       iterations=self.iterations, seed=int(self.seed), dispersion=self.dispersion)
-        fit = extract(self._frequencies, s11, s21, s22, start=start, **common)
+        # the rational start stands in for the random restarts of a fit that lost its basin
+        fit = extract(self._frequencies, s11, s21, s22, start=start, **common,
+                      **({"restarts": 0} if self.rational_start else {}))
         lost = (~fit.reliable).nonzero().flatten()
         if self.rational_start and lost.numel() > 0:
             from tunekit.filters.extraction import keep_better
