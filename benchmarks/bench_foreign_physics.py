@@ -48,7 +48,9 @@ UNIT_SEED0 = 900_000
 AGENTS = {
     "coordinate-search": {"initial_move": 1.0, "expand": 1.5, "shrink": 0.5, "min_move": 0.05,
                           "objective": "soft-worst", "temperature_db": 1.0},
-    "model-tuner": {"gain": 1.0, "broyden": True, "noise_db": 0.05, "noise_deg": 0.5},
+    # no random restarts: on this physics no fit is reliable by the trace noise, so they would run at every
+    # step; the rational refit stands in for them (the same moves on the units tried, about 2x faster)
+    "model-tuner": {"gain": 1.0, "broyden": True, "noise_db": 0.05, "noise_deg": 0.5, "restarts": 0},
 }
 # the coupling-matrix model a model tuner works from, per design (the trained presets' options)
 MATRIX_MODEL = {"paper-4": {"preset": "paper-4"}, "chebyshev-6": {"preset": "chebyshev-6"},

@@ -72,6 +72,9 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--quick", action="store_true", help="only level 0 (once) and each mismatch's largest level")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--restarts", type=int, default=AGENTS["model-tuner"]["restarts"],
+                        help="the model tuner's random restarts of a lost fit (bench_foreign_physics.AGENTS: 0; "
+                             "the agent's default: 12)")
     parser.add_argument("--json", help="also write the table's rows here (benchmarks/doc_tables.py renders them)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -137,7 +140,8 @@ def evaluate(args, options: dict, trained) -> tuple[list[str], str]:
     oracle = oracle.double()
     cells = []
     for name in args.agents:
-        agent = registry("agent").get(name).build(AGENTS[name])
+        settings = {**AGENTS[name], "restarts": args.restarts} if name == "model-tuner" else AGENTS[name]
+        agent = registry("agent").get(name).build(settings)
         observation = registry("observation").get("s11-db").build({})
         setup_model = CouplingMatrixFilter(preset=PRESET) if name == "model-tuner" else None  # its model: the preset
         cells.append(cell(args, model, observation, agent, starts, seeds, oracle, setup_model, False))

@@ -51,7 +51,7 @@ def test_it_tunes_a_filter_of_another_physics_from_the_coupling_matrix_preset_al
     env = FromStarts(physics, S11Db(), {}, {"num_envs": 2, "max_steps": 8}, auto_reset=False, unit_seeds=seeds)
     info = env_info_of(env)
     info.filter_model = CouplingMatrixFilter(preset="chebyshev-6")
-    agent = ModelTuner()
+    agent = ModelTuner(restarts=0)  # as bench_foreign_physics runs it: the rational refit alone
     agent.setup(info, seed=1)
     agent.reset(torch.arange(2))
     obs = env.get_observations()

@@ -258,3 +258,16 @@ def test_a_combline_sweep_at_its_tuned_screws_extracts_near_the_design_with_its_
     for i, j in main_line:
         assert torch.all(torch.sign(fit.matrix[:, i, j]) == torch.sign(design[i, j]))
     assert float((fit.matrix - design).abs().amax()) < 0.1
+
+
+def test_a_weak_cross_couplings_sign_never_flips_a_strong_coupling():
+    """The gauge follows the design's strongest couplings: a cross coupling fitted with the wrong sign
+    stays a wrong cross coupling, it does not turn the main line's M_45 negative."""
+    from tunekit.filters.extraction import design_gauge
+
+    design = torch.as_tensor(CouplingMatrixFilter(preset="folded-6-2").design, dtype=torch.float64)
+    fitted = design.clone()
+    for i, j in ((2, 5), (3, 5)):  # the cross couplings, both fitted positive
+        fitted[i, j] = fitted[j, i] = -design[i, j]
+    matrix, _ = design_gauge(fitted[None], torch.zeros(1, 4, dtype=torch.float64), design)
+    assert torch.equal(matrix[0], fitted)

@@ -46,7 +46,7 @@ class ModelTuner(Agent):
         self.noise_db, self.noise_deg = p.noise_db, p.noise_deg
         self.fit_phase = p.fit_phase
         self.iterations = p.iterations
-        self.dispersion, self.rational_start = p.dispersion, p.rational_start
+        self.dispersion, self.rational_start, self.restarts = p.dispersion, p.rational_start, p.restarts
         self.jacobian_units = p.jacobian_units
         self.device = torch.device(device)
 
@@ -114,9 +114,7 @@ class ModelTuner(Agent):
         common = dict(passband_mhz=self._passband, design=self.model.design, q_unloaded=self._q,
                       topology=self._topology, fit_phase=self.fit_phase, noise=self._noise,
                       iterations=self.iterations, seed=int(self.seed), dispersion=self.dispersion)
-        # the rational start stands in for the random restarts of a fit that lost its basin
-        fit = extract(self._frequencies, s11, s21, s22, start=start, **common,
-                      **({"restarts": 0} if self.rational_start else {}))
+        fit = extract(self._frequencies, s11, s21, s22, start=start, restarts=self.restarts, **common)
         lost = (~fit.reliable).nonzero().flatten()
         if self.rational_start and lost.numel() > 0:
             from tunekit.filters.extraction import keep_better

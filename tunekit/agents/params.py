@@ -251,5 +251,8 @@ class ModelTunerParams(ComponentParams):
     rational_start: Annotated[bool, Field(description=(
         "fit a sweep the warm-started extraction does not explain again from a rational fit of the sweep, "
         "keeping the smaller residual (a tuner that lost the basin finds it again)"))] = True
+    restarts: Annotated[int, Field(ge=0, le=64, description=(
+        "random restarts of a warm-started fit that is not reliable, before the rational refit (0: the rational "
+        "refit alone, about 2x faster per step where no fit is reliable, e.g. a physics the model does not cover)"))] = 12
     jacobian_units: Annotated[int, Field(ge=1, le=4096, description=(
         "seeded units the starting Jacobian is averaged over"))] = 32

@@ -668,9 +668,10 @@ def design_gauge(matrix: torch.Tensor, phase: torch.Tensor, design: torch.Tensor
     the same S11 and S22, and the same S21 up to the load's sign, which ``a2 += 2 pi`` undoes (``a1 + a2``
     modulo 4 pi carries the sign of S21). A fit can land on any of them (on a combline chebyshev-6 at its
     z* one in two fits came back with ``M_34`` negative), and a tuner that compares it with the design
-    would then drive that coupling through zero. Walking the design's couplings breadth-first from the
-    source, each node takes the sign that gives its tree coupling the design's sign; couplings off the
-    tree (cross couplings) keep the sign the sweep gives them relative to it, which is physical.
+    would then drive that coupling through zero. Over the design's strongest couplings (a maximum
+    spanning tree from the source), each node takes the sign that gives its tree coupling the
+    design's sign; the weaker couplings off the tree (cross couplings) keep the sign the sweep gives
+    them relative to it, which is physical, and a weak coupling's noisy sign never flips a strong one.
 
     Args:
         matrix: ``(n, K, K)`` extracted matrices.
@@ -678,15 +679,15 @@ def design_gauge(matrix: torch.Tensor, phase: torch.Tensor, design: torch.Tensor
         design: ``(K, K)`` the design.
     """
     size = design.shape[-1]
-    linked = (design != 0) & ~torch.eye(size, dtype=torch.bool, device=design.device)
-    tree, seen, queue = [], {0}, [0]
-    while queue:
-        i = queue.pop(0)
-        for j in linked[i].nonzero().flatten().tolist():
-            if j not in seen:
-                seen.add(j)
-                queue.append(j)
-                tree.append((i, j))
+    strength = design.abs().cpu().numpy() * (1.0 - np.eye(size))
+    tree, seen = [], {0}
+    while True:  # Prim: the strongest design coupling from the tree to a node not yet on it
+        reach = [(strength[i, j], i, j) for i in seen for j in range(size) if j not in seen and strength[i, j] > 0]
+        if not reach:
+            break
+        _, i, j = max(reach)
+        seen.add(j)
+        tree.append((i, j))
     signs = torch.ones(matrix.shape[0], size, dtype=matrix.dtype, device=matrix.device)
     for i, j in tree:
         agrees = torch.sign(matrix[:, i, j]) * torch.sign(design[i, j]) >= 0
