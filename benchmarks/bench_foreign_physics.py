@@ -106,6 +106,9 @@ def main() -> None:
     parser.add_argument("--starts", nargs="+", default=["zstar", "uniform"], choices=["zstar", "uniform"],
                         help="zstar: each unit's z* + start-sigma x N(0, 1); uniform: over each screw's travel (the paper's)")
     parser.add_argument("--start-sigma", type=float, default=0.6)
+    parser.add_argument("--first-unit", type=int, default=UNIT_SEED0,
+                        help="the held-out units are seeds FIRST-UNIT + k (another draw: 900010, 900020, ...)")
+    parser.add_argument("--start-seed", type=int, default=7, help="numpy seed of the starts")
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--identify", action="store_true",
@@ -128,14 +131,14 @@ def main() -> None:
     print(f"{'design, starts':<24} {'agent':<40} {'tuned':>7} {'moves':>6} {'moves_all':>9} {'/oracle':>7} {'final RL':>8} {'s':>6}")
     for design in args.designs:
         model = ComblineFilter(preset=design, **options)
-        seeds = torch.arange(UNIT_SEED0, UNIT_SEED0 + args.units)
+        seeds = torch.arange(args.first_unit, args.first_unit + args.units)
         units = model.units(seeds)
         found = units["tuned_found"]
         twin = identify_twin(args, design, options) if args.identify else None
         tuned = units["tuned_screws"].double()
         low, high = model.screw_low.double(), model.screw_high.double()
         for start_kind in args.starts:
-            rng = np.random.default_rng(7)
+            rng = np.random.default_rng(args.start_seed)
             if start_kind == "zstar":
                 noise = torch.as_tensor(rng.standard_normal(tuple(tuned.shape)))
                 starts = torch.minimum(torch.maximum(tuned + args.start_sigma * noise, low), high).to(model.dtype)
@@ -156,7 +159,8 @@ def write_results(args, started: float) -> None:
     runs = {path: f"RUN_{k + 1}" for k, path in enumerate(args.run)}
     words = [runs.get(word, word) for word in sys.argv[1:]]
     data = {"command": " ".join(["python benchmarks/bench_foreign_physics.py", *words]),
-            "units": args.units, "unit_seed0": UNIT_SEED0, "start_sigma": args.start_sigma,
+            "units": args.units, "unit_seed0": args.first_unit, "start_seed": args.start_seed,
+            "start_sigma": args.start_sigma,
             "max_steps": args.max_steps, "options": args.options, "threads": args.threads, "cpus": os.cpu_count(),
             "load_average": {"min": min(LOADS), "max": max(LOADS)}, "wall_s": round(time.perf_counter() - started, 1),
             "rows": ROWS}

@@ -589,7 +589,8 @@ def foreign_physics(data: dict[str, Any]) -> list[str]:
             lines.append(f"| | {row['agent']} | {row['tuned']} of {row['units']} | {moves} | {row['moves_all']:.1f} | "
                          f"{ratio} | {row['final_rl_median_db']:.1f} dB | {row['cpu_s']:.0f} |")
     seeds = f"{data['unit_seed0']}-{data['unit_seed0'] + data['units'] - 1}"
-    return lines + ["", f"{data['units']} held-out units per design (seeds {seeds}), every agent from the same starts "
+    return lines + ["", f"{data['units']} held-out units per design (seeds {seeds}, starts from numpy seed "
+                    f"{data.get('start_seed', 7)}), every agent from the same starts "
                     f"(z* + {data['start_sigma']:g} x N(0, 1) screw units, or uniform over the travel), a budget of "
                     f"{data['max_steps']} steps; \"/ oracle\": the mean over tuned units of moves / the oracle's; "
                     + _conditions(data) + "."]
