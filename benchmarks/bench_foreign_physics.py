@@ -29,6 +29,7 @@ time.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -264,7 +265,9 @@ def evaluate_starts(args, model, design, where, units, seeds, found, starts, twi
                      "identification_moves": twin[1].get("moves") if kind == "twin" else None})
 
 
+@functools.lru_cache(maxsize=None)
 def _screws_of_run(path: str) -> int:
+    """The screws of a trained run's env (loaded once per run, not per design and start)."""
     from tunekit.runs import load_trained
 
     return int(load_trained(path).built.env.num_actions)

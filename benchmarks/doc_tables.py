@@ -51,10 +51,22 @@ def identify_population(data: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _span(values: list[float], fmt: str) -> str:
-    """``a-b`` over the seeds (one value when they agree at this precision)."""
-    low, high = fmt.format(min(values)), fmt.format(max(values))
+def _formatter(fmt: str | Callable[[float], str]) -> Callable[[float], str]:
+    return fmt.format if isinstance(fmt, str) else fmt
+
+
+def _span(values: list[float], fmt: str | Callable[[float], str]) -> str:
+    """``a-b`` over the seeds (one value when they agree at this precision); ``fmt`` a format or a function."""
+    text = _formatter(fmt)
+    low, high = text(min(values)), text(max(values))
     return low if low == high else f"{low}-{high}"
+
+
+def _mean_span(values: list[float], fmt: str | Callable[[float], str]) -> str:
+    """``mean (min-max)`` over the seeds, the mean alone when every seed gives the same at this precision."""
+    text = _formatter(fmt)
+    low, high, mean = text(min(values)), text(max(values)), text(sum(values) / len(values))
+    return mean if low == high else f"{mean} ({low}-{high})"
 
 
 def quickstart(data: dict[str, Any]) -> list[str]:
@@ -208,11 +220,6 @@ def _sig(value: float) -> str:
     return f"{value:#.2g}".rstrip(".")
 
 
-def _range(values: list[float], fmt: Callable[[float], str]) -> str:
-    low, high = fmt(min(values)), fmt(max(values))
-    return low if low == high else f"{low}-{high}"
-
-
 def em_population(data: dict[str, Any]) -> list[str]:
     """``em_population.py --json``: geometry -> couplings, per group of entries (self, ports, mainline, cross)."""
     size = data["size"]
@@ -230,13 +237,13 @@ def em_population(data: dict[str, Any]) -> list[str]:
         names = [r["entry"] for r in rows]
         r2 = [r["r2"] for r in rows]
         r2_text = (", ".join(f"{v:.3f}" for v in r2) if len(rows) <= 4
-                   else f"{_range(r2, lambda v: f'{v:.3f}')} (median {_median(r2):.3f})")
+                   else f"{_span(r2, lambda v: f'{v:.3f}')} (median {_median(r2):.3f})")
         by: dict[str, list[str]] = {}
         for r in rows:
             by.setdefault(r["top"][0][0], []).append(r["entry"])
         moved = "; ".join(f"`{p}`: {', '.join(e)}" for p, e in by.items())
         label = f"{group} ({', '.join(names)})" if len(rows) <= 4 else f"{group} {names[0]} .. {names[-1]} ({len(rows)})"
-        lines.append(f"| {label} | {r2_text} | {moved} | {_range([r['spread'] for r in rows], _sig)} |")
+        lines.append(f"| {label} | {r2_text} | {moved} | {_span([r['spread'] for r in rows], _sig)} |")
     q = data["q_unloaded"]
     return lines + ["", f"{data['reliable']} reliable fits of {data['fits']}; {len(data['parameters'])} geometry parameters "
                         f"vary; ridge penalty {data['alpha']:g} on the standardised parameters, {data['folds']} folds; "
@@ -478,8 +485,7 @@ def _transfer_cell(values: list[float], digits: int) -> str:
         text = f"{v:.{digits}f}"
         return text[:-2] if digits == 1 and text.endswith(".0") else text
 
-    mean, low, high = fmt(sum(values) / len(values)), fmt(min(values)), fmt(max(values))
-    return mean if low == high else f"{mean} ({low}-{high})"
+    return _mean_span(values, fmt)
 
 
 def _transfer_groups(rows: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
@@ -625,13 +631,6 @@ def combline(data: dict[str, Any]) -> list[str]:
                         f"name and screws: {basins}. The coupling-matrix presets' margin at z*, same seeds: {matrix}. "
                         f"The nominal unit at mid travel as synthesised, before its tuned state is built in: "
                         f"{synthesised}. " + _conditions(data)[:1].upper() + _conditions(data)[1:] + "."]
-
-
-def _mean_span(values: list[float], fmt: str) -> str:
-    """``mean (min-max)`` over the seeds, the mean alone when every seed gives the same at this precision."""
-    low, high = fmt.format(min(values)), fmt.format(max(values))
-    mean = fmt.format(sum(values) / len(values))
-    return mean if low == high else f"{mean} ({low}-{high})"
 
 
 def _percent_span(shares: list[float]) -> str:

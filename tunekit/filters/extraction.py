@@ -636,7 +636,7 @@ def extract(
         result.extra["restarted"] = int(retry.numel())
     if shared is not None:
         result.extra["shared_phase"] = shared
-    result.matrix, result.phase = design_gauge(result.matrix, result.phase, design_t)
+    result.matrix, result.phase = design_gauge(result.matrix, result.phase, design)
     result.dispersion = model.dispersion(p)
     result.cutoff_mhz = cutoff_mhz
     if fit_window_mhz is not None:
@@ -661,7 +661,8 @@ def keep_better(result: Extraction, rows: torch.Tensor, other: Extraction) -> tu
                       cutoff_mhz=result.cutoff_mhz), took
 
 
-def design_gauge(matrix: torch.Tensor, phase: torch.Tensor, design: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def design_gauge(matrix: torch.Tensor, phase: torch.Tensor,
+                 design: np.ndarray | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(matrix, phase)`` with the signs of the design: the same S-parameters, comparable entry by entry.
 
     A sweep does not fix the sign of a resonator's row: ``D M D`` with ``D = diag(1, +-1, ..., +-1)`` has
@@ -676,10 +677,11 @@ def design_gauge(matrix: torch.Tensor, phase: torch.Tensor, design: torch.Tensor
     Args:
         matrix: ``(n, K, K)`` extracted matrices.
         phase: ``(n, 4)`` their phase loading ``a1, b1, a2, b2``, rad.
-        design: ``(K, K)`` the design.
+        design: ``(K, K)`` the design (on the host or the device).
     """
+    design = np.asarray(design.detach().cpu() if isinstance(design, torch.Tensor) else design, dtype=float)
     size = design.shape[-1]
-    strength = design.abs().cpu().numpy() * (1.0 - np.eye(size))
+    strength = np.abs(design) * (1.0 - np.eye(size))  # the tree is the design's, read on the host once
     tree, seen = [], {0}
     while True:  # Prim: the strongest design coupling from the tree to a node not yet on it
         reach = [(strength[i, j], i, j) for i in seen for j in range(size) if j not in seen and strength[i, j] > 0]
@@ -690,7 +692,7 @@ def design_gauge(matrix: torch.Tensor, phase: torch.Tensor, design: torch.Tensor
         tree.append((i, j))
     signs = torch.ones(matrix.shape[0], size, dtype=matrix.dtype, device=matrix.device)
     for i, j in tree:
-        agrees = torch.sign(matrix[:, i, j]) * torch.sign(design[i, j]) >= 0
+        agrees = torch.sign(matrix[:, i, j]) * float(np.sign(design[i, j])) >= 0
         signs[:, j] = torch.where(agrees, signs[:, i], -signs[:, i])
     matrix = signs[:, :, None] * matrix * signs[:, None, :]
     phase = phase.clone()
